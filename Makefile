@@ -1,0 +1,29 @@
+# Two commands on a fresh machine:  make demo  (the main job)  and  make test  (the whole suite).
+# Both build .venv from the pinned requirements.lock first; ROS processes run in a loopback-only netns.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.ledyn-installed
+NETNS  := scripts/netns-run
+
+.PHONY: venv test demo bench clean
+
+venv: $(STAMP)
+
+$(STAMP): requirements.lock setup.py package.xml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.lock
+	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	touch $@
+
+test: $(STAMP)
+	$(NETNS) $(PY) -m pytest -q -p no:cacheprovider test
+
+demo: $(STAMP)
+	$(NETNS) $(PY) -m ledyn_ros.demo
+
+bench: $(STAMP)
+	$(NETNS) $(PY) benchmarks/run_all.py
+
+clean:
+	rm -rf $(VENV) build install log out

@@ -1,0 +1,22 @@
+"""The dynamics core: numpy only, nothing from ROS.
+
+    from ledyn_ros.dynamics import load_model, split_torques
+    model = load_model("puma560").with_payload(1.0)
+    parts = split_torques(model, q, qd, qdd)      # .inertial .coriolis .gravity .total
+"""
+from .errors import LedynError, ModelError, PayloadError, StateError
+from .lagrange_euler import (LETerms, P_i, P_ij, P_ijk, coriolis_tensor, delta_matrices, gravity_vector,
+                             inertia_matrix, le_split, link_transforms)
+from .loader import available_models, load_model, model_from_dict
+from .model import Joint, Link, Payload, RobotModel, pseudo_inertia
+from .newton_euler import ne_split
+from .split import TorqueSplit, split_torques
+
+__all__ = [
+    "LedynError", "ModelError", "PayloadError", "StateError",
+    "LETerms", "P_i", "P_ij", "P_ijk", "coriolis_tensor", "delta_matrices", "gravity_vector",
+    "inertia_matrix", "le_split", "link_transforms",
+    "available_models", "load_model", "model_from_dict",
+    "Joint", "Link", "Payload", "RobotModel", "pseudo_inertia",
+    "ne_split", "TorqueSplit", "split_torques",
+]

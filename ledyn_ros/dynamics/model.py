@@ -1,0 +1,232 @@
+"""The robot model: immutable kinematics and inertial parameters, and payloads (report §4.1).
+
+A joint i moves its link by  H_i(q_i) = pre_i · motion_i(q_i + offset_i) · post_i  (4x4), where the
+motion is a rotation about, or a translation along, the unit ``axis`` of the joint. Standard and
+modified Denavit-Hartenberg links are special cases (see ``transforms.dh_split``), so are URDF
+joints (``post`` = identity). Link l's inertial parameters are given in link frame l.
+
+A model never changes after construction; a payload gives a new model (``with_payload``).
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+
+from .errors import ModelError, PayloadError
+
+REVOLUTE, PRISMATIC = "revolute", "prismatic"
+JOINT_TYPES = (REVOLUTE, PRISMATIC)
+PAYLOAD_KINDS = ("rigid_body", "paper")
+
+# Relative tolerance of the physical checks on an inertia tensor (symmetry, PSD, triangle inequality).
+INERTIA_RTOL = 1e-9
+
+
+def _frozen(a) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.flags.writeable = False
+    return a
+
+
+def check_inertial(mass, com, inertia, fail):
+    """Check one rigid body (mass, COM (3,), inertia about the COM (3,3)); ``fail(field, msg)`` raises.
+
+    Returns the three as float arrays. Rejects non-finite numbers, negative mass, a tensor that is
+    not symmetric, not positive semi-definite, or whose principal moments break the triangle
+    inequality (I_a + I_b >= I_c), which no real body can have.
+    """
+    try:
+        m = float(mass)
+    except (TypeError, ValueError):
+        fail("mass", f"must be a number, got {mass!r}")
+    if not np.isfinite(m):
+        fail("mass", f"must be finite, got {m}")
+    if m < 0:
+        fail("mass", f"must be >= 0, got {m}")
+    try:
+        c = np.asarray(com, dtype=float)
+    except (TypeError, ValueError):
+        fail("com", f"must be 3 numbers, got {com!r}")
+    if c.shape != (3,):
+        fail("com", f"must have 3 entries, got shape {c.shape}")
+    if not np.all(np.isfinite(c)):
+        fail("com", f"must be finite, got {c.tolist()}")
+    try:
+        I = np.asarray(inertia, dtype=float)
+    except (TypeError, ValueError):
+        fail("inertia", f"must be a 3x3 matrix of numbers, got {inertia!r}")
+    if I.shape != (3, 3):
+        fail("inertia", f"must be 3x3, got shape {I.shape}")
+    if not np.all(np.isfinite(I)):
+        fail("inertia", "must be finite")
+    scale = max(float(np.abs(I).max()), 1e-300)
+    if np.abs(I - I.T).max() > INERTIA_RTOL * scale:
+        fail("inertia", f"must be symmetric, got {I.tolist()}")
+    lam = np.linalg.eigvalsh(0.5 * (I + I.T))
+    tol = INERTIA_RTOL * scale
+    if lam[0] < -tol:
+        fail("inertia", f"must be positive semi-definite, eigenvalues {lam.tolist()}")
+    if lam[0] + lam[1] < lam[2] - tol:
+        fail("inertia", f"principal moments {lam.tolist()} break the triangle inequality "
+                        "I_a + I_b >= I_c")
+    return m, c, I
+
+
+def pseudo_inertia(mass: float, com, inertia_com) -> np.ndarray:
+    """The pseudo-inertia matrix ^lJ of the report (the matrix after eq. 5, Paul 1981).
+
+    J = ∫ [x y z 1]ᵀ [x y z 1] dm about the link origin, in the link frame: its top-left block is
+    the second moment ∫ r rᵀ dm = ½ tr(I_o)·1 − I_o (I_o the inertia about the origin), so with zero
+    products of inertia its diagonal is ((−Ixx + Iyy + Izz)/2, (Ixx − Iyy + Izz)/2,
+    (Ixx + Iyy − Izz)/2) as printed in the report; the last column is (m x̄, m ȳ, m z̄, m).
+    """
+    c = np.asarray(com, dtype=float)
+    Ic = np.asarray(inertia_com, dtype=float)
+    second_moment = 0.5 * np.trace(Ic) * np.eye(3) - Ic + mass * np.outer(c, c)
+    J = np.empty((4, 4))
+    J[:3, :3] = second_moment
+    J[:3, 3] = J[3, :3] = mass * c
+    J[3, 3] = mass
+    return J
+
+
+def inertial_from_pseudo(J) -> tuple[float, np.ndarray, np.ndarray]:
+    """(mass, COM, inertia about the COM) back from a pseudo-inertia matrix."""
+    J = np.asarray(J, dtype=float)
+    m = float(J[3, 3])
+    c = J[:3, 3] / m if m > 0 else np.zeros(3)
+    S = J[:3, :3] - m * np.outer(c, c)          # second moment about the COM
+    Ic = np.trace(S) * np.eye(3) - S
+    return m, c, Ic
+
+
+@dataclass(frozen=True)
+class Link:
+    """Inertial parameters of one link, in its own frame: mass, COM, inertia about the COM."""
+    name: str
+    mass: float
+    com: np.ndarray
+    inertia: np.ndarray
+
+    @cached_property
+    def J(self) -> np.ndarray:
+        """Pseudo-inertia ^lJ (report, after eq. 5)."""
+        return _frozen(pseudo_inertia(self.mass, self.com, self.inertia))
+
+
+@dataclass(frozen=True)
+class Joint:
+    name: str
+    type: str                 # "revolute" | "prismatic"
+    pre: np.ndarray           # 4x4, parent link frame -> joint frame (before the motion)
+    axis: np.ndarray          # unit 3-vector in the joint frame
+    offset: float             # added to q before the motion (DH θ or d offset)
+    post: np.ndarray          # 4x4, joint frame after the motion -> child link frame
+    lower: float = -np.inf
+    upper: float = np.inf
+    velocity: float = np.inf
+    effort: float = np.inf
+
+    @property
+    def prismatic(self) -> bool:
+        return self.type == PRISMATIC
+
+
+@dataclass(frozen=True)
+class Payload:
+    """What the hand carries, in the last link's frame."""
+    mass: float
+    com: np.ndarray
+    inertia: np.ndarray       # about the payload's own COM
+    kind: str                 # "rigid_body" (parallel-axis) | "paper" (report eq. 18)
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """A serial arm: joints, links, gravity. Immutable; see the module docstring for the kinematics."""
+    name: str
+    joints: tuple
+    links: tuple              # the links as the arm carries them now (payload included)
+    gravity: np.ndarray       # (3,), in the base frame, m/s²
+    source: str = "<memory>"
+    convention: str = "general"
+    payload: Payload | None = None
+    bare_links: tuple | None = field(default=None, repr=False)   # the links without payload
+
+    def __post_init__(self):
+        if len(self.joints) != len(self.links):
+            raise ModelError(f"{len(self.joints)} joints but {len(self.links)} links", source=self.source)
+        if len(self.joints) == 0:
+            raise ModelError("a model needs at least one joint", source=self.source)
+        names = [j.name for j in self.joints]
+        if len(set(names)) != len(names):
+            raise ModelError(f"joint names must be unique, got {names}", source=self.source, field="name")
+        if self.bare_links is None:
+            object.__setattr__(self, "bare_links", self.links)
+
+    # ---- names and sizes -------------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        return len(self.joints)
+
+    @property
+    def joint_names(self) -> list[str]:
+        return [j.name for j in self.joints]
+
+    @property
+    def link_names(self) -> list[str]:
+        return [l.name for l in self.links]
+
+    @cached_property
+    def prismatic(self) -> np.ndarray:
+        """Boolean mask of prismatic joints, in model order."""
+        return _frozen([j.prismatic for j in self.joints]).astype(bool)
+
+    @cached_property
+    def J(self) -> np.ndarray:
+        """All pseudo-inertias, (n, 4, 4)."""
+        return _frozen(np.stack([l.J for l in self.links]))
+
+    @property
+    def total_mass(self) -> float:
+        return float(sum(l.mass for l in self.links))
+
+    # ---- payloads (report §4.1) -----------------------------------------------------------
+    def with_payload(self, mass: float, com=(0.0, 0.0, 0.0), inertia=None, kind: str = "rigid_body"):
+        """A new model whose hand carries ``mass`` kg; any payload this model had is replaced.
+
+        kind="rigid_body": a body with its COM ``com`` and inertia about that COM ``inertia`` (3x3,
+            default zero: a point mass), in the last link's frame, joined to the last link by the
+            parallel-axis theorem. Pseudo-inertias add: J_n' = J_n + J_load.
+        kind="paper": the report's eq. 18, J_n' = (m_n + m_load)/m_n · J_n — the load takes the
+            last link's COM and radii of gyration; ``com`` and ``inertia`` must be left at defaults.
+        """
+        if kind not in PAYLOAD_KINDS:
+            raise PayloadError(f"unknown kind '{kind}', expected one of {PAYLOAD_KINDS}", field="kind")
+        inertia = np.zeros((3, 3)) if inertia is None else inertia
+
+        def fail(fld, msg):
+            raise PayloadError(msg, field=fld)
+
+        m, c, I = check_inertial(mass, com, inertia, fail)
+        last = self.bare_links[-1]
+        if kind == "paper":
+            if np.any(c != 0) or np.any(I != 0):
+                fail("kind", "the report's eq. 18 scales the last link; it takes no COM or inertia "
+                             "(use kind='rigid_body' for those)")
+            if m > 0 and last.mass <= 0:
+                fail("kind", f"eq. 18 needs a last link with mass, '{last.name}' has {last.mass}")
+            J = last.J * ((last.mass + m) / last.mass) if m > 0 else last.J
+        else:
+            J = last.J + pseudo_inertia(m, c, I)
+        mn, cn, In = inertial_from_pseudo(J)
+        loaded = Link(last.name, mn, _frozen(cn), _frozen(0.5 * (In + In.T)))
+        payload = Payload(m, _frozen(c), _frozen(I), kind) if m > 0 else None
+        return dataclasses.replace(self, links=self.bare_links[:-1] + (loaded,), payload=payload,
+                                   bare_links=self.bare_links)
+
+    def without_payload(self) -> "RobotModel":
+        return dataclasses.replace(self, links=self.bare_links, payload=None)

@@ -1,0 +1,278 @@
+"""Recursive Newton-Euler inverse dynamics, split into the report's three parts, compiled symbolically.
+
+Independent of the Lagrange-Euler terms (``lagrange_euler.py``): it never forms D, P_ijk or a
+pseudo-inertia, so agreement between the two is a real check (Silver 1982, ref. [11] of the report,
+proves them equal). Spatial-vector form (Featherstone 2008), motion vectors (ω, v) with v the
+velocity of the frame origin, everything in the link's own frame:
+
+    V_i = X_i V_{i-1} + S_i q̇_i                                  velocities
+    A_i = X_i A_{i-1} + S_i q̈_i + V_i × S_i q̇_i                   accelerations (A_0 = (0, −g))
+    F_i = I_i A_i + V_i ×* I_i V_i                               link wrenches
+    τ_i = S_iᵀ (F_i + Σ_{children} X_jᵀ F_j)                     joint forces
+
+The split follows from linearity: the inertial part D(q)q̈ is the pass with V = 0 and only q̈;
+the gravity part P_i is the pass with V = 0 and only A_0 = (0, −g); the Coriolis/centripetal
+part Σ_jk P_ijk q̇_j q̇_k is the pass with q̈ = 0 and no gravity.
+
+The algorithm is run once per arm on symbols (``symbolic.py``), which folds the arm's structural
+zeros and ones away; the result is cached straight-line code evaluated on floats or numpy arrays.
+The last link's ten inertial parameters stay symbolic, so a payload change needs no recompiling.
+"""
+from __future__ import annotations
+
+import hashlib
+import threading
+
+import numpy as np
+
+from . import symbolic
+from .symbolic import Graph, Kernel
+
+# ---- 3-vector helpers on tuples of scalars (floats or symbols) ------------------------------
+
+
+def _add(a, b):
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
+
+
+def _sub(a, b):
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+def _scale(s, a):
+    return (s * a[0], s * a[1], s * a[2])
+
+
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _mv(M, v):
+    return tuple(M[r][0] * v[0] + M[r][1] * v[1] + M[r][2] * v[2] for r in range(3))
+
+
+def _mtv(M, v):
+    return tuple(M[0][c] * v[0] + M[1][c] * v[1] + M[2][c] * v[2] for c in range(3))
+
+
+def _mm(A, B):
+    return tuple(tuple(A[r][0] * B[0][c] + A[r][1] * B[1][c] + A[r][2] * B[2][c] for c in range(3))
+                 for r in range(3))
+
+
+def _const_mat(M):
+    return tuple(tuple(float(x) for x in row) for row in np.asarray(M)[:3, :3])
+
+
+def _const_vec(v):
+    return tuple(float(x) for x in np.asarray(v)[:3])
+
+
+# ---- spatial algebra ---------------------------------------------------------------------------
+
+
+def _X(E, r, V):
+    """Motion vector from the parent frame to the child frame: E rotates parent→child coordinates,
+    r is the child origin in parent coordinates."""
+    w, v = V
+    return (_mv(E, w), _mv(E, _add(v, _cross(w, r))))
+
+
+def _XT(E, r, F):
+    """Force vector from the child frame back to the parent frame (the transpose of _X)."""
+    n, f = F
+    fp = _mtv(E, f)
+    return (_add(_mtv(E, n), _cross(r, fp)), fp)
+
+
+def _crm(V, W):
+    """Spatial motion cross product V × W."""
+    return (_cross(V[0], W[0]), _add(_cross(V[0], W[1]), _cross(V[1], W[0])))
+
+
+def _crf(V, F):
+    """Spatial force cross product V ×* F."""
+    return (_add(_cross(V[0], F[0]), _cross(V[1], F[1])), _cross(V[0], F[1]))
+
+
+def _inertia_times(I, V):
+    """Spatial inertia (m, h = m·c, Ī about the origin) times a motion vector."""
+    m, h, Ibar = I
+    w, v = V
+    return (_add(_mv(Ibar, w), _cross(h, v)), _sub(_scale(m, v), _cross(h, w)))
+
+
+def _vadd6(A, B):
+    return (_add(A[0], B[0]), _add(A[1], B[1]))
+
+
+def _scale6(s, A):
+    return (_scale(s, A[0]), _scale(s, A[1]))
+
+
+ZERO6 = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+
+
+def spatial_parameters(link):
+    """(m, h, Ī): mass, first moment m·c, rotational inertia about the link origin (parallel axis)."""
+    m = float(link.mass)
+    c = np.asarray(link.com, dtype=float)
+    Ibar = np.asarray(link.inertia, dtype=float) + m * (np.dot(c, c) * np.eye(3) - np.outer(c, c))
+    return m, m * c, Ibar
+
+
+def payload_vector(link) -> tuple:
+    """The last link's parameters in kernel argument order: m, hx, hy, hz, Ixx, Iyy, Izz, Ixy, Ixz, Iyz."""
+    m, h, I = spatial_parameters(link)
+    return (m, h[0], h[1], h[2], I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2])
+
+
+# ---- the kinematics of one joint on symbols --------------------------------------------------
+
+
+def _joint_motion(joint, qi):
+    """(R, p) of pre · motion(q) · post, with the fixed parts as constants."""
+    u = np.asarray(joint.axis, dtype=float)
+    x = qi + float(joint.offset) if joint.offset != 0.0 else qi
+    if joint.prismatic:
+        Rm = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+        pm = _scale(x, _const_vec(u))
+    else:
+        c, s = symbolic.cos(x), symbolic.sin(x)
+        k = int(np.argmax(np.abs(u)))
+        if abs(abs(u[k]) - 1.0) < 1e-15:        # an elementary rotation: exact zeros and ones
+            sg = 1.0 if u[k] > 0 else -1.0
+            s = sg * s
+            if k == 0:
+                Rm = ((1.0, 0.0, 0.0), (0.0, c, -s), (0.0, s, c))
+            elif k == 1:
+                Rm = ((c, 0.0, s), (0.0, 1.0, 0.0), (-s, 0.0, c))
+            else:
+                Rm = ((c, -s, 0.0), (s, c, 0.0), (0.0, 0.0, 1.0))
+        else:                                    # Rodrigues: c·1 + s·[u]× + (1 − c)·u uᵀ
+            K = ((0.0, -u[2], u[1]), (u[2], 0.0, -u[0]), (-u[1], u[0], 0.0))
+            omc = 1.0 - c
+            Rm = tuple(tuple((c if r == col else 0.0) + s * K[r][col] + omc * (u[r] * u[col])
+                             for col in range(3)) for r in range(3))
+        pm = (0.0, 0.0, 0.0)
+    pre_R, pre_p = _const_mat(joint.pre), _const_vec(joint.pre[:3, 3])
+    post_R, post_p = _const_mat(joint.post), _const_vec(joint.post[:3, 3])
+    R = _mm(_mm(pre_R, Rm), post_R)
+    p = _add(_mv(pre_R, _add(_mv(Rm, post_p), pm)), pre_p)
+    return R, p
+
+
+def joint_twist(joint):
+    """S_i in the child link's frame: (s, o × s) for a revolute joint, (0, s) for a prismatic one."""
+    post = np.asarray(joint.post, dtype=float)
+    s = post[:3, :3].T @ np.asarray(joint.axis, dtype=float)
+    o = -post[:3, :3].T @ post[:3, 3]            # the joint frame's origin, on the axis
+    if joint.prismatic:
+        return (0.0, 0.0, 0.0), _const_vec(s)
+    return _const_vec(s), _const_vec(np.cross(o, s))
+
+
+def _trace_split(model):
+    """Run the split RNEA on symbols; returns the kernel (inputs q, qd, qdd, last-link params)."""
+    g = Graph()
+    n = model.n
+    q = [g.input(f"q{i}") for i in range(n)]
+    qd = [g.input(f"qd{i}") for i in range(n)]
+    qdd = [g.input(f"qdd{i}") for i in range(n)]
+    pay = [g.input(nm) for nm in ("m", "hx", "hy", "hz", "ixx", "iyy", "izz", "ixy", "ixz", "iyz")]
+    inertias = []
+    for link in model.links[:-1]:
+        m, h, Ib = spatial_parameters(link)
+        inertias.append((m, _const_vec(h), _const_mat(Ib)))
+    m, hx, hy, hz, ixx, iyy, izz, ixy, ixz, iyz = pay
+    inertias.append((m, (hx, hy, hz), ((ixx, ixy, ixz), (ixy, iyy, iyz), (ixz, iyz, izz))))
+
+    grav = _const_vec(model.gravity)
+    V_prev = ZERO6
+    A_D, A_C, A_G = ZERO6, ZERO6, ((0.0, 0.0, 0.0), _scale(-1.0, grav))
+    frames, twists, F_D, F_C, F_G = [], [], [], [], []
+    for i, joint in enumerate(model.joints):
+        R, p = _joint_motion(joint, q[i])
+        E = tuple(tuple(R[c][r] for c in range(3)) for r in range(3))    # Rᵀ: parent → child
+        S = joint_twist(joint)
+        frames.append((E, p))
+        twists.append(S)
+        Sqd = _scale6(qd[i], S)
+        V = _vadd6(_X(E, p, V_prev), Sqd)
+        A_D = _vadd6(_X(E, p, A_D), _scale6(qdd[i], S))
+        A_C = _vadd6(_X(E, p, A_C), _crm(V, Sqd))
+        A_G = _X(E, p, A_G)
+        I = inertias[i]
+        F_D.append(_inertia_times(I, A_D))
+        F_C.append(_vadd6(_inertia_times(I, A_C), _crf(V, _inertia_times(I, V))))
+        F_G.append(_inertia_times(I, A_G))
+        V_prev = V
+
+    tau = {"D": [None] * n, "C": [None] * n, "G": [None] * n}
+    for part, F in (("D", F_D), ("C", F_C), ("G", F_G)):
+        carry = ZERO6
+        for i in reversed(range(n)):
+            Fi = _vadd6(F[i], carry)
+            s, vs = twists[i]
+            tau[part][i] = _dot(s, Fi[0]) + _dot(vs, Fi[1])
+            E, p = frames[i]
+            carry = _XT(E, p, Fi)
+    outputs = tau["D"] + tau["C"] + tau["G"]
+    return Kernel(g, outputs, name=f"split_{model.name}".replace("-", "_").replace(".", "_"))
+
+
+# Kernels depend on the kinematics, gravity and links 1..n-1 only: payload variants share one.
+_KERNELS: dict[str, Kernel] = {}
+_LOCK = threading.Lock()
+
+
+def _fingerprint(model) -> str:
+    h = hashlib.sha256()
+    h.update(np.asarray(model.gravity, dtype=float).tobytes())
+    for j in model.joints:
+        h.update(j.type.encode())
+        for a in (j.pre, j.axis, j.post, [j.offset]):
+            h.update(np.asarray(a, dtype=float).tobytes())
+    for link in model.links[:-1]:
+        for a in ([link.mass], link.com, link.inertia):
+            h.update(np.asarray(a, dtype=float).tobytes())
+    return h.hexdigest()
+
+
+def split_kernel(model) -> Kernel:
+    key = _fingerprint(model)
+    k = _KERNELS.get(key)
+    if k is None:
+        with _LOCK:
+            k = _KERNELS.get(key)
+            if k is None:
+                k = _KERNELS[key] = _trace_split(model)
+    return k
+
+
+CHUNK = 2048   # states per array pass: temporaries stay in cache, memory stays bounded
+
+
+def ne_split(model, q, qd, qdd):
+    """(inertial, coriolis, gravity) by Newton-Euler, for q, qd, qdd of shape (n,) or (N, n)."""
+    kern = split_kernel(model)
+    pay = payload_vector(model.links[-1])
+    n = model.n
+    if q.ndim == 1:
+        out = kern.scalar(*q.tolist(), *qd.tolist(), *qdd.tolist(), *pay)
+        res = np.array(out, dtype=float).reshape(3, n)
+        return res[0], res[1], res[2]
+    N = q.shape[0]
+    res = np.empty((3, n, N))
+    for lo in range(0, N, CHUNK):
+        hi = min(N, lo + CHUNK)
+        cols = np.concatenate((q[lo:hi], qd[lo:hi], qdd[lo:hi]), axis=1).T.copy()
+        out = kern.array(*cols, *pay)
+        flat = res.reshape(3 * n, N)
+        for k, v in enumerate(out):
+            flat[k, lo:hi] = v
+    return res[0].T, res[1].T, res[2].T

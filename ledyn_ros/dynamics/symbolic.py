@@ -1,0 +1,235 @@
+"""A small symbolic tracer that turns a dynamics algorithm into straight-line Python code.
+
+This is the report's idea of a "simplified symbolic" formulation (§3, and Table 1's FORTRAN
+program), done by machine: the algorithm is run once on symbols instead of numbers; every product
+with a structural zero or one of the arm (DH twists of ±π/2, zero offsets, zero COM components) is
+folded away, common subexpressions are shared, and what is left is emitted as a Python function of
+scalars. The same source runs on floats (one state) and on numpy arrays (a batch of states,
+element-wise), so both paths share one derivation.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+_CONST, _INPUT, _ADD, _SUB, _MUL, _NEG, _SIN, _COS = range(8)
+
+
+class Graph:
+    """The expression DAG: nodes are (op, a, b); identical nodes are created once (CSE)."""
+
+    def __init__(self):
+        self.nodes: list[tuple] = []
+        self._memo: dict[tuple, int] = {}
+        self.inputs: list[str] = []
+
+    def _node(self, key: tuple) -> "Sym":
+        idx = self._memo.get(key)
+        if idx is None:
+            idx = len(self.nodes)
+            self.nodes.append(key)
+            self._memo[key] = idx
+        return Sym(self, idx)
+
+    def const(self, value: float) -> "Sym":
+        v = float(value)
+        return self._node((_CONST, v + 0.0, None))      # + 0.0 turns -0.0 into 0.0
+
+    def input(self, name: str) -> "Sym":
+        self.inputs.append(name)
+        return self._node((_INPUT, name, None))
+
+    def value(self, x) -> "Sym":
+        return x if isinstance(x, Sym) else self.const(x)
+
+
+class Sym:
+    """A scalar expression in a :class:`Graph`, with folding of constants, zeros and ones."""
+    __slots__ = ("g", "i")
+
+    def __init__(self, g: Graph, i: int):
+        self.g, self.i = g, i
+
+    @property
+    def _key(self):
+        return self.g.nodes[self.i]
+
+    def const_value(self):
+        k = self._key
+        return k[1] if k[0] == _CONST else None
+
+    def __add__(self, other):
+        a, b = self, self.g.value(other)
+        ca, cb = a.const_value(), b.const_value()
+        if ca is not None and cb is not None:
+            return self.g.const(ca + cb)
+        if ca == 0.0:
+            return b
+        if cb == 0.0:
+            return a
+        if b._key[0] == _NEG:
+            return a - Sym(self.g, b._key[1])
+        if a._key[0] == _NEG:
+            return b - Sym(self.g, a._key[1])
+        return self.g._node((_ADD, min(a.i, b.i), max(a.i, b.i)))
+
+    __radd__ = __add__
+
+    def __sub__(self, other):
+        a, b = self, self.g.value(other)
+        ca, cb = a.const_value(), b.const_value()
+        if ca is not None and cb is not None:
+            return self.g.const(ca - cb)
+        if cb == 0.0:
+            return a
+        if ca == 0.0:
+            return -b
+        if a.i == b.i:
+            return self.g.const(0.0)
+        if b._key[0] == _NEG:
+            return a + Sym(self.g, b._key[1])
+        return self.g._node((_SUB, a.i, b.i))
+
+    def __rsub__(self, other):
+        return self.g.value(other) - self
+
+    def __mul__(self, other):
+        a, b = self, self.g.value(other)
+        ca, cb = a.const_value(), b.const_value()
+        if ca is not None and cb is not None:
+            return self.g.const(ca * cb)
+        if ca == 0.0 or cb == 0.0:
+            return self.g.const(0.0)
+        if ca == 1.0:
+            return b
+        if cb == 1.0:
+            return a
+        if ca == -1.0:
+            return -b
+        if cb == -1.0:
+            return -a
+        neg = False
+        if a._key[0] == _NEG:
+            a, neg = Sym(self.g, a._key[1]), not neg
+        if b._key[0] == _NEG:
+            b, neg = Sym(self.g, b._key[1]), not neg
+        if ca is not None and ca < 0:
+            a, neg = self.g.const(-ca), not neg
+        if cb is not None and cb < 0:
+            b, neg = self.g.const(-cb), not neg
+        prod = self.g._node((_MUL, min(a.i, b.i), max(a.i, b.i)))
+        return -prod if neg else prod
+
+    __rmul__ = __mul__
+
+    def __neg__(self):
+        c = self.const_value()
+        if c is not None:
+            return self.g.const(-c)
+        if self._key[0] == _NEG:
+            return Sym(self.g, self._key[1])
+        return self.g._node((_NEG, self.i, None))
+
+
+def sin(x):
+    if isinstance(x, Sym):
+        c = x.const_value()
+        return x.g.const(math.sin(c)) if c is not None else x.g._node((_SIN, x.i, None))
+    return math.sin(x)
+
+
+def cos(x):
+    if isinstance(x, Sym):
+        c = x.const_value()
+        return x.g.const(math.cos(c)) if c is not None else x.g._node((_COS, x.i, None))
+    return math.cos(x)
+
+
+class Kernel:
+    """Straight-line code for ``outputs`` of ``graph``, callable on floats or on numpy arrays.
+
+    ``scalar(*inputs)`` and ``array(*inputs)`` return a tuple with one entry per output; an output
+    that folded to a constant comes back as a float in both.
+    """
+
+    def __init__(self, graph: Graph, outputs, name: str = "kernel"):
+        self.input_names = list(graph.inputs)
+        self.source, self.n_ops = _emit(graph, [graph.value(o) for o in outputs], self.input_names, name)
+        code = compile(self.source, f"<ledyn symbolic {name}>", "exec")
+        ns_scalar = {"sin": math.sin, "cos": math.cos}
+        ns_array = {"sin": np.sin, "cos": np.cos}
+        exec(code, ns_scalar)
+        exec(code, ns_array)
+        self.scalar = ns_scalar[name]
+        self.array = ns_array[name]
+
+
+def _emit(graph: Graph, outputs, input_names, name):
+    nodes = graph.nodes
+    # nodes reachable from the outputs, and each one's last use (by the index of the user node)
+    needed = set()
+    stack = [o.i for o in outputs]
+    while stack:
+        i = stack.pop()
+        if i in needed:
+            continue
+        needed.add(i)
+        op, a, b = nodes[i]
+        if op in (_ADD, _SUB, _MUL):
+            stack += [a, b]
+        elif op in (_NEG, _SIN, _COS):
+            stack.append(a)
+    order = sorted(needed)
+    last_use: dict[int, int] = {}
+    for i in order:
+        op, a, b = nodes[i]
+        for arg in ((a, b) if op in (_ADD, _SUB, _MUL) else (a,) if op in (_NEG, _SIN, _COS) else ()):
+            last_use[arg] = i
+    pinned = {o.i for o in outputs}
+    for i in pinned:
+        last_use[i] = len(nodes)
+
+    name_of: dict[int, str] = {}
+    free: list[str] = []
+    n_regs = 0
+    lines = []
+    n_ops = 0
+    for i in order:
+        op, a, b = nodes[i]
+        if op == _CONST:
+            name_of[i] = repr(a)
+            continue
+        if op == _INPUT:
+            name_of[i] = a
+            continue
+        if op == _ADD:
+            expr = f"{name_of[a]} + {name_of[b]}"
+        elif op == _SUB:
+            expr = f"{name_of[a]} - {name_of[b]}"
+        elif op == _MUL:
+            expr = f"{name_of[a]} * {name_of[b]}"
+        elif op == _NEG:
+            expr = f"-{name_of[a]}"
+        elif op == _SIN:
+            expr = f"sin({name_of[a]})"
+        else:
+            expr = f"cos({name_of[a]})"
+        n_ops += 1
+        # operands whose last use is this node give their register back before we take one
+        for arg in ((a, b) if op in (_ADD, _SUB, _MUL) else (a,)):
+            if last_use.get(arg) == i and nodes[arg][0] not in (_CONST, _INPUT):
+                reg = name_of[arg]
+                if reg not in free:
+                    free.append(reg)
+        if free:
+            reg = free.pop()
+        else:
+            reg = f"r{n_regs}"
+            n_regs += 1
+        lines.append(f"    {reg} = {expr}")
+        name_of[i] = reg
+    # outputs may share a register only if they are the same node, which is fine
+    ret = ", ".join(name_of[o.i] for o in outputs)
+    src = f"def {name}({', '.join(input_names)}):\n" + "\n".join(lines) + f"\n    return ({ret},)\n"
+    return src, n_ops
