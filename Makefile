@@ -10,7 +10,7 @@ NETNS  := scripts/netns-run
 
 venv: $(STAMP)
 
-$(STAMP): requirements.lock setup.py package.xml
+$(STAMP): requirements.lock setup.py setup.cfg pyproject.toml package.xml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.lock
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
