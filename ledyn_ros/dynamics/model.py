@@ -194,6 +194,16 @@ class RobotModel:
     def total_mass(self) -> float:
         return float(sum(l.mass for l in self.links))
 
+    def derived(self, key: str, make):
+        """A value derived from this (immutable) model, computed once by ``make()`` and kept.
+
+        For caches of algorithms (compiled kernels and the like); never for state.
+        """
+        cache = self.__dict__.setdefault("_derived", {})
+        if key not in cache:
+            cache[key] = make()
+        return cache[key]
+
     # ---- payloads (report §4.1) -----------------------------------------------------------
     def with_payload(self, mass: float, com=(0.0, 0.0, 0.0), inertia=None, kind: str = "rigid_body"):
         """A new model whose hand carries ``mass`` kg; any payload this model had is replaced.

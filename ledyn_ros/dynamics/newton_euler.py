@@ -221,7 +221,8 @@ def _trace_split(model):
             tau[part][i] = _dot(s, Fi[0]) + _dot(vs, Fi[1])
             E, p = frames[i]
             carry = _XT(E, p, Fi)
-    outputs = tau["D"] + tau["C"] + tau["G"]
+    total = [tau["D"][i] + tau["C"][i] + tau["G"][i] for i in range(n)]
+    outputs = tau["D"] + tau["C"] + tau["G"] + total
     return Kernel(g, outputs, name=f"split_{model.name}".replace("-", "_").replace(".", "_"))
 
 
@@ -257,22 +258,33 @@ def split_kernel(model) -> Kernel:
 CHUNK = 2048   # states per array pass: temporaries stay in cache, memory stays bounded
 
 
+def kernel_and_payload(model):
+    """The model's compiled kernel and its last link's parameters, derived once per model."""
+    return model.derived("newton_euler", lambda: (split_kernel(model), payload_vector(model.links[-1])))
+
+
+def ne_split_scalar(model, args):
+    """The split for one state given as a flat list [q..., qd..., qdd...] of floats.
+
+    Returns a (4, n) array: inertial, coriolis, gravity, total.
+    """
+    kern, pay = kernel_and_payload(model)
+    return np.array(kern.scalar(*args, *pay)).reshape(4, model.n)
+
+
 def ne_split(model, q, qd, qdd):
-    """(inertial, coriolis, gravity) by Newton-Euler, for q, qd, qdd of shape (n,) or (N, n)."""
-    kern = split_kernel(model)
-    pay = payload_vector(model.links[-1])
+    """(inertial, coriolis, gravity, total) by Newton-Euler, for q, qd, qdd of shape (n,) or (N, n)."""
+    kern, pay = kernel_and_payload(model)
     n = model.n
     if q.ndim == 1:
-        out = kern.scalar(*q.tolist(), *qd.tolist(), *qdd.tolist(), *pay)
-        res = np.array(out, dtype=float).reshape(3, n)
-        return res[0], res[1], res[2]
+        return tuple(ne_split_scalar(model, q.tolist() + qd.tolist() + qdd.tolist()))
     N = q.shape[0]
-    res = np.empty((3, n, N))
+    res = np.empty((4, n, N))
     for lo in range(0, N, CHUNK):
         hi = min(N, lo + CHUNK)
         cols = np.concatenate((q[lo:hi], qd[lo:hi], qdd[lo:hi]), axis=1).T.copy()
         out = kern.array(*cols, *pay)
-        flat = res.reshape(3 * n, N)
+        flat = res.reshape(4 * n, N)
         for k, v in enumerate(out):
             flat[k, lo:hi] = v
-    return res[0].T, res[1].T, res[2].T
+    return res[0].T, res[1].T, res[2].T, res[3].T

@@ -1,13 +1,14 @@
 """The one public call: the joint forces of eq. (2) split into their three parts."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import StateError
 from .lagrange_euler import le_split
-from .newton_euler import ne_split
+from .newton_euler import ne_split, ne_split_scalar
 
 METHODS = ("ne", "le")
 
@@ -50,15 +51,32 @@ def split_torques(model, q, qd, qdd, method: str = "ne") -> TorqueSplit:
     method="le": the report's Lagrange-Euler terms P_ij, P_ijk, P_i (eqs. 7, 16, 10).
     Both are exact; they agree to rounding. The batch path is vectorised and chunked.
     """
+    if method == "ne":
+        flat = _single_state(model, q, qd, qdd)
+        if flat is not None:                      # one state: the fast path, floats all the way
+            res = ne_split_scalar(model, flat)
+            return TorqueSplit(res[0], res[1], res[2], res[3])
     q, qd, qdd = (as_state(model, nm, x) for nm, x in (("q", q), ("qd", qd), ("qdd", qdd)))
     if not (q.shape == qd.shape == qdd.shape):
         raise StateError(f"q, qd and qdd must have the same shape, got {q.shape}, {qd.shape}, "
                          f"{qdd.shape}", field="qd" if q.shape != qd.shape else "qdd")
     if method == "ne":
-        parts = ne_split(model, q, qd, qdd)
-    elif method == "le":
-        parts = le_split(model, q, qd, qdd)
-    else:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    inertial, coriolis, gravity = parts
-    return TorqueSplit(inertial, coriolis, gravity, inertial + coriolis + gravity)
+        return TorqueSplit(*ne_split(model, q, qd, qdd))
+    if method == "le":
+        inertial, coriolis, gravity = le_split(model, q, qd, qdd)
+        return TorqueSplit(inertial, coriolis, gravity, inertial + coriolis + gravity)
+    raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+
+
+def _single_state(model, q, qd, qdd):
+    """[q..., qd..., qdd...] as floats if all three are finite 1-D float arrays of length n, else
+    None (the general path then validates and says what is wrong)."""
+    n = model.n
+    out = []
+    for x in (q, qd, qdd):
+        if type(x) is not np.ndarray or x.shape != (n,) or x.dtype != np.float64:
+            return None
+        out += x.tolist()
+    if not all(map(math.isfinite, out)):
+        return None
+    return out

@@ -165,32 +165,57 @@ class Kernel:
         self.array = ns_array[name]
 
 
-def _emit(graph: Graph, outputs, input_names, name):
+def _emit(graph: Graph, outputs, input_names, name, max_depth: int = 12):
+    """Python source for the outputs: dead nodes dropped, single-use nodes inlined into their user
+    (fewer loads and stores per operation), registers reused once a value is dead."""
     nodes = graph.nodes
-    # nodes reachable from the outputs, and each one's last use (by the index of the user node)
+
+    def args_of(i):
+        op, a, b = nodes[i]
+        if op in (_ADD, _SUB, _MUL):
+            return (a, b)
+        if op in (_NEG, _SIN, _COS):
+            return (a,)
+        return ()
+
     needed = set()
     stack = [o.i for o in outputs]
     while stack:
         i = stack.pop()
-        if i in needed:
-            continue
-        needed.add(i)
-        op, a, b = nodes[i]
-        if op in (_ADD, _SUB, _MUL):
-            stack += [a, b]
-        elif op in (_NEG, _SIN, _COS):
-            stack.append(a)
+        if i not in needed:
+            needed.add(i)
+            stack += args_of(i)
     order = sorted(needed)
-    last_use: dict[int, int] = {}
+    users: dict[int, list[int]] = {i: [] for i in order}
     for i in order:
-        op, a, b = nodes[i]
-        for arg in ((a, b) if op in (_ADD, _SUB, _MUL) else (a,) if op in (_NEG, _SIN, _COS) else ()):
-            last_use[arg] = i
+        for a in args_of(i):
+            users[a].append(i)
     pinned = {o.i for o in outputs}
-    for i in pinned:
-        last_use[i] = len(nodes)
+    leaf = {i for i in order if nodes[i][0] in (_CONST, _INPUT)}
 
-    name_of: dict[int, str] = {}
+    # inline a node into its only user, unless it is an output, a leaf, or would nest too deep
+    depth: dict[int, int] = {}
+    inline: set[int] = set()
+    for i in order:
+        if i in leaf:
+            depth[i] = 0
+            continue
+        d = 1 + max((depth[a] for a in args_of(i) if a in inline), default=0)
+        depth[i] = d
+        if i not in pinned and len(users[i]) == 1 and d < max_depth:
+            inline.add(i)
+    # where each value is really evaluated: an inlined node at its user's line
+    line_of: dict[int, int] = {}
+    for i in reversed(order):
+        line_of[i] = line_of[users[i][0]] if i in inline else i
+    free_at: dict[int, list[int]] = {}
+    for i in order:
+        if i in leaf or i in inline or i in pinned:
+            continue
+        last = max(line_of[u] for u in users[i])
+        free_at.setdefault(last, []).append(i)
+
+    text: dict[int, str] = {}
     free: list[str] = []
     n_regs = 0
     lines = []
@@ -198,38 +223,34 @@ def _emit(graph: Graph, outputs, input_names, name):
     for i in order:
         op, a, b = nodes[i]
         if op == _CONST:
-            name_of[i] = repr(a)
+            text[i] = repr(a) if a >= 0 else f"({a!r})"
             continue
         if op == _INPUT:
-            name_of[i] = a
+            text[i] = a
             continue
-        if op == _ADD:
-            expr = f"{name_of[a]} + {name_of[b]}"
-        elif op == _SUB:
-            expr = f"{name_of[a]} - {name_of[b]}"
-        elif op == _MUL:
-            expr = f"{name_of[a]} * {name_of[b]}"
-        elif op == _NEG:
-            expr = f"-{name_of[a]}"
-        elif op == _SIN:
-            expr = f"sin({name_of[a]})"
-        else:
-            expr = f"cos({name_of[a]})"
         n_ops += 1
-        # operands whose last use is this node give their register back before we take one
-        for arg in ((a, b) if op in (_ADD, _SUB, _MUL) else (a,)):
-            if last_use.get(arg) == i and nodes[arg][0] not in (_CONST, _INPUT):
-                reg = name_of[arg]
-                if reg not in free:
-                    free.append(reg)
-        if free:
-            reg = free.pop()
+        if op == _ADD:
+            expr = f"{text[a]} + {text[b]}"
+        elif op == _SUB:
+            expr = f"{text[a]} - {text[b]}"
+        elif op == _MUL:
+            expr = f"{text[a]} * {text[b]}"
+        elif op == _NEG:
+            expr = f"-{text[a]}"
+        elif op == _SIN:
+            expr = f"sin({text[a]})"
         else:
-            reg = f"r{n_regs}"
+            expr = f"cos({text[a]})"
+        if i in inline:
+            text[i] = f"({expr})"
+            continue
+        for dead in free_at.get(i, ()):
+            free.append(text[dead])
+        reg = free.pop() if free else f"r{n_regs}"
+        if reg == f"r{n_regs}":
             n_regs += 1
         lines.append(f"    {reg} = {expr}")
-        name_of[i] = reg
-    # outputs may share a register only if they are the same node, which is fine
-    ret = ", ".join(name_of[o.i] for o in outputs)
+        text[i] = reg
+    ret = ", ".join(text[o.i] for o in outputs)
     src = f"def {name}({', '.join(input_names)}):\n" + "\n".join(lines) + f"\n    return ({ret},)\n"
     return src, n_ops

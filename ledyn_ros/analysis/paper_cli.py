@@ -1,0 +1,51 @@
+"""``ledyn_paper_tables``: the report's Tables 1-4 and Figs 1-3 from the dynamics core directly."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ..dynamics import LedynError
+from . import paper
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="ledyn_paper_tables", description=(
+        "Zomaya & Morris (1988) Tables 2-4: error of neglecting Coriolis/centripetal forces at the "
+        "report's operating points, computed (published). Table 1: LE evaluation times."))
+    ap.add_argument("--csv", action="store_true",
+                    help="print the computed values only, as CSV with the columns of paper_tables.csv")
+    ap.add_argument("--markdown", action="store_true", help="Markdown tables instead of terminal text")
+    ap.add_argument("--figures", metavar="DIR", help="write Figs 1-3 as PNG into DIR")
+    ap.add_argument("--payload-model", choices=("paper", "rigid_body"), default="paper",
+                    help="paper: the report's eq. 18 (default); rigid_body: point mass at the hand origin")
+    ap.add_argument("--method", choices=("ne", "le"), default="ne",
+                    help="ne: compiled Newton-Euler; le: the report's Lagrange-Euler terms")
+    ap.add_argument("--arms", default=",".join(paper.ARMS), help="comma-separated models (default: both)")
+    ap.add_argument("--timing", action="store_true", help="also measure Table 1's analogue")
+    args = ap.parse_args(argv)
+    try:
+        rows = paper.compute_rows(arms=[a for a in args.arms.split(",") if a],
+                                  payload_kind=args.payload_model, method=args.method)
+    except LedynError as exc:
+        print(f"ledyn_paper_tables: {exc}", file=sys.stderr)
+        return 2
+    if args.csv:
+        sys.stdout.write(paper.rows_to_csv(rows))
+        return 0
+    sys.stdout.write(paper.format_comparison(rows, fmt="markdown" if args.markdown else "text"))
+    if args.figures:
+        for p in paper.plot_figures(rows, args.figures):
+            print(f"figure: {p}")
+    if args.timing:
+        t = paper.table1_timing()
+        pub = paper.TABLE1_PUBLISHED_S
+        print("\nTable 1. CPU time per evaluation, Stanford arm, one state (report: SUN workstation, FORTRAN)")
+        print(f"  I  (all terms, incl. H and Δ):   {t['I'] * 1e6:9.1f} µs   (report {pub['I']} s)")
+        print(f"  II (H and Δ given):              {t['II'] * 1e6:9.1f} µs   (report {pub['II']} s)")
+        print(f"  II / I:                          {t['II'] / t['I']:9.2f}      (report {pub['II'] / pub['I']:.2f})")
+        print(f"  compiled Newton-Euler split:     {t['NE'] * 1e6:9.1f} µs")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
