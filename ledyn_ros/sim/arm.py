@@ -1,0 +1,179 @@
+"""The simulated arm's controller and state, without ROS: reference, feed-forward, PD, stepping.
+
+Applied joint force at every physics step (time t, the sim's clock):
+
+    τ = τ_ff + Kp (q_ref(t) − q) + Kd (q̇_ref(t) − q̇),   clipped to ±max_effort
+
+τ_ff is the last feed-forward received, used only while it is younger than ``ff_timeout`` (else 0).
+The reference (q, q̇, q̈ at its stamp t_r) is extrapolated to t with its own velocity and
+acceleration, q_ref(t) = q + q̇ Δ + ½ q̈ Δ², Δ = t − t_r, for Δ up to ``extrapolate_max``; after
+that it holds its position with zero velocity. τ goes into MuJoCo's qfrc_applied (joint space),
+so nothing but MuJoCo's own dynamics acts between it and the motion.
+"""
+from __future__ import annotations
+
+from collections import Counter
+
+import mujoco
+import numpy as np
+
+from .mjmodel import SimModel
+
+
+class CommandRejected(ValueError):
+    """A command (reference, feed-forward, payload) the arm refuses; ``reason`` is a short key."""
+
+    def __init__(self, reason: str, message: str):
+        self.reason = reason
+        super().__init__(message)
+
+
+def _gains(name, value, n):
+    a = np.asarray(value, dtype=float)
+    if a.ndim == 0:
+        a = np.full(n, float(a))
+    if a.shape != (n,) or not np.all(np.isfinite(a)) or np.any(a < 0):
+        raise ValueError(f"{name} must be a number >= 0 or {n} of them, got {value!r}")
+    return a
+
+
+class SimArm:
+    """A MuJoCo arm following a reference with PD plus feed-forward (see the module doc)."""
+
+    def __init__(self, sim: SimModel, *, kp=100.0, kd=20.0, ff_timeout: float = 0.1,
+                 max_effort=np.inf, extrapolate_max: float = 0.1, q0=None, qd0=None):
+        self.sim = sim
+        n = sim.n
+        self.n = n
+        self.kp = _gains("kp", kp, n)
+        self.kd = _gains("kd", kd, n)
+        self.max_effort = _gains("max_effort", max_effort, n) if np.ndim(max_effort) else \
+            np.full(n, float(max_effort))
+        if not (np.isfinite(ff_timeout) and ff_timeout >= 0):
+            raise ValueError(f"ff_timeout must be >= 0, got {ff_timeout}")
+        self.ff_timeout = float(ff_timeout)
+        self.extrapolate_max = float(extrapolate_max)
+        self.data = mujoco.MjData(sim.mj)
+        q0 = np.zeros(n) if q0 is None else _finite("q0", q0, n)
+        qd0 = np.zeros(n) if qd0 is None else _finite("qd0", qd0, n)
+        sim.set_state(self.data, q0, qd0)
+        # reference: hold the start posture until one arrives
+        self.ref = (q0.copy(), np.zeros(n), np.zeros(n), 0.0)
+        self.ff = np.zeros(n)
+        self.ff_time = -np.inf
+        self.applied = np.zeros(n)
+        self.rejected = Counter()
+        self.index = {name: i for i, name in enumerate(sim.joint_names)}
+
+    # ---- inputs ---------------------------------------------------------------------------
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    def set_feedforward(self, values, t: float | None = None) -> None:
+        """Feed-forward joint forces in model order, received at sim time ``t`` (default now)."""
+        try:
+            a = np.asarray(values, dtype=float).ravel()
+        except (TypeError, ValueError):
+            raise self._reject("feedforward_type", "feed-forward must be numbers")
+        if a.shape != (self.n,):
+            raise self._reject("feedforward_length", f"feed-forward needs {self.n} values, got {a.size}")
+        if not np.all(np.isfinite(a)):
+            raise self._reject("feedforward_nonfinite", "feed-forward contains NaN or inf")
+        self.ff = a
+        self.ff_time = self.time if t is None else float(t)
+
+    def set_reference(self, names, positions, velocities=(), accelerations=(), t: float | None = None):
+        """A desired state; ``names`` in any order (extra names ignored; empty = model order).
+
+        Empty velocities/accelerations mean zero.
+        """
+        names = list(names)
+        try:
+            pos = np.asarray(positions, dtype=float).ravel()
+            vel = np.asarray(velocities, dtype=float).ravel()
+            acc = np.asarray(accelerations, dtype=float).ravel()
+        except (TypeError, ValueError):
+            raise self._reject("reference_type", "reference must be numbers")
+        m = len(names) if names else self.n
+        if not names and pos.size != self.n:
+            raise self._reject("reference_length", f"reference without names needs {self.n} positions")
+        if pos.size != m or vel.size not in (0, m) or acc.size not in (0, m):
+            raise self._reject("reference_length",
+                               f"reference has {m} names, {pos.size} positions, {vel.size} velocities, "
+                               f"{acc.size} accelerations")
+        if names:
+            if len(set(names)) != len(names):
+                raise self._reject("reference_names", "reference has duplicate joint names")
+            missing = [j for j in self.sim.joint_names if j not in names]
+            if missing:
+                raise self._reject("reference_names", f"reference lacks joints {missing}")
+            order = np.array([names.index(j) for j in self.sim.joint_names])
+        else:
+            order = np.arange(self.n)
+        q = pos[order]
+        qd = vel[order] if vel.size else np.zeros(self.n)
+        qdd = acc[order] if acc.size else np.zeros(self.n)
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd)) and np.all(np.isfinite(qdd))):
+            raise self._reject("reference_nonfinite", "reference contains NaN or inf")
+        self.ref = (q, qd, qdd, self.time if t is None else float(t))
+
+    def set_payload(self, mass, com=(0.0, 0.0, 0.0), inertia=None) -> None:
+        from .mjmodel import SimModelError
+        try:
+            self.sim.set_payload(mass, com, inertia)
+        except SimModelError as exc:
+            raise self._reject("payload", str(exc)) from None
+
+    def _reject(self, reason, msg):
+        self.rejected[reason] += 1
+        return CommandRejected(reason, msg)
+
+    # ---- the control law and stepping --------------------------------------------------------
+    def reference_at(self, t: float):
+        q, qd, qdd, tr = self.ref
+        dt = t - tr
+        if dt < 0:
+            dt = 0.0
+        if dt > self.extrapolate_max:
+            dt = self.extrapolate_max
+            return q + qd * dt + 0.5 * qdd * dt * dt, np.zeros(self.n)
+        return q + qd * dt + 0.5 * qdd * dt * dt, qd + qdd * dt
+
+    def feedforward_at(self, t: float) -> np.ndarray:
+        return self.ff if t - self.ff_time <= self.ff_timeout else np.zeros(self.n)
+
+    def control(self) -> np.ndarray:
+        t = self.time
+        q, qd = self.state()
+        q_ref, qd_ref = self.reference_at(t)
+        tau = self.feedforward_at(t) + self.kp * (q_ref - q) + self.kd * (qd_ref - qd)
+        return np.clip(tau, -self.max_effort, self.max_effort)
+
+    def step(self, nsteps: int = 1) -> None:
+        """Advance ``nsteps`` physics steps, recomputing τ before each."""
+        d, sm = self.data, self.sim
+        for _ in range(int(nsteps)):
+            tau = self.control()
+            d.qfrc_applied[:] = 0.0
+            d.qfrc_applied[sm.dof_adr] = tau
+            mujoco.mj_step(sm.mj, d)
+            self.applied = tau
+        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+            raise FloatingPointError("the simulation diverged (NaN state); lower the gains or the timestep")
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.sim.get_state(self.data)
+
+    def tracking_error(self) -> tuple[np.ndarray, np.ndarray]:
+        """(q_ref − q, q̇_ref − q̇) now."""
+        q, qd = self.state()
+        q_ref, qd_ref = self.reference_at(self.time)
+        return q_ref - q, qd_ref - qd
+
+
+def _finite(name, x, n):
+    a = np.asarray(x, dtype=float).ravel()
+    if a.shape != (n,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be {n} finite numbers, got {x!r}")
+    return a

@@ -1,0 +1,98 @@
+"""Smooth reference trajectories for the simulated arm (pure numpy).
+
+``SinusoidTrajectory``: per joint  q_i(t) = home_i + A_i · r(t) · sin(θ_i(t)),  θ_i' = 2π f_i · s,
+where s is the speed scale and r(t) a quintic ramp from 0 to 1 over ``ramp_time`` (so position,
+velocity and acceleration all start at home / 0 / 0 and stay continuous). q̇ and q̈ are exact
+derivatives. A speed change keeps θ continuous (q stays continuous; q̇ and q̈ jump with s, as they
+must). Amplitudes are clipped so that home ± A stays within the joint limits (with a margin).
+Prismatic joints are in metres.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+DEFAULT_FREQ = (0.20, 0.26, 0.32, 0.38, 0.44, 0.50)   # Hz at speed scale 1, joint i: DEFAULT_FREQ[i % 6]
+DEFAULT_AMPLITUDE_REVOLUTE = 0.5                   # rad
+DEFAULT_AMPLITUDE_PRISMATIC = 0.1                  # m
+LIMIT_MARGIN = 0.9                                 # use at most 90 % of the room to the nearer limit
+
+
+def _per_joint(name, value, n, default):
+    if value is None or (np.ndim(value) == 1 and len(value) == 0):
+        return np.array(default, dtype=float)
+    a = np.asarray(value, dtype=float)
+    if a.ndim == 0:
+        a = np.full(n, float(a))
+    if a.shape != (n,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be one finite number or {n} of them, got {value!r}")
+    return a
+
+
+class SinusoidTrajectory:
+    """Per-joint sinusoids about a home posture, within the joint limits of ``robot``."""
+
+    def __init__(self, robot, *, home=None, amplitude=None, frequency=None, phase=None,
+                 speed_scale: float = 1.0, ramp_time: float = 1.0):
+        n = robot.n
+        self.n = n
+        lower = np.array([j.lower for j in robot.joints], dtype=float)
+        upper = np.array([j.upper for j in robot.joints], dtype=float)
+        prismatic = np.array([j.prismatic for j in robot.joints], dtype=bool)
+        mid = np.where(np.isfinite(lower) & np.isfinite(upper), 0.5 * (lower + upper), 0.0)
+        mid = np.where(np.isfinite(lower) & ~np.isfinite(upper), lower + 0.5, mid)
+        mid = np.where(~np.isfinite(lower) & np.isfinite(upper), upper - 0.5, mid)
+        self.home = _per_joint("home", home, n, mid)
+        if np.any(self.home < lower) or np.any(self.home > upper):
+            raise ValueError(f"home {self.home.tolist()} is outside the joint limits")
+        default_amp = np.where(prismatic, DEFAULT_AMPLITUDE_PRISMATIC, DEFAULT_AMPLITUDE_REVOLUTE)
+        amp = np.abs(_per_joint("amplitude", amplitude, n, default_amp))
+        room = LIMIT_MARGIN * np.minimum(self.home - lower, upper - self.home)
+        self.amplitude = np.minimum(amp, room)
+        self.frequency = _per_joint("frequency", frequency, n, [DEFAULT_FREQ[i % 6] for i in range(n)])
+        self.phase0 = _per_joint("phase", phase, n, np.zeros(n))
+        if not (np.isfinite(ramp_time) and ramp_time >= 0):
+            raise ValueError(f"ramp_time must be >= 0, got {ramp_time}")
+        self.ramp_time = float(ramp_time)
+        self._anchor_t = 0.0
+        self._anchor_theta = self.phase0.copy()
+        self.speed_scale = 0.0
+        self.set_speed_scale(speed_scale, 0.0)
+
+    def set_speed_scale(self, s: float, t: float) -> None:
+        """From time ``t`` on, run at speed scale ``s`` (θ stays continuous at ``t``)."""
+        if not (np.isfinite(s) and s >= 0):
+            raise ValueError(f"speed_scale must be a finite number >= 0, got {s}")
+        self._anchor_theta = self._theta(t)
+        self._anchor_t = float(t)
+        self.speed_scale = float(s)
+
+    def _theta(self, t):
+        return self._anchor_theta + 2 * np.pi * self.frequency * self.speed_scale * (t - self._anchor_t)
+
+    def _ramp(self, t):
+        if self.ramp_time == 0:
+            return 1.0, 0.0, 0.0
+        x = float(np.clip(t / self.ramp_time, 0.0, 1.0))
+        T = self.ramp_time
+        r = x ** 3 * (10 - 15 * x + 6 * x * x)
+        if x <= 0.0 or x >= 1.0:
+            return r, 0.0, 0.0
+        r1 = 30 * x * x * (1 - x) ** 2 / T
+        r2 = 60 * x * (1 - x) * (1 - 2 * x) / T ** 2
+        return r, r1, r2
+
+    def sample(self, t: float):
+        """(q, qd, qdd) at time ``t`` (s since the start)."""
+        th = self._theta(t)
+        w = 2 * np.pi * self.frequency * self.speed_scale
+        r, r1, r2 = self._ramp(t)
+        s, c = np.sin(th), np.cos(th)
+        A = self.amplitude
+        q = self.home + A * r * s
+        qd = A * (r1 * s + r * w * c)
+        qdd = A * (r2 * s + 2 * r1 * w * c - r * w * w * s)
+        return q, qd, qdd
+
+    def peak_velocity(self) -> np.ndarray:
+        """Per joint, the largest |q̇| once the ramp is over."""
+        return self.amplitude * 2 * np.pi * self.frequency * self.speed_scale
