@@ -1,0 +1,261 @@
+"""Messages <-> numpy at the edge of the node, and the checks that reject a bad message.
+
+Every check raises :class:`Rejected` with one of the :class:`Reason` codes (the keys of the rejected
+counts in diagnostics) and a detail that names the field. Nothing here holds node state except the
+small caches of :class:`JointMatcher` and the :class:`AccelerationEstimator`.
+"""
+from __future__ import annotations
+
+import array
+import math
+from enum import Enum
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from ledyn_ros.dynamics import PayloadError
+
+
+class Reason(str, Enum):
+    """Why a message was rejected; the value is the key shown in diagnostics."""
+    UNKNOWN_JOINT = "unknown_joint"          # names joints the model lacks, and misses some it needs
+    MISSING_JOINT = "missing_joint"          # lacks joints the model needs (extra joints are fine)
+    DUPLICATE_JOINT = "duplicate_joint"
+    LENGTH_MISMATCH = "length_mismatch"      # an array whose length differs from the names'
+    EMPTY_POSITION = "empty_position"
+    EMPTY_VELOCITY = "empty_velocity"
+    EMPTY_ACCELERATION = "empty_acceleration"
+    NO_POINTS = "no_points"                  # a JointTrajectory without points
+    NON_FINITE = "non_finite"                # NaN or inf in a value the node uses
+    STAMP_BACKWARDS = "stamp_backwards"
+    STAMP_REPEATED = "stamp_repeated"        # joint_states: same stamp twice, no acceleration from it
+    NO_MODEL = "no_model"                    # waiting for robot_description
+    PAYLOAD_FRAME = "payload_frame"
+    PAYLOAD_MASS = "payload_mass"
+    PAYLOAD_NON_FINITE = "payload_non_finite"
+    PAYLOAD_INERTIA = "payload_inertia"
+    PAYLOAD_MODEL = "payload_model"          # the payload model cannot take it (eq. 18, massless hand)
+    BAD_MODEL = "bad_model"                  # a robot_description that does not load
+
+
+class Rejected(ValueError):
+    """A message the node does not answer: ``reason`` (a :class:`Reason`), ``detail`` (text)."""
+
+    def __init__(self, reason: Reason, detail: str):
+        self.reason = Reason(reason)
+        self.detail = detail
+        super().__init__(f"{self.reason.value}: {detail}")
+
+
+# ---- time -----------------------------------------------------------------------------------
+def stamp_ns(t) -> int:
+    """builtin_interfaces/Time -> integer nanoseconds."""
+    return int(t.sec) * 1_000_000_000 + int(t.nanosec)
+
+
+def time_msg(ns: int) -> Time:
+    sec, nanosec = divmod(int(ns), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def duration_ns(d) -> int:
+    """builtin_interfaces/Duration -> integer nanoseconds."""
+    return int(d.sec) * 1_000_000_000 + int(d.nanosec)
+
+
+# ---- joints ---------------------------------------------------------------------------------
+class JointMatcher:
+    """Where each of the model's joints sits in a message's name list (any order, extras ignored).
+
+    ``joint_names`` are the names in model order. The index array for a given name list is cached,
+    so a stream with a fixed layout pays for the matching once.
+    """
+    CACHE_SIZE = 32
+
+    def __init__(self, joint_names):
+        self.joint_names = tuple(joint_names)
+        self._cache: dict[tuple, np.ndarray] = {}
+
+    def index(self, names) -> np.ndarray:
+        key = tuple(names)
+        idx = self._cache.get(key)
+        if idx is None:
+            idx = self._match(key)
+            if len(self._cache) >= self.CACHE_SIZE:
+                self._cache.clear()
+            self._cache[key] = idx
+        return idx
+
+    def _match(self, names: tuple) -> np.ndarray:
+        if not names:
+            raise Rejected(Reason.MISSING_JOINT, "message has no joint names")
+        pos = {}
+        for i, nm in enumerate(names):
+            if nm in pos:
+                raise Rejected(Reason.DUPLICATE_JOINT, f"joint '{nm}' appears twice")
+            pos[nm] = i
+        missing = [nm for nm in self.joint_names if nm not in pos]
+        if missing:
+            unknown = [nm for nm in names if nm not in self.joint_names]
+            if unknown:
+                raise Rejected(Reason.UNKNOWN_JOINT, f"unknown joint(s) {unknown}, missing {missing}")
+            raise Rejected(Reason.MISSING_JOINT, f"missing joint(s) {missing}")
+        return np.array([pos[nm] for nm in self.joint_names], dtype=np.intp)
+
+
+def _pick(values, idx: np.ndarray, n_names: int, field: str, empty_reason: Reason) -> np.ndarray:
+    """The entries ``idx`` of one array field, checked for length and finiteness."""
+    if len(values) == 0:
+        raise Rejected(empty_reason, f"{field} is empty")
+    if len(values) != n_names:
+        raise Rejected(Reason.LENGTH_MISMATCH, f"{field} has {len(values)} entries for {n_names} names")
+    a = np.asarray(values, dtype=np.float64)[idx]
+    if not np.all(np.isfinite(a)):
+        raise Rejected(Reason.NON_FINITE, f"{field} contains NaN or inf")
+    return a
+
+
+def joint_state_arrays(msg, matcher: JointMatcher) -> tuple[np.ndarray, np.ndarray]:
+    """(q, qd) in model order from a sensor_msgs/JointState; effort is not used and not checked."""
+    idx = matcher.index(msg.name)
+    n = len(msg.name)
+    q = _pick(msg.position, idx, n, "position", Reason.EMPTY_POSITION)
+    qd = _pick(msg.velocity, idx, n, "velocity", Reason.EMPTY_VELOCITY)
+    return q, qd
+
+
+def trajectory_arrays(msg, matcher: JointMatcher) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """(q, qd, qdd, time_from_start_ns) of the first point of a trajectory_msgs/JointTrajectory."""
+    if len(msg.points) == 0:
+        raise Rejected(Reason.NO_POINTS, "trajectory has no points")
+    idx = matcher.index(msg.joint_names)
+    n = len(msg.joint_names)
+    p = msg.points[0]
+    q = _pick(p.positions, idx, n, "points[0].positions", Reason.EMPTY_POSITION)
+    qd = _pick(p.velocities, idx, n, "points[0].velocities", Reason.EMPTY_VELOCITY)
+    qdd = _pick(p.accelerations, idx, n, "points[0].accelerations", Reason.EMPTY_ACCELERATION)
+    return q, qd, qdd, duration_ns(p.time_from_start)
+
+
+# ---- payload --------------------------------------------------------------------------------
+def payload_arrays(msg, frames) -> tuple[float, np.ndarray, np.ndarray]:
+    """(mass, COM, inertia about the COM) of a geometry_msgs/InertiaStamped given in one of ``frames``.
+
+    Only the frame, finiteness and the sign of the mass are checked here; the physics of the
+    inertia is checked by ``RobotModel.with_payload`` (see :func:`payload_reason`).
+    """
+    frames = tuple(frames)
+    if msg.header.frame_id not in frames:
+        raise Rejected(Reason.PAYLOAD_FRAME,
+                       f"frame_id '{msg.header.frame_id}' is not the last link's frame {list(frames)}")
+    i = msg.inertia
+    mass = float(i.m)
+    com = np.array([i.com.x, i.com.y, i.com.z], dtype=np.float64)
+    inertia = np.array([[i.ixx, i.ixy, i.ixz], [i.ixy, i.iyy, i.iyz], [i.ixz, i.iyz, i.izz]], dtype=np.float64)
+    if not (math.isfinite(mass) and np.all(np.isfinite(com)) and np.all(np.isfinite(inertia))):
+        raise Rejected(Reason.PAYLOAD_NON_FINITE, "mass, com or inertia contains NaN or inf")
+    if mass < 0:
+        raise Rejected(Reason.PAYLOAD_MASS, f"mass must be >= 0, got {mass}")
+    return mass, com, inertia
+
+
+def payload_reason(exc: PayloadError) -> Reason:
+    """The rejection reason of a PayloadError raised by ``RobotModel.with_payload``."""
+    return {"mass": Reason.PAYLOAD_MASS, "inertia": Reason.PAYLOAD_INERTIA, "com": Reason.PAYLOAD_NON_FINITE,
+            "kind": Reason.PAYLOAD_MODEL}.get(exc.field, Reason.PAYLOAD_INERTIA)
+
+
+# ---- outputs --------------------------------------------------------------------------------
+def float_array(values) -> array.array:
+    """numpy -> the array.array('d') that message sequence fields take without a per-element check."""
+    a = array.array("d")
+    a.frombytes(np.ascontiguousarray(values, dtype=np.float64).tobytes())
+    return a
+
+
+def effort_msg(stamp: Time, names: list, effort) -> JointState:
+    """A sensor_msgs/JointState carrying only names and efforts (position and velocity empty)."""
+    m = JointState()
+    m.header.stamp = stamp
+    m.name = names
+    m.effort = float_array(effort)
+    return m
+
+
+def command_msg(values, label: str = "joints") -> Float64MultiArray:
+    """std_msgs/Float64MultiArray for ros2_control's JointGroupEffortController (model joint order)."""
+    m = Float64MultiArray()
+    n = len(values)
+    m.layout.dim = [MultiArrayDimension(label=label, size=n, stride=n)]
+    m.data = float_array(values)
+    return m
+
+
+def coriolis_error_pct(split) -> np.ndarray:
+    """The report's per-joint error of neglecting Coriolis/centripetal forces, |(f2 - f1)/f2|·100 (§4.2).
+
+    f2 = total, f1 = total without the Coriolis part, so this is |coriolis/total|·100. Where the
+    total is exactly zero the error is 0 if the Coriolis part is zero too, else inf (never NaN).
+    Uses ``ledyn_ros.analysis.paper.coriolis_error_pct`` when that is available, so the live figure
+    is the very metric of the offline tables.
+    """
+    if _paper_metric is not None:
+        return np.asarray(_paper_metric(split), dtype=np.float64)
+    return _coriolis_error_inline(split)
+
+
+def _coriolis_error_inline(split) -> np.ndarray:
+    f2 = np.asarray(split.total, dtype=np.float64)
+    c = np.abs(np.asarray(split.coriolis, dtype=np.float64))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        e = np.abs(c / f2) * 100.0
+    return np.where(f2 == 0.0, np.where(c == 0.0, 0.0, np.inf), e)
+
+
+try:  # the lead's analysis module, when it has landed (the same formula, one definition)
+    from ledyn_ros.analysis.paper import coriolis_error_pct as _paper_metric  # type: ignore
+except ImportError:
+    _paper_metric = None
+
+
+# ---- acceleration estimate ------------------------------------------------------------------
+class AccelerationEstimator:
+    """q̈ from joint_states: velocities differenced over stamps, with an optional first-order low-pass.
+
+    ``update(t_ns, qd)`` returns ``(qdd, estimated)``. The first sample, and the first after a gap
+    longer than ``max_dt`` seconds (0: no limit) or a ``reset()``, has no previous velocity: it gives
+    q̈ = 0 with ``estimated = False``. The low-pass (``cutoff_hz`` > 0) is
+    y_k = y_{k-1} + α (x_k - y_{k-1}), α = dt / (dt + 1/(2π f_c)), started at the first difference.
+    Stamps must increase (the node rejects those that do not before calling this).
+    """
+
+    def __init__(self, n: int, cutoff_hz: float = 0.0, max_dt: float = 0.0):
+        self.n = n
+        self.cutoff_hz = float(cutoff_hz)
+        self.max_dt = float(max_dt)
+        self.reset()
+
+    def reset(self):
+        self._t = None
+        self._qd = None
+        self._y = None
+
+    def update(self, t_ns: int, qd: np.ndarray) -> tuple[np.ndarray, bool]:
+        prev_t, prev_qd = self._t, self._qd
+        self._t, self._qd = t_ns, qd
+        if prev_t is None:
+            self._y = None
+            return np.zeros(self.n), False
+        dt = (t_ns - prev_t) * 1e-9
+        if dt <= 0.0 or (self.max_dt > 0.0 and dt > self.max_dt):
+            self._y = None
+            return np.zeros(self.n), False
+        raw = (qd - prev_qd) / dt
+        if self.cutoff_hz <= 0.0 or self._y is None:
+            self._y = raw
+        else:
+            tau = 1.0 / (2.0 * math.pi * self.cutoff_hz)
+            self._y = self._y + (dt / (dt + tau)) * (raw - self._y)
+        return self._y, True

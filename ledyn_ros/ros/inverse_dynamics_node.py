@@ -1,0 +1,665 @@
+"""The inverse-dynamics node: joint states (or a reference) and a payload in, split torques out.
+
+    ros2 run ledyn_ros inverse_dynamics --ros-args --params-file config/inverse_dynamics.yaml
+
+A thin adapter over :func:`ledyn_ros.dynamics.split_torques`: messages are converted and checked at
+the edge (``conversions``), the pure core computes F = D(q)q̈ + C(q, q̇) + G(q) (report eq. 2) split
+into its three parts, and the node publishes each part, their total, the effort command and the
+report's Coriolis error. doc/node.md documents parameters, topics, QoS and diagnostics.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+import rclpy
+import rclpy.exceptions
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import InertiaStamped
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, String
+from trajectory_msgs.msg import JointTrajectory
+
+from ledyn_ros.dynamics import LedynError, PayloadError, load_model, split_torques
+from ledyn_ros.dynamics.urdf_export import hand_frame_name
+
+from . import qos
+from .conversions import (AccelerationEstimator, JointMatcher, Reason, Rejected, command_msg,
+                          coriolis_error_pct, effort_msg, joint_state_arrays, payload_arrays,
+                          payload_reason, stamp_ns, time_msg, trajectory_arrays)
+
+NODE_NAME = "inverse_dynamics"
+PARTS = ("inertial", "coriolis", "gravity")
+STATE_SOURCES = ("joint_states", "reference")
+PAYLOAD_MODELS = ("rigid_body", "paper")
+EXECUTORS = ("events", "single_threaded")
+FROM_DESCRIPTION = "robot_description"      # the value of `model` that takes the model from a URDF
+
+
+class StartupError(Exception):
+    """A start-up problem; the message names the parameter. main() exits with status 2."""
+
+
+# ---- parameters -----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Param:
+    name: str
+    default: object                # a value, or a Parameter.Type for an empty array
+    description: str
+    choices: tuple = ()            # allowed strings (each entry, for string arrays)
+    range: tuple | None = None     # (min, max) for doubles
+    read_only: bool = False
+
+    def descriptor(self) -> ParameterDescriptor:
+        d = self.description
+        if self.choices:
+            d += f" One of: {', '.join(self.choices)}."
+        desc = ParameterDescriptor(description=d, read_only=self.read_only)
+        if self.range is not None:
+            desc.floating_point_range = [FloatingPointRange(from_value=float(self.range[0]),
+                                                            to_value=float(self.range[1]), step=0.0)]
+            desc.additional_constraints = f"{self.range[0]} <= value <= {self.range[1]}"
+        elif self.choices:
+            desc.additional_constraints = f"one of {list(self.choices)}"
+        return desc
+
+
+PARAMS = (
+    Param("model", "puma560", "Robot model: a name from config/ (puma560, stanford, planar2), a YAML or URDF "
+          "path, or 'robot_description' to take a URDF from the robot_description parameter or topic.",
+          read_only=True),
+    Param("robot_description", "", "URDF text used when model is 'robot_description'; empty: wait for the "
+          "robot_description topic (std_msgs/String, transient-local). Settable at run time."),
+    Param("joint_names", Parameter.Type.STRING_ARRAY, "Names of the model's joints in incoming and outgoing "
+          "messages, in model order; empty: the model's own names. Messages are matched by name in any "
+          "order; extra joints are ignored.", read_only=True),
+    Param("state_source", "joint_states", "Which input drives the outputs: measured joint_states "
+          "(acceleration estimated) or the reference trajectory (exact feed-forward).", choices=STATE_SOURCES),
+    Param("acceleration_cutoff_hz", 0.0, "Cut-off of the first-order low-pass on the acceleration "
+          "estimated from joint_states velocities, Hz; 0 = no filter.", range=(0.0, 100000.0)),
+    Param("acceleration_max_dt", 0.5, "A gap between joint_states stamps longer than this (s) restarts "
+          "the acceleration estimate (zero acceleration, flagged); 0 = no limit.", range=(0.0, 3600.0)),
+    Param("payload_model", "rigid_body", "How the payload joins the last link: rigid_body (mass, COM and "
+          "inertia, parallel-axis theorem) or paper (report eq. 18: the last link scaled by the mass; COM "
+          "and inertia of the message ignored).", choices=PAYLOAD_MODELS),
+    Param("command_terms", list(PARTS), "Parts summed into ~/effort_command (JointGroupEffortController).",
+          choices=PARTS),
+    Param("diagnostics_period", 1.0, "Period of the /diagnostics status, s.", range=(0.05, 60.0),
+          read_only=True),
+    Param("warn_period", 5.0, "Least time between two warnings of the same rejection reason, s.",
+          range=(0.0, 3600.0)),
+    Param("executor", "events", "Executor the node spins with: rclpy's EventsExecutor (faster) or the "
+          "SingleThreadedExecutor.", choices=EXECUTORS, read_only=True),
+    Param("record", False, "Record every message received and published to an MCAP bag in bag_dir.",
+          read_only=True),
+    Param("bag_dir", "bags", "Folder of the bags written when record is true.", read_only=True),
+    Param("rerun", "", "Stream to Rerun: '' (off), 'spawn', 'connect', 'connect:<url>' or "
+          "'save:<path.rrd>'.", read_only=True),
+)
+PARAM_BY_NAME = {p.name: p for p in PARAMS}
+
+
+def check_value(name: str, value) -> str | None:
+    """Why ``value`` is not acceptable for parameter ``name`` beyond its type and range (None: fine)."""
+    spec = PARAM_BY_NAME.get(name)
+    if spec is None:
+        return None
+    if name == "command_terms":
+        terms = list(value)
+        if not terms:
+            return "command_terms must name at least one of " + ", ".join(PARTS)
+        bad = [t for t in terms if t not in PARTS]
+        if bad:
+            return f"command_terms: unknown part(s) {bad}, expected some of {list(PARTS)}"
+        if len(set(terms)) != len(terms):
+            return f"command_terms: a part is listed twice in {terms}"
+        return None
+    if name == "joint_names":
+        names = list(value)
+        if any(not n for n in names):
+            return "joint_names: empty name"
+        if len(set(names)) != len(names):
+            return f"joint_names: a name is listed twice in {names}"
+        return None
+    if spec.choices and value not in spec.choices:
+        return f"{name} must be one of {list(spec.choices)}, got {value!r}"
+    if name == "rerun" and value and not (value in ("spawn", "connect") or value.startswith("connect:")
+                                         or value.startswith("save:")):
+        return f"rerun must be '', 'spawn', 'connect', 'connect:<url>' or 'save:<path.rrd>', got {value!r}"
+    if isinstance(value, float) and not math.isfinite(value):
+        return f"{name} must be finite, got {value}"
+    return None
+
+
+# ---- the arm the node computes for: swapped as a whole, never mutated --------------------------
+@dataclass(frozen=True)
+class Arm:
+    bare: object                   # RobotModel without payload
+    model: object                  # the model with the current payload
+    names: list                    # joint names in messages, model order
+    matcher: JointMatcher
+    frames: tuple                  # frame_ids a payload may be given in
+    payload: tuple | None = None   # (mass, com, inertia, frame_id) of the last good payload message
+    kind: str = "rigid_body"
+
+    @classmethod
+    def of(cls, bare, joint_names):
+        names = list(joint_names) if joint_names else list(bare.joint_names)
+        if len(names) != bare.n:
+            raise StartupError(f"parameter 'joint_names': {len(names)} names for the {bare.n} joints of "
+                               f"model '{bare.name}'")
+        frames = (bare.links[-1].name, hand_frame_name(bare))
+        return cls(bare, bare, names, JointMatcher(names), frames)
+
+    def with_payload(self, payload, kind: str) -> "Arm":
+        """The same arm carrying ``payload`` (mass, com, inertia, frame) or none; raises Rejected."""
+        if payload is None:
+            return replace(self, model=self.bare, payload=None, kind=kind)
+        mass, com, inertia, frame = payload
+        if frame not in self.frames:
+            raise Rejected(Reason.PAYLOAD_FRAME, f"frame_id '{frame}' is not the last link's frame "
+                                                 f"{list(self.frames)}")
+        if mass == 0.0:                # an empty hand
+            return replace(self, model=self.bare, payload=payload, kind=kind)
+        try:
+            if kind == "paper":       # eq. 18: only the mass; the load takes the last link's COM and gyration
+                model = self.bare.with_payload(mass, kind="paper")
+            else:
+                model = self.bare.with_payload(mass, com=com, inertia=inertia, kind="rigid_body")
+        except PayloadError as exc:
+            raise Rejected(payload_reason(exc), str(exc)) from None
+        return replace(self, model=model, payload=payload, kind=kind)
+
+
+class Stats:
+    """Counters for diagnostics; the per-period ones are reset at each status."""
+
+    def __init__(self):
+        self.rejected = {r.value: 0 for r in Reason}
+        self.received = {"joint_states": 0, "reference": 0, "payload": 0, "robot_description": 0}
+        self.computed = 0
+        self.not_estimated = 0
+        self.period_start = time.monotonic()
+        self.period_inputs = 0
+        self.period_computed = 0
+        self.period_rejected = 0
+        self.period_time_sum = 0.0
+        self.period_time_max = 0.0
+
+    def new_period(self):
+        self.period_start = time.monotonic()
+        self.period_inputs = self.period_computed = self.period_rejected = 0
+        self.period_time_sum = self.period_time_max = 0.0
+
+
+class InverseDynamicsNode(Node):
+    """See the module docstring and doc/node.md. Raises StartupError on a bad start-up parameter."""
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        self._stats = Stats()
+        self._last_warn: dict[str, float] = {}
+        self._model_error = ""
+        self._arm: Arm | None = None
+        self._pending_payload = None           # a payload heard before the model arrived
+        self._staged_model = None              # a robot_description parameter checked, not yet applied
+        self._last_stamp = {"joint_states": None, "reference": None}
+        self._recorder = None
+        self._recorder_status = "off"
+        self._sink = None
+        self._sink_status = "off"
+
+        cfg = self._declare_parameters()
+        self._state_source = cfg["state_source"]
+        self._payload_model = cfg["payload_model"]
+        self._terms = tuple(cfg["command_terms"])
+        self._warn_period = cfg["warn_period"]
+        self._joint_names = list(cfg["joint_names"])
+        self._model_param = cfg["model"]
+        self._accel = AccelerationEstimator(0, cfg["acceleration_cutoff_hz"], cfg["acceleration_max_dt"])
+
+        # the model: by name/path now, or from robot_description (parameter now, or topic later)
+        self._description_sub = None
+        if self._model_param == FROM_DESCRIPTION:
+            if cfg["robot_description"]:
+                try:
+                    self._set_model(load_model(cfg["robot_description"]), "robot_description parameter")
+                except (LedynError, ImportError, OSError) as exc:
+                    raise StartupError(f"parameter 'robot_description': {exc}") from None
+            else:
+                self._description_sub = self.create_subscription(
+                    String, FROM_DESCRIPTION, self._on_robot_description, qos.ROBOT_DESCRIPTION)
+                self.get_logger().info("waiting for a URDF on the robot_description topic")
+        else:
+            try:
+                bare = load_model(self._model_param)
+            except (LedynError, ImportError, OSError) as exc:
+                raise StartupError(f"parameter 'model': {exc}") from None
+            self._set_model(bare, self._model_param)
+
+        # outputs (~/total first: it is published first, the latency that matters)
+        self._pub = {p: self.create_publisher(JointState, f"~/{p}", qos.OUTPUT)
+                     for p in ("total",) + PARTS}
+        self._pub_command = self.create_publisher(Float64MultiArray, "~/effort_command", qos.OUTPUT)
+        self._pub_error = self.create_publisher(JointState, "~/coriolis_error", qos.OUTPUT)
+        self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS)
+        # inputs
+        self._sub_js = self.create_subscription(JointState, "joint_states", self._on_joint_states,
+                                                qos.JOINT_STATES)
+        self._sub_ref = self.create_subscription(JointTrajectory, "reference", self._on_reference,
+                                                 qos.REFERENCE)
+        self._sub_payload = self.create_subscription(InertiaStamped, "payload", self._on_payload, qos.PAYLOAD)
+
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        self._diag_timer = self.create_timer(cfg["diagnostics_period"], self._publish_diagnostics)
+
+        if cfg["record"]:
+            self._start_recorder(cfg["bag_dir"])
+        if cfg["rerun"]:
+            self._start_rerun(cfg["rerun"])
+        arm = self._arm
+        self.get_logger().info(
+            f"ready: model {arm.bare.name if arm else '(waiting for robot_description)'}, "
+            f"state from {self._state_source}, payload model {self._payload_model}, "
+            f"command = {' + '.join(self._terms)}")
+
+    # ---- parameters -------------------------------------------------------------------------
+    def _declare_parameters(self) -> dict:
+        cfg = {}
+        for spec in PARAMS:
+            try:
+                self.declare_parameter(spec.name, spec.default, spec.descriptor())
+                try:
+                    value = self.get_parameter(spec.name).value
+                except rclpy.exceptions.ParameterUninitializedException:
+                    # an empty string array cannot be declared as a value (rclpy types [] as bytes)
+                    self.set_parameters([Parameter(spec.name, spec.default, [])])
+                    value = []
+            except (rclpy.exceptions.InvalidParameterValueException,
+                    rclpy.exceptions.InvalidParameterTypeException) as exc:
+                raise StartupError(f"parameter '{spec.name}': {exc}") from None
+            reason = check_value(spec.name, value)
+            if reason:
+                raise StartupError(f"parameter '{spec.name}': {reason}")
+            cfg[spec.name] = value
+        return cfg
+
+    def _check_parameters(self, params) -> SetParametersResult:
+        """Refuse a bad run-time value with a reason (type, range and read-only are rclpy's checks)."""
+        self._staged_model = None
+        for p in params:
+            reason = check_value(p.name, p.value)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+            if p.name == "payload_model" and self._arm is not None and self._arm.payload is not None:
+                try:
+                    self._arm.with_payload(self._arm.payload, p.value)
+                except Rejected as r:
+                    return SetParametersResult(successful=False,
+                                               reason=f"payload_model {p.value!r} cannot carry the "
+                                                      f"current payload: {r.detail}")
+            if p.name == "robot_description" and p.value and self._model_param == FROM_DESCRIPTION:
+                try:
+                    bare = load_model(p.value)
+                    Arm.of(bare, self._joint_names)
+                except (LedynError, ImportError, OSError, StartupError) as exc:
+                    self._model_failed(f"robot_description parameter: {exc}")
+                    return SetParametersResult(successful=False, reason=f"robot_description: {exc}")
+                self._staged_model = bare
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, params):
+        for p in params:
+            if p.name == "state_source" and p.value != self._state_source:
+                self._state_source = p.value
+                self._accel.reset()
+            elif p.name == "payload_model":
+                self._payload_model = p.value
+                if self._arm is not None:
+                    self._arm = self._arm.with_payload(self._arm.payload, p.value)
+            elif p.name == "command_terms":
+                self._terms = tuple(p.value)
+            elif p.name == "acceleration_cutoff_hz":
+                self._accel.cutoff_hz = float(p.value)
+            elif p.name == "acceleration_max_dt":
+                self._accel.max_dt = float(p.value)
+            elif p.name == "warn_period":
+                self._warn_period = float(p.value)
+            elif p.name == "robot_description" and self._staged_model is not None:
+                self._set_model(self._staged_model, "robot_description parameter")
+                self._staged_model = None
+            self.get_logger().info(f"parameter {p.name} set to {p.value!r}")
+
+    # ---- model and payload --------------------------------------------------------------------
+    def _set_model(self, bare, origin: str):
+        """Take ``bare`` as the model (raises StartupError on joint_names that do not fit it)."""
+        arm = Arm.of(bare, self._joint_names)
+        payload = self._arm.payload if self._arm is not None else None
+        if self._pending_payload is not None:
+            payload, self._pending_payload = self._pending_payload, None
+        try:
+            arm = arm.with_payload(payload, self._payload_model)
+        except Rejected as r:
+            self._reject(r, "payload")
+            arm = arm.with_payload(None, self._payload_model)
+        self._accel = AccelerationEstimator(bare.n, self._accel.cutoff_hz, self._accel.max_dt)
+        self._arm = arm
+        self._model_error = ""
+        self.get_logger().info(f"model '{bare.name}' ({bare.n} joints: {', '.join(arm.names)}) from {origin}; "
+                               f"payload frame {arm.frames[0]} or {arm.frames[1]}")
+
+    def _model_failed(self, message: str):
+        self._model_error = message
+        self._stats.rejected[Reason.BAD_MODEL.value] += 1
+        self.get_logger().error(f"model not loaded, keeping the previous one: {message}")
+
+    def _on_robot_description(self, msg: String):
+        t_rx = self.get_clock().now().nanoseconds
+        self._stats.received["robot_description"] += 1
+        self._record(self._description_sub, msg, t_rx, t_rx)
+        if self.get_parameter("robot_description").value:
+            return                                   # the parameter, when set, wins over the topic
+        try:
+            bare = load_model(msg.data)
+            self._set_model(bare, "robot_description topic")
+        except (LedynError, ImportError, OSError, StartupError) as exc:
+            self._model_failed(f"robot_description topic: {exc}")
+
+    def _on_payload(self, msg: InertiaStamped):
+        t_rx = self.get_clock().now().nanoseconds
+        self._stats.received["payload"] += 1
+        self._record(self._sub_payload, msg, t_rx, stamp_ns(msg.header.stamp))
+        arm = self._arm
+        try:
+            frames = arm.frames if arm is not None else (msg.header.frame_id,)
+            mass, com, inertia = payload_arrays(msg, frames)
+            payload = (mass, com, inertia, msg.header.frame_id)
+            if arm is None:                          # checked again against the model when it arrives
+                self._pending_payload = payload
+                return
+            self._arm = arm.with_payload(payload, self._payload_model)
+        except Rejected as r:
+            self._reject(r, "payload")
+            return
+        self.get_logger().info(f"payload {mass} kg at {com.tolist()} in {msg.header.frame_id} "
+                               f"({self._payload_model})")
+
+    # ---- states -------------------------------------------------------------------------------
+    def _on_joint_states(self, msg: JointState):
+        t0 = time.perf_counter()
+        t_rx = self.get_clock().now().nanoseconds
+        stamp = stamp_ns(msg.header.stamp)
+        self._stats.received["joint_states"] += 1
+        if self._recorder is not None:
+            self._record(self._sub_js, msg, t_rx, stamp)
+        if self._state_source != "joint_states":
+            return
+        self._stats.period_inputs += 1
+        arm = self._arm
+        try:
+            if arm is None:
+                raise Rejected(Reason.NO_MODEL, "no model yet (waiting for robot_description)")
+            q, qd = joint_state_arrays(msg, arm.matcher)
+            t = stamp or t_rx                         # receive time when the stamp is zero
+            last = self._last_stamp["joint_states"]
+            if last is not None and t < last:
+                raise Rejected(Reason.STAMP_BACKWARDS, f"stamp {t} ns is before the last {last} ns")
+            if last is not None and t == last:
+                raise Rejected(Reason.STAMP_REPEATED, f"stamp {t} ns repeats the last one")
+            qdd, estimated = self._accel.update(t, qd)
+        except Rejected as r:
+            self._reject(r, "joint_states")
+            return
+        self._last_stamp["joint_states"] = t
+        if not estimated:
+            self._stats.not_estimated += 1
+        self._compute(arm, t, q, qd, qdd, t0)
+
+    def _on_reference(self, msg: JointTrajectory):
+        t0 = time.perf_counter()
+        t_rx = self.get_clock().now().nanoseconds
+        stamp = stamp_ns(msg.header.stamp)
+        self._stats.received["reference"] += 1
+        if self._recorder is not None:
+            self._record(self._sub_ref, msg, t_rx, stamp)
+        if self._state_source != "reference":
+            return
+        self._stats.period_inputs += 1
+        arm = self._arm
+        try:
+            if arm is None:
+                raise Rejected(Reason.NO_MODEL, "no model yet (waiting for robot_description)")
+            q, qd, qdd, from_start = trajectory_arrays(msg, arm.matcher)
+            t = (stamp or t_rx) + from_start         # the time the first point describes
+            last = self._last_stamp["reference"]
+            if last is not None and t < last:
+                raise Rejected(Reason.STAMP_BACKWARDS, f"stamp {t} ns is before the last {last} ns")
+        except Rejected as r:
+            self._reject(r, "reference")
+            return
+        self._last_stamp["reference"] = t
+        self._compute(arm, t, q, qd, qdd, t0)
+
+    def _compute(self, arm: Arm, t_ns: int, q, qd, qdd, t0: float):
+        try:
+            split = split_torques(arm.model, q, qd, qdd)
+        except LedynError as exc:                    # cannot happen after the checks; never crash on it
+            self._reject(Rejected(Reason.NON_FINITE, str(exc)), self._state_source)
+            return
+        if not np.all(np.isfinite(split.total)):     # e.g. overflow at absurd speeds: publish no NaN
+            self._reject(Rejected(Reason.NON_FINITE, "torques overflow to inf/NaN"), self._state_source)
+            return
+        stamp = time_msg(t_ns)
+        names = arm.names
+        out = {"total": effort_msg(stamp, names, split.total)}
+        self._pub["total"].publish(out["total"])
+        for part in PARTS:
+            out[part] = effort_msg(stamp, names, getattr(split, part))
+            self._pub[part].publish(out[part])
+        command = command_msg(sum(getattr(split, t) for t in self._terms))
+        self._pub_command.publish(command)
+        error_pct = coriolis_error_pct(split)
+        error = effort_msg(stamp, names, error_pct)
+        self._pub_error.publish(error)
+
+        st = self._stats
+        st.computed += 1
+        st.period_computed += 1
+        dt = time.perf_counter() - t0
+        st.period_time_sum += dt
+        if dt > st.period_time_max:
+            st.period_time_max = dt
+        if self._recorder is not None:
+            t_pub = self.get_clock().now().nanoseconds
+            for part, msg in out.items():
+                self._record(self._pub[part], msg, t_pub, t_ns)
+            self._record(self._pub_command, command, t_pub, t_ns)
+            self._record(self._pub_error, error, t_pub, t_ns)
+        if self._sink is not None:
+            try:
+                self._sink.log_split(t_ns, split, error_pct)
+            except Exception as exc:  # noqa: BLE001 - a viewer problem must not stop the torques
+                self._sink_status = f"error: {exc}"
+                self.get_logger().error(f"rerun sink failed, streaming stopped: {exc}")
+                self._close_sink()
+
+    # ---- rejections and diagnostics -----------------------------------------------------------
+    def _reject(self, r: Rejected, topic: str):
+        st = self._stats
+        st.rejected[r.reason.value] += 1
+        st.period_rejected += 1
+        now = time.monotonic()
+        last = self._last_warn.get(r.reason.value)
+        if last is None or now - last >= self._warn_period:
+            self._last_warn[r.reason.value] = now
+            self.get_logger().warning(f"rejected {topic} message ({r.reason.value}): {r.detail} "
+                                      f"[{st.rejected[r.reason.value]} so far]")
+
+    def diagnostic_status(self) -> DiagnosticStatus:
+        st = self._stats
+        span = max(time.monotonic() - st.period_start, 1e-9)
+        arm = self._arm
+        kv = [("model", arm.bare.name if arm else "(none)"), ("model_error", self._model_error or "none"),
+              ("joint_names", ",".join(arm.names) if arm else ""), ("state_source", self._state_source),
+              ("input_rate_hz", f"{st.period_inputs / span:.1f}"),
+              ("output_rate_hz", f"{st.period_computed / span:.1f}"),
+              ("compute_time_mean_us",
+               f"{1e6 * st.period_time_sum / st.period_computed:.1f}" if st.period_computed else "n/a"),
+              ("compute_time_max_us", f"{1e6 * st.period_time_max:.1f}" if st.period_computed else "n/a"),
+              ("computed_total", str(st.computed)),
+              ("acceleration_not_estimated", str(st.not_estimated)),
+              ("rejected_total", str(sum(st.rejected.values())))]
+        kv += [(f"rejected.{k}", str(v)) for k, v in st.rejected.items()]
+        kv += [(f"received.{k}", str(v)) for k, v in st.received.items()]
+        kv.append(("payload_model", self._payload_model))
+        if arm is not None and arm.payload is not None and arm.payload[0] > 0:
+            mass, com, inertia, frame = arm.payload
+            kv += [("payload_mass_kg", repr(mass)), ("payload_com_m", " ".join(repr(float(c)) for c in com)),
+                   ("payload_inertia_kgm2", " ".join(repr(float(inertia[i, j]))
+                                                     for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)))),
+                   ("payload_frame", frame)]
+        else:
+            kv += [("payload_mass_kg", "0.0"), ("payload_frame", "")]
+        kv += [("command_terms", ",".join(self._terms)), ("recorder", self._recorder_status),
+               ("rerun", self._sink_status)]
+
+        if arm is None:
+            level, message = DiagnosticStatus.ERROR, "no model: " + (self._model_error or "waiting for robot_description")
+        elif self._recorder_status.startswith("error") or self._model_error:
+            level, message = DiagnosticStatus.WARN, self._model_error or f"recorder {self._recorder_status}"
+        elif st.period_rejected:
+            level, message = DiagnosticStatus.WARN, f"{st.period_rejected} message(s) rejected"
+        elif st.period_inputs == 0:
+            level, message = DiagnosticStatus.OK, f"no input on {self._state_source}"
+        else:
+            level, message = DiagnosticStatus.OK, "computing"
+        return DiagnosticStatus(level=level, name=f"{self.get_fully_qualified_name()}: inverse dynamics",
+                                message=message, hardware_id=arm.bare.name if arm else "",
+                                values=[KeyValue(key=k, value=v) for k, v in kv])
+
+    def _publish_diagnostics(self):
+        if self._recorder is not None and getattr(self._recorder, "error", None):
+            self._recorder_status = f"error: {self._recorder.error}"
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [self.diagnostic_status()]
+        self._stats.new_period()
+        self._pub_diag.publish(msg)
+        if self._recorder is not None:
+            t = stamp_ns(msg.header.stamp)
+            self._record(self._pub_diag, msg, t, t)
+
+    # ---- recording and Rerun hooks (modules written alongside; the node runs without them) ------
+    def _start_recorder(self, bag_dir: str):
+        try:
+            from ledyn_ros.ros.recording import BagRecorder
+            rec = BagRecorder(bag_dir, prefix=NODE_NAME)
+            arm = self._arm
+            rec.add_metadata("ledyn_ros", {"model": self._model_param, "payload_model": self._payload_model,
+                                           "state_source": self._state_source,
+                                           "joint_names": ",".join(arm.names) if arm else ""})
+            endpoints = [(self._sub_js, JointState, qos.JOINT_STATES), (self._sub_ref, JointTrajectory, qos.REFERENCE),
+                         (self._sub_payload, InertiaStamped, qos.PAYLOAD)]
+            if self._description_sub is not None:
+                endpoints.append((self._description_sub, String, qos.ROBOT_DESCRIPTION))
+            endpoints += [(p, JointState, qos.OUTPUT) for p in self._pub.values()]
+            endpoints += [(self._pub_command, Float64MultiArray, qos.OUTPUT),
+                          (self._pub_error, JointState, qos.OUTPUT),
+                          (self._pub_diag, DiagnosticArray, qos.DIAGNOSTICS)]
+            for ep, msg_type, profile in endpoints:
+                rec.add_topic(ep.topic_name, msg_type, profile)
+        except Exception as exc:  # noqa: BLE001 - ImportError or a bad bag_dir: compute anyway
+            self._recorder_status = f"error: not recording: {exc}"
+            self.get_logger().error(f"recording requested but not available: {exc}")
+            return
+        self._recorder = rec
+        self._recorder_status = f"recording to {getattr(rec, 'path', bag_dir)}"
+        self.get_logger().info(self._recorder_status)
+
+    def _record(self, endpoint, msg, log_time_ns: int, publish_time_ns: int):
+        rec = self._recorder
+        if rec is None:
+            return
+        try:
+            ok = rec.write(endpoint.topic_name, msg, log_time_ns=log_time_ns, publish_time_ns=publish_time_ns)
+        except Exception as exc:  # noqa: BLE001 - the contract says write never raises; be safe anyway
+            ok, rec.error = False, str(exc)
+        if ok is False and not self._recorder_status.startswith("error"):
+            self._recorder_status = f"error: {getattr(rec, 'error', 'write failed')}"
+            self.get_logger().error(f"recording failed, still computing: {self._recorder_status}")
+
+    def _start_rerun(self, target: str):
+        try:
+            from ledyn_ros.viz.rerun_sink import RerunSink
+            names = self._arm.names if self._arm else []
+            self._sink = RerunSink(target, names, app_id="ledyn_ros")
+        except Exception as exc:  # noqa: BLE001 - ImportError or a viewer that is not there
+            self._sink_status = f"error: {exc}"
+            self.get_logger().error(f"rerun requested ({target}) but not available: {exc}")
+            return
+        self._sink_status = target
+
+    def _close_sink(self):
+        sink, self._sink = self._sink, None
+        if sink is not None:
+            try:
+                sink.close()
+            except Exception as exc:  # noqa: BLE001
+                self.get_logger().error(f"closing the rerun sink: {exc}")
+
+    def close(self):
+        """Close the bag and the Rerun sink (called on shutdown, after spinning stopped)."""
+        rec, self._recorder = self._recorder, None
+        if rec is not None:
+            try:
+                rec.close()
+            except Exception as exc:  # noqa: BLE001
+                print(f"{NODE_NAME}: closing the bag: {exc}", file=sys.stderr)
+        self._close_sink()
+
+
+def make_executor(kind: str):
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
+def spin_until_shutdown(node: Node, executor) -> None:
+    """spin_once in a loop: EventsExecutor.spin() did not dispatch here (rclpy 7.1.6), spin_once does."""
+    executor.add_node(node)
+    while rclpy.ok():
+        executor.spin_once(timeout_sec=0.1)
+
+
+def main(argv=None) -> int:
+    rclpy.init(args=argv)
+    node = None
+    try:
+        try:
+            node = InverseDynamicsNode()
+        except StartupError as exc:
+            print(f"{NODE_NAME}: {exc}", file=sys.stderr)
+            return 2
+        executor = make_executor(node.get_parameter("executor").value)
+        spin_until_shutdown(node, executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
