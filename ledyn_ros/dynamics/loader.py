@@ -165,11 +165,12 @@ def model_from_dict(data, source: str = "<dict>") -> RobotModel:
         pre, post, offset = dh_split(convention, jd["type"] == "prismatic", a, alpha, d, theta)
 
         ld = jd["link"]
-        _keys(ld, LINK_KEYS, LINK_KEYS, fail, "link")
-        lname = str(ld["name"])
+        lname = str(ld.get("name", f"link of {label}")) if isinstance(ld, dict) else f"link of {label}"
 
         def lfail(fld, msg, _l=lname):
             raise ModelError(msg, source=source, link=_l, field=fld)
+
+        _keys(ld, LINK_KEYS, LINK_KEYS, lfail, "link")
 
         com = ld["com"]
         if not isinstance(com, (list, tuple)) or len(com) != 3:

@@ -103,7 +103,7 @@ def inertial_from_pseudo(J) -> tuple[float, np.ndarray, np.ndarray]:
     return m, c, Ic
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Link:
     """Inertial parameters of one link, in its own frame: mass, COM, inertia about the COM."""
     name: str
@@ -117,7 +117,7 @@ class Link:
         return _frozen(pseudo_inertia(self.mass, self.com, self.inertia))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Joint:
     name: str
     type: str                 # "revolute" | "prismatic"
@@ -135,7 +135,7 @@ class Joint:
         return self.type == PRISMATIC
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Payload:
     """What the hand carries, in the last link's frame."""
     mass: float
@@ -144,7 +144,7 @@ class Payload:
     kind: str                 # "rigid_body" (parallel-axis) | "paper" (report eq. 18)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class RobotModel:
     """A serial arm: joints, links, gravity. Immutable; see the module docstring for the kinematics."""
     name: str
@@ -223,6 +223,8 @@ class RobotModel:
 
         m, c, I = check_inertial(mass, com, inertia, fail)
         last = self.bare_links[-1]
+        if m == 0.0 and kind == "rigid_body" and not np.any(I):
+            return self.without_payload()
         if kind == "paper":
             if np.any(c != 0) or np.any(I != 0):
                 fail("kind", "the report's eq. 18 scales the last link; it takes no COM or inertia "
