@@ -1,0 +1,250 @@
+"""Stream a rosbag2 MCAP bag without ROS: records in file order, damaged parts skipped and counted.
+
+    stream = BagStream("bags/ledyn_20261214_120000_000000")     # a bag folder or an .mcap file
+    for m in stream.messages(topics={"/inverse_dynamics/total"}):   # RawMessage, in file order
+        msg = stream.decode(m)                                       # rosbags message object
+    stream.report        # ReadReport: messages, bytes read of the file, chunks skipped, the error
+    stream.metadata      # {"ledyn_ros": {...}, ...}: the MCAP metadata records seen so far
+
+Reads sequentially with ``mcap.stream_reader.StreamReader`` (memory: one chunk at a time), so an
+unfinished bag (no summary after a SIGKILL) or a truncated one is read up to its last whole chunk;
+a chunk whose CRC or compression is broken is skipped and the reading goes on after it. Messages
+are decoded with ``rosbags`` from the schema text stored in the bag (types registered from the
+bag itself, so a custom message type needs nothing installed).
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable, Iterator
+
+import yaml
+from mcap.exceptions import McapError
+from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+RECORD_LIMIT = 512 * 2**20     # a record longer than this is damage, not data
+
+
+class BagError(Exception):
+    """Not a bag, or nothing readable in it; the message names the file and what was wrong."""
+
+
+@dataclass(frozen=True)
+class RawMessage:
+    topic: str
+    type_name: str
+    log_time: int
+    publish_time: int
+    data: bytes
+    channel_id: int
+
+
+@dataclass
+class ReadReport:
+    path: Path
+    size_bytes: int = 0
+    bytes_read: int = 0
+    messages: int = 0
+    chunks: int = 0
+    bad_chunks: int = 0
+    complete: bool = False            # the footer was reached
+    error: str | None = None          # why reading stopped early (truncation, damage)
+    skipped: list[str] = field(default_factory=list)   # why chunks were skipped
+    per_topic: dict[str, int] = field(default_factory=dict)
+    first_ns: int | None = None
+    last_ns: int | None = None
+
+    def summary(self) -> str:
+        pct = 100.0 * self.bytes_read / self.size_bytes if self.size_bytes else 0.0
+        span = ((self.last_ns - self.first_ns) / 1e9) if self.first_ns is not None else 0.0
+        s = f"{self.path}: {self.messages} messages over {span:.3f} s"
+        if self.complete and not self.bad_chunks:
+            return s + " (complete)"
+        s += f"; read {self.bytes_read} of {self.size_bytes} bytes ({pct:.1f} %)"
+        if self.bad_chunks:
+            s += f"; {self.bad_chunks} damaged chunk(s) skipped"
+        if self.error:
+            s += f"; stopped: {self.error}"
+        return s
+
+
+def resolve_mcap(path) -> Path:
+    """The .mcap file of a bag folder (via metadata.yaml, else the only/first *.mcap) or a file."""
+    p = Path(path)
+    if p.is_dir():
+        meta = p / "metadata.yaml"
+        if meta.is_file():
+            try:
+                info = (yaml.safe_load(meta.read_text()) or {}).get("rosbag2_bagfile_information", {})
+                for rel in info.get("relative_file_paths") or []:
+                    if (p / rel).is_file() and str(rel).endswith(".mcap"):
+                        return p / rel
+            except (yaml.YAMLError, OSError, AttributeError):
+                pass
+        files = sorted(p.glob("*.mcap"))
+        if not files:
+            raise BagError(f"{p}: a folder without an .mcap file is not an MCAP bag")
+        return files[0]
+    if not p.exists():
+        raise BagError(f"{p}: no such file or folder")
+    return p
+
+
+class BagStream:
+    """One pass over one bag. ``messages()`` may be called once."""
+
+    def __init__(self, path, progress: Callable[[int], None] | None = None):
+        self.path = resolve_mcap(path)
+        self.report = ReadReport(self.path)
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.profile = ""
+        self._progress = progress
+        self._store = None
+        self._registered: set[str] = set()
+        self._decoders: dict[str, Callable] = {}
+        try:
+            self.report.size_bytes = os.path.getsize(self.path)
+            with open(self.path, "rb") as f:
+                magic = f.read(8)
+        except OSError as exc:
+            raise BagError(f"{self.path}: cannot read: {exc.strerror or exc}") from None
+        if magic != MCAP_MAGIC:
+            raise BagError(f"{self.path}: not an MCAP file (starts with {magic[:8]!r}, expected the "
+                           f"MCAP magic {MCAP_MAGIC!r})")
+
+    # -- reading ------------------------------------------------------------------------------
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
+        wanted = set(topics) if topics is not None else None
+        rep = self.report
+        with open(self.path, "rb", buffering=1 << 20) as f:
+            reader = StreamReader(f, emit_chunks=True, validate_crcs=False,
+                                  record_size_limit=RECORD_LIMIT)
+            records = reader.records
+            while True:
+                try:
+                    record = next(records)
+                except StopIteration:
+                    break
+                except (McapError, EOFError, ValueError, OSError, MemoryError) as exc:
+                    rep.error = _describe(exc, f.tell())
+                    break
+                except Exception as exc:  # noqa: BLE001 - any damage ends the read, never a crash
+                    rep.error = _describe(exc, f.tell())
+                    break
+                if isinstance(record, Chunk):
+                    rep.chunks += 1
+                    try:
+                        inner = breakup_chunk(record, validate_crc=True)
+                    except Exception as exc:  # noqa: BLE001 - damaged: skip it, keep going
+                        rep.bad_chunks += 1
+                        rep.skipped.append(f"chunk {rep.chunks} at {record.message_start_time} ns: "
+                                           f"{type(exc).__name__}: {exc}")
+                        continue
+                    for r in inner:
+                        out = self._handle(r, wanted)
+                        if out is not None:
+                            yield out
+                else:
+                    out = self._handle(record, wanted)
+                    if out is not None:
+                        yield out
+                    if isinstance(record, Footer):
+                        rep.complete = True
+                rep.bytes_read = f.tell()
+                if self._progress is not None:
+                    self._progress(rep.bytes_read)
+            rep.bytes_read = rep.size_bytes if rep.complete else min(rep.bytes_read or f.tell(), rep.size_bytes)
+        if self._progress is not None:
+            self._progress(rep.bytes_read)
+
+    def _handle(self, r, wanted) -> RawMessage | None:
+        if isinstance(r, Message):
+            ch = self.channels.get(r.channel_id)
+            if ch is None:
+                return None
+            rep = self.report
+            rep.messages += 1
+            rep.per_topic[ch.topic] = rep.per_topic.get(ch.topic, 0) + 1
+            if rep.first_ns is None or r.log_time < rep.first_ns:
+                rep.first_ns = r.log_time
+            if rep.last_ns is None or r.log_time > rep.last_ns:
+                rep.last_ns = r.log_time
+            if wanted is not None and ch.topic not in wanted:
+                return None
+            sc = self.schemas.get(ch.schema_id)
+            return RawMessage(ch.topic, sc.name if sc else "", r.log_time, r.publish_time, r.data,
+                              r.channel_id)
+        if isinstance(r, Schema):
+            self.schemas.setdefault(r.id, r)
+        elif isinstance(r, Channel):
+            self.channels.setdefault(r.id, r)
+        elif isinstance(r, Metadata):
+            self.metadata[r.name] = dict(r.metadata)
+        elif r.__class__.__name__ == "Header":
+            self.profile = getattr(r, "profile", "")
+        return None
+
+    def topics(self) -> dict[str, str]:
+        """topic -> type name of the channels seen so far."""
+        return {c.topic: (self.schemas[c.schema_id].name if c.schema_id in self.schemas else "")
+                for c in self.channels.values()}
+
+    # -- decoding -----------------------------------------------------------------------------
+    def decode(self, m: RawMessage):
+        """The message as a rosbags object (fields as in ROS; float arrays are numpy arrays)."""
+        fn = self._decoders.get(m.type_name)
+        if fn is None:
+            fn = self._decoder_for(m)
+        return fn(m.data)
+
+    def _decoder_for(self, m: RawMessage):
+        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+        if self._store is None:
+            self._store = get_typestore(Stores.EMPTY)
+        ch = self.channels[m.channel_id]
+        sc = self.schemas.get(ch.schema_id)
+        if sc is None or sc.encoding != "ros2msg":
+            raise BagError(f"{m.topic}: no ros2msg schema to decode {m.type_name!r}")
+        if m.type_name not in self._registered:
+            types = _types_from_concatenated(sc.name, sc.data.decode("utf-8"), get_types_from_msg)
+            self._store.register({k: v for k, v in types.items() if k not in self._store.fielddefs})
+            self._registered.add(m.type_name)
+        store, name = self._store, m.type_name
+
+        def fn(data: bytes):
+            return store.deserialize_cdr(data, name)
+        self._decoders[m.type_name] = fn
+        return fn
+
+
+def _types_from_concatenated(name: str, text: str, get_types_from_msg) -> dict:
+    """Split a rosbag2 concatenated definition (``===`` lines, ``MSG: pkg/Type``) into its types."""
+    sep = "=" * 80
+    blocks = text.split("\n" + sep + "\n")
+    out = dict(get_types_from_msg(blocks[0], name))
+    for block in blocks[1:]:
+        head, _, body = block.partition("\n")
+        head = head.strip()
+        if not head.startswith("MSG:"):
+            continue
+        tn = head[4:].strip()
+        parts = tn.split("/")
+        if len(parts) == 2:
+            tn = f"{parts[0]}/msg/{parts[1]}"
+        out.update(get_types_from_msg(body, tn))
+    return out
+
+
+def _describe(exc: Exception, offset: int) -> str:
+    kind = type(exc).__name__
+    if kind == "error":
+        kind = "struct.error"
+    text = str(exc) or "unexpected end of file"
+    if kind in ("EndOfFile", "EOFError") or "unpack requires" in text:
+        text = "the file ends inside a record (truncated; no summary)"
+    return f"{kind} near byte {offset}: {text}"
