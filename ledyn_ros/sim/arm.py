@@ -9,6 +9,10 @@ The reference (q, q̇, q̈ at its stamp t_r) is extrapolated to t with its own v
 acceleration, q_ref(t) = q + q̇ Δ + ½ q̈ Δ², Δ = t − t_r, for Δ up to ``extrapolate_max``; after
 that it holds its position with zero velocity. τ goes into MuJoCo's qfrc_applied (joint space),
 so nothing but MuJoCo's own dynamics acts between it and the motion.
+
+Gains: given (per joint or one for all), or derived from a bandwidth (Hz) and damping ratio with
+MuJoCo's mass-matrix diagonal at the start posture (``default_gains``), re-derived when a payload
+changes the arm's inertia.
 """
 from __future__ import annotations
 
@@ -40,23 +44,32 @@ def _gains(name, value, n):
 class SimArm:
     """A MuJoCo arm following a reference with PD plus feed-forward (see the module doc)."""
 
-    def __init__(self, sim: SimModel, *, kp=100.0, kd=20.0, ff_timeout: float = 0.1,
-                 max_effort=np.inf, extrapolate_max: float = 0.1, q0=None, qd0=None):
+    def __init__(self, sim: SimModel, *, kp=None, kd=None, bandwidth: float = 4.0,
+                 damping_ratio: float = 1.0, ff_timeout: float = 0.1, max_effort=np.inf,
+                 extrapolate_max: float = 0.1, q0=None, qd0=None):
         self.sim = sim
         n = sim.n
         self.n = n
-        self.kp = _gains("kp", kp, n)
-        self.kd = _gains("kd", kd, n)
+        self.data = mujoco.MjData(sim.mj)
+        q0 = np.zeros(n) if q0 is None else _finite("q0", q0, n)
+        qd0 = np.zeros(n) if qd0 is None else _finite("qd0", qd0, n)
+        sim.set_state(self.data, q0, qd0)
+        if kp is None or kd is None:
+            if not (np.isfinite(bandwidth) and bandwidth > 0 and np.isfinite(damping_ratio)
+                    and damping_ratio >= 0):
+                raise ValueError(f"bandwidth must be > 0 Hz and damping_ratio >= 0, got {bandwidth}, "
+                                 f"{damping_ratio}")
+            kp0, kd0 = default_gains(sim, self.data, bandwidth, damping_ratio)
+        self._derived = (kp is None or kd is None, float(bandwidth), float(damping_ratio), q0.copy(),
+                         kp is None, kd is None)
+        self.kp = kp0 if kp is None else _gains("kp", kp, n)
+        self.kd = kd0 if kd is None else _gains("kd", kd, n)
         self.max_effort = _gains("max_effort", max_effort, n) if np.ndim(max_effort) else \
             np.full(n, float(max_effort))
         if not (np.isfinite(ff_timeout) and ff_timeout >= 0):
             raise ValueError(f"ff_timeout must be >= 0, got {ff_timeout}")
         self.ff_timeout = float(ff_timeout)
         self.extrapolate_max = float(extrapolate_max)
-        self.data = mujoco.MjData(sim.mj)
-        q0 = np.zeros(n) if q0 is None else _finite("q0", q0, n)
-        qd0 = np.zeros(n) if qd0 is None else _finite("qd0", qd0, n)
-        sim.set_state(self.data, q0, qd0)
         # reference: hold the start posture until one arrives
         self.ref = (q0.copy(), np.zeros(n), np.zeros(n), 0.0)
         self.ff = np.zeros(n)
@@ -124,6 +137,15 @@ class SimArm:
             self.sim.set_payload(mass, com, inertia)
         except SimModelError as exc:
             raise self._reject("payload", str(exc)) from None
+        derived, bw, zeta, q0, kp_derived, kd_derived = self._derived
+        if derived:                       # derived gains follow the arm's inertia (at the start posture)
+            scratch = mujoco.MjData(self.sim.mj)
+            self.sim.set_state(scratch, q0, np.zeros(self.n))
+            kp, kd = default_gains(self.sim, scratch, bw, zeta)
+            if kp_derived:
+                self.kp = kp
+            if kd_derived:
+                self.kd = kd
 
     def _reject(self, reason, msg):
         self.rejected[reason] += 1
@@ -153,14 +175,28 @@ class SimArm:
     def step(self, nsteps: int = 1) -> None:
         """Advance ``nsteps`` physics steps, recomputing τ before each."""
         d, sm = self.data, self.sim
+        bad = int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
         for _ in range(int(nsteps)):
             tau = self.control()
             d.qfrc_applied[:] = 0.0
             d.qfrc_applied[sm.dof_adr] = tau
             mujoco.mj_step(sm.mj, d)
             self.applied = tau
-        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
-            raise FloatingPointError("the simulation diverged (NaN state); lower the gains or the timestep")
+            # MuJoCo resets the state itself when it blows up; say so instead of carrying on
+            if int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number) != bad or not (
+                    np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+                raise FloatingPointError("the simulation diverged; lower the gains or the timestep")
+
+    def reset(self, q0, qd0=None) -> None:
+        """Put the arm at (q0, qd0), reference held there, no feed-forward, MuJoCo warnings cleared."""
+        q0 = _finite("q0", q0, self.n)
+        qd0 = np.zeros(self.n) if qd0 is None else _finite("qd0", qd0, self.n)
+        t = self.time
+        mujoco.mj_resetData(self.sim.mj, self.data)
+        self.data.time = t
+        self.sim.set_state(self.data, q0, qd0)
+        self.ref = (q0.copy(), np.zeros(self.n), np.zeros(self.n), t)
+        self.ff, self.ff_time = np.zeros(self.n), -np.inf
 
     def state(self) -> tuple[np.ndarray, np.ndarray]:
         return self.sim.get_state(self.data)
@@ -170,6 +206,17 @@ class SimArm:
         q, qd = self.state()
         q_ref, qd_ref = self.reference_at(self.time)
         return q_ref - q, qd_ref - qd
+
+
+def default_gains(sim: SimModel, data, bandwidth: float, damping_ratio: float):
+    """PD gains giving each joint, alone, a critically damped (ζ = damping_ratio) response of
+    ``bandwidth`` Hz: Kp = M_ii ω², Kd = 2 ζ ω M_ii, with M_ii MuJoCo's mass-matrix diagonal at the
+    current posture (so the light wrist joints get light gains and the explicit step stays stable)."""
+    M = np.zeros((sim.mj.nv, sim.mj.nv))
+    mujoco.mj_fullM(sim.mj, data, M)
+    mii = np.diag(M)[sim.dof_adr]
+    w = 2 * np.pi * bandwidth
+    return mii * w * w, 2 * damping_ratio * w * mii
 
 
 def _finite(name, x, n):
