@@ -1,0 +1,468 @@
+"""Robot models from URDF: the serial chain between two links of a URDF tree (issue 6).
+
+    from ledyn_ros.dynamics import load_model
+    m = load_model("arm.urdf", root="base_link", tip="tool0")     # or a URDF string, or model_from_urdf
+
+How a URDF chain becomes a :class:`~ledyn_ros.dynamics.model.RobotModel` (see also doc/urdf.md):
+
+* Joints. Every revolute, continuous or prismatic joint on the path from ``root`` to ``tip`` is one
+  model joint, in path order, with its URDF name. A continuous joint is a revolute one with one
+  coordinate, the angle, and no position limits. ``pre`` is the joint's origin, preceded by the
+  origins of the fixed joints between it and the previous moving joint; ``axis`` is the URDF axis,
+  normalised; ``offset`` is 0; ``post`` is the identity, except for the last joint (below).
+* Link frames. Model link i is the child link of moving joint i, in that URDF link's own frame,
+  except the last one, which is expressed in the frame of the ``tip`` link: the last joint's
+  ``post`` is the fixed transform from its child link to ``tip``. So a payload (``with_payload``),
+  whose COM is given in the last link's frame, is given in the tip frame (a flange, ``tool0``...).
+* Inertials. A link's ``<inertial>`` (origin xyz/rpy, mass, full inertia tensor about the COM in the
+  inertial frame) becomes COM = the origin's translation and inertia R·I·Rᵀ in the link frame.
+  Every link rigidly attached to a moving link through fixed joints (on the path or hanging off it)
+  is part of that body: its mass, COM and inertia are added by the parallel-axis theorem. Links
+  attached to the base through fixed joints only never move and are left out, as is every subtree
+  hanging off the chain through a moving joint (a gripper's fingers, another arm): the model is the
+  serial chain only.
+* Checks, each raising :class:`ModelError` naming the element: XML that is not well formed (no
+  recovery), DTDs and entities, xacro elements, missing or duplicate names, dangling parent/child
+  links, a link with two parents, numbers that are malformed or not finite, a missing
+  ``<inertial>`` on the child link of a moving joint, a missing ``<mass>`` or inertia component
+  (never defaulted), a non-physical inertia (``model.check_inertial``), a zero axis, a missing
+  ``<limit>`` or limit effort/velocity on a revolute or prismatic joint, mimic, floating and planar
+  joints on the chain, unknown ``root``/``tip`` links, a tip not below the root, and a branching tree
+  with no ``tip`` (the message names the branching link and the leaves to choose from).
+
+Parsing: the document is read by lxml with a strict parser (no recovery, no network, no entity
+expansion, no DTD); the checks above run on that XML tree, then ``yourdfpy`` (a maintained URDF
+parser on PyPI) builds the link/joint structure from its links and joints, stripped of visuals,
+collisions and everything else that plays no part in the dynamics: it never loads a mesh or fetches
+a file. yourdfpy alone would not do: it falls back to a recovering XML parser on malformed input,
+defaults a missing inertia component to 1 and a missing mass to 0, and its errors name no element,
+so the strict checks are ours. No ROS import here.
+"""
+from __future__ import annotations
+
+import io
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+from lxml import etree
+
+from .errors import ModelError
+from .model import PRISMATIC, REVOLUTE, Joint, Link, RobotModel, check_inertial
+from .transforms import inverse
+
+STRING_SOURCE = "<urdf string>"
+URDF_JOINT_TYPES = ("revolute", "continuous", "prismatic", "fixed", "floating", "planar")
+MOVING_TYPES = {"revolute": REVOLUTE, "continuous": REVOLUTE, "prismatic": PRISMATIC}
+INERTIA_ATTRS = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
+AXIS_MIN_NORM = 1e-9
+_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z")
+_XACRO_NS = "http://www.ros.org/wiki/xacro"
+
+
+# ---- errors ---------------------------------------------------------------------------------
+
+
+class _Where:
+    """Raises ModelError for one document, naming the link or joint and the field."""
+
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, msg, *, field=None, link=None):
+        raise ModelError(msg, source=self.source, link=link, field=field)
+
+    def joint(self, name, msg, field):
+        # worded like the link errors: "<source>: joint 'j': field 'f': msg"; .joint and .field set
+        err = ModelError(f"joint '{name}': field '{field}': {msg}", source=self.source)
+        err.joint, err.field = name, field
+        raise err
+
+    def link(self, name, msg, field):
+        raise ModelError(msg, source=self.source, link=name, field=field)
+
+
+# ---- reading and checking the XML ---------------------------------------------------------------
+
+
+def _read(source) -> tuple[bytes, str]:
+    if isinstance(source, bytes):
+        return source.lstrip(), STRING_SOURCE
+    if isinstance(source, str) and source.lstrip().startswith("<"):
+        return source.lstrip().encode("utf-8"), STRING_SOURCE
+    if isinstance(source, (str, os.PathLike)):
+        p = Path(source)
+        try:
+            return p.read_bytes(), str(p)
+        except OSError as exc:
+            raise ModelError(f"cannot read URDF file: {exc.strerror or exc}", source=str(p)) from None
+    raise ModelError(f"a URDF source is a string, bytes or a path, got {type(source).__name__}",
+                     source=STRING_SOURCE)
+
+
+def _parse_xml(data: bytes, w: _Where):
+    parser = etree.XMLParser(resolve_entities=False, no_network=True, load_dtd=False, huge_tree=False,
+                             remove_comments=True, remove_pis=True, remove_blank_text=True)
+    try:
+        root = etree.fromstring(data, parser)
+    except etree.XMLSyntaxError as exc:
+        w.fail(f"not well-formed XML: {exc}", field="xml")
+    docinfo = root.getroottree().docinfo
+    if docinfo.doctype or docinfo.internalDTD is not None:
+        w.fail("a DOCTYPE (DTD or entity declarations) is not accepted in a URDF", field="xml")
+    for el in root.iter():
+        if not isinstance(el.tag, str):
+            w.fail("entity references are not accepted in a URDF", field="xml")
+        if etree.QName(el).namespace == _XACRO_NS:
+            w.fail(f"<{etree.QName(el).localname}> is a xacro element: expand the file with xacro "
+                   "first", field="xml")
+    if root.tag != "robot":
+        w.fail(f"the document element must be <robot>, got <{root.tag}>", field="robot")
+    if not root.get("name"):
+        w.fail("<robot> has no name", field="robot name")
+    return root
+
+
+def _numbers(el, attr, count, w, where, default=None):
+    """``count`` finite numbers from attribute ``attr`` of ``el`` (None: the attribute is optional)."""
+    text = el.get(attr)
+    if text is None:
+        if default is None:
+            where(f"<{el.tag}> has no '{attr}'", f"{el.tag} {attr}")
+        return default
+    parts = text.split()
+    if len(parts) != count or not all(_NUMBER.match(p) for p in parts):
+        where(f"<{el.tag} {attr}=\"{text}\"> must be {count} finite number{'s' * (count > 1)}",
+              f"{el.tag} {attr}")
+    return [float(p) for p in parts]
+
+
+def _one(parent, tag, where, required: bool):
+    found = parent.findall(tag)
+    if len(found) > 1:
+        where(f"more than one <{tag}> in <{parent.tag}>", tag)
+    if not found and required:
+        where(f"<{parent.tag}> has no <{tag}>", tag)
+    return found[0] if found else None
+
+
+def _check_origin(parent, w, where):
+    o = _one(parent, "origin", where, required=False)
+    if o is not None:
+        _numbers(o, "xyz", 3, w, where, default=[0.0] * 3)
+        _numbers(o, "rpy", 3, w, where, default=[0.0] * 3)
+
+
+def _check_link(el, w):
+    name = el.get("name")
+
+    def where(msg, fld):
+        w.link(name, msg, fld)
+
+    inertial = _one(el, "inertial", where, required=False)
+    if inertial is None:
+        return
+
+    def iwhere(msg, fld):
+        w.link(name, msg, f"inertial/{fld}")
+
+    _check_origin(inertial, w, iwhere)
+    mass = _one(inertial, "mass", iwhere, required=True)
+    _numbers(mass, "value", 1, w, iwhere)
+    inertia = _one(inertial, "inertia", iwhere, required=True)
+    for a in INERTIA_ATTRS:
+        _numbers(inertia, a, 1, w, iwhere)
+
+
+def _check_joint(el, link_names, w):
+    name = el.get("name")
+
+    def where(msg, fld):
+        w.joint(name, msg, fld)
+
+    jtype = el.get("type")
+    if jtype not in URDF_JOINT_TYPES:
+        where(f"type {jtype!r} is not a URDF joint type ({', '.join(URDF_JOINT_TYPES)})", "type")
+    ends = {}
+    for tag in ("parent", "child"):
+        e = _one(el, tag, where, required=True)
+        ln = e.get("link")
+        if not ln:
+            where(f"<{tag}> has no 'link'", f"{tag} link")
+        if ln not in link_names:
+            where(f"<{tag} link=\"{ln}\"> names no link of the robot", f"{tag} link")
+        ends[tag] = ln
+    _check_origin(el, w, where)
+    axis = _one(el, "axis", where, required=False)
+    if axis is not None:
+        _numbers(axis, "xyz", 3, w, where, default=[1.0, 0.0, 0.0])
+    limit = _one(el, "limit", where, required=jtype in ("revolute", "prismatic"))
+    if limit is not None:
+        required = jtype in ("revolute", "prismatic")
+        lim = {}
+        for a in ("effort", "velocity"):
+            v = _numbers(limit, a, 1, w, where, default=None if required else [np.inf])
+            lim[a] = v[0]
+            if v[0] < 0:
+                where(f"<limit {a}> must be >= 0, got {v[0]}", f"limit {a}")
+        for a in ("lower", "upper"):
+            lim[a] = _numbers(limit, a, 1, w, where, default=[0.0])[0]
+        if required and lim["lower"] > lim["upper"]:
+            where(f"<limit> lower {lim['lower']} is above upper {lim['upper']}", "limit lower")
+    _one(el, "mimic", where, required=False)
+    return ends["parent"], ends["child"]
+
+
+def _check_tree(root, w):
+    """Names, references and the tree shape; returns (link names, parent joint of each link, children)."""
+    links, joints = root.findall("link"), root.findall("joint")
+    link_names = []
+    for el in links:
+        n = el.get("name")
+        if not n:
+            w.fail("a <link> has no name", field="link name")
+        if n in link_names:
+            w.fail(f"two links are named '{n}'", link=n, field="name")
+        link_names.append(n)
+        _check_link(el, w)
+    if not link_names:
+        w.fail("the robot has no links", field="link")
+    known = set(link_names)
+    parent_joint: dict[str, str] = {}
+    children: dict[str, list[str]] = {n: [] for n in link_names}
+    seen = set()
+    for el in joints:
+        n = el.get("name")
+        if not n:
+            w.fail("a <joint> has no name", field="joint name")
+        if n in seen:
+            w.joint(n, "two joints have this name", "name")
+        seen.add(n)
+        parent, child = _check_joint(el, known, w)
+        if child in parent_joint:
+            w.link(child, f"is the child of joints '{parent_joint[child]}' and '{n}': a URDF is a tree",
+                   "child")
+        if child == parent:
+            w.joint(n, f"joins link '{child}' to itself", "child link")
+        parent_joint[child] = n
+        children[parent].append(n)
+    return link_names, parent_joint, children
+
+
+def _yourdfpy_robot(root, w):
+    """The yourdfpy Robot of the links and joints alone (no visuals, collisions, meshes or plugins)."""
+    import yourdfpy
+
+    slim = etree.Element("robot", name=root.get("name"))
+    for el in root:
+        if el.tag in ("link", "joint"):
+            copy = etree.SubElement(slim, el.tag, dict(el.attrib))
+            for sub in el:
+                if sub.tag not in ("visual", "collision"):
+                    copy.append(etree.fromstring(etree.tostring(sub)))
+    try:
+        urdf = yourdfpy.URDF.load(io.BytesIO(etree.tostring(slim)), build_scene_graph=False,
+                                  build_collision_scene_graph=False, load_meshes=False,
+                                  load_collision_meshes=False,
+                                  filename_handler=yourdfpy.filename_handler_null)
+    except Exception as exc:  # the checks above should leave nothing for yourdfpy to trip on
+        w.fail(f"yourdfpy could not read the URDF: {exc}", field="xml")
+    return urdf.robot
+
+
+# ---- the chain --------------------------------------------------------------------------------
+
+
+def _leaves(start, children, joints):
+    out, stack = [], [start]
+    while stack:
+        ln = stack.pop()
+        kids = children[ln]
+        if not kids:
+            out.append(ln)
+        stack.extend(joints[j].child for j in reversed(kids))
+    return out
+
+
+def _default_root(link_names, parent_joint, w):
+    roots = [n for n in link_names if n not in parent_joint]
+    if len(roots) != 1:
+        w.fail(f"the URDF has {len(roots)} root links ({', '.join(roots) or 'none: the joints form a loop'}); "
+               "give root= the link the arm is fixed to", field="root")
+    return roots[0]
+
+
+def _default_tip(root, children, joints, w):
+    leaves = _leaves(root, children, joints)
+    if len(leaves) == 1:
+        return leaves[0]
+    ln = root
+    while len(children[ln]) == 1:
+        ln = joints[children[ln][0]].child
+    w.fail(f"the tree branches at link '{ln}' (joints {', '.join(children[ln])}); give tip= one of: "
+           f"{', '.join(leaves)}", link=ln, field="tip")
+
+
+def _path(root, tip, parent_joint, joints, w):
+    """Joint names from root down to tip."""
+    path, ln, seen = [], tip, {tip}
+    while ln != root:
+        jn = parent_joint.get(ln)
+        if jn is None:
+            w.fail(f"tip link '{tip}' is not below root link '{root}'", field="tip")
+        path.append(jn)
+        ln = joints[jn].parent
+        if ln in seen:
+            w.fail(f"the joints above link '{tip}' form a loop through link '{ln}'", field="tip")
+        seen.add(ln)
+    return path[::-1]
+
+
+def _origin(j) -> np.ndarray:
+    return np.eye(4) if j.origin is None else np.asarray(j.origin, dtype=float)
+
+
+def _part(ylink, T_link, w):
+    """(name, pose of the inertial frame in the body frame, mass, inertia about the COM) or None."""
+    inert = ylink.inertial
+    if inert is None:
+        return None
+    fields = {"mass": "inertial/mass", "inertia": "inertial/inertia", "com": "inertial/origin"}
+
+    def fail(fld, msg):
+        w.link(ylink.name, msg, fields.get(fld, f"inertial/{fld}"))
+
+    T_in = np.eye(4) if inert.origin is None else np.asarray(inert.origin, dtype=float)
+    m, _, I = check_inertial(inert.mass, np.zeros(3), inert.inertia, fail)
+    return ylink.name, T_link @ T_in, m, I
+
+
+def _combine(parts):
+    """Mass, COM and inertia about the COM of rigidly joined parts, in the body frame (parallel axis)."""
+    M = float(sum(p[2] for p in parts))
+    if M > 0:
+        com = sum(p[2] * p[1][:3, 3] for p in parts) / M
+    else:
+        com = np.zeros(3)
+    I = np.zeros((3, 3))
+    for _, T, m, Ic in parts:
+        R = T[:3, :3]
+        d = T[:3, 3] - com
+        I += R @ Ic @ R.T
+        if m > 0:
+            I += m * (np.dot(d, d) * np.eye(3) - np.outer(d, d))
+    return M, com, 0.5 * (I + I.T)
+
+
+def _limits(j):
+    if j.type == "continuous":
+        lim = j.limit
+        vel = lim.velocity if lim is not None and lim.velocity is not None else np.inf
+        eff = lim.effort if lim is not None and lim.effort is not None else np.inf
+        return dict(lower=-np.inf, upper=np.inf, velocity=float(vel), effort=float(eff))
+    lim = j.limit      # checked present, with effort and velocity; lower/upper default to 0 (URDF)
+    return dict(lower=float(lim.lower if lim.lower is not None else 0.0),
+                upper=float(lim.upper if lim.upper is not None else 0.0),
+                velocity=float(lim.velocity), effort=float(lim.effort))
+
+
+def _ro(a) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.flags.writeable = False
+    return a
+
+
+def model_from_urdf(source, root=None, tip=None, name=None, gravity=(0.0, 0.0, -9.81)) -> RobotModel:
+    """The serial chain from link ``root`` to link ``tip`` of a URDF (a document string or a path).
+
+    ``root`` defaults to the URDF's root link, ``tip`` to the single leaf below ``root`` (a tree
+    that branches needs ``tip``). ``name`` defaults to the robot's name; ``gravity`` is in the root
+    link's frame. See the module docstring for the link frames, folding of fixed joints and checks.
+    """
+    data, src = _read(source)
+    w = _Where(src)
+    try:
+        g = np.asarray(gravity, dtype=float)
+    except (TypeError, ValueError):
+        w.fail(f"must be 3 numbers, got {gravity!r}", field="gravity")
+    if g.shape != (3,) or not np.all(np.isfinite(g)):
+        w.fail(f"must be 3 finite numbers, got {gravity!r}", field="gravity")
+
+    xml = _parse_xml(data, w)
+    link_names, parent_joint, children = _check_tree(xml, w)
+    robot = _yourdfpy_robot(xml, w)
+    ylinks = {l.name: l for l in robot.links}
+    yjoints = {j.name: j for j in robot.joints}
+
+    for fld, val in (("root", root), ("tip", tip)):
+        if val is not None and val not in ylinks:
+            shown = ", ".join(link_names[:30]) + (", ..." if len(link_names) > 30 else "")
+            w.fail(f"unknown {fld} link '{val}'; the robot's links are: {shown}", field=fld)
+    root = _default_root(link_names, parent_joint, w) if root is None else root
+    tip = _default_tip(root, children, yjoints, w) if tip is None else tip
+    path = _path(root, tip, parent_joint, yjoints, w)
+    on_path = set(path)
+
+    joints, bodies = [], []          # bodies[i]: parts of moving link i, posed in its link frame
+    T = np.eye(4)                    # pose of the current path link in the current body's frame
+
+    def absorb(link_name, T_link):
+        """Add a link and everything fixed to it off the path to the current body."""
+        if bodies:
+            p = _part(ylinks[link_name], T_link, w)
+            if p is not None:
+                bodies[-1].append(p)
+        for jn in children[link_name]:
+            j = yjoints[jn]
+            if jn not in on_path and j.type == "fixed":
+                absorb(j.child, T_link @ _origin(j))
+
+    absorb(root, T)
+    for jn in path:
+        j = yjoints[jn]
+        if j.type == "fixed":
+            T = T @ _origin(j)
+            absorb(j.child, T)
+            continue
+        if j.type in ("floating", "planar"):
+            w.joint(jn, f"is a {j.type} joint: a {j.type} base is not a serial arm; give root="
+                        f"'{j.child}' to take the arm from the link it carries", "type")
+        if j.mimic is not None:
+            w.joint(jn, f"mimics joint '{j.mimic.joint}': mimic joints are not supported", "mimic")
+        u = np.asarray(j.axis if j.axis is not None else (1.0, 0.0, 0.0), dtype=float)
+        norm = float(np.linalg.norm(u))
+        if not norm > AXIS_MIN_NORM:
+            w.joint(jn, f"axis {u.tolist()} has no direction", "axis xyz")
+        if ylinks[j.child].inertial is None:
+            w.link(j.child, f"has no <inertial>, but joint '{jn}' moves it (give its mass, origin "
+                            "and inertia; <mass value=\"0\"/> for a massless link)", "inertial")
+        joints.append(dict(name=jn, type=MOVING_TYPES[j.type], pre=T @ _origin(j), axis=u / norm,
+                           offset=0.0, **_limits(j)))
+        bodies.append([])
+        T = np.eye(4)
+        absorb(j.child, T)
+    if not joints:
+        w.fail(f"no revolute, continuous or prismatic joint between root '{root}' and tip '{tip}'",
+               field="tip")
+
+    # the last link is expressed in the tip's frame: post = pose of the tip in that link's frame
+    T_inv = inverse(T)
+    bodies[-1] = [(n, T_inv @ Tp, m, I) for n, Tp, m, I in bodies[-1]]
+    model_joints, model_links = [], []
+    for k, (jd, parts) in enumerate(zip(joints, bodies)):
+        last = k == len(joints) - 1
+        post = T if last else np.eye(4)
+        lname = yjoints[jd["name"]].child
+        M, com, I = _combine(parts)
+
+        def fail(fld, msg, _l=lname):
+            w.link(_l, f"the rigid body (with the links fixed to it): {msg}", f"inertial/{fld}")
+
+        M, com, I = check_inertial(M, com, I, fail)
+        model_joints.append(Joint(jd["name"], jd["type"], _ro(jd["pre"]), _ro(jd["axis"]), 0.0, _ro(post),
+                                  lower=jd["lower"], upper=jd["upper"], velocity=jd["velocity"],
+                                  effort=jd["effort"]))
+        model_links.append(Link(lname, M, _ro(com), _ro(I)))
+    return RobotModel(str(name) if name is not None else robot.name, tuple(model_joints),
+                      tuple(model_links), _ro(g), source=src, convention="urdf")
