@@ -546,8 +546,9 @@ class InverseDynamicsNode(Node):
                                 values=[KeyValue(key=k, value=v) for k, v in kv])
 
     def _publish_diagnostics(self):
-        if self._recorder is not None and getattr(self._recorder, "error", None):
-            self._recorder_status = f"error: {self._recorder.error}"
+        rec = self._recorder
+        if rec is not None and not getattr(rec, "ok", True) and not self._recorder_status.startswith("error"):
+            self._recorder_status = f"error: {rec.error}"
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.status = [self.diagnostic_status()]
@@ -561,7 +562,9 @@ class InverseDynamicsNode(Node):
     def _start_recorder(self, bag_dir: str):
         try:
             from ledyn_ros.ros.recording import BagRecorder
-            rec = BagRecorder(bag_dir, prefix=NODE_NAME)
+            rec = BagRecorder(bag_dir, prefix=NODE_NAME, logger=self.get_logger())
+            if not rec.ok:                   # an unwritable bag_dir: said once, the node computes on
+                raise OSError(rec.error)
             arm = self._arm
             rec.add_metadata("ledyn_ros", {"model": self._model_param, "payload_model": self._payload_model,
                                            "state_source": self._state_source,
@@ -592,15 +595,19 @@ class InverseDynamicsNode(Node):
             ok = rec.write(endpoint.topic_name, msg, log_time_ns=log_time_ns, publish_time_ns=publish_time_ns)
         except Exception as exc:  # noqa: BLE001 - the contract says write never raises; be safe anyway
             ok, rec.error = False, str(exc)
-        if ok is False and not self._recorder_status.startswith("error"):
+        if ok is False and not getattr(rec, "ok", False) and not self._recorder_status.startswith("error"):
             self._recorder_status = f"error: {getattr(rec, 'error', 'write failed')}"
             self.get_logger().error(f"recording failed, still computing: {self._recorder_status}")
 
     def _start_rerun(self, target: str):
         try:
             from ledyn_ros.viz.rerun_sink import RerunSink
-            names = self._arm.names if self._arm else []
-            self._sink = RerunSink(target, names, app_id="ledyn_ros")
+            arm = self._arm
+            if arm is None:
+                raise RuntimeError("no model yet; rerun needs the joint names at start-up")
+            # the 3D pose needs the model's own joint names
+            model = arm.bare if arm.names == list(arm.bare.joint_names) else None
+            self._sink = RerunSink(target, arm.names, app_id="ledyn_ros", model=model)
         except Exception as exc:  # noqa: BLE001 - ImportError or a viewer that is not there
             self._sink_status = f"error: {exc}"
             self.get_logger().error(f"rerun requested ({target}) but not available: {exc}")

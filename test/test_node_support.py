@@ -1,0 +1,304 @@
+"""Helpers of the node tests (no tests here): the node as a child process, and a test-side client.
+
+The node runs as its own process (``python -m ledyn_ros.ros.inverse_dynamics_node``) under a
+unique namespace, so tests never hear each other. Everything runs inside scripts/netns-run, which
+the child processes inherit. Waiting is always polling for a condition, with a generous timeout.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import InertiaStamped
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.srv import SetParameters
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, String
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from ledyn_ros.analysis.paper import coriolis_error_pct
+from ledyn_ros.dynamics import split_torques
+from ledyn_ros.ros import qos
+from ledyn_ros.ros.conversions import float_array, stamp_ns, time_msg
+
+ROOT = Path(__file__).resolve().parents[1]
+NODE_CMD = [sys.executable, "-m", "ledyn_ros.ros.inverse_dynamics_node"]
+JS_OUTPUTS = ("total", "inertial", "coriolis", "gravity", "coriolis_error")
+OUTPUTS = JS_OUTPUTS + ("effort_command",)
+TOL = 1e-9
+START_TIMEOUT = 60.0          # 2 shared cores: a cold rclpy start can take several seconds
+ANSWER_TIMEOUT = 10.0
+
+
+def unique_ns() -> str:
+    return "/t" + uuid.uuid4().hex[:10]
+
+
+class NodeProcess:
+    """The node as a child process; its stdout and stderr (the ROS log) go to a file."""
+
+    def __init__(self, *ros_args: str, ns: str, cmd=None, env=None, cwd=ROOT):
+        self.ns = ns
+        self._log = tempfile.NamedTemporaryFile(prefix="inverse_dynamics_", suffix=".log", delete=False)
+        args = list(cmd or NODE_CMD) + ["--ros-args", "-r", f"__ns:={ns}", *ros_args]
+        full_env = dict(os.environ, PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="0")
+        full_env.update(env or {})
+        self.proc = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT, cwd=cwd, env=full_env)
+
+    def log(self) -> str:
+        return Path(self._log.name).read_text(errors="replace")
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self, sig=signal.SIGINT, timeout: float = 20.0) -> tuple[int, float]:
+        """Send ``sig`` and wait; returns (exit status, seconds from the signal to the exit)."""
+        if self.proc.poll() is not None:
+            return self.proc.returncode, 0.0
+        t0 = time.monotonic()
+        self.proc.send_signal(sig)
+        try:
+            rc = self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+            raise AssertionError(f"node did not stop within {timeout} s of {sig!r}:\n{self.log()}")
+        return rc, time.monotonic() - t0
+
+    def close(self):
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        self._log.close()
+        os.unlink(self._log.name)
+
+
+class Client:
+    """Publishes the node's inputs and collects its outputs, keyed by stamp."""
+
+    def __init__(self, ns: str, node_name: str = "inverse_dynamics"):
+        self.ns = ns
+        self.prefix = f"{ns}/{node_name}"
+        self.node = rclpy.create_node("test_client_" + uuid.uuid4().hex[:8])
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        n = self.node
+        self.pub_js = n.create_publisher(JointState, f"{ns}/joint_states", qos.JOINT_STATES)
+        self.pub_ref = n.create_publisher(JointTrajectory, f"{ns}/reference", qos.REFERENCE)
+        self.pub_payload = n.create_publisher(InertiaStamped, f"{ns}/payload", qos.PAYLOAD)
+        self.pub_description = n.create_publisher(String, f"{ns}/robot_description", qos.ROBOT_DESCRIPTION)
+        self.got: dict[str, list] = {name: [] for name in OUTPUTS}
+        self.diagnostics: list = []
+        self._subs = []
+        for name in JS_OUTPUTS:
+            self._subs.append(n.create_subscription(JointState, f"{self.prefix}/{name}",
+                                                    lambda m, k=name: self.got[k].append(m), qos.OUTPUT))
+        self._subs.append(n.create_subscription(Float64MultiArray, f"{self.prefix}/effort_command",
+                                                lambda m: self.got["effort_command"].append(m), qos.OUTPUT))
+        self._subs.append(n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, qos.DIAGNOSTICS))
+        self._param_client = n.create_client(SetParameters, f"{self.prefix}/set_parameters")
+
+    def _on_diag(self, msg):
+        for s in msg.status:
+            if s.name.startswith(self.prefix + ":"):
+                self.diagnostics.append(s)
+
+    # ---- waiting ------------------------------------------------------------------------------
+    def spin_until(self, cond, timeout: float = ANSWER_TIMEOUT) -> bool:
+        end = time.monotonic() + timeout
+        while True:
+            if cond():
+                return True
+            if time.monotonic() > end:
+                return False
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def spin_for(self, seconds: float):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def wait_connected(self, process: NodeProcess | None = None, timeout: float = START_TIMEOUT,
+                       inputs=("js", "ref", "payload")):
+        """Until the node's subscriptions match our publishers and its publishers our subscriptions."""
+        pubs = {"js": self.pub_js, "ref": self.pub_ref, "payload": self.pub_payload,
+                "description": self.pub_description}
+
+        def ready():
+            if process is not None and not process.alive():
+                raise AssertionError(f"node exited with {process.proc.returncode}:\n{process.log()}")
+            return (all(pubs[k].get_subscription_count() >= 1 for k in inputs)
+                    and all(s.get_publisher_count() >= 1 for s in self._subs[:len(OUTPUTS)]))
+        assert self.spin_until(ready, timeout), "node did not connect" + (f":\n{process.log()}" if process else "")
+
+    def warm_up(self, publish, stamps, timeout: float = START_TIMEOUT):
+        """Publish ``publish(t_ns)`` every 0.2 s until the node answers one.
+
+        Our side can see the node's reader before the node's reader has matched our writer, and a
+        sample sent in between is dropped; after one answer both sides are matched.
+        """
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            t = stamps.fresh()
+            publish(t)
+            if self.spin_until(lambda: self.answered(t), 0.2):
+                return t
+        raise AssertionError("the node never answered a warm-up message")
+
+    def outputs_at(self, t_ns: int) -> dict | None:
+        """All six outputs stamped ``t_ns`` (effort_command paired by arrival order), or None."""
+        out = {}
+        for name in JS_OUTPUTS:
+            hits = [m for m in self.got[name] if stamp_ns(m.header.stamp) == t_ns]
+            if not hits:
+                return None
+            out[name] = hits[-1]
+        idx = [i for i, m in enumerate(self.got["total"]) if stamp_ns(m.header.stamp) == t_ns][-1]
+        if len(self.got["effort_command"]) <= idx:
+            return None
+        out["effort_command"] = self.got["effort_command"][idx]
+        return out
+
+    def wait_outputs(self, t_ns: int, timeout: float = ANSWER_TIMEOUT) -> dict:
+        result = {}
+
+        def have():
+            r = self.outputs_at(t_ns)
+            if r is not None:
+                result.update(r)
+            return r is not None
+        assert self.spin_until(have, timeout), f"no complete answer stamped {t_ns}"
+        return result
+
+    def answered(self, t_ns: int) -> bool:
+        return any(stamp_ns(m.header.stamp) == t_ns for name in JS_OUTPUTS for m in self.got[name])
+
+    def diag_values(self, status=None) -> dict:
+        status = status or (self.diagnostics[-1] if self.diagnostics else None)
+        return {kv.key: kv.value for kv in status.values} if status is not None else {}
+
+    def wait_diag(self, pred, timeout: float = ANSWER_TIMEOUT) -> dict:
+        """The first diagnostics values (received from now on) for which ``pred(values)`` holds."""
+        start = len(self.diagnostics)
+        found = {}
+
+        def check():
+            for s in self.diagnostics[start:]:
+                v = self.diag_values(s)
+                if pred(v):
+                    found.update(v, _level=s.level, _message=s.message)
+                    return True
+            return False
+        assert self.spin_until(check, timeout), (f"diagnostics never matched; last: "
+                                                 f"{self.diag_values()}")
+        return found
+
+    # ---- parameters ---------------------------------------------------------------------------
+    def set_parameters(self, **values):
+        """Set parameters on the node over its service; returns the list of SetParametersResult."""
+        assert self.spin_until(lambda: self._param_client.service_is_ready(), START_TIMEOUT), \
+            "set_parameters service not available"
+        req = SetParameters.Request()
+        req.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
+        fut = self._param_client.call_async(req)
+        assert self.spin_until(fut.done, ANSWER_TIMEOUT), "set_parameters did not answer"
+        return fut.result().results
+
+    # ---- publishing ---------------------------------------------------------------------------
+    def publish_js(self, names, q, qd, t_ns: int, effort=None):
+        m = JointState()
+        m.header.stamp = time_msg(t_ns)
+        m.name = list(names)
+        m.position = float_array(q) if len(q) else float_array([])
+        m.velocity = float_array(qd) if len(qd) else float_array([])
+        if effort is not None:
+            m.effort = float_array(effort)
+        self.pub_js.publish(m)
+        return m
+
+    def publish_ref(self, names, q, qd, qdd, t_ns: int, from_start_ns: int = 0, points: bool = True):
+        m = JointTrajectory()
+        m.header.stamp = time_msg(t_ns)
+        m.joint_names = list(names)
+        if points:
+            p = JointTrajectoryPoint()
+            p.positions, p.velocities, p.accelerations = float_array(q), float_array(qd), float_array(qdd)
+            p.time_from_start.sec, p.time_from_start.nanosec = divmod(from_start_ns, 1_000_000_000)
+            m.points = [p]
+        self.pub_ref.publish(m)
+        return m
+
+    def publish_payload(self, mass, com=(0.0, 0.0, 0.0), inertia=None, frame="link_6"):
+        I = np.zeros((3, 3)) if inertia is None else np.asarray(inertia, dtype=float)
+        m = InertiaStamped()
+        m.header.frame_id = frame
+        m.inertia.m = float(mass)
+        m.inertia.com.x, m.inertia.com.y, m.inertia.com.z = (float(c) for c in com)
+        m.inertia.ixx, m.inertia.ixy, m.inertia.ixz = float(I[0, 0]), float(I[0, 1]), float(I[0, 2])
+        m.inertia.iyy, m.inertia.iyz, m.inertia.izz = float(I[1, 1]), float(I[1, 2]), float(I[2, 2])
+        self.pub_payload.publish(m)
+        return m
+
+    def close(self):
+        self.executor.remove_node(self.node)
+        self.node.destroy_node()
+
+
+class Stamps:
+    """Increasing stamps; ``fresh()`` leaves a gap longer than acceleration_max_dt (a new estimate)."""
+
+    def __init__(self, start_ns: int):
+        self.t = start_ns
+
+    def next(self, dt_ns: int = 10_000_000) -> int:
+        self.t += dt_ns
+        return self.t
+
+    def fresh(self) -> int:
+        return self.next(2_000_000_000)
+
+
+def expected(model, q, qd, qdd, terms=("inertial", "coriolis", "gravity")) -> dict:
+    s = split_torques(model, q, qd, qdd)
+    out = {"inertial": s.inertial, "coriolis": s.coriolis, "gravity": s.gravity, "total": s.total,
+           "coriolis_error": coriolis_error_pct(s),
+           "effort_command": sum(getattr(s, t) for t in terms)}
+    return out
+
+
+def check_outputs(outs: dict, model, q, qd, qdd, names, terms=("inertial", "coriolis", "gravity")):
+    """Every output against the core's split of the same state, to 1e-9, names and fields as promised."""
+    exp = expected(model, q, qd, qdd, terms)
+    stamps = {stamp_ns(outs[k].header.stamp) for k in JS_OUTPUTS}
+    assert len(stamps) == 1, stamps
+    for name in JS_OUTPUTS:
+        m = outs[name]
+        assert list(m.name) == list(names), (name, list(m.name))
+        assert len(m.position) == 0 and len(m.velocity) == 0
+        got = np.asarray(m.effort)
+        assert np.all(np.isfinite(got)), (name, got)
+        np.testing.assert_allclose(got, exp[name], rtol=0, atol=TOL, err_msg=name)
+    cmd = outs["effort_command"]
+    np.testing.assert_allclose(np.asarray(cmd.data), exp["effort_command"], rtol=0, atol=TOL,
+                               err_msg="effort_command")
+    assert cmd.layout.dim[0].size == len(names)
+
+
+def init_rclpy():
+    if not rclpy.ok():
+        rclpy.init()
+
+
+def shutdown_rclpy():
+    rclpy.try_shutdown()
