@@ -1,0 +1,135 @@
+"""Speed of the dynamics core, as ratios against Pinocchio measured in the same process.
+
+    .venv/bin/python benchmarks/bench_core.py [--quick]
+
+1. One state, all three parts (inertial, Coriolis/centripetal, gravity) and the total:
+   ``split_torques`` against Pinocchio's three-way split from Python
+   (rnea, nonLinearEffects, computeGeneralizedGravity). Blocks of the two alternate, so both see
+   the same machine load; the figure is the median over blocks of the per-block ratio.
+2. A batch of 10⁶ states: ``split_torques`` on (N, 6) arrays (vectorised, chunked) against a Python
+   loop over Pinocchio's split (timed on a subset, per state), and the peak memory the batch adds
+   beyond its inputs and outputs.
+3. Table 1's analogue: the report's Lagrange-Euler terms, case I and II.
+Writes benchmarks/results/core.json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from ledyn_ros.analysis.paper import table1_timing  # noqa: E402
+from ledyn_ros.dynamics import load_model, split_torques  # noqa: E402
+from ledyn_ros.dynamics.urdf_export import to_urdf  # noqa: E402
+
+
+def pin_setup(model):
+    pm = pin.buildModelFromXML(to_urdf(model))
+    pm.gravity.linear[:] = model.gravity
+    return pm, pm.createData()
+
+
+def pin_split(pm, pd, q, qd, qdd):
+    G = pin.computeGeneralizedGravity(pm, pd, q)
+    nle = pin.nonLinearEffects(pm, pd, q, qd)
+    tau = pin.rnea(pm, pd, q, qd, qdd)
+    return tau - nle, nle - G, G, tau
+
+
+def per_call(fn, n):
+    t0 = time.perf_counter()
+    for _ in range(n):
+        fn()
+    return (time.perf_counter() - t0) / n
+
+
+def single_state(arm, blocks, calls):
+    model = load_model(arm)
+    pm, pd = pin_setup(model)
+    rng = np.random.default_rng(1)
+    q, qd, qdd = rng.uniform(-1, 1, size=(3, model.n))
+    ours = lambda: split_torques(model, q, qd, qdd)     # noqa: E731
+    theirs = lambda: pin_split(pm, pd, q, qd, qdd)      # noqa: E731
+    ours(), theirs()
+    t_ours, t_pin, ratios = [], [], []
+    for _ in range(blocks):
+        a = per_call(theirs, calls)
+        b = per_call(ours, calls)
+        t_pin.append(a)
+        t_ours.append(b)
+        ratios.append(b / a)
+    return {"arm": arm, "ours_us": statistics.median(t_ours) * 1e6, "pinocchio_us": statistics.median(t_pin) * 1e6,
+            "ratio": statistics.median(ratios)}
+
+
+def batch(arm, N, loop_n):
+    model = load_model(arm)
+    pm, pd = pin_setup(model)
+    rng = np.random.default_rng(2)
+    Q, QD, QDD = rng.uniform(-1, 1, size=(3, N, model.n))
+    split_torques(model, Q[:10], QD[:10], QDD[:10])
+    t_loop = []
+    t_batch = []
+    for _ in range(3):                                   # alternate, keep the best of each
+        t0 = time.perf_counter()
+        for k in range(loop_n):
+            pin_split(pm, pd, Q[k], QD[k], QDD[k])
+        t_loop.append((time.perf_counter() - t0) / loop_n)
+        t0 = time.perf_counter()
+        out = split_torques(model, Q, QD, QDD)
+        t_batch.append((time.perf_counter() - t0) / N)
+        del out
+    # memory: what the call allocates beyond its four (N, n) outputs
+    tracemalloc.start()
+    out = split_torques(model, Q, QD, QDD)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    outputs = 4 * out.total.nbytes
+    del out
+    return {"arm": arm, "N": N, "ours_us_per_state": min(t_batch) * 1e6,
+            "pinocchio_loop_us_per_state": min(t_loop) * 1e6, "speedup": min(t_loop) / min(t_batch),
+            "peak_alloc_MB": peak / 2 ** 20, "outputs_MB": outputs / 2 ** 20,
+            "scratch_MB": (peak - outputs) / 2 ** 20}
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")
+    args = ap.parse_args()
+    blocks, calls, N, loop_n = (5, 500, 20_000, 2_000) if args.quick else (15, 2_000, 1_000_000, 20_000)
+    res = {"python": platform.python_version(), "numpy": np.__version__, "pinocchio": pin.__version__,
+           "single": [], "batch": []}
+    print("One state, all three parts + total (median of alternating blocks)")
+    print(f"{'arm':10s} {'ours µs':>9s} {'pin µs':>9s} {'ours/pin':>9s}")
+    for arm in ("puma560", "stanford"):
+        r = single_state(arm, blocks, calls)
+        res["single"].append(r)
+        print(f"{arm:10s} {r['ours_us']:9.2f} {r['pinocchio_us']:9.2f} {r['ratio']:9.2f}")
+    print(f"\nBatch of {N} states vs a Python loop over Pinocchio's split")
+    print(f"{'arm':10s} {'ours µs/st':>11s} {'pin loop':>9s} {'speedup':>8s} {'scratch MB':>11s} {'outputs MB':>11s}")
+    for arm in ("puma560", "stanford"):
+        r = batch(arm, N, loop_n)
+        res["batch"].append(r)
+        print(f"{arm:10s} {r['ours_us_per_state']:11.3f} {r['pinocchio_loop_us_per_state']:9.3f} "
+              f"{r['speedup']:8.2f} {r['scratch_MB']:11.1f} {r['outputs_MB']:11.1f}")
+    t = table1_timing(repeats=500 if args.quick else 3000)
+    res["table1"] = t
+    print("\nTable 1 analogue (Stanford, one state): "
+          f"I {t['I'] * 1e6:.1f} µs, II {t['II'] * 1e6:.1f} µs, II/I {t['II'] / t['I']:.2f} "
+          f"(report: 0.208 s, 0.147 s, 0.71); compiled NE split {t['NE'] * 1e6:.1f} µs")
+    out = Path(__file__).resolve().parent / "results" / ("core_quick.json" if args.quick else "core.json")
+    out.write_text(json.dumps(res, indent=2) + "\n")
+    print(f"\nwrote {out}")
+
+
+if __name__ == "__main__":
+    main()
