@@ -255,7 +255,7 @@ def split_kernel(model) -> Kernel:
     return k
 
 
-CHUNK = 2048   # states per array pass: temporaries stay in cache, memory stays bounded
+CHUNK = 8192   # states per array pass: temporaries stay in cache (measured best of 1k-16k), memory bounded
 
 
 def kernel_and_payload(model):
