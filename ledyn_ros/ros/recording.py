@@ -579,3 +579,70 @@ def record_topics_iter(names: Iterable[str]) -> list[str]:
             if part and part not in out:
                 out.append(part)
     return out
+
+
+def record_split_run(rec: BagRecorder, joint_names, stamps_ns, q, qd, qdd, split, loads=None,
+                     state_source: str = "reference", namespace: str = "/inverse_dynamics",
+                     error_pct=None, effort_command: bool = True, log_delay_ns: int = 0) -> int:
+    """Record a computed run the way the node does (issue 3's topics): for each sample its input
+    state (``reference`` JointTrajectory or ``joint_states`` JointState), a ``payload`` message
+    whenever the load (kg) changes, and the outputs ``<ns>/{inertial,coriolis,gravity,total,
+    coriolis_error}`` (JointState, efforts, stamped with the state's stamp) and
+    ``<ns>/effort_command``. ``split``: a TorqueSplit of (N, n) arrays. Returns the messages written.
+
+    For tests, benchmarks and demos without a running node; log time = stamp + ``log_delay_ns``.
+    """
+    import numpy as np
+    from builtin_interfaces.msg import Time
+    from geometry_msgs.msg import InertiaStamped
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from . import qos as node_qos
+    names = list(joint_names)
+    N = len(stamps_ns)
+    if error_pct is None:
+        c, f2 = np.abs(split.coriolis), np.abs(split.total)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            error_pct = np.where(f2 > 0, 100.0 * c / np.where(f2 > 0, f2, 1.0), np.where(c > 0, np.inf, 0.0))
+    in_topic = "reference" if state_source == "reference" else "joint_states"
+    rec.add_topic(in_topic, JointTrajectory if in_topic == "reference" else JointState,
+                  node_qos.REFERENCE if in_topic == "reference" else node_qos.JOINT_STATES)
+    rec.add_topic("payload", InertiaStamped, node_qos.PAYLOAD)
+    parts = {"inertial": split.inertial, "coriolis": split.coriolis, "gravity": split.gravity,
+             "total": split.total, "coriolis_error": error_pct}
+    for k in parts:
+        rec.add_topic(f"{namespace}/{k}", JointState, node_qos.OUTPUT)
+    if effort_command:
+        rec.add_topic(f"{namespace}/effort_command", Float64MultiArray, node_qos.OUTPUT)
+    written = 0
+    last_load = None
+    for i in range(N):
+        t = int(stamps_ns[i])
+        stamp = Time(sec=t // 1_000_000_000, nanosec=t % 1_000_000_000)
+        log = t + int(log_delay_ns)
+        load = float(loads[i]) if loads is not None else 0.0
+        if loads is not None and load != last_load:
+            p = InertiaStamped()
+            p.header.stamp = stamp
+            p.inertia.m = load
+            written += rec.write("payload", p, log, t)
+            last_load = load
+        if in_topic == "reference":
+            m = JointTrajectory(joint_names=names)
+            m.header.stamp = stamp
+            m.points = [JointTrajectoryPoint(positions=q[i].tolist(), velocities=qd[i].tolist(),
+                                             accelerations=qdd[i].tolist())]
+        else:
+            m = JointState(name=names, position=q[i].tolist(), velocity=qd[i].tolist())
+            m.header.stamp = stamp
+        written += rec.write(in_topic, m, log, t)
+        for k, arr in parts.items():
+            o = JointState(name=names, effort=arr[i].tolist())
+            o.header.stamp = stamp
+            written += rec.write(f"{namespace}/{k}", o, log + 1, t)
+        if effort_command:
+            written += rec.write(f"{namespace}/effort_command",
+                                 Float64MultiArray(data=split.total[i].tolist()), log + 1, t)
+    return written

@@ -1,0 +1,622 @@
+"""The report's error tables from recorded runs: streaming, memory bounded, no ROS.
+
+A bag of the node (issue 3) holds its inputs (``joint_states``, ``reference``, ``payload``) and its
+outputs (``~/inertial``, ``~/coriolis``, ``~/gravity``, ``~/total``, ``~/coriolis_error``), each
+output stamped with the stamp of the state it was computed from. ``RunAnalysis`` joins them by
+stamp and, per sample, computes the report's error (§4.2)
+
+    Error_i = |(f2_i − f1_i) / f2_i| · 100,   f2 = inertial + coriolis + gravity,  f1 = f2 − coriolis
+
+from the *recorded* parts, and accumulates:
+
+- ``PaperPoints``: samples at the report's operating points (every q_i = 0.4, q̇_i = q̈_i = v for
+  v in OPERATING_V; the load in effect from the payload topic, 0 kg when none was sent): the rows
+  of Tables 2-4, exact (one value per point; repeated samples must agree, their spread is kept);
+- ``BinnedErrors``: every sample, binned by speed s = max_i |q̇_i| (the report's v when all joints
+  move alike) and by load: count, median, p95 and max per joint. Memory is fixed: quantiles come
+  from a log histogram of 200 bins per decade (1e-6 … 1e6 %), i.e. within ±0.6 % of the exact
+  order statistic; max and count are exact;
+- ``speed_limits``: per joint and load the largest speed at which the error stays under a
+  tolerance (default 5 %): every bin (or operating point) up to it has its statistic below it;
+- optionally the split recomputed from the recorded states with another model / payload model
+  (``Recompute``), with its own tables and the largest difference to what was recorded.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import paper
+
+OUTPUT_KINDS = ("inertial", "coriolis", "gravity", "total", "coriolis_error")
+INPUT_KINDS = ("joint_states", "reference", "payload")
+NEEDED = ("inertial", "coriolis", "gravity")
+OP_TOL = 1e-9                  # how exactly a state must sit on an operating point
+HIST_LO, HIST_DECADES, HIST_PER_DECADE = -6.0, 12, 200
+HIST_BINS = HIST_DECADES * HIST_PER_DECADE
+STATE_WINDOW = 4096            # states kept for the join (about 4 s at 1 kHz)
+OUTPUT_WINDOW = 64             # samples whose outputs may still be arriving
+BLOCK = 4096                   # samples per vectorised block
+
+
+def topic_kind(topic: str) -> str | None:
+    """What a topic is, from its last name part: an input, an output, or None (not analysed)."""
+    last = topic.rstrip("/").rsplit("/", 1)[-1]
+    return last if last in OUTPUT_KINDS or last in INPUT_KINDS else None
+
+
+def stamp_ns(header) -> int:
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+# ----------------------------------------------------------------------------------------------
+# Accumulators
+# ----------------------------------------------------------------------------------------------
+
+@dataclass
+class _Bin:
+    count: int
+    hist: np.ndarray          # (n, HIST_BINS + 2): [0] = 0 or below 1e-6 %, [-1] = above 1e6 % or inf
+    emax: np.ndarray          # (n,)
+    smin: float
+    smax: float
+
+
+def _hist_index(err: np.ndarray) -> np.ndarray:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = np.floor((np.log10(err) - HIST_LO) * HIST_PER_DECADE) + 1
+    k = np.where(np.isfinite(k), k, np.where(err > 0, HIST_BINS + 1, 0))
+    return np.clip(k, 0, HIST_BINS + 1).astype(np.int64)
+
+
+def _hist_quantile(hist_j: np.ndarray, count: int, emax: float, p: float) -> float:
+    rank = max(1, math.ceil(p * count))
+    k = int(np.searchsorted(np.cumsum(hist_j), rank))
+    if k <= 0:
+        return 0.0 if emax <= 10 ** HIST_LO else 10 ** HIST_LO
+    if k >= HIST_BINS + 1:
+        return emax
+    return min(emax, 10 ** (HIST_LO + (k - 0.5) / HIST_PER_DECADE))
+
+
+class BinnedErrors:
+    """Error per joint binned by (load, speed); fixed memory per bin."""
+
+    def __init__(self, n: int, bin_width: float = 0.25):
+        if not bin_width > 0:
+            raise ValueError("bin_width must be > 0")
+        self.n, self.bin_width = n, float(bin_width)
+        self.bins: dict[tuple[float, int], _Bin] = {}
+        self.samples = 0
+
+    def add(self, loads: np.ndarray, speed: np.ndarray, err: np.ndarray) -> None:
+        ok = np.isfinite(speed)
+        if not ok.all():
+            loads, speed, err = loads[ok], speed[ok], err[ok]
+        if len(speed) == 0:
+            return
+        b = np.floor(speed / self.bin_width).astype(np.int64)
+        idx = _hist_index(err)                                   # (N, n)
+        flat = idx + (np.arange(self.n) * (HIST_BINS + 2))[None, :]
+        keys = np.stack([loads, b.astype(float)], axis=1)
+        uniq, inv = np.unique(keys, axis=0, return_inverse=True)
+        inv = inv.reshape(-1)
+        for g, (load, bi) in enumerate(uniq):
+            m = inv == g
+            key = (float(load), int(bi))
+            hist = np.bincount(flat[m].ravel(), minlength=self.n * (HIST_BINS + 2)).reshape(self.n, -1)
+            e = err[m]
+            s = speed[m]
+            cur = self.bins.get(key)
+            if cur is None:
+                self.bins[key] = _Bin(int(m.sum()), hist, e.max(axis=0), float(s.min()), float(s.max()))
+            else:
+                cur.count += int(m.sum())
+                cur.hist += hist
+                np.maximum(cur.emax, e.max(axis=0), out=cur.emax)
+                cur.smin, cur.smax = min(cur.smin, float(s.min())), max(cur.smax, float(s.max()))
+        self.samples += len(speed)
+
+    def rows(self) -> list[dict]:
+        """One row per (load, speed bin): count, speed range, median/p95/max per joint."""
+        out = []
+        for (load, bi), b in sorted(self.bins.items()):
+            row = {"load_kg": load, "speed_lo": bi * self.bin_width, "speed_hi": (bi + 1) * self.bin_width,
+                   "speed_min": b.smin, "speed_max": b.smax, "count": b.count}
+            for j in range(self.n):
+                row[f"median{j + 1}"] = _hist_quantile(b.hist[j], b.count, float(b.emax[j]), 0.5)
+                row[f"p95_{j + 1}"] = _hist_quantile(b.hist[j], b.count, float(b.emax[j]), 0.95)
+                row[f"max{j + 1}"] = float(b.emax[j])
+            out.append(row)
+        return out
+
+    def loads(self) -> list[float]:
+        return sorted({k[0] for k in self.bins})
+
+
+class PaperPoints:
+    """The error at each operating point (load, v), exact; repeated samples must agree."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.points: dict[tuple[float, float], list] = {}    # -> [err (n,), count, spread]
+        self.samples = 0
+
+    def add(self, loads, v, err) -> None:
+        for load, vv, e in zip(loads, v, err):
+            key = (float(load), float(vv))
+            cur = self.points.get(key)
+            if cur is None:
+                self.points[key] = [e.copy(), 1, 0.0]
+            else:
+                d = np.abs(e - cur[0])
+                d = d[np.isfinite(d)]
+                cur[1] += 1
+                cur[2] = max(cur[2], float(d.max()) if d.size else 0.0)
+        self.samples += len(v)
+
+    def rows(self, arm: str) -> list[dict]:
+        """Rows as ``paper.published_rows()``: table, load_kg, arm, v, E1..En (+ count, spread)."""
+        table_of = {load: t for t, load in paper.LOADS_BY_TABLE.items()}
+        out = []
+        for (load, v), (e, count, spread) in sorted(self.points.items()):
+            table = next((t for l, t in table_of.items() if abs(l - load) <= 1e-9), None)
+            row = {"table": table, "load_kg": load, "arm": arm, "v": v, "count": count, "spread": spread}
+            row.update({f"E{i + 1}": float(e[i]) for i in range(self.n)})
+            out.append(row)
+        return out
+
+
+def operating_mask(q, qd, qdd):
+    """(mask, v): samples at an operating point q_i = 0.4, q̇_i = q̈_i = v ∈ OPERATING_V (q̈ only
+    checked where known)."""
+    v = qd[:, 0]
+    ok = np.all(np.abs(q - paper.Q_OP) <= OP_TOL, axis=1)
+    ok &= np.all(np.abs(qd - v[:, None]) <= OP_TOL, axis=1)
+    known = np.all(np.isfinite(qdd), axis=1)
+    ok &= ~known | np.all(np.abs(qdd - v[:, None]) <= OP_TOL, axis=1)
+    ops = np.asarray(paper.OPERATING_V, dtype=float)
+    near = np.abs(v[:, None] - ops[None, :]) <= OP_TOL
+    ok &= near.any(axis=1)
+    vv = np.where(near.any(axis=1), ops[np.argmax(near, axis=1)], v)
+    return ok, vv
+
+
+def speed_limits(binned_rows, n: int, tolerance: float = 5.0, stat: str = "p95") -> list[dict]:
+    """Per load and joint: the largest speed with the error below ``tolerance`` (%) in every bin up
+    to it (``stat`` = median, p95 or max of the bin). ``limit`` None: already above at the lowest
+    bin; ``all_below`` True: never above in the run (the limit is then only a lower bound)."""
+    key = {"median": "median{}", "p95": "p95_{}", "max": "max{}"}[stat]
+    out = []
+    for load in sorted({r["load_kg"] for r in binned_rows}):
+        rows = sorted((r for r in binned_rows if r["load_kg"] == load), key=lambda r: r["speed_lo"])
+        for j in range(1, n + 1):
+            limit, first_bad = None, None
+            for r in rows:
+                if r[key.format(j)] < tolerance:
+                    limit = r["speed_max"]
+                else:
+                    first_bad = r["speed_min"]
+                    break
+            out.append({"load_kg": load, "joint": j, "limit": limit, "first_above": first_bad,
+                        "all_below": first_bad is None, "tolerance": tolerance, "stat": stat})
+    return out
+
+
+def paper_limits(rows, n: int, tolerance: float = 5.0) -> list[dict]:
+    """Per arm, load and joint: the largest operating speed v with E < tolerance at every v' ≤ v."""
+    out = []
+    for arm in sorted({r["arm"] for r in rows}):
+        for load in sorted({r["load_kg"] for r in rows if r["arm"] == arm}):
+            rr = sorted((r for r in rows if r["arm"] == arm and r["load_kg"] == load), key=lambda r: r["v"])
+            for j in range(1, n + 1):
+                limit, first_bad = None, None
+                for r in rr:
+                    if r[f"E{j}"] < tolerance:
+                        limit = r["v"]
+                    else:
+                        first_bad = r["v"]
+                        break
+                out.append({"arm": arm, "load_kg": load, "joint": j, "limit": limit,
+                            "first_above": first_bad, "all_below": first_bad is None,
+                            "tolerance": tolerance})
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# The split recomputed from the recorded states
+# ----------------------------------------------------------------------------------------------
+
+class Recompute:
+    """split_torques(model with the recorded payload, q, q̇, q̈) for every sample with a full state.
+
+    q̈ is the recorded one for ``reference``; for ``joint_states`` it is the backward difference of
+    velocities over stamps (no filter; the first state has none and is left out).
+    """
+
+    def __init__(self, model_name: str, payload_model: str = "paper", method: str = "ne"):
+        from ..dynamics import load_model
+        self.base = load_model(model_name)
+        self.model_name, self.payload_model, self.method = model_name, payload_model, method
+        self._models: dict = {}
+        self.samples = 0
+        self.skipped = 0
+        self.max_diff = {k: np.zeros(self.base.n) for k in ("inertial", "coriolis", "gravity")}
+
+    def model_for(self, payload):
+        key = payload
+        m = self._models.get(key)
+        if m is None:
+            mass, com, inertia = payload
+            if mass <= 0:
+                m = self.base
+            elif self.payload_model == "paper":      # eq. 18: the mass only
+                m = self.base.with_payload(mass, kind="paper")
+            else:
+                m = self.base.with_payload(mass, com=tuple(com), kind="rigid_body",
+                                           inertia=np.array(inertia, dtype=float).reshape(3, 3))
+            self._models[key] = m
+        return m
+
+    def run(self, payload_keys, q, qd, qdd, recorded: dict) -> tuple[np.ndarray, np.ndarray]:
+        """(mask of recomputed rows, parts (N, 3, n) with NaN where not recomputed)."""
+        from ..dynamics import split_torques
+        N, n = q.shape
+        full = np.all(np.isfinite(q), 1) & np.all(np.isfinite(qd), 1) & np.all(np.isfinite(qdd), 1)
+        parts = np.full((N, 3, n), np.nan)
+        for key in set(payload_keys[i] for i in np.flatnonzero(full)):
+            rows = np.array([full[i] and payload_keys[i] == key for i in range(N)])
+            s = split_torques(self.model_for(key), q[rows], qd[rows], qdd[rows], method=self.method)
+            parts[rows, 0], parts[rows, 1], parts[rows, 2] = s.inertial, s.coriolis, s.gravity
+        for k, name in enumerate(("inertial", "coriolis", "gravity")):
+            d = np.abs(parts[full, k] - recorded[name][full])
+            if d.size:
+                np.maximum(self.max_diff[name], d.max(axis=0), out=self.max_diff[name])
+        self.samples += int(full.sum())
+        self.skipped += int((~full).sum())
+        return full, parts
+
+
+# ----------------------------------------------------------------------------------------------
+# One run
+# ----------------------------------------------------------------------------------------------
+
+@dataclass
+class Pending:
+    payload: tuple
+    parts: dict = field(default_factory=dict)
+
+
+class RunAnalysis:
+    """Feed decoded messages in file order (``feed``), then ``finish()``; see the module doc."""
+
+    def __init__(self, metadata: dict | None = None, bin_width: float = 0.25,
+                 recompute: Recompute | None = None, sink=None):
+        meta = dict(metadata or {})
+        self.model = meta.get("model", "")
+        self.state_source = meta.get("state_source", "")
+        self.payload_model = meta.get("payload_model", "")
+        jn = meta.get("joint_names", "")
+        self.joint_names: list[str] | None = [s.strip() for s in jn.split(",") if s.strip()] or None
+        self.bin_width = bin_width
+        self.recompute = recompute
+        self.sink = sink
+        self.n: int | None = len(self.joint_names) if self.joint_names else None
+        self.binned: BinnedErrors | None = None
+        self.points: PaperPoints | None = None
+        self.binned_re: BinnedErrors | None = None
+        self.points_re: PaperPoints | None = None
+        self.states = {"joint_states": OrderedDict(), "reference": OrderedDict()}
+        self._prev_js: tuple | None = None      # (stamp, qd) for differencing
+        self.pending: OrderedDict[int, Pending] = OrderedDict()
+        self.payload = (0.0, (0.0, 0.0, 0.0), (0.0,) * 9)
+        self.payloads_seen: list[float] = []
+        self._index_cache: dict[tuple, np.ndarray | None] = {}
+        self._buf: list[tuple] = []
+        self.samples = 0
+        self.incomplete = 0
+        self.unmatched = 0
+        self.matched_by_order = 0
+        self.rejected_names = 0
+        self.max_recorded_error_diff = 0.0
+        self.sink_error: str | None = None
+
+    # -- input --------------------------------------------------------------------------------
+    def set_metadata(self, meta: dict) -> None:
+        if meta.get("model") and not self.model:
+            self.model = meta["model"]
+        if meta.get("state_source") and not self.state_source:
+            self.state_source = meta["state_source"]
+        if meta.get("payload_model") and not self.payload_model:
+            self.payload_model = meta["payload_model"]
+        if meta.get("joint_names") and not self.joint_names:
+            self.joint_names = [s.strip() for s in meta["joint_names"].split(",") if s.strip()]
+
+    def _order(self, names) -> np.ndarray | None:
+        key = tuple(names)
+        idx = self._index_cache.get(key, False)
+        if idx is False:
+            if self.joint_names is None:
+                self.joint_names = list(key)
+            pos = {nm: i for i, nm in enumerate(key)}
+            try:
+                idx = np.array([pos[nm] for nm in self.joint_names], dtype=np.int64)
+            except KeyError:
+                idx = None
+            self._index_cache[key] = idx
+        return idx
+
+    def _ensure(self, n: int) -> None:
+        if self.binned is None:
+            self.n = n
+            self.binned, self.points = BinnedErrors(n, self.bin_width), PaperPoints(n)
+            if self.recompute is not None:
+                self.binned_re, self.points_re = BinnedErrors(n, self.bin_width), PaperPoints(n)
+
+    def feed(self, kind: str, msg) -> None:
+        if kind in OUTPUT_KINDS:
+            self._output(kind, msg)
+        elif kind == "joint_states":
+            self._joint_state(msg)
+        elif kind == "reference":
+            self._reference(msg)
+        elif kind == "payload":
+            self._payload(msg)
+
+    def _remember(self, source: str, stamp: int, value) -> None:
+        d = self.states[source]
+        d[stamp] = value
+        if len(d) > STATE_WINDOW:
+            d.popitem(last=False)
+
+    def _joint_state(self, msg) -> None:
+        idx = self._order(msg.name) if len(msg.name) else None
+        if idx is None:
+            self.rejected_names += 1
+            return
+        stamp = stamp_ns(msg.header)
+        pos, vel = np.asarray(msg.position, float), np.asarray(msg.velocity, float)
+        if len(pos) != len(msg.name) or len(vel) != len(msg.name):
+            self.rejected_names += 1
+            return
+        q, qd = pos[idx], vel[idx]
+        qdd = np.full(len(idx), np.nan)
+        if self._prev_js is not None and stamp > self._prev_js[0]:
+            qdd = (qd - self._prev_js[1]) / ((stamp - self._prev_js[0]) * 1e-9)
+        self._prev_js = (stamp, qd)
+        self._remember("joint_states", stamp, (q, qd, qdd))
+
+    def _reference(self, msg) -> None:
+        if not len(msg.points) or not len(msg.joint_names):
+            return
+        idx = self._order(msg.joint_names)
+        if idx is None:
+            self.rejected_names += 1
+            return
+        p = msg.points[0]
+        n = len(msg.joint_names)
+
+        def arr(x):
+            a = np.asarray(x, float)
+            return a[idx] if len(a) == n else np.full(len(idx), np.nan)
+        self._remember("reference", stamp_ns(msg.header), (arr(p.positions), arr(p.velocities),
+                                                           arr(p.accelerations)))
+
+    def _payload(self, msg) -> None:
+        i = msg.inertia
+        self.payload = (float(i.m), (float(i.com.x), float(i.com.y), float(i.com.z)),
+                        (float(i.ixx), float(i.ixy), float(i.ixz), float(i.ixy), float(i.iyy),
+                         float(i.iyz), float(i.ixz), float(i.iyz), float(i.izz)))
+        if not self.payloads_seen or self.payloads_seen[-1] != self.payload[0]:
+            self.payloads_seen.append(self.payload[0])
+
+    def _output(self, kind: str, msg) -> None:
+        idx = self._order(msg.name) if len(msg.name) else None
+        if idx is None:
+            self.rejected_names += 1
+            return
+        stamp = stamp_ns(msg.header)
+        p = self.pending.get(stamp)
+        if p is None:
+            p = self.pending[stamp] = Pending(self.payload)
+            if len(self.pending) > OUTPUT_WINDOW:
+                self._finalize(*self.pending.popitem(last=False))
+        eff = np.asarray(msg.effort, float)
+        if len(eff) != len(msg.name):
+            return
+        p.parts[kind] = eff[idx]
+
+    def _lookup(self, stamp: int):
+        order = ("reference", "joint_states") if self.state_source == "reference" else ("joint_states", "reference")
+        for src in order:
+            s = self.states[src].get(stamp)
+            if s is not None:
+                return s
+        for src in order:   # zero/unstamped inputs: the latest state of the driving source
+            if self.states[src] and stamp == 0:
+                self.matched_by_order += 1
+                return next(reversed(self.states[src].values()))
+        return None
+
+    def _finalize(self, stamp: int, p: Pending) -> None:
+        if not all(k in p.parts for k in NEEDED):
+            self.incomplete += 1
+            return
+        n = len(p.parts["coriolis"])
+        self._ensure(n)
+        st = self._lookup(stamp)
+        if st is None:
+            self.unmatched += 1
+            nan = np.full(n, np.nan)
+            st = (nan, nan, nan)
+        self._buf.append((stamp, p.parts, st, p.payload))
+        if len(self._buf) >= BLOCK:
+            self._process()
+
+    def finish(self) -> None:
+        while self.pending:
+            self._finalize(*self.pending.popitem(last=False))
+        self._process()
+        if self.sink is not None and hasattr(self.sink, "close"):
+            try:
+                self.sink.close()
+            except Exception:  # noqa: BLE001 - the .rrd is optional; the tables must not depend on it
+                pass
+
+    # -- vectorised block ---------------------------------------------------------------------
+    def _process(self) -> None:
+        if not self._buf:
+            return
+        buf, self._buf = self._buf, []
+        N = len(buf)
+        stamps = np.fromiter((b[0] for b in buf), dtype=np.int64, count=N)
+        I = np.stack([b[1]["inertial"] for b in buf])
+        C = np.stack([b[1]["coriolis"] for b in buf])
+        G = np.stack([b[1]["gravity"] for b in buf])
+        q = np.stack([b[2][0] for b in buf])
+        qd = np.stack([b[2][1] for b in buf])
+        qdd = np.stack([b[2][2] for b in buf])
+        pkeys = [b[3] for b in buf]
+        loads = np.fromiter((k[0] for k in pkeys), dtype=float, count=N)
+        total = I + C + G
+        err = paper.coriolis_error_pct(coriolis=C, total=total)
+        rec_err = [b[1].get("coriolis_error") for b in buf]
+        have = [i for i, e in enumerate(rec_err) if e is not None]
+        if have:
+            d = np.abs(np.stack([rec_err[i] for i in have]) - err[have])
+            d = d[np.isfinite(d)]
+            if d.size:
+                self.max_recorded_error_diff = max(self.max_recorded_error_diff, float(d.max()))
+        speed = np.max(np.abs(qd), axis=1)
+        self.binned.add(loads, speed, err)
+        op, v = operating_mask(q, qd, qdd)
+        if op.any():
+            self.points.add(loads[op], v[op], err[op])
+        self.samples += N
+        if self.recompute is not None:
+            full, parts = self.recompute.run(pkeys, q, qd, qdd, {"inertial": I, "coriolis": C, "gravity": G})
+            if full.any():
+                tot = parts[full].sum(axis=1)
+                err_re = paper.coriolis_error_pct(coriolis=parts[full, 1], total=tot)
+                self.binned_re.add(loads[full], speed[full], err_re)
+                opf = op[full]
+                if opf.any():
+                    self.points_re.add(loads[full][opf], v[full][opf], err_re[opf])
+        if self.sink is not None and not hasattr(self.sink, "log_batch"):
+            try:      # a factory: made once the joint names are known
+                self.sink = self.sink(list(self.joint_names or [f"joint{j + 1}" for j in range(I.shape[1])]))
+            except Exception as exc:  # noqa: BLE001
+                self.sink_error, self.sink = str(exc), None
+        if self.sink is not None:
+            try:
+                from ..dynamics import TorqueSplit
+                self.sink.log_batch(stamps, TorqueSplit(I, C, G, total), err)
+            except Exception as exc:  # noqa: BLE001
+                self.sink_error = str(exc)
+                self.sink = None
+
+    # -- results ------------------------------------------------------------------------------
+    @property
+    def arm(self) -> str:
+        m = self.model or "unknown"
+        return m
+
+    def paper_rows(self, recomputed: bool = False) -> list[dict]:
+        pts = self.points_re if recomputed else self.points
+        return pts.rows(self.arm if not recomputed else f"{self.recompute.model_name}") if pts else []
+
+    def is_paper_run(self) -> bool:
+        return bool(self.points and self.points.samples and self.points.samples == self.samples)
+
+
+# ----------------------------------------------------------------------------------------------
+# Formatting
+# ----------------------------------------------------------------------------------------------
+
+def _f(x) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        if not np.isfinite(x):
+            return "inf"
+        return f"{x:.3g}" if abs(x) < 1000 else f"{x:.0f}"
+    return str(x)
+
+
+def _table(header, body, fmt: str) -> str:
+    if fmt == "markdown":
+        lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        lines += ["| " + " | ".join(r) + " |" for r in body]
+        return "\n".join(lines) + "\n"
+    widths = [max(len(h), *(len(r[k]) for r in body)) if body else len(h) for k, h in enumerate(header)]
+    lines = ["  ".join(h.rjust(w) for h, w in zip(header, widths))]
+    lines += ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in body]
+    return "\n".join(lines) + "\n"
+
+
+def format_binned(rows, n: int, fmt: str = "text", title: str = "") -> str:
+    """Median / p95 / max of the error (%) per joint, one line per (load, speed bin)."""
+    header = ["load kg", "speed rad/s", "samples"] + [f"E{j} med/p95/max" for j in range(1, n + 1)]
+    body = []
+    for r in rows:
+        body.append([f"{r['load_kg']:g}", f"{r['speed_lo']:.3g}-{r['speed_hi']:.3g}", str(r["count"])]
+                    + [f"{_f(r[f'median{j}'])}/{_f(r[f'p95_{j}'])}/{_f(r[f'max{j}'])}" for j in range(1, n + 1)])
+    head = (f"**{title}**\n\n" if fmt == "markdown" else f"{title}\n") if title else ""
+    return head + _table(header, body, fmt)
+
+
+def format_limits(limits, fmt: str = "text", title: str = "") -> str:
+    """The largest speed under the tolerance, one line per (arm/load), one column per joint."""
+    groups: OrderedDict = OrderedDict()
+    for r in limits:
+        groups.setdefault((r.get("arm", ""), r["load_kg"]), []).append(r)
+    n = max((r["joint"] for r in limits), default=0)
+    header = (["arm"] if any(k[0] for k in groups) else []) + ["load kg"] + [f"joint {j}" for j in range(1, n + 1)]
+    body = []
+    for (arm, load), rs in groups.items():
+        cells = []
+        for r in sorted(rs, key=lambda r: r["joint"]):
+            if r["limit"] is None:
+                cells.append(f"< {_f(r['first_above'])}")
+            elif r["all_below"]:
+                cells.append(f">= {_f(r['limit'])}")
+            else:
+                cells.append(_f(r["limit"]))
+        body.append(([arm] if any(k[0] for k in groups) else []) + [f"{load:g}"] + cells)
+    head = (f"**{title}**\n\n" if fmt == "markdown" else f"{title}\n") if title else ""
+    note = ("(rad/s; '< v': already above at the lowest speed v; '>= v': never above in the run)\n")
+    return head + _table(header, body, fmt) + ("\n" if fmt == "markdown" else "") + note
+
+
+def rows_csv(rows, columns=None) -> str:
+    if not rows:
+        return ""
+    cols = columns or list(rows[0].keys())
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n", extrasaction="ignore")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: ("" if r.get(k) is None else (repr(r[k]) if isinstance(r[k], float) else r[k]))
+                    for k in cols})
+    return buf.getvalue()
+
+
+def paper_table(rows, fmt: str = "text") -> str:
+    """Tables 2-4 beside the published values (the report's layout), via ``paper``; rows of arms
+    the report does not have are listed plainly."""
+    known = [r for r in rows if r["arm"] in paper.ARMS and r.get("table") is not None]
+    other = [r for r in rows if r not in known]
+    out = paper.format_comparison(known, fmt=fmt) if known else ""
+    if other:
+        n = max(int(k[1:]) for k in other[0] if k.startswith("E") and k[1:].isdigit())
+        header = ["arm", "load kg", "v"] + [f"E{j}" for j in range(1, n + 1)]
+        body = [[r["arm"], f"{r['load_kg']:g}", f"{r['v']:g}"] + [_f(r[f"E{j}"]) for j in range(1, n + 1)]
+                for r in other]
+        out += ("\n" if out else "") + "Operating points of the report (no published values for these):\n"
+        out += _table(header, body, fmt)
+    return out
