@@ -11,7 +11,7 @@ parameters), so a run against the node is a test of the node by an independent l
 """
 from .mjmodel import (INTEGRATORS, SimModel, build_sim_model, mujoco_urdf, payload_from_values)
 from .arm import SimArm, CommandRejected
-from .trajectory import SinusoidTrajectory
+from .trajectory import SinusoidTrajectory, default_home
 
 __all__ = ["INTEGRATORS", "SimModel", "build_sim_model", "mujoco_urdf", "payload_from_values",
-           "SimArm", "CommandRejected", "SinusoidTrajectory"]
+           "SimArm", "CommandRejected", "SinusoidTrajectory", "default_home"]

@@ -28,6 +28,18 @@ def _per_joint(name, value, n, default):
     return a
 
 
+def default_home(robot) -> np.ndarray:
+    """A posture inside the limits: mid-range where both limits are finite, else 0 (or 0.5 inside a
+    single finite limit). The sim arm starts here and the trajectories swing about it."""
+    lower = np.array([j.lower for j in robot.joints], dtype=float)
+    upper = np.array([j.upper for j in robot.joints], dtype=float)
+    lo_f, up_f = np.isfinite(lower), np.isfinite(upper)
+    lo0, up0 = np.where(lo_f, lower, 0.0), np.where(up_f, upper, 0.0)
+    mid = np.where(lo_f & up_f, 0.5 * (lo0 + up0), 0.0)
+    mid = np.where(lo_f & ~up_f, np.maximum(lo0 + 0.5, 0.0), mid)
+    return np.where(~lo_f & up_f, np.minimum(up0 - 0.5, 0.0), mid)
+
+
 class SinusoidTrajectory:
     """Per-joint sinusoids about a home posture, within the joint limits of ``robot``."""
 
@@ -38,12 +50,7 @@ class SinusoidTrajectory:
         lower = np.array([j.lower for j in robot.joints], dtype=float)
         upper = np.array([j.upper for j in robot.joints], dtype=float)
         prismatic = np.array([j.prismatic for j in robot.joints], dtype=bool)
-        lo_f, up_f = np.isfinite(lower), np.isfinite(upper)
-        lo0, up0 = np.where(lo_f, lower, 0.0), np.where(up_f, upper, 0.0)
-        mid = np.where(lo_f & up_f, 0.5 * (lo0 + up0), 0.0)
-        mid = np.where(lo_f & ~up_f, np.maximum(lo0 + 0.5, 0.0), mid)
-        mid = np.where(~lo_f & up_f, np.minimum(up0 - 0.5, 0.0), mid)
-        self.home = _per_joint("home", home, n, mid)
+        self.home = _per_joint("home", home, n, default_home(robot))
         if np.any(self.home < lower) or np.any(self.home > upper):
             raise ValueError(f"home {self.home.tolist()} is outside the joint limits")
         default_amp = np.where(prismatic, DEFAULT_AMPLITUDE_PRISMATIC, DEFAULT_AMPLITUDE_REVOLUTE)

@@ -1,0 +1,429 @@
+"""sim_arm: a MuJoCo simulation of an arm from config/, next to the inverse-dynamics node.
+
+    sim_arm --ros-args -p model:=puma560 -r effort_command:=/inverse_dynamics/effort_command
+
+MuJoCo's model is built from the URDF export (``ledyn_ros.sim``), so the motion is computed by an
+independent library. The arm follows ``reference`` (trajectory_msgs/JointTrajectory, first point)
+with a PD loop plus the feed-forward heard on ``effort_command`` (std_msgs/Float64MultiArray in
+model joint order, dropped when older than ``feedforward_timeout``), carries the payload heard on
+``payload`` (geometry_msgs/InertiaStamped in the last link's frame, reliable + transient-local) and
+publishes, at ``publish_rate`` in real time:
+
+- ``joint_states`` (sensor_msgs/JointState: position, velocity, effort = the applied joint force),
+- ``~/tracking_error`` (JointState: position = q_ref − q, velocity = q̇_ref − q̇, effort = the
+  feed-forward in use), same stamps,
+- ``/diagnostics``: achieved publish rate, real-time factor, step cost, slips, rejected commands by
+  reason, payload, gains.
+
+Stamps are the sim's clock mapped onto the ROS clock: start time + slipped time + sim time. When
+the machine cannot keep up, the sim catches up by stepping faster for up to ``max_lag`` and beyond
+that slips (skips wall time, counted); it never changes its physics step.
+doc/sim.md lists every parameter.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections import Counter
+
+import numpy as np
+import rclpy
+import rclpy.exceptions
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import InertiaStamped
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
+
+from ledyn_ros.dynamics import LedynError, load_model
+from ledyn_ros.dynamics.urdf_export import hand_frame_name
+from ledyn_ros.sim import CommandRejected, SimArm, build_sim_model, default_home
+from ledyn_ros.sim.mjmodel import INTEGRATORS, SimModelError
+
+from . import qos
+from .conversions import float_array, stamp_ns, time_msg
+
+NODE_NAME = "sim_arm"
+DOUBLES = Parameter.Type.DOUBLE_ARRAY
+
+# name: (default, description)
+PARAMS = {
+    "model": ("puma560", "Robot model: a name from config/ or a YAML/URDF path."),
+    "timestep": (1e-3, "MuJoCo physics step, s (0 < timestep <= 0.1)."),
+    "integrator": ("rk4", f"MuJoCo integrator: {', '.join(sorted(INTEGRATORS))}."),
+    "publish_rate": (1000.0, "Rate of joint_states in real time, Hz (rounded to a whole number of steps)."),
+    "kp": (DOUBLES, "PD position gains, one or one per joint (N·m/rad, N/m); empty: from pd_bandwidth."),
+    "kd": (DOUBLES, "PD velocity gains, one or one per joint; empty: from pd_bandwidth."),
+    "pd_bandwidth": (4.0, "Bandwidth of the derived PD gains, Hz (Kp = M_ii w², Kd = 2 zeta w M_ii)."),
+    "pd_damping_ratio": (1.0, "Damping ratio zeta of the derived PD gains."),
+    "feedforward_timeout": (0.1, "Feed-forward older than this (s) is dropped (0 applies none)."),
+    "max_effort": (DOUBLES, "Clip the applied joint force to +-this, one or per joint; empty: no clip."),
+    "damping": (DOUBLES, "Joint viscous damping, one or per joint (N·m·s/rad); empty: none."),
+    "armature": (DOUBLES, "Joint armature (rotor inertia), one or per joint; empty: none."),
+    "frictionloss": (DOUBLES, "Joint dry friction, one or per joint; empty: none."),
+    "joint_limits": (True, "Enforce the model's finite joint limits (MuJoCo limit constraints)."),
+    "initial_positions": (DOUBLES, "Start posture in model order; empty: mid-range / 0 (default_home)."),
+    "reference_extrapolation": (0.1, "The reference is extrapolated from its stamp with its own "
+                                     "velocity and acceleration for up to this long (s), then held."),
+    "max_lag": (0.05, "Behind real time by more than this (s), the sim slips instead of catching up."),
+    "status_period": (1.0, "Period of /diagnostics, s."),
+    "warn_period": (5.0, "Least time between two warnings of the same rejection reason, s."),
+    "executor": ("events", "events (rclpy EventsExecutor, spun with spin_once) or single_threaded."),
+    "rerun": ("", "Stream q, qd and the applied effort to Rerun: '' (off), 'spawn', 'connect', "
+                  "'connect:<url>' or 'save:<path.rrd>'."),
+}
+
+
+class StartupError(Exception):
+    """A bad start-up parameter; the message names it."""
+
+
+def _vector(name, value, n, *, allow_empty=True):
+    a = np.asarray([] if value is None else list(value), dtype=float)
+    if a.size == 0 and allow_empty:
+        return None
+    if a.size == 1:
+        a = np.full(n, a[0])
+    if a.shape != (n,) or not np.all(np.isfinite(a)):
+        raise StartupError(f"parameter '{name}': needs 1 or {n} finite numbers, got {list(value)}")
+    return a
+
+
+class SimArmNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        p = {}
+        for name, (default, desc) in PARAMS.items():
+            vector = default is DOUBLES      # one number or a list: dynamically typed, unset by default
+            try:
+                param = self.declare_parameter(
+                    name, None if vector else default,
+                    ParameterDescriptor(description=desc, read_only=True, dynamic_typing=vector))
+            except (rclpy.exceptions.InvalidParameterTypeException,
+                    rclpy.exceptions.InvalidParameterValueException) as exc:
+                raise StartupError(f"parameter '{name}': {exc}") from None
+            value = param.value
+            if vector and value is not None and not isinstance(value, (list, tuple, np.ndarray)):
+                value = [value]
+            if vector and value is not None:
+                try:
+                    value = [float(v) for v in value]
+                except (TypeError, ValueError):
+                    raise StartupError(f"parameter '{name}' must be numbers, got {value!r}") from None
+            p[name] = value
+        try:
+            robot = load_model(p["model"])
+        except LedynError as exc:
+            raise StartupError(f"parameter 'model': {exc}") from None
+        n = robot.n
+        self.robot = robot
+        for name in ("publish_rate", "timestep", "status_period", "pd_bandwidth"):
+            if not (math.isfinite(p[name]) and p[name] > 0):
+                raise StartupError(f"parameter '{name}' must be > 0, got {p[name]}")
+        for name in ("feedforward_timeout", "reference_extrapolation", "max_lag", "warn_period",
+                     "pd_damping_ratio"):
+            if not (math.isfinite(p[name]) and p[name] >= 0):
+                raise StartupError(f"parameter '{name}' must be >= 0, got {p[name]}")
+        if p["executor"] not in ("events", "single_threaded"):
+            raise StartupError(f"parameter 'executor' must be events or single_threaded, got {p['executor']!r}")
+        extras = {}
+        for name in ("damping", "armature", "frictionloss"):
+            v = _vector(name, p[name], n)
+            if v is not None and np.any(v < 0):
+                raise StartupError(f"parameter '{name}' must be >= 0")
+            extras[name] = 0.0 if v is None else v
+        try:
+            sim = build_sim_model(robot, timestep=p["timestep"], integrator=p["integrator"],
+                                  joint_limits=bool(p["joint_limits"]), **extras)
+        except SimModelError as exc:
+            raise StartupError(f"parameter 'timestep'/'integrator'/'model': {exc}") from None
+        for note in sim.notes:
+            self.get_logger().warning(f"MuJoCo model: {note}")
+        q0 = _vector("initial_positions", p["initial_positions"], n)
+        q0 = default_home(robot) if q0 is None else q0
+        kp, kd = _vector("kp", p["kp"], n), _vector("kd", p["kd"], n)
+        max_effort = _vector("max_effort", p["max_effort"], n)
+        for name, v in (("kp", kp), ("kd", kd), ("max_effort", max_effort)):
+            if v is not None and np.any(v < 0):
+                raise StartupError(f"parameter '{name}' must be >= 0")
+        try:
+            self.arm = SimArm(sim, kp=kp, kd=kd, bandwidth=p["pd_bandwidth"],
+                              damping_ratio=p["pd_damping_ratio"], ff_timeout=p["feedforward_timeout"],
+                              max_effort=np.inf if max_effort is None else max_effort,
+                              extrapolate_max=p["reference_extrapolation"], q0=q0)
+        except ValueError as exc:
+            raise StartupError(str(exc)) from None
+        self.q0 = q0
+        self.names = list(robot.joint_names)
+        self.frames = (robot.links[-1].name, hand_frame_name(robot))
+        self.steps_per_pub = max(1, int(round(1.0 / (p["publish_rate"] * p["timestep"]))))
+        self.period = self.steps_per_pub * p["timestep"]
+        self.max_lag = float(p["max_lag"])
+        self.status_period = float(p["status_period"])
+        self.warn_period = float(p["warn_period"])
+        self.executor_kind = p["executor"]
+        self.start_ns = self.get_clock().now().nanoseconds
+        self.slip_ns = 0
+        self._last_warn: dict[str, float] = {}
+        self.rejected = Counter()
+        self.received = Counter()
+        self.published = 0
+        self.slips = 0
+        self.divergences = 0
+        self.achieved_rate = 0.0
+        self._period = dict(t=time.monotonic(), pubs=0, sim=0.0, step_sum=0.0, step_max=0.0)
+
+        self.pub_js = self.create_publisher(JointState, "joint_states", qos.OUTPUT)
+        self.pub_err = self.create_publisher(JointState, "~/tracking_error", qos.OUTPUT)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS)
+        self.create_subscription(Float64MultiArray, "effort_command", self._on_effort, qos.OUTPUT)
+        self.create_subscription(JointTrajectory, "reference", self._on_reference, qos.REFERENCE)
+        self.create_subscription(InertiaStamped, "payload", self._on_payload, qos.PAYLOAD)
+
+        self.sink = None
+        if p["rerun"]:
+            try:
+                from ledyn_ros.viz.rerun_sink import RerunSink
+                self.sink = RerunSink(p["rerun"], self.names, app_id="ledyn_sim_arm")
+            except Exception as exc:  # noqa: BLE001 - ImportError, a bad target, no viewer
+                self.get_logger().error(f"rerun '{p['rerun']}' not available, running without it: {exc}")
+        self.get_logger().info(
+            f"{robot.name}: {n} joints, MuJoCo {p['integrator']} dt={p['timestep']} s, publishing every "
+            f"{self.steps_per_pub} step(s) ({1.0 / self.period:.1f} Hz), kp={np.round(self.arm.kp, 4).tolist()}, "
+            f"kd={np.round(self.arm.kd, 4).tolist()}")
+
+    # ---- clocks ---------------------------------------------------------------------------
+    def sim_to_ns(self, t: float) -> int:
+        return self.start_ns + self.slip_ns + int(round(t * 1e9))
+
+    def ns_to_sim(self, ns: int) -> float:
+        return (ns - self.start_ns - self.slip_ns) * 1e-9
+
+    # ---- inputs ---------------------------------------------------------------------------
+    def _reject(self, reason: str, detail: str):
+        self.rejected[reason] += 1
+        now = time.monotonic()
+        if now - self._last_warn.get(reason, -math.inf) >= self.warn_period:
+            self._last_warn[reason] = now
+            self.get_logger().warning(f"rejected ({reason}, {self.rejected[reason]} so far): {detail}")
+
+    def _on_effort(self, msg):
+        self.received["effort_command"] += 1
+        try:
+            self.arm.set_feedforward(msg.data)
+        except CommandRejected as exc:
+            self._reject(exc.reason, str(exc))
+
+    def _on_reference(self, msg):
+        self.received["reference"] += 1
+        if not msg.points:
+            self._reject("reference_empty", "trajectory has no points")
+            return
+        pt = msg.points[0]
+        ns = stamp_ns(msg.header.stamp)
+        t = self.arm.time if ns == 0 else self.ns_to_sim(ns)
+        try:
+            self.arm.set_reference(list(msg.joint_names), pt.positions, pt.velocities, pt.accelerations, t)
+        except CommandRejected as exc:
+            self._reject(exc.reason, str(exc))
+
+    def _on_payload(self, msg):
+        self.received["payload"] += 1
+        if msg.header.frame_id not in self.frames:
+            self._reject("payload_frame", f"frame_id '{msg.header.frame_id}' is not the last link's "
+                                          f"frame {list(self.frames)}")
+            return
+        i = msg.inertia
+        inertia = [[i.ixx, i.ixy, i.ixz], [i.ixy, i.iyy, i.iyz], [i.ixz, i.iyz, i.izz]]
+        try:
+            self.arm.set_payload(i.m, (i.com.x, i.com.y, i.com.z), inertia)
+        except CommandRejected as exc:
+            self._reject("payload", str(exc))
+            return
+        self.get_logger().info(f"payload {i.m} kg at ({i.com.x}, {i.com.y}, {i.com.z}) on the hand; "
+                               f"kp now {np.round(self.arm.kp, 4).tolist()}")
+
+    # ---- the loop -------------------------------------------------------------------------
+    def tick(self):
+        t0 = time.perf_counter()
+        try:
+            self.arm.step(self.steps_per_pub)
+        except FloatingPointError as exc:
+            self.divergences += 1
+            self.get_logger().error(f"{exc}; resetting the arm to its start posture")
+            self.arm.reset(self.q0)
+        dt_step = time.perf_counter() - t0
+        self.publish_state()
+        pr = self._period
+        pr["pubs"] += 1
+        pr["sim"] += self.period
+        pr["step_sum"] += dt_step
+        pr["step_max"] = max(pr["step_max"], dt_step)
+
+    def publish_state(self):
+        arm = self.arm
+        stamp = time_msg(self.sim_to_ns(arm.time))
+        q, qd = arm.state()
+        js = JointState()
+        js.header.stamp = stamp
+        js.name = self.names
+        js.position = float_array(q)
+        js.velocity = float_array(qd)
+        js.effort = float_array(arm.applied)
+        self.pub_js.publish(js)
+        e, ed = arm.tracking_error()
+        em = JointState()
+        em.header.stamp = stamp
+        em.name = self.names
+        em.position = float_array(e)
+        em.velocity = float_array(ed)
+        em.effort = float_array(arm.feedforward_at(arm.time))
+        self.pub_err.publish(em)
+        self.published += 1
+        if self.sink is not None:
+            try:
+                self.sink.log_joint_state(self.sim_to_ns(arm.time), q, qd, effort=arm.applied, prefix="sim")
+            except Exception as exc:  # noqa: BLE001
+                self.get_logger().error(f"rerun logging failed, turning it off: {exc}")
+                self._close_sink()
+
+    def publish_status(self):
+        pr = self._period
+        now = time.monotonic()
+        wall = max(now - pr["t"], 1e-9)
+        rate = pr["pubs"] / wall
+        rtf = pr["sim"] / wall
+        step_mean = pr["step_sum"] / pr["pubs"] if pr["pubs"] else 0.0
+        self.achieved_rate = rate
+        payload = self.arm.sim.payload
+        values = {
+            "publish_rate_target_hz": f"{1.0 / self.period:.1f}",
+            "publish_rate_achieved_hz": f"{rate:.1f}",
+            "real_time_factor": f"{rtf:.3f}",
+            "step_time_mean_ms": f"{step_mean * 1e3:.3f}",
+            "step_time_max_ms": f"{pr['step_max'] * 1e3:.3f}",
+            "slips": str(self.slips),
+            "slipped_s": f"{self.slip_ns * 1e-9:.3f}",
+            "divergences": str(self.divergences),
+            "published": str(self.published),
+            "sim_time_s": f"{self.arm.time:.3f}",
+            "payload_kg": f"{payload[0] if payload else 0.0}",
+            "feedforward_active": str(bool(np.any(self.arm.feedforward_at(self.arm.time)))),
+            "kp": str(np.round(self.arm.kp, 6).tolist()),
+            "kd": str(np.round(self.arm.kd, 6).tolist()),
+        }
+        for k, v in sorted(self.received.items()):
+            values[f"received_{k}"] = str(v)
+        for k, v in sorted(self.rejected.items()):
+            values[f"rejected_{k}"] = str(v)
+        st = DiagnosticStatus()
+        st.name = f"{self.get_name()}: simulated {self.robot.name}"
+        st.hardware_id = "mujoco"
+        slow = rtf < 0.9 and pr["pubs"] > 0
+        st.level = DiagnosticStatus.WARN if (slow or self.divergences) else DiagnosticStatus.OK
+        st.message = (f"{rate:.0f} Hz of {1.0 / self.period:.0f} Hz, real-time factor {rtf:.2f}"
+                      + (", behind real time" if slow else ""))
+        st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        arr = DiagnosticArray()
+        arr.header.stamp = time_msg(self.get_clock().now().nanoseconds)
+        arr.status = [st]
+        self.pub_diag.publish(arr)
+        self._period = dict(t=now, pubs=0, sim=0.0, step_sum=0.0, step_max=0.0)
+
+    def run(self, executor):
+        """Step in real time, serving callbacks in between, until rclpy shuts down."""
+        executor.add_node(self)
+        # EventsExecutor.spin_once(timeout_sec=0) in a tight loop starved the DDS side here (rclpy
+        # 7.1.6: a subscriber in another process received nothing); 0.1 ms is enough to let it work.
+        floor = 1e-4 if self.executor_kind == "events" else 0.0
+        next_tick = time.monotonic()
+        next_status = next_tick + self.status_period
+        while rclpy.ok():
+            now = time.monotonic()
+            if now >= next_tick:
+                lag = now - next_tick
+                if lag > self.max_lag:               # too far behind: skip wall time, don't rush physics
+                    missed = int(lag / self.period)
+                    next_tick += missed * self.period
+                    self.slip_ns += int(round(missed * self.period * 1e9))
+                    self.slips += 1
+                try:
+                    self.tick()
+                except Exception:  # noqa: BLE001 - publishing fails once SIGINT/SIGTERM shut rclpy down
+                    if rclpy.ok():
+                        raise
+                    break
+                next_tick += self.period
+                if not self._spin(executor, floor):  # callbacks are served even when behind
+                    break
+            elif not self._spin(executor, max(floor, min(next_tick - now, 0.01))):
+                break
+            if now >= next_status and rclpy.ok():
+                try:
+                    self.publish_status()
+                except Exception:  # noqa: BLE001
+                    if rclpy.ok():
+                        raise
+                    break
+                next_status = now + self.status_period
+
+    @staticmethod
+    def _spin(executor, timeout: float) -> bool:
+        try:
+            executor.spin_once(timeout_sec=timeout)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            return False
+        except Exception:  # noqa: BLE001 - rclpy raises RCLError once the context is shut down
+            if rclpy.ok():
+                raise
+            return False
+        return rclpy.ok()
+
+    def _close_sink(self):
+        sink, self.sink = self.sink, None
+        if sink is not None:
+            try:
+                sink.close()
+            except Exception as exc:  # noqa: BLE001
+                print(f"{NODE_NAME}: closing the rerun sink: {exc}", file=sys.stderr)
+
+    def close(self):
+        self._close_sink()
+        print(f"{NODE_NAME}: published {self.published} states over {self.arm.time:.3f} s of sim time, "
+              f"{self.slips} slip(s), rejected {dict(self.rejected)}", file=sys.stderr)
+
+
+def make_executor(kind: str):
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
+def main(argv=None) -> int:
+    rclpy.init(args=argv)
+    node = None
+    try:
+        try:
+            node = SimArmNode()
+        except StartupError as exc:
+            print(f"{NODE_NAME}: {exc}", file=sys.stderr)
+            return 2
+        node.run(make_executor(node.executor_kind))
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
