@@ -202,6 +202,22 @@ def test_load_model_reads_a_urdf_file(tmp_path, arm):
     assert s.source == "<urdf string>" and s.joint_names == ARM_JOINTS
 
 
+def test_nothing_is_loaded_or_fetched(monkeypatch, arm):
+    """Meshes (package://, http://) are never opened: visuals and collisions do not reach yourdfpy."""
+    import urllib.request
+
+    import trimesh
+
+    def forbidden(*a, **k):
+        raise AssertionError(f"tried to load {a!r}")
+
+    for mod, fn in ((trimesh, "load"), (trimesh, "load_mesh"), (trimesh, "load_remote"),
+                    (urllib.request, "urlopen")):
+        monkeypatch.setattr(mod, fn, forbidden)
+    m = model_from_urdf(ARM.encode(), tip="tool0")             # bytes are a document too
+    assert m.joint_names == ARM_JOINTS and m.source == "<urdf string>"
+
+
 def test_load_model_missing_urdf_file(tmp_path):
     with pytest.raises(ModelError, match="no such model file"):
         load_model(str(tmp_path / "absent.urdf"))
@@ -546,6 +562,7 @@ def test_unknown_root_and_tip():
     assert e.field == "root"
     e = refuse(ARM, r"field 'tip'.*unknown tip link 'gripper'.*tool0", tip="gripper")
     assert e.field == "tip"
+    refuse(ARM, r"unknown tip link 'tool'; did you mean tool0\?", tip="tool")
 
 
 def test_tip_not_below_root():
@@ -579,6 +596,8 @@ def test_bad_documents():
     refuse("<model name='x'/>", r"field 'robot'.*<robot>, got <model>")
     refuse('<robot name="x" xmlns:xacro="http://www.ros.org/wiki/xacro"><xacro:property name="a" value="1"/>'
            '<link name="a"/></robot>', r"xacro element")
+    refuse('<robot name="x" xmlns:xacro="http://wiki.ros.org/xacro"><link name="a"/>'
+           '<xacro:include filename="arm.xacro"/></robot>', r"<include> is a xacro element")
     refuse('<?xml version="1.0"?><!DOCTYPE robot [<!ENTITY m "1.0">]><robot name="x"><link name="a"/></robot>',
            r"DOCTYPE")
     refuse('<robot name="x"><link name="a"/><link name="b"/><link name="c"/>'
@@ -597,6 +616,11 @@ def test_bad_gravity_and_source(tmp_path):
     refuse(str(tmp_path / "missing.urdf"), r"cannot read URDF file")
     with pytest.raises(ModelError, match="string, bytes or a path"):
         model_from_urdf(42)
+
+
+def test_xacro_output_with_its_namespace_declaration_loads(arm):
+    expanded = ARM.replace('<robot name="skew5">', '<robot name="skew5" xmlns:xacro="http://wiki.ros.org/xacro">')
+    assert model_from_urdf(expanded, tip="tool0").joint_names == ARM_JOINTS
 
 
 def test_dataclass_fields_are_read_only(arm):

@@ -40,6 +40,7 @@ so the strict checks are ours. No ROS import here.
 """
 from __future__ import annotations
 
+import difflib
 import io
 import os
 import re
@@ -58,7 +59,7 @@ MOVING_TYPES = {"revolute": REVOLUTE, "continuous": REVOLUTE, "prismatic": PRISM
 INERTIA_ATTRS = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
 AXIS_MIN_NORM = 1e-9
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z")
-_XACRO_NS = "http://www.ros.org/wiki/xacro"
+_XACRO_NS = ("http://www.ros.org/wiki/xacro", "http://wiki.ros.org/xacro")
 
 
 # ---- errors ---------------------------------------------------------------------------------
@@ -114,7 +115,7 @@ def _parse_xml(data: bytes, w: _Where):
     for el in root.iter():
         if not isinstance(el.tag, str):
             w.fail("entity references are not accepted in a URDF", field="xml")
-        if etree.QName(el).namespace == _XACRO_NS:
+        if etree.QName(el).namespace in _XACRO_NS:
             w.fail(f"<{etree.QName(el).localname}> is a xacro element: expand the file with xacro "
                    "first", field="xml")
     if root.tag != "robot":
@@ -397,8 +398,11 @@ def model_from_urdf(source, root=None, tip=None, name=None, gravity=(0.0, 0.0, -
 
     for fld, val in (("root", root), ("tip", tip)):
         if val is not None and val not in ylinks:
+            close = difflib.get_close_matches(str(val), link_names, n=5, cutoff=0.5)
+            hint = f"did you mean {', '.join(close)}? " if close else ""
             shown = ", ".join(link_names[:30]) + (", ..." if len(link_names) > 30 else "")
-            w.fail(f"unknown {fld} link '{val}'; the robot's links are: {shown}", field=fld)
+            w.fail(f"unknown {fld} link '{val}'; {hint}the robot's {len(link_names)} links are: {shown}",
+                   field=fld)
     root = _default_root(link_names, parent_joint, w) if root is None else root
     tip = _default_tip(root, children, yjoints, w) if tip is None else tip
     path = _path(root, tip, parent_joint, yjoints, w)
