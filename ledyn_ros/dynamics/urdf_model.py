@@ -126,7 +126,8 @@ def _parse_xml(data: bytes, w: _Where):
 
 
 def _numbers(el, attr, count, w, where, default=None):
-    """``count`` finite numbers from attribute ``attr`` of ``el`` (None: the attribute is optional)."""
+    """``count`` finite numbers from attribute ``attr`` of ``el``; ``default`` is the value when the
+    attribute is absent, and None makes the attribute required."""
     text = el.get(attr)
     if text is None:
         if default is None:
