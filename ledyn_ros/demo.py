@@ -243,7 +243,8 @@ def run_arm(children: Children, arm: str, out_dir: Path, bag_root: Path, speeds,
         sweep = children.run("paper_sweep", command(
             "paper_sweep", "--model", arm, "--speeds", ",".join(f"{v:g}" for v in speeds),
             "--loads", ",".join(f"{x:g}" for x in loads), "--timeout", f"{timeout_s / 2:g}",
-            "--out", str(run.sweep_csv)), timeout_s, f"paper_sweep_{arm}")
+            "--out", str(run.sweep_csv), *(["--wait-joint-states"] if with_sim else [])),
+            timeout_s, f"paper_sweep_{arm}")
         text = sweep.log_path.read_text(errors="replace")
         if sweep.proc.returncode != 0:
             raise DemoError(f"paper_sweep for {arm} failed (exit {sweep.proc.returncode}):\n{text}\n"

@@ -86,6 +86,9 @@ def parse_args(argv):
     p.add_argument("--timeout", type=float, default=20.0,
                    help="seconds to wait for the node (discovery, payload, each answer)")
     p.add_argument("--out", default=None, help="write the node's answers to this CSV")
+    p.add_argument("--wait-joint-states", action="store_true",
+                   help="start only once the node's diagnostics show it receives joint_states "
+                        "(an arm, real or simulated, runs alongside and belongs in the bag)")
     p.add_argument("--payload-model", choices=("paper", "rigid_body"), default="paper",
                    help="the payload model the node must run with (checked in its diagnostics)")
     a = p.parse_args(argv)
@@ -102,7 +105,7 @@ class PaperSweep:
     """Drives the node; ``run()`` returns a SweepResult or raises SweepError."""
 
     def __init__(self, model, speeds=OPERATING_V, loads=LOADS, node_name="/inverse_dynamics",
-                 timeout_s=20.0, payload_model="paper", log=print):
+                 timeout_s=20.0, payload_model="paper", log=print, wait_joint_states=False):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import InertiaStamped
@@ -118,6 +121,7 @@ class PaperSweep:
         self.node_name = node_name
         self.timeout_s = timeout_s
         self.payload_model = payload_model
+        self.wait_joint_states = wait_joint_states
         self.log = log
         self.node = Node("paper_sweep")
         self._answers: dict[int, np.ndarray] = {}
@@ -185,6 +189,14 @@ class PaperSweep:
         names = d.get("joint_names", "")
         if names and names.split(",") != list(self.model.joint_names):
             raise SweepError(f"the node's joints {names} are not the model's {self.model.joint_names}")
+        if self.wait_joint_states:        # an arm (e.g. the sim) runs alongside: start once the node hears it
+            def hearing():
+                try:
+                    return int(self._diag.get("received.joint_states", "0")) > 0
+                except ValueError:
+                    return False
+            self._spin_until(hearing, self.timeout_s, f"{self.node_name} to receive joint_states "
+                                                      f"(--wait-joint-states)")
 
     def set_payload(self, load: float, published: int):
         from geometry_msgs.msg import InertiaStamped
@@ -268,7 +280,8 @@ def main(argv=None) -> int:
     rclpy.init(args=args_all)
     sweep = None
     try:
-        sweep = PaperSweep(model, args.speeds, args.loads, args.node, args.timeout, args.payload_model)
+        sweep = PaperSweep(model, args.speeds, args.loads, args.node, args.timeout, args.payload_model,
+                           wait_joint_states=args.wait_joint_states)
         result = sweep.run()
     except SweepError as e:
         print(f"paper_sweep: {e}", file=sys.stderr)
