@@ -465,6 +465,12 @@ def main(argv=None) -> int:
         print(f"demo: {e}", file=sys.stderr)
         return 1
     finally:
+        # bounded (at most STOP_GRACE_S per child): a second Ctrl-C must not cut the cleanup short
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            try:
+                signal.signal(sig, signal.SIG_IGN)
+            except (ValueError, OSError):
+                pass
         children.stop_all()
 
 
