@@ -41,3 +41,26 @@ def test_cli_unknown_model():
     r = subprocess.run([sys.executable, "-m", "ledyn_ros.dynamics.urdf_export", "nosuch"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "unknown model" in r.stderr
+
+
+def test_names_that_would_clash_or_break_xml(tmp_path):
+    """A link already called base_link, a source path with '--', a model name that is no identifier."""
+    import dataclasses
+
+    import pinocchio as pin
+
+    from ledyn_ros.dynamics import split_torques
+    from ledyn_ros.dynamics.model import Link
+
+    m = load_model("planar2")
+    links = (Link("base_link", m.links[0].mass, m.links[0].com, m.links[0].inertia),) + m.links[1:]
+    m = dataclasses.replace(m, name="my arm (v2)", links=links, bare_links=links, source="/tmp/my--arm.yaml-")
+    text = to_urdf(m)
+    root = ET.fromstring(text)                                    # well formed
+    names = [l.get("name") for l in root.findall("link")]
+    assert len(names) == len(set(names)) and "base_link" in names
+    pm = pin.buildModelFromXML(text)
+    pm.gravity.linear[:] = m.gravity
+    q, qd, qdd = np.array([0.3, -0.2]), np.array([1.0, 2.0]), np.array([0.5, 0.1])
+    s = split_torques(m, q, qd, qdd)                              # kernel name sanitised
+    np.testing.assert_allclose(s.total, pin.rnea(pm, pm.createData(), q, qd, qdd), rtol=1e-12, atol=1e-12)

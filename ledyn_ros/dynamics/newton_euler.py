@@ -21,6 +21,7 @@ The last link's ten inertial parameters stay symbolic, so a payload change needs
 from __future__ import annotations
 
 import hashlib
+import re
 import threading
 
 import numpy as np
@@ -223,7 +224,8 @@ def _trace_split(model):
             carry = _XT(E, p, Fi)
     total = [tau["D"][i] + tau["C"][i] + tau["G"][i] for i in range(n)]
     outputs = tau["D"] + tau["C"] + tau["G"] + total
-    return Kernel(g, outputs, name=f"split_{model.name}".replace("-", "_").replace(".", "_"))
+    # the model's name only decorates the function; any text must make a valid identifier
+    return Kernel(g, outputs, name="split_" + re.sub(r"\W", "_", model.name, flags=re.ASCII))
 
 
 # Kernels depend on the kinematics, gravity and links 1..n-1 only: payload variants share one.

@@ -20,8 +20,20 @@ from .transforms import axis_motion, matrix_rpy
 BASE_LINK = "base_link"
 
 
+def _unique(name: str, taken) -> str:
+    while name in taken:
+        name += "_"
+    return name
+
+
+def base_link_name(model) -> str:
+    """``base_link``, unless a model link is called that (then with underscores appended)."""
+    return _unique(BASE_LINK, set(model.link_names))
+
+
 def hand_frame_name(model) -> str:
-    return f"{model.links[-1].name}_frame"
+    """The massless link fixed at the model's last link frame (the hand), unique in the URDF."""
+    return _unique(f"{model.links[-1].name}_frame", set(model.link_names) | {base_link_name(model)})
 
 
 def _num(x) -> str:
@@ -38,10 +50,13 @@ def _origin(T) -> str:
 def to_urdf(model) -> str:
     """The URDF of ``model`` without its payload, joints and links named as the model names them."""
     links = model.bare_links
+    base = base_link_name(model)
+    note = f"exported by ledyn_ros from {model.source} ({model.convention} kinematics)"
+    note = note.replace("--", "- -").rstrip("-")          # '--' may not appear in an XML comment
     out = [f'<?xml version="1.0"?>', f"<robot name={quoteattr(model.name)}>",
-           f"  <!-- exported by ledyn_ros from {model.source} ({model.convention} kinematics) -->",
-           f"  <link name={quoteattr(BASE_LINK)}/>"]
-    prev_link, prev_post = BASE_LINK, np.eye(4)
+           f"  <!-- {note} -->",
+           f"  <link name={quoteattr(base)}/>"]
+    prev_link, prev_post = base, np.eye(4)
     for joint, link in zip(model.joints, links):
         origin = prev_post @ joint.pre @ axis_motion(joint.axis, joint.prismatic, joint.offset)
         # "revolute", never "continuous": tools give a continuous joint two configuration
