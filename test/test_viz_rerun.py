@@ -318,3 +318,33 @@ def test_rerun_is_imported_only_by_the_viz_package():
 def test_installed_rerun_is_the_pinned_version():
     from importlib.metadata import version
     assert version("rerun-sdk") == rerun_sink.RERUN_VERSION
+
+
+def _quat_matrix(x, y, z, w):
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+@pytest.mark.parametrize("arm", ["stanford", "puma560"])
+def test_logged_pose_is_the_pose_of_the_urdf_export_in_rerun(tmp_path, arm):
+    """The sink logs H_l from link_transforms; Rerun's own URDF kinematics of the export
+    (rerun.urdf.UrdfTree) puts the hand frame at the same place (to Rerun's float32)."""
+    import rerun as rr
+    from ledyn_ros.dynamics.urdf_export import hand_frame_name, to_urdf
+    model = load_model(arm)
+    path = tmp_path / f"{arm}.urdf"
+    path.write_text(to_urdf(model))
+    tree = rr.urdf.UrdfTree.from_file_path(path)
+    rng = np.random.default_rng(7)
+    for q in rng.uniform(-0.8, 0.8, (5, model.n)):
+        values = dict(zip(model.joint_names, q))
+        T = {tree.root_link().name: np.eye(4)}
+        for joint in tree.joints():                 # parents come first in the export
+            t = joint.compute_transform(values.get(joint.name, 0.0), clamp=False)
+            A = np.eye(4)
+            A[:3, :3] = _quat_matrix(*np.ravel(t.quaternion.as_arrow_array().to_pylist()[0]))
+            A[:3, 3] = np.ravel(t.translation.as_arrow_array().to_pylist()[0])
+            T[joint.child_link] = T[joint.parent_link] @ A
+        H = link_transforms(model, q)
+        np.testing.assert_allclose(T[hand_frame_name(model)], H[-1], atol=2e-6)
