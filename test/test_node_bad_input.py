@@ -1,6 +1,6 @@
 """Bad input, over real rclpy: each case is rejected (nothing published from it), counted by reason in
 diagnostics, warned about (throttled), and the next good message is answered normally. Also the
-run-time parameter checks. The node runs from the shipped config/inverse_dynamics.yaml.
+run-time parameter checks.
 """
 import time
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ledyn_ros.dynamics import load_model
-from test_node_support import (ROOT, Client, NodeProcess, Stamps, check_outputs, init_rclpy,
+from test_node_support import (Client, NodeProcess, Stamps, check_outputs, init_rclpy,
                                shutdown_rclpy, unique_ns)
 
 pytestmark = pytest.mark.timeout(300)
@@ -22,8 +22,7 @@ GOOD_INERTIA = np.diag([2e-3, 3e-3, 4e-3])
 def live():
     init_rclpy()
     ns = unique_ns()
-    proc = NodeProcess("--params-file", str(ROOT / "config" / "inverse_dynamics.yaml"),
-                       "-p", "diagnostics_period:=0.2", ns=ns)
+    proc = NodeProcess("-p", "diagnostics_period:=0.2", ns=ns)
     client = Client(ns)
     try:
         client.wait_connected(proc)

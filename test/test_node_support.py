@@ -20,7 +20,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import InertiaStamped
 from rcl_interfaces.msg import Parameter as ParameterMsg
-from rcl_interfaces.srv import SetParameters
+from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -48,10 +48,12 @@ def unique_ns() -> str:
 class NodeProcess:
     """The node as a child process; its stdout and stderr (the ROS log) go to a file."""
 
-    def __init__(self, *ros_args: str, ns: str, cmd=None, env=None, cwd=ROOT):
+    def __init__(self, *ros_args: str, ns: str | None, cmd=None, env=None, cwd=ROOT):
+        """``ns``: the namespace the node is started in (None: the root namespace)."""
         self.ns = ns
         self._log = tempfile.NamedTemporaryFile(prefix="inverse_dynamics_", suffix=".log", delete=False)
-        args = list(cmd or NODE_CMD) + ["--ros-args", "-r", f"__ns:={ns}", *ros_args]
+        remap = ["-r", f"__ns:={ns}"] if ns else []
+        args = list(cmd or NODE_CMD) + ["--ros-args", *remap, *ros_args]
         full_env = dict(os.environ, PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="0")
         full_env.update(env or {})
         self.proc = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT, cwd=cwd, env=full_env)
@@ -87,7 +89,8 @@ class NodeProcess:
 class Client:
     """Publishes the node's inputs and collects its outputs, keyed by stamp."""
 
-    def __init__(self, ns: str, node_name: str = "inverse_dynamics"):
+    def __init__(self, ns: str | None, node_name: str = "inverse_dynamics"):
+        ns = ns or ""
         self.ns = ns
         self.prefix = f"{ns}/{node_name}"
         self.node = rclpy.create_node("test_client_" + uuid.uuid4().hex[:8])
@@ -108,6 +111,7 @@ class Client:
                                                 lambda m: self.got["effort_command"].append(m), qos.OUTPUT))
         self._subs.append(n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, qos.DIAGNOSTICS))
         self._param_client = n.create_client(SetParameters, f"{self.prefix}/set_parameters")
+        self._get_client = n.create_client(GetParameters, f"{self.prefix}/get_parameters")
 
     def _on_diag(self, msg):
         for s in msg.status:
@@ -214,6 +218,16 @@ class Client:
         fut = self._param_client.call_async(req)
         assert self.spin_until(fut.done, ANSWER_TIMEOUT), "set_parameters did not answer"
         return fut.result().results
+
+    def get_parameters(self, *names) -> dict:
+        assert self.spin_until(lambda: self._get_client.service_is_ready(), START_TIMEOUT), \
+            "get_parameters service not available"
+        req = GetParameters.Request()
+        req.names = list(names)
+        fut = self._get_client.call_async(req)
+        assert self.spin_until(fut.done, ANSWER_TIMEOUT), "get_parameters did not answer"
+        return {n: Parameter.from_parameter_msg(ParameterMsg(name=n, value=v)).value
+                for n, v in zip(names, fut.result().values)}
 
     # ---- publishing ---------------------------------------------------------------------------
     def publish_js(self, names, q, qd, t_ns: int, effort=None):
