@@ -583,7 +583,8 @@ def record_topics_iter(names: Iterable[str]) -> list[str]:
 
 def record_split_run(rec: BagRecorder, joint_names, stamps_ns, q, qd, qdd, split, loads=None,
                      state_source: str = "reference", namespace: str = "/inverse_dynamics",
-                     error_pct=None, effort_command: bool = True, log_delay_ns: int = 0) -> int:
+                     error_pct=None, effort_command: bool = True, log_delay_ns: int = 0,
+                     state_order=None) -> int:
     """Record a computed run the way the node does (issue 3's topics): for each sample its input
     state (``reference`` JointTrajectory or ``joint_states`` JointState), a ``payload`` message
     whenever the load (kg) changes, and the outputs ``<ns>/{inertial,coriolis,gravity,total,
@@ -591,6 +592,8 @@ def record_split_run(rec: BagRecorder, joint_names, stamps_ns, q, qd, qdd, split
     ``<ns>/effort_command``. ``split``: a TorqueSplit of (N, n) arrays. Returns the messages written.
 
     For tests, benchmarks and demos without a running node; log time = stamp + ``log_delay_ns``.
+    ``state_order``: a permutation of the joints for the input messages (a real arm's
+    ``joint_states`` need not be in model order; the outputs always are).
     """
     import numpy as np
     from builtin_interfaces.msg import Time
@@ -601,6 +604,8 @@ def record_split_run(rec: BagRecorder, joint_names, stamps_ns, q, qd, qdd, split
 
     from . import qos as node_qos
     names = list(joint_names)
+    perm = list(range(len(names))) if state_order is None else [int(k) for k in state_order]
+    in_names = [names[k] for k in perm]
     N = len(stamps_ns)
     if error_pct is None:
         c, f2 = np.abs(split.coriolis), np.abs(split.total)
@@ -630,12 +635,12 @@ def record_split_run(rec: BagRecorder, joint_names, stamps_ns, q, qd, qdd, split
             written += rec.write("payload", p, log, t)
             last_load = load
         if in_topic == "reference":
-            m = JointTrajectory(joint_names=names)
+            m = JointTrajectory(joint_names=in_names)
             m.header.stamp = stamp
-            m.points = [JointTrajectoryPoint(positions=q[i].tolist(), velocities=qd[i].tolist(),
-                                             accelerations=qdd[i].tolist())]
+            m.points = [JointTrajectoryPoint(positions=q[i][perm].tolist(), velocities=qd[i][perm].tolist(),
+                                             accelerations=qdd[i][perm].tolist())]
         else:
-            m = JointState(name=names, position=q[i].tolist(), velocity=qd[i].tolist())
+            m = JointState(name=in_names, position=q[i][perm].tolist(), velocity=qd[i][perm].tolist())
             m.header.stamp = stamp
         written += rec.write(in_topic, m, log, t)
         for k, arr in parts.items():
