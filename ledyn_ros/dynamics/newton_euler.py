@@ -3,7 +3,8 @@
 Independent of the Lagrange-Euler terms (``lagrange_euler.py``): it never forms D, P_ijk or a
 pseudo-inertia, so agreement between the two is a real check (Silver 1982, ref. [11] of the report,
 proves them equal). Spatial-vector form (Featherstone 2008), motion vectors (ω, v) with v the
-velocity of the frame origin, everything in the link's own frame:
+velocity of the frame origin, everything in joint i's own frame (after its motion; the link frame
+is that frame moved by the constant ``post``), where the joint's twist S_i is (u, 0) or (0, u):
 
     V_i = X_i V_{i-1} + S_i q̇_i                                  velocities
     A_i = X_i A_{i-1} + S_i q̈_i + V_i × S_i q̇_i                   accelerations (A_0 = (0, −g))
@@ -118,25 +119,19 @@ def _scale6(s, A):
 ZERO6 = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
 
 
-def spatial_parameters(link):
-    """(m, h, Ī): mass, first moment m·c, rotational inertia about the link origin (parallel axis)."""
-    m = float(link.mass)
-    c = np.asarray(link.com, dtype=float)
-    Ibar = np.asarray(link.inertia, dtype=float) + m * (np.dot(c, c) * np.eye(3) - np.outer(c, c))
-    return m, m * c, Ibar
-
-
-def payload_vector(link) -> tuple:
-    """The last link's parameters in kernel argument order: m, hx, hy, hz, Ixx, Iyy, Izz, Ixy, Ixz, Iyz."""
-    m, h, I = spatial_parameters(link)
+def payload_vector(model) -> tuple:
+    """The last link's parameters in kernel argument order: m, hx, hy, hz, Ixx, Iyy, Izz, Ixy, Ixz, Iyz
+    (mass, first moment and inertia about the origin of the last joint's frame)."""
+    m, h, I = _link_in_joint_frame(model.joints[-1], model.links[-1])
     return (m, h[0], h[1], h[2], I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2])
 
 
 # ---- the kinematics of one joint on symbols --------------------------------------------------
 
 
-def _joint_motion(joint, qi):
-    """(R, p) of pre · motion(q) · post, with the fixed parts as constants."""
+def _joint_motion(joint, qi, before=None):
+    """(R, p) of before · pre · motion(q), with the fixed parts as constants: the pose of joint i's
+    frame in joint i-1's (``before`` = post_{i-1}, which the recursion carries over)."""
     u = np.asarray(joint.axis, dtype=float)
     x = qi + float(joint.offset) if joint.offset != 0.0 else qi
     if joint.prismatic:
@@ -160,21 +155,26 @@ def _joint_motion(joint, qi):
             Rm = tuple(tuple((c if r == col else 0.0) + s * K[r][col] + omc * (u[r] * u[col])
                              for col in range(3)) for r in range(3))
         pm = (0.0, 0.0, 0.0)
-    pre_R, pre_p = _const_mat(joint.pre), _const_vec(joint.pre[:3, 3])
-    post_R, post_p = _const_mat(joint.post), _const_vec(joint.post[:3, 3])
-    R = _mm(_mm(pre_R, Rm), post_R)
-    p = _add(_mv(pre_R, _add(_mv(Rm, post_p), pm)), pre_p)
-    return R, p
+    pre = np.asarray(joint.pre, dtype=float) if before is None else np.asarray(before) @ joint.pre
+    pre_R, pre_p = _const_mat(pre), _const_vec(pre[:3, 3])
+    return _mm(pre_R, Rm), _add(_mv(pre_R, pm), pre_p)
 
 
 def joint_twist(joint):
-    """S_i in the child link's frame: (s, o × s) for a revolute joint, (0, s) for a prismatic one."""
+    """S_i in joint i's own frame (after its motion): (u, 0) revolute, (0, u) prismatic."""
+    u = _const_vec(joint.axis)
+    return ((0.0, 0.0, 0.0), u) if joint.prismatic else (u, (0.0, 0.0, 0.0))
+
+
+def _link_in_joint_frame(joint, link):
+    """(m, h, Ī) of ``link`` about the origin of its joint's frame (the link frame is that frame
+    moved by ``post``): constant, so the recursion can run in joint frames, where S_i is sparsest."""
     post = np.asarray(joint.post, dtype=float)
-    s = post[:3, :3].T @ np.asarray(joint.axis, dtype=float)
-    o = -post[:3, :3].T @ post[:3, 3]            # the joint frame's origin, on the axis
-    if joint.prismatic:
-        return (0.0, 0.0, 0.0), _const_vec(s)
-    return _const_vec(s), _const_vec(np.cross(o, s))
+    R, p = post[:3, :3], post[:3, 3]
+    m = float(link.mass)
+    c = R @ np.asarray(link.com, dtype=float) + p
+    Ic = R @ np.asarray(link.inertia, dtype=float) @ R.T
+    return m, m * c, Ic + m * (np.dot(c, c) * np.eye(3) - np.outer(c, c))
 
 
 def _trace_split(model):
@@ -186,8 +186,8 @@ def _trace_split(model):
     qdd = [g.input(f"qdd{i}") for i in range(n)]
     pay = [g.input(nm) for nm in ("m", "hx", "hy", "hz", "ixx", "iyy", "izz", "ixy", "ixz", "iyz")]
     inertias = []
-    for link in model.links[:-1]:
-        m, h, Ib = spatial_parameters(link)
+    for joint, link in zip(model.joints[:-1], model.links[:-1]):
+        m, h, Ib = _link_in_joint_frame(joint, link)
         inertias.append((m, _const_vec(h), _const_mat(Ib)))
     m, hx, hy, hz, ixx, iyy, izz, ixy, ixz, iyz = pay
     inertias.append((m, (hx, hy, hz), ((ixx, ixy, ixz), (ixy, iyy, iyz), (ixz, iyz, izz))))
@@ -197,7 +197,7 @@ def _trace_split(model):
     A_D, A_C, A_G = ZERO6, ZERO6, ((0.0, 0.0, 0.0), _scale(-1.0, grav))
     frames, twists, F_D, F_C, F_G = [], [], [], [], []
     for i, joint in enumerate(model.joints):
-        R, p = _joint_motion(joint, q[i])
+        R, p = _joint_motion(joint, q[i], before=model.joints[i - 1].post if i else None)
         E = tuple(tuple(R[c][r] for c in range(3)) for r in range(3))    # Rᵀ: parent → child
         S = joint_twist(joint)
         frames.append((E, p))
@@ -262,7 +262,7 @@ CHUNK = 8192   # states per array pass: temporaries stay in cache (measured best
 
 def kernel_and_payload(model):
     """The model's compiled kernel and its last link's parameters, derived once per model."""
-    return model.derived("newton_euler", lambda: (split_kernel(model), payload_vector(model.links[-1])))
+    return model.derived("newton_euler", lambda: (split_kernel(model), payload_vector(model)))
 
 
 def ne_split_scalar(model, args):
