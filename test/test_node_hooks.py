@@ -1,0 +1,122 @@
+"""The node's recording and Rerun hooks: `record` writes an MCAP bag of everything received and
+published (read back here with rosbags and mcap, readers this project did not write), `rerun:=save:`
+writes an .rrd; an unwritable bag_dir or an absent viewer is reported and the node computes on.
+"""
+import signal
+import time
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from rosbags.highlevel import AnyReader
+
+from ledyn_ros.dynamics import load_model, split_torques
+from test_node_support import (Client, NodeProcess, Stamps, check_outputs, init_rclpy, shutdown_rclpy,
+                               unique_ns)
+
+pytestmark = pytest.mark.timeout(300)
+
+MODEL = load_model("puma560")
+NAMES = MODEL.joint_names
+
+
+@pytest.fixture(scope="module")
+def ros():
+    init_rclpy()
+    yield
+    shutdown_rclpy()
+
+
+def test_record_and_rerun_save(ros, tmp_path, rng):
+    wall_start = time.time_ns()
+    ns = unique_ns()
+    bag_dir, rrd = tmp_path / "bags", tmp_path / "live.rrd"
+    proc = NodeProcess("-p", "record:=true", "-p", f"bag_dir:={bag_dir}", "-p", f"rerun:=save:{rrd}",
+                       "-p", "diagnostics_period:=0.2", ns=ns)
+    client = Client(ns)
+    try:
+        client.wait_connected(proc)
+        stamps = Stamps(time.time_ns())
+        client.warm_up(lambda t: client.publish_js(NAMES, np.zeros(6), np.zeros(6), t), stamps)
+        client.publish_payload(0.5, (0.0, 0.0, 0.02), np.eye(3) * 1e-4, "link_6")
+        client.wait_diag(lambda v: float(v["payload_mass_kg"]) == 0.5)
+        loaded = MODEL.with_payload(0.5, com=(0.0, 0.0, 0.02), inertia=np.eye(3) * 1e-4)
+        sent = []
+        for k in range(5):
+            q, qd = rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6)
+            t = stamps.fresh()
+            client.publish_js(NAMES, q, qd, t)
+            check_outputs(client.wait_outputs(t), loaded, q, qd, np.zeros(6), NAMES)
+            sent.append((t, q, qd))
+        values = client.wait_diag(lambda v: True)
+        assert values["recorder"].startswith("recording to"), values["recorder"]
+        assert values["rerun"] == f"save:{rrd}"
+        rc, _ = proc.stop(signal.SIGTERM)
+        assert rc == 0, proc.log()
+    finally:
+        client.close()
+        proc.close()
+
+    (bag,) = list(bag_dir.iterdir())
+    assert bag.name.startswith("inverse_dynamics_")
+    n_total = len(client.got["total"])
+    with AnyReader([bag]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        assert counts[f"{ns}/inverse_dynamics/total"] == n_total
+        for part in ("inertial", "coriolis", "gravity", "coriolis_error", "effort_command"):
+            assert counts[f"{ns}/inverse_dynamics/{part}"] == n_total, part
+        assert counts[f"{ns}/joint_states"] >= n_total
+        assert counts[f"{ns}/payload"] == 1
+        assert counts["/diagnostics"] >= 1
+        totals = {}
+        conns = [c for c in reader.connections if c.topic == f"{ns}/inverse_dynamics/total"]
+        for conn, log_time, raw in reader.messages(connections=conns):
+            m = reader.deserialize(raw, conn.msgtype)
+            totals[m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec] = np.asarray(m.effort)
+    for t, q, qd in sent:
+        np.testing.assert_allclose(totals[t], split_torques(loaded, q, qd, np.zeros(6)).total, rtol=0, atol=1e-9)
+
+    (mcap_file,) = list(bag.glob("*.mcap"))
+    with open(mcap_file, "rb") as f:
+        r = make_reader(f)
+        meta = {m.name: dict(m.metadata) for m in r.iter_metadata()}
+        assert meta["ledyn_ros"] == {"model": "puma560", "payload_model": "rigid_body",
+                                     "state_source": "joint_states", "joint_names": ",".join(NAMES)}
+        f.seek(0)
+        for schema, channel, message in make_reader(f).iter_messages(topics=[f"{ns}/inverse_dynamics/total"]):
+            assert message.publish_time in totals          # publish time = the state's stamp
+            assert wall_start <= message.log_time <= time.time_ns()   # log time = when it was published
+
+    from ledyn_ros.viz.rerun_sink import read_scalars
+    series = read_scalars(rrd)
+    stamps_j1, totals_j1 = series[f"/torque/{NAMES[0]}/total"]
+    for t, q, qd in sent:
+        (i,) = np.nonzero(stamps_j1 == t)[0]
+        assert totals_j1[i] == pytest.approx(split_torques(loaded, q, qd, np.zeros(6)).total[0], abs=1e-9)
+
+
+def test_unwritable_bag_dir_and_absent_viewer_do_not_stop_the_node(ros, tmp_path, rng):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    ns = unique_ns()
+    proc = NodeProcess("-p", "record:=true", "-p", f"bag_dir:={blocker}/bags",
+                       "-p", "rerun:=connect:rerun+http://127.0.0.1:9/proxy", "-p", "diagnostics_period:=0.2",
+                       ns=ns)
+    client = Client(ns)
+    try:
+        client.wait_connected(proc)
+        stamps = Stamps(time.time_ns())
+        client.warm_up(lambda t: client.publish_js(NAMES, np.zeros(6), np.zeros(6), t), stamps)
+        q, qd = rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6)
+        t = stamps.fresh()
+        client.publish_js(NAMES, q, qd, t)
+        check_outputs(client.wait_outputs(t), MODEL, q, qd, np.zeros(6), NAMES)
+        values = client.wait_diag(lambda v: True)
+        assert values["recorder"].startswith("error") and str(blocker) in values["recorder"], values["recorder"]
+        assert values["rerun"].startswith("error"), values["rerun"]
+        assert "recording requested but not available" in proc.log()
+        rc, _ = proc.stop(signal.SIGINT)
+        assert rc == 0, proc.log()
+    finally:
+        client.close()
+        proc.close()
