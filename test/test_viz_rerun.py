@@ -348,3 +348,40 @@ def test_logged_pose_is_the_pose_of_the_urdf_export_in_rerun(tmp_path, arm):
             T[joint.child_link] = T[joint.parent_link] @ A
         H = link_transforms(model, q)
         np.testing.assert_allclose(T[hand_frame_name(model)], H[-1], atol=2e-6)
+
+
+def test_a_failing_background_send_is_reported_to_the_caller(tmp_path):
+    m = load_model("planar2")
+    sink = RerunSink(f"save:{tmp_path / 'fail.rrd'}", m.joint_names)
+    s = split_torques(m, [0.1, 0.2], [1.0, 1.0], [1.0, 1.0])
+
+    def broken(*a, **k):
+        raise RuntimeError("disk on fire")
+
+    sink.rec.send_columns = broken
+    sink.log_split(T0, s)
+    sink._wake.set()
+    deadline = time.monotonic() + 30
+    while sink.error is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert "disk on fire" in (sink.error or "")
+    with pytest.raises(RerunSinkError, match="streaming failed.*disk on fire"):
+        sink.log_split(T0 + 1, s)
+    sink.close()                      # never raises
+
+
+def test_samples_are_sent_in_the_background_while_logging(tmp_path):
+    """Live plots: data reaches the file before close() (within a few sender periods)."""
+    m = load_model("planar2")
+    path = tmp_path / "bg.rrd"
+    sink = RerunSink(f"save:{path}", m.joint_names)
+    s = split_torques(m, [0.1, 0.2], [1.0, 1.0], [1.0, 1.0])
+    sink.log_split(T0, s)
+    deadline = time.monotonic() + 30
+    while sink._split_buf.stamps and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert not sink._split_buf.stamps        # taken and sent by the sender thread
+    assert sink._thread.is_alive()
+    sink.close()
+    assert not sink._thread.is_alive()
+    assert len(read_scalars(path)[f"/torque/{m.joint_names[0]}/total"][0]) == 1

@@ -13,9 +13,9 @@ Entity tree (one timeline, ``stamp``, the ROS message stamps):
     <prefix>/<joint>/{q,qd,effort}                     a joint state (prefix "sim" by default)
     arm/<link>                                         link frames H_l = A_1…A_l (report §2)
     arm/skeleton                                       a line through the joint origins
-Styling is logged once as static; samples are buffered and sent as columns (``send_columns``),
-at most every FLUSH_PERIOD_S of stamp time or FLUSH_ROWS samples, so a 1 kHz node pays a few
-calls per flush and not one log call per joint and part.
+Styling is logged once as static; samples are buffered and sent as columns (``send_columns``) by
+a background thread every FLUSH_PERIOD_S (or at FLUSH_ROWS samples), so a 1 kHz node pays a few
+microseconds per sample in its own thread, not one rerun call per joint and part.
 """
 from __future__ import annotations
 
@@ -61,8 +61,8 @@ PART_COLORS = {"inertial": (31, 119, 180), "coriolis": (214, 39, 40), "gravity":
 STATE_FIELDS = ("q", "qd", "effort")
 STATE_COLORS = {"q": (31, 119, 180), "qd": (255, 127, 14), "effort": (148, 103, 189)}
 ERROR_COLOR = (214, 39, 40)
-FLUSH_PERIOD_S = 0.05          # stamp time buffered before it is sent (live plots lag this much)
-FLUSH_ROWS = 200               # or this many samples, whichever comes first
+FLUSH_PERIOD_S = 0.1           # s between two sends of the buffered samples (live plots lag this much)
+FLUSH_ROWS = 500               # or sooner, when this many samples are waiting
 CLOSE_TIMEOUT_S = 2.0         # close() waits this long for a viewer to take what is left
 POSE_PERIOD_S = 1.0 / 30.0     # the 3D pose is logged at most this often in stamp time
 
@@ -272,7 +272,7 @@ class RerunSink:
         self._state_bufs: dict[str, _Columns] = {}
         self._pose_buf = _Columns()
         self._last_pose_ns: int | None = None
-        self._first_ns: int | None = None
+        self.error: str | None = None          # set when the background sender failed
         self._closed = False
         self.close_error: str | None = None
         self.path = Path(self.where) if self.kind == "save" else None
@@ -286,6 +286,7 @@ class RerunSink:
             self.rec.send_recording_name(recording_name)
         self._log_static()
         self._send_blueprint()
+        self._start_sender()
 
     # ---- setup
     def _open_sink(self):
@@ -350,6 +351,11 @@ class RerunSink:
     def _check_open(self):
         if self._closed:
             raise RerunSinkError("is closed")
+        if self.error is not None:
+            raise RerunSinkError(f"streaming failed: {self.error}")
+
+    def _pending(self) -> int:
+        return len(self._split_buf.stamps) + sum(len(b.stamps) for b in self._state_bufs.values())
 
     def log_split(self, stamp_ns: int, split, error_pct=None) -> None:
         """One computed sample: the four parts per joint (and the §4.2 error, when given)."""
@@ -359,8 +365,11 @@ class RerunSink:
         err = _errors(error_pct, self.n, None, "error_pct")
         if err is None:
             err = np.full(self.n, np.nan)
-        self._split_buf.add(t, error=err, **parts)
-        self._maybe_flush(t)
+        with self._lock:
+            self._split_buf.add(t, error=err, **parts)
+            full = self._pending() >= FLUSH_ROWS
+        if full:
+            self._wake.set()
 
     def log_joint_state(self, stamp_ns: int, q, qd, effort=None, prefix: str = "sim") -> None:
         """A joint state under ``<prefix>/<joint>/{q,qd,effort}``; with a model also the pose."""
@@ -374,16 +383,20 @@ class RerunSink:
         qd = _vector(qd, self.n, "qd")
         eff = np.full(self.n, np.nan) if effort is None else _vector(effort, self.n, "effort")
         if prefix not in self._state_bufs:
-            self._state_bufs[prefix] = _Columns()
-            self._state_prefixes.append(prefix)
             self._log_state_static(prefix)
+            self._state_prefixes.append(prefix)
             self._send_blueprint()
-        self._state_bufs[prefix].add(t, q=q, qd=qd, effort=eff)
-        if self.model is not None and (self._last_pose_ns is None or t < self._last_pose_ns
-                                       or t - self._last_pose_ns >= POSE_PERIOD_S * 1e9):
-            self._last_pose_ns = t
-            self._pose_buf.add(t, q=q)
-        self._maybe_flush(t)
+            with self._lock:
+                self._state_bufs[prefix] = _Columns()
+        with self._lock:
+            self._state_bufs[prefix].add(t, q=q, qd=qd, effort=eff)
+            if self.model is not None and (self._last_pose_ns is None or t < self._last_pose_ns
+                                           or t - self._last_pose_ns >= POSE_PERIOD_S * 1e9):
+                self._last_pose_ns = t
+                self._pose_buf.add(t, q=q)
+            full = self._pending() >= FLUSH_ROWS
+        if full:
+            self._wake.set()
 
     def log_batch(self, stamps_ns, split_batch, error_pct_batch=None) -> None:
         """Offline data: N samples at once (split parts (N, n)), sent as columns."""
@@ -401,15 +414,28 @@ class RerunSink:
         parts = _split_parts(split_batch, self.n, N, "split_batch")
         err = _errors(error_pct_batch, self.n, N, "error_pct_batch")
         self.flush()
-        self._send_split(stamps.astype(np.int64), parts, err)
+        with self._send_lock:
+            self._send_split(stamps.astype(np.int64), parts, err)
 
-    # ---- sending
-    def _maybe_flush(self, t: int):
-        if self._first_ns is None:
-            self._first_ns = t
-        pending = len(self._split_buf.stamps) + sum(len(b.stamps) for b in self._state_bufs.values())
-        if pending >= FLUSH_ROWS or abs(t - self._first_ns) >= FLUSH_PERIOD_S * 1e9:
-            self.flush()
+    # ---- sending: a background thread sends what is buffered every FLUSH_PERIOD_S (rerun's
+    # calls release the GIL, so a 1 kHz caller is not held up by them; measured, see doc/demo.md)
+    def _start_sender(self):
+        self._lock = threading.Lock()          # the buffers
+        self._send_lock = threading.Lock()     # one sender at a time, so chunks keep their order
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._send_loop, name="rerun-sink", daemon=True)
+        self._thread.start()
+
+    def _send_loop(self):
+        while not self._stop.is_set():
+            self._wake.wait(FLUSH_PERIOD_S)
+            self._wake.clear()
+            try:
+                self.flush()
+            except Exception as e:  # noqa: BLE001 - reported to the caller on its next call
+                self.error = f"{type(e).__name__}: {e}"
+                return
 
     def _time(self, stamps):
         return [rr.TimeColumn(TIMELINE, timestamp=np.asarray(stamps, dtype="datetime64[ns]"))]
@@ -438,15 +464,20 @@ class RerunSink:
         self.rec.reset_time()
 
     def flush(self) -> None:
-        """Send every buffered sample now."""
-        if self._split_buf.stamps:
-            stamps, v = self._split_buf.take()
+        """Send every buffered sample now (the background thread does this on its own)."""
+        with self._send_lock:
+            with self._lock:
+                split = self._split_buf.take() if self._split_buf.stamps else None
+                states = {p: b.take() for p, b in self._state_bufs.items() if b.stamps}
+                pose = self._pose_buf.take() if self._pose_buf.stamps else None
+            self._send_buffered(split, states, pose)
+
+    def _send_buffered(self, split, states, pose) -> None:
+        if split is not None:
+            stamps, v = split
             err = v.pop("error")
             self._send_split(stamps, v, None if np.all(np.isnan(err)) else err)
-        for prefix, buf in self._state_bufs.items():
-            if not buf.stamps:
-                continue
-            stamps, v = buf.take()
+        for prefix, (stamps, v) in states.items():
             idx = self._time(stamps)
             for i, j in enumerate(self._joints):
                 for fld in STATE_FIELDS:
@@ -455,18 +486,23 @@ class RerunSink:
                         continue
                     self.rec.send_columns(f"{prefix}/{j}/{fld}", indexes=idx,
                                           columns=rr.Scalars.columns(scalars=col))
-        if self._pose_buf.stamps:
-            stamps, v = self._pose_buf.take()
+        if pose is not None:
+            stamps, v = pose
             self._send_pose(stamps, v["q"])
-        self._first_ns = None
 
     def close(self) -> None:
         """Send what is buffered, finish the file (or the connection). Idempotent."""
         if self._closed:
             return
         self._closed = True
+        self._stop.set()
+        self._wake.set()
+        self._thread.join(timeout=CLOSE_TIMEOUT_S)
         try:
             self.flush()
+        except Exception as e:  # noqa: BLE001 - close() never raises; what it lost is in close_error
+            self.close_error = f"{type(e).__name__}: {e}"
+        try:
             self.rec.flush(timeout_sec=CLOSE_TIMEOUT_S)
         except RuntimeError as e:
             # no viewer at the URL: what is buffered is dropped; don't wait Rerun's 5 s for it
