@@ -31,9 +31,10 @@ def node():
     rclpy.shutdown(context=ctx)
 
 
-def start_recorder(bag_dir, *topics, chunk_seconds=0.2, wrap=None):
-    cmd = [sys.executable, "-m", "ledyn_ros.ros.recorder_node", *topics, "--bag-dir", str(bag_dir),
-           "--chunk-seconds", str(chunk_seconds)]
+def start_recorder(bag_dir, *topics, chunk_seconds=0.2, wrap=None, as_parameter=False):
+    given = (["--ros-args", "-p", f"topics:=[{','.join(topics)}]"] if as_parameter else list(topics))
+    cmd = [sys.executable, "-m", "ledyn_ros.ros.recorder_node", "--bag-dir", str(bag_dir),
+           "--chunk-seconds", str(chunk_seconds), *given]
     if wrap:
         cmd = wrap(cmd)
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -66,7 +67,8 @@ def test_stop_signal_closes_a_complete_bag_with_nothing_lost(tmp_path, node, sig
     from rosbags.typesys import Stores, get_typestore
 
     pub = node.create_publisher(JointState, "joint_states", RELIABLE_ALL)
-    proc = start_recorder(tmp_path, "joint_states")
+    # SIGINT: topics on the command line; SIGTERM: topics as the ROS parameter
+    proc = start_recorder(tmp_path, "joint_states", as_parameter=(sig == signal.SIGTERM))
     try:
         wait_matched(pub, proc)
         n = 400

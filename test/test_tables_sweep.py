@@ -149,6 +149,19 @@ def test_binned_statistics_and_limits_on_another_run(tmp_path, rng):
     assert "med/p95/max" in text and "1.5" in text
 
 
+def test_recompute_from_shuffled_joint_states(tmp_path, rng):
+    bag, q, qd, loads, err = random_run_bag(tmp_path, rng, n=400)
+    re = bag_tables.Recompute("puma560", "rigid_body")
+    _, run = cli.analyse_bag(bag, recompute=re, progress=False)
+    # q̈ from joint_states is a difference of velocities (the first state has none), so only the
+    # parts that do not depend on q̈ must agree -- and they do only if the joints were matched
+    # by name and the load change was followed
+    assert re.skipped == 1 and re.samples == 399
+    assert re.max_diff["gravity"].max() < 1e-9
+    assert re.max_diff["coriolis"].max() < 1e-9
+    assert re.max_diff["inertial"].max() > 1e-3
+
+
 def test_recompute_matches_the_recording_with_the_same_model_only(sweeps, tmp_path, capsys):
     same = bag_tables.Recompute("puma560", "paper")
     _, run = cli.analyse_bag(sweeps["puma560"], recompute=same, progress=False)
@@ -232,3 +245,16 @@ def test_bags_without_ros_graph_need_no_rclpy_in_the_analysis():
             "ledyn_ros.analysis.bag_reader; print('rclpy' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
+
+
+def test_cli_csv_on_the_terminal_and_an_rrd(sweeps, tmp_path, capsys):
+    rrd = tmp_path / "run.rrd"
+    assert cli.main([str(sweeps["stanford"]), "--format", "csv", "--rrd", str(rrd), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    body = [ln for ln in out.splitlines() if ln and not ln.startswith("#")]
+    rows = list(csv.DictReader(io.StringIO("\n".join(body))))
+    assert len(rows) == 18 and {r["arm"] for r in rows} == {"stanford"}
+    assert rrd.is_file() and rrd.stat().st_size > 1000
+    from ledyn_ros.viz.rerun_sink import read_scalars
+    scalars = read_scalars(rrd)
+    assert any("coriolis" in k for k in scalars)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable, Iterator
+from typing import Callable, Iterable, Iterator, NamedTuple
 
 import yaml
 from mcap.exceptions import McapError
@@ -32,8 +32,7 @@ class BagError(Exception):
     """Not a bag, or nothing readable in it; the message names the file and what was wrong."""
 
 
-@dataclass(frozen=True)
-class RawMessage:
+class RawMessage(NamedTuple):
     topic: str
     type_name: str
     log_time: int
