@@ -2,12 +2,10 @@
 lost; after SIGKILL every message in a closed chunk reads back and the loss is bounded by the
 chunk time; a full disk is an error while the process keeps running. Real rclpy, Fast DDS,
 loopback only (the suite runs inside scripts/netns-run)."""
-import os
 import shutil
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import pytest

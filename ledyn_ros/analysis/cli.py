@@ -35,14 +35,12 @@ def analyse_bag(path, bin_width=0.25, recompute: Recompute | None = None, sink=N
                 progress: bool | None = None) -> tuple[BagStream, RunAnalysis]:
     """One streaming pass over one bag. Raises BagError for a file that is not a bag."""
     bar = None
-    stream_holder = {}
 
     def tick(pos):
         if bar is not None:
             bar.update(pos - bar.n)
 
     stream = BagStream(path, progress=tick)
-    stream_holder["s"] = stream
     if progress is not False and stream.report.size_bytes >= PROGRESS_MIN_BYTES:
         from tqdm import tqdm
         bar = tqdm(total=stream.report.size_bytes, unit="B", unit_scale=True, desc=Path(path).name,

@@ -162,8 +162,11 @@ def main(args=None) -> int:
             quiet = quiet + 1 if node.received == before else 0
         ok = node.rec.close()
         counts = ", ".join(f"{t}: {n}" for t, n in node.rec.counts.items())
-        print(f"recorder: bag {node.rec.path} closed ({counts or 'no messages'})"
-              + ("" if ok else f"; error: {node.rec.error}"), flush=True)
+        if ok:
+            print(f"recorder: bag {node.rec.path} closed ({counts or 'no messages'})", flush=True)
+        else:
+            print(f"recorder: error: {node.rec.error} (recorded before it: {counts or 'nothing'})",
+                  file=sys.stderr, flush=True)
         return 0 if ok else 1
     except SystemExit as exc:
         print(exc, file=sys.stderr)
