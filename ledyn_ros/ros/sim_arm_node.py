@@ -17,7 +17,9 @@ publishes, at ``publish_rate`` in real time:
 
 Stamps are the sim's clock mapped onto the ROS clock: start time + slipped time + sim time. When
 the machine cannot keep up, the sim catches up by stepping faster for up to ``max_lag`` and beyond
-that slips (skips wall time, counted); it never changes its physics step.
+that slips (skips wall time, counted); it never changes its physics step. With ``clock:=sim`` the
+stamps are start time + sim time, never slip, and go out on ``clock`` too: on a loaded machine the
+sim then runs slower than real time and everything stamped from it stays consistent.
 doc/sim.md lists every parameter.
 """
 from __future__ import annotations
@@ -36,6 +38,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
@@ -49,6 +52,7 @@ from . import qos
 from .conversions import float_array, stamp_ns, time_msg
 
 NODE_NAME = "sim_arm"
+LOOP_PERIOD = 1e-3          # s of physics per pass of the real-time loop
 DOUBLES = Parameter.Type.DOUBLE_ARRAY
 
 # name: (default, description)
@@ -70,7 +74,13 @@ PARAMS = {
     "initial_positions": (DOUBLES, "Start posture in model order; empty: mid-range / 0 (default_home)."),
     "reference_extrapolation": (0.1, "The reference is extrapolated from its stamp with its own "
                                      "velocity and acceleration for up to this long (s), then held."),
-    "max_lag": (0.05, "Behind real time by more than this (s), the sim slips instead of catching up."),
+    "max_lag": (0.05, "Behind its schedule by more than this (s), the sim slips (clock 'wall': skips wall "
+                      "time, stamps jump) or slows down (clock 'sim') instead of catching up."),
+    "clock": ("wall", "wall: stamps follow the ROS clock (sim time locked to it, slips counted); sim: stamps "
+                      "are the sim's own time (start + sim time), published on 'clock' "
+                      "(rosgraph_msgs/Clock) for use_sim_time nodes, and a slow machine slows the sim "
+                      "down instead of making it jump."),
+    "real_time_factor": (1.0, "Sim seconds per wall second the loop aims at (0 < factor <= 10)."),
     "status_period": (1.0, "Period of /diagnostics, s."),
     "warn_period": (5.0, "Least time between two warnings of the same rejection reason, s."),
     "executor": ("events", "events (rclpy EventsExecutor, spun with spin_once) or single_threaded."),
@@ -161,9 +171,20 @@ class SimArmNode(Node):
         self.q0 = q0
         self.names = list(robot.joint_names)
         self.frames = (robot.links[-1].name, hand_frame_name(robot))
-        self.steps_per_pub = max(1, int(round(1.0 / (p["publish_rate"] * p["timestep"]))))
-        self.period = self.steps_per_pub * p["timestep"]
+        # the loop: ~1 ms of physics per pass (callbacks are served between passes), a state
+        # published every `pub_every` passes
+        self.steps_per_loop = max(1, int(round(LOOP_PERIOD / p["timestep"])))
+        self.period = self.steps_per_loop * p["timestep"]
+        self.pub_every = max(1, int(round(1.0 / (p["publish_rate"] * self.period))))
+        self.pub_period = self.pub_every * self.period
+        self._loops = 0
         self.max_lag = float(p["max_lag"])
+        if p["clock"] not in ("wall", "sim"):
+            raise StartupError(f"parameter 'clock' must be wall or sim, got {p['clock']!r}")
+        self.clock_mode = p["clock"]
+        if not (math.isfinite(p["real_time_factor"]) and 0 < p["real_time_factor"] <= 10):
+            raise StartupError(f"parameter 'real_time_factor' must be in (0, 10], got {p['real_time_factor']}")
+        self.real_time_factor = float(p["real_time_factor"])
         self.status_period = float(p["status_period"])
         self.warn_period = float(p["warn_period"])
         self.executor_kind = p["executor"]
@@ -181,6 +202,8 @@ class SimArmNode(Node):
         self.pub_js = self.create_publisher(JointState, "joint_states", qos.OUTPUT)
         self.pub_err = self.create_publisher(JointState, "~/tracking_error", qos.OUTPUT)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS)
+        self.pub_clock = (self.create_publisher(Clock, "clock", qos.OUTPUT) if self.clock_mode == "sim"
+                          else None)
         self.create_subscription(Float64MultiArray, "effort_command", self._on_effort, qos.OUTPUT)
         self.create_subscription(JointTrajectory, "reference", self._on_reference, qos.REFERENCE)
         self.create_subscription(InertiaStamped, "payload", self._on_payload, qos.PAYLOAD)
@@ -194,7 +217,7 @@ class SimArmNode(Node):
                 self.get_logger().error(f"rerun '{p['rerun']}' not available, running without it: {exc}")
         self.get_logger().info(
             f"{robot.name}: {n} joints, MuJoCo {p['integrator']} dt={p['timestep']} s, publishing every "
-            f"{self.steps_per_pub} step(s) ({1.0 / self.period:.1f} Hz), kp={np.round(self.arm.kp, 4).tolist()}, "
+            f"{self.pub_every * self.steps_per_loop} step(s) ({1.0 / self.pub_period:.1f} Hz), kp={np.round(self.arm.kp, 4).tolist()}, "
             f"kd={np.round(self.arm.kd, 4).tolist()}")
 
     # ---- clocks ---------------------------------------------------------------------------
@@ -252,18 +275,22 @@ class SimArmNode(Node):
     def tick(self):
         t0 = time.perf_counter()
         try:
-            self.arm.step(self.steps_per_pub)
+            self.arm.step(self.steps_per_loop)
         except FloatingPointError as exc:
             self.divergences += 1
             self.get_logger().error(f"{exc}; resetting the arm to its start posture")
             self.arm.reset(self.q0)
         dt_step = time.perf_counter() - t0
-        self.publish_state()
         pr = self._period
-        pr["pubs"] += 1
         pr["sim"] += self.period
+        pr["loops"] = pr.get("loops", 0) + 1
         pr["step_sum"] += dt_step
         pr["step_max"] = max(pr["step_max"], dt_step)
+        self._loops += 1
+        if self._loops % self.pub_every:
+            return
+        self.publish_state()
+        pr["pubs"] += 1
 
     def publish_state(self):
         arm = self.arm
@@ -284,6 +311,8 @@ class SimArmNode(Node):
         em.velocity = float_array(ed)
         em.effort = float_array(arm.feedforward_at(arm.time))
         self.pub_err.publish(em)
+        if self.pub_clock is not None:
+            self.pub_clock.publish(Clock(clock=stamp))
         self.published += 1
         if self.sink is not None:
             try:
@@ -298,15 +327,15 @@ class SimArmNode(Node):
         wall = max(now - pr["t"], 1e-9)
         rate = pr["pubs"] / wall
         rtf = pr["sim"] / wall
-        step_mean = pr["step_sum"] / pr["pubs"] if pr["pubs"] else 0.0
+        step_mean = pr["step_sum"] / pr["loops"] if pr.get("loops") else 0.0
         self.achieved_rate = rate
         payload = self.arm.sim.payload
         values = {
-            "publish_rate_target_hz": f"{1.0 / self.period:.1f}",
+            "publish_rate_target_hz": f"{1.0 / self.pub_period:.1f}",
             "publish_rate_achieved_hz": f"{rate:.1f}",
             "real_time_factor": f"{rtf:.3f}",
-            "step_time_mean_ms": f"{step_mean * 1e3:.3f}",
-            "step_time_max_ms": f"{pr['step_max'] * 1e3:.3f}",
+            "physics_time_mean_ms": f"{step_mean * 1e3:.3f}",     # per pass of the loop (~1 ms of physics)
+            "physics_time_max_ms": f"{pr['step_max'] * 1e3:.3f}",
             "slips": str(self.slips),
             "slipped_s": f"{self.slip_ns * 1e-9:.3f}",
             "divergences": str(self.divergences),
@@ -322,11 +351,11 @@ class SimArmNode(Node):
         for k, v in sorted(self.rejected.items()):
             values[f"rejected_{k}"] = str(v)
         st = DiagnosticStatus()
-        st.name = f"{self.get_name()}: simulated {self.robot.name}"
+        st.name = f"{self.get_fully_qualified_name()}: simulated {self.robot.name}"
         st.hardware_id = "mujoco"
-        slow = rtf < 0.9 and pr["pubs"] > 0
+        slow = rtf < 0.9 * self.real_time_factor and pr["pubs"] > 0
         st.level = DiagnosticStatus.WARN if (slow or self.divergences) else DiagnosticStatus.OK
-        st.message = (f"{rate:.0f} Hz of {1.0 / self.period:.0f} Hz, real-time factor {rtf:.2f}"
+        st.message = (f"{rate:.0f} Hz of {1.0 / self.pub_period:.0f} Hz, real-time factor {rtf:.2f}"
                       + (", behind real time" if slow else ""))
         st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         arr = DiagnosticArray()
@@ -341,16 +370,22 @@ class SimArmNode(Node):
         # EventsExecutor.spin_once(timeout_sec=0) in a tight loop starved the DDS side here (rclpy
         # 7.1.6: a subscriber in another process received nothing); 0.1 ms is enough to let it work.
         floor = 1e-4 if self.executor_kind == "events" else 0.0
+        # sim time 0 is now: stamps (start + slipped + sim time) then follow the ROS clock
+        self.start_ns = self.get_clock().now().nanoseconds - int(round(self.arm.time * 1e9))
+        wall_period = self.period / self.real_time_factor
         next_tick = time.monotonic()
         next_status = next_tick + self.status_period
         while rclpy.ok():
             now = time.monotonic()
             if now >= next_tick:
                 lag = now - next_tick
-                if lag > self.max_lag:               # too far behind: skip wall time, don't rush physics
-                    missed = int(lag / self.period)
-                    next_tick += missed * self.period
-                    self.slip_ns += int(round(missed * self.period * 1e9))
+                if lag > self.max_lag:               # too far behind: don't rush the physics
+                    if self.clock_mode == "wall":    # skip wall time: the stamps jump ahead with it
+                        missed = int(lag / wall_period)
+                        self.slip_ns += int(round(missed * self.period * 1e9))
+                        next_tick += missed * wall_period
+                    else:                            # the sim's own clock just runs slower
+                        next_tick = now
                     self.slips += 1
                 try:
                     self.tick()
@@ -358,7 +393,7 @@ class SimArmNode(Node):
                     if rclpy.ok():
                         raise
                     break
-                next_tick += self.period
+                next_tick += wall_period
                 if not self._spin(executor, floor):  # callbacks are served even when behind
                     break
             elif not self._spin(executor, max(floor, min(next_tick - now, 0.01))):

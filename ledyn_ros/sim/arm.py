@@ -6,8 +6,9 @@ Applied joint force at every physics step (time t, the sim's clock):
 
 τ_ff is the last feed-forward received, used only while it is younger than ``ff_timeout`` (else 0).
 The reference (q, q̇, q̈ at its stamp t_r) is extrapolated to t with its own velocity and
-acceleration, q_ref(t) = q + q̇ Δ + ½ q̈ Δ², Δ = t − t_r, for Δ up to ``extrapolate_max``; after
-that it holds its position with zero velocity. τ goes into MuJoCo's qfrc_applied (joint space),
+acceleration, q_ref(t) = q + q̇ Δ + ½ q̈ Δ², Δ = t − t_r, for |Δ| up to ``extrapolate_max`` (a
+reference stamped slightly ahead of the sim's clock, when the sim runs late, is taken back to the
+sim's time the same way); after that it holds its position with zero velocity. τ goes into MuJoCo's qfrc_applied (joint space),
 so nothing but MuJoCo's own dynamics acts between it and the motion.
 
 Gains: given (per joint or one for all), or derived from a bandwidth (Hz) and damping ratio with
@@ -155,7 +156,7 @@ class SimArm:
     def reference_at(self, t: float):
         q, qd, qdd, tr = self.ref
         dt = t - tr
-        if dt < 0:
+        if dt < -self.extrapolate_max:        # from the future (clocks apart): take it as it is
             dt = 0.0
         if dt > self.extrapolate_max:
             dt = self.extrapolate_max

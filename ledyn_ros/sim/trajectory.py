@@ -2,7 +2,8 @@
 
 ``SinusoidTrajectory``: per joint  q_i(t) = home_i + A_i · r(t) · sin(θ_i(t)),  θ_i' = 2π f_i · s,
 where s is the speed scale and r(t) a quintic ramp from 0 to 1 over ``ramp_time`` (so position,
-velocity and acceleration all start at home / 0 / 0 and stay continuous). q̇ and q̈ are exact
+velocity and acceleration all start at home / 0 / 0 and stay continuous); with a ``duration`` it
+ramps back down over the last ``ramp_time`` and rests at home from then on. q̇ and q̈ are exact
 derivatives. A speed change keeps θ continuous (q stays continuous; q̇ and q̈ jump with s, as they
 must). Amplitudes are clipped so that home ± A stays within the joint limits (with a margin).
 Prismatic joints are in metres.
@@ -44,7 +45,7 @@ class SinusoidTrajectory:
     """Per-joint sinusoids about a home posture, within the joint limits of ``robot``."""
 
     def __init__(self, robot, *, home=None, amplitude=None, frequency=None, phase=None,
-                 speed_scale: float = 1.0, ramp_time: float = 1.0):
+                 speed_scale: float = 1.0, ramp_time: float = 1.0, duration: float | None = None):
         n = robot.n
         self.n = n
         lower = np.array([j.lower for j in robot.joints], dtype=float)
@@ -62,6 +63,9 @@ class SinusoidTrajectory:
         if not (np.isfinite(ramp_time) and ramp_time >= 0):
             raise ValueError(f"ramp_time must be >= 0, got {ramp_time}")
         self.ramp_time = float(ramp_time)
+        if duration is not None and not (np.isfinite(duration) and duration >= 2 * self.ramp_time):
+            raise ValueError(f"duration must be >= 2 ramp_time ({2 * self.ramp_time} s), got {duration}")
+        self.duration = None if duration is None else float(duration)
         self._anchor_t = 0.0
         self._anchor_theta = self.phase0.copy()
         self.speed_scale = 0.0
@@ -79,6 +83,14 @@ class SinusoidTrajectory:
         return self._anchor_theta + 2 * np.pi * self.frequency * self.speed_scale * (t - self._anchor_t)
 
     def _ramp(self, t):
+        """Envelope r and its derivatives: fade in over ramp_time, and out before ``duration``."""
+        a, a1, a2 = self._fade(t)
+        if self.duration is None:
+            return a, a1, a2
+        b, b1, b2 = self._fade(self.duration - t)      # d/dt of b(D - t) flips the odd derivatives
+        return a * b, a1 * b - a * b1, a2 * b - 2 * a1 * b1 + a * b2
+
+    def _fade(self, t):
         if self.ramp_time == 0:
             return 1.0, 0.0, 0.0
         x = float(np.clip(t / self.ramp_time, 0.0, 1.0))

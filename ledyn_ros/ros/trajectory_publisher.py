@@ -1,0 +1,178 @@
+"""trajectory_publisher: a smooth reference for the sim arm and the node.
+
+    trajectory_publisher --ros-args -p model:=puma560 -p speed_scale:=2.0 -p rate:=200.0
+
+Publishes ``reference`` (trajectory_msgs/JointTrajectory) at ``rate``: one point with the positions,
+velocities and accelerations of per-joint sinusoids about a home posture (``ledyn_ros.sim.trajectory``,
+within the joint limits, prismatic joints in metres), stamped with the time it describes
+(time_from_start 0). ``speed_scale`` can be changed while running (``ros2 param set``): the phase stays
+continuous, so a run can sweep from slow to fast. ``duration`` > 0 ends the run after that long.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import numpy as np
+import rclpy
+import rclpy.exceptions
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from ledyn_ros.dynamics import LedynError, load_model
+from ledyn_ros.sim.trajectory import SinusoidTrajectory
+
+from . import qos
+from .conversions import float_array, time_msg
+
+NODE_NAME = "trajectory_publisher"
+VECTOR_PARAMS = ("home", "amplitude", "frequency", "phase")
+
+
+class StartupError(Exception):
+    pass
+
+
+def reference_msg(names, q, qd, qdd, stamp_ns: int) -> JointTrajectory:
+    msg = JointTrajectory()
+    msg.header.stamp = time_msg(stamp_ns)
+    msg.joint_names = list(names)
+    pt = JointTrajectoryPoint()
+    pt.positions = float_array(q)
+    pt.velocities = float_array(qd)
+    pt.accelerations = float_array(qdd)
+    msg.points = [pt]
+    return msg
+
+
+class TrajectoryPublisher(Node):
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        ro = dict(read_only=True)
+        self.declare_parameter("model", "puma560", ParameterDescriptor(
+            description="Robot model: a name from config/ or a YAML/URDF path.", **ro))
+        self.declare_parameter("rate", 200.0, ParameterDescriptor(
+            description="Publishing rate, Hz.", floating_point_range=[FloatingPointRange(
+                from_value=0.1, to_value=10000.0)], **ro))
+        self.declare_parameter("speed_scale", 1.0, ParameterDescriptor(
+            description="Time scale of the sinusoids (1: the base frequencies); settable at run time.",
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=100.0)]))
+        self.declare_parameter("ramp_time", 1.0, ParameterDescriptor(
+            description="Quintic fade-in of the amplitudes from the home posture, s.", **ro))
+        self.declare_parameter("duration", 0.0, ParameterDescriptor(
+            description="Stop after this long, s (0: run until shut down).", **ro))
+        for name, desc in (("home", "Home posture in model order (rad / m); empty: mid-range or 0."),
+                           ("amplitude", "Amplitude per joint or one for all (rad / m); empty: 0.5 rad, "
+                                         "0.1 m; clipped to 90 % of the room to the nearer limit."),
+                           ("frequency", "Frequency per joint or one for all at speed_scale 1, Hz; "
+                                         "empty: 0.20, 0.26, ... 0.50."),
+                           ("phase", "Phase per joint or one for all, rad; empty: 0.")):
+            self.declare_parameter(name, None, ParameterDescriptor(description=desc, dynamic_typing=True, **ro))
+        try:
+            self.robot = load_model(self.get_parameter("model").value)
+        except LedynError as exc:
+            raise StartupError(f"parameter 'model': {exc}") from None
+        vec = {}
+        for name in VECTOR_PARAMS:
+            v = self.get_parameter(name).value
+            if v is None:
+                continue
+            try:
+                vec[name] = [float(x) for x in (v if isinstance(v, (list, tuple, np.ndarray)) else [v])]
+            except (TypeError, ValueError):
+                raise StartupError(f"parameter '{name}' must be numbers, got {v!r}") from None
+            if len(vec[name]) == 1:
+                vec[name] = vec[name][0]
+        try:
+            self.traj = SinusoidTrajectory(self.robot, speed_scale=self.get_parameter("speed_scale").value,
+                                           ramp_time=self.get_parameter("ramp_time").value, **vec)
+        except ValueError as exc:
+            raise StartupError(f"parameter: {exc}") from None
+        self.rate = float(self.get_parameter("rate").value)
+        self.duration = float(self.get_parameter("duration").value)
+        if not (math.isfinite(self.duration) and self.duration >= 0):
+            raise StartupError(f"parameter 'duration' must be >= 0, got {self.duration}")
+        self.pub = self.create_publisher(JointTrajectory, "reference", qos.REFERENCE)
+        self.t0_ns = self.get_clock().now().nanoseconds
+        self.published = 0
+        self.add_on_set_parameters_callback(self._on_set)
+        self.get_logger().info(
+            f"{self.robot.name}: home {np.round(self.traj.home, 4).tolist()}, amplitude "
+            f"{np.round(self.traj.amplitude, 4).tolist()}, speed scale {self.traj.speed_scale}, peak "
+            f"velocity {np.round(self.traj.peak_velocity(), 3).tolist()}, {self.rate} Hz")
+
+    def _on_set(self, params):
+        for p in params:
+            if p.name == "speed_scale":
+                v = p.value
+                if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                    return SetParametersResult(successful=False, reason="speed_scale must be a number >= 0")
+                self.traj.set_speed_scale(float(v), self.elapsed())
+                self.get_logger().info(f"speed scale {v}: peak velocity "
+                                       f"{np.round(self.traj.peak_velocity(), 3).tolist()}")
+        return SetParametersResult(successful=True)
+
+    def elapsed(self, now_ns: int | None = None) -> float:
+        now_ns = self.get_clock().now().nanoseconds if now_ns is None else now_ns
+        return (now_ns - self.t0_ns) * 1e-9
+
+    def publish_now(self) -> float:
+        now_ns = self.get_clock().now().nanoseconds
+        t = self.elapsed(now_ns)
+        q, qd, qdd = self.traj.sample(t)
+        self.pub.publish(reference_msg(self.robot.joint_names, q, qd, qdd, now_ns))
+        self.published += 1
+        return t
+
+    def run(self, executor):
+        executor.add_node(self)
+        period = 1.0 / self.rate
+        next_t = time.monotonic()
+        while rclpy.ok():
+            now = time.monotonic()
+            if now >= next_t:
+                try:
+                    t = self.publish_now()
+                except Exception:  # noqa: BLE001 - publishing fails once the context shuts down
+                    if rclpy.ok():
+                        raise
+                    break
+                if self.duration and t >= self.duration:
+                    break
+                next_t += period
+                if now - next_t > 0.5:            # far behind: don't burst, start afresh
+                    next_t = now + period
+            try:
+                executor.spin_once(timeout_sec=max(0.0, min(next_t - time.monotonic(), 0.05)))
+            except (KeyboardInterrupt, ExternalShutdownException):
+                break
+            except Exception:  # noqa: BLE001
+                if rclpy.ok():
+                    raise
+                break
+
+
+def main(argv=None) -> int:
+    rclpy.init(args=argv)
+    node = None
+    try:
+        try:
+            node = TrajectoryPublisher()
+        except StartupError as exc:
+            print(f"{NODE_NAME}: {exc}", file=sys.stderr)
+            return 2
+        node.run(SingleThreadedExecutor())
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
