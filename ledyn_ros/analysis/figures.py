@@ -31,7 +31,7 @@ def plot_binned(rows, n: int, outdir, label: str = "run", tolerance: float | Non
         ax.set_yscale("log")
         ax.set_xlabel("speed max_i |q̇_i| (rad/s)")
         ax.set_ylabel("error in joint force (%)")
-        ax.set_title(f"{label}: load {load:g} kg (median solid, p95 dashed)")
+        ax.set_title(f"{label}\nload {load:g} kg: median solid, p95 dashed", fontsize=9)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(ncol=4, fontsize=8)
         fig.tight_layout()
