@@ -11,7 +11,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from ledyn_ros.analysis.paper import coriolis_error_pct as paper_metric
 from ledyn_ros.dynamics import load_model, split_torques
 from ledyn_ros.ros.conversions import (AccelerationEstimator, JointMatcher, Reason, Rejected,
-                                       _coriolis_error_inline, command_msg, effort_msg, float_array,
+                                       coriolis_error_list, coriolis_error_pct, command_msg, effort_msg, float_array,
                                        joint_state_arrays, payload_arrays, stamp_ns, time_msg,
                                        trajectory_arrays)
 from ledyn_ros.ros.inverse_dynamics_node import PARAMS, Arm, check_value
@@ -127,9 +127,11 @@ def test_acceleration_estimate_first_sample_difference_gap_and_low_pass():
 def test_outputs_conversion_and_metric_matches_the_analysis_one(rng):
     model = load_model("stanford")
     s = split_torques(model, *(rng.uniform(-1, 1, 6) for _ in range(3)))
-    np.testing.assert_allclose(_coriolis_error_inline(s), paper_metric(s), rtol=1e-14, atol=0)
-    zero = type(s)(np.zeros(2), np.array([0.0, 1.0]), np.zeros(2), np.array([0.0, 0.0]))
-    assert _coriolis_error_inline(zero).tolist() == [0.0, math.inf]
+    np.testing.assert_allclose(coriolis_error_pct(s), paper_metric(s), rtol=1e-14, atol=0)
+    np.testing.assert_allclose(coriolis_error_list(s.coriolis.tolist(), s.total.tolist()), paper_metric(s),
+                               rtol=1e-14, atol=0)
+    zero = type(s)(np.zeros(3), np.array([0.0, 1.0, -1.0]), np.zeros(3), np.array([0.0, 0.0, -4.0]))
+    assert coriolis_error_pct(zero).tolist() == [0.0, math.inf, 25.0] == paper_metric(zero).tolist()
     m = effort_msg(time_msg(1_500_000_007), ["a", "b"], np.array([1.0, -2.0]))
     assert stamp_ns(m.header.stamp) == 1_500_000_007 and list(m.effort) == [1.0, -2.0]
     assert list(command_msg(np.array([3.0, 4.0])).data) == [3.0, 4.0]

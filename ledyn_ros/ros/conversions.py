@@ -111,8 +111,11 @@ def _pick(values, idx: np.ndarray, n_names: int, field: str, empty_reason: Reaso
         raise Rejected(empty_reason, f"{field} is empty")
     if len(values) != n_names:
         raise Rejected(Reason.LENGTH_MISMATCH, f"{field} has {len(values)} entries for {n_names} names")
-    a = np.asarray(values, dtype=np.float64)[idx]
-    if not np.all(np.isfinite(a)):
+    if isinstance(values, array.array):           # what rclpy gives: no copy to look at it
+        a = np.frombuffer(values, dtype=np.float64)[idx]
+    else:
+        a = np.asarray(values, dtype=np.float64)[idx]
+    if not np.isfinite(a).all():
         raise Rejected(Reason.NON_FINITE, f"{field} contains NaN or inf")
     return a
 
@@ -197,27 +200,18 @@ def coriolis_error_pct(split) -> np.ndarray:
     """The report's per-joint error of neglecting Coriolis/centripetal forces, |(f2 - f1)/f2|·100 (§4.2).
 
     f2 = total, f1 = total without the Coriolis part, so this is |coriolis/total|·100. Where the
-    total is exactly zero the error is 0 if the Coriolis part is zero too, else inf (never NaN).
-    Uses ``ledyn_ros.analysis.paper.coriolis_error_pct`` when that is available, so the live figure
-    is the very metric of the offline tables.
+    total is exactly zero the error is 0 if the Coriolis part is zero too, else inf (never NaN) —
+    the definition of ``ledyn_ros.analysis.paper.coriolis_error_pct``, which the tests compare with.
     """
-    if _paper_metric is not None:
-        return np.asarray(_paper_metric(split), dtype=np.float64)
-    return _coriolis_error_inline(split)
+    return np.array(coriolis_error_list(np.asarray(split.coriolis, dtype=np.float64).tolist(),
+                                        np.asarray(split.total, dtype=np.float64).tolist()))
 
 
-def _coriolis_error_inline(split) -> np.ndarray:
-    f2 = np.asarray(split.total, dtype=np.float64)
-    c = np.abs(np.asarray(split.coriolis, dtype=np.float64))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        e = np.abs(c / f2) * 100.0
-    return np.where(f2 == 0.0, np.where(c == 0.0, 0.0, np.inf), e)
-
-
-try:  # the lead's analysis module, when it has landed (the same formula, one definition)
-    from ledyn_ros.analysis.paper import coriolis_error_pct as _paper_metric  # type: ignore
-except ImportError:
-    _paper_metric = None
+def coriolis_error_list(coriolis, total) -> list:
+    """:func:`coriolis_error_pct` on one state given as float lists: the node's per-sample path
+    (plain floats: a few µs, where the numpy version of 6 elements costs tens)."""
+    return [abs(c / f2) * 100.0 if f2 != 0.0 else (0.0 if c == 0.0 else math.inf)
+            for c, f2 in zip(coriolis, total)]
 
 
 # ---- acceleration estimate ------------------------------------------------------------------

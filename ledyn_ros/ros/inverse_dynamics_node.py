@@ -9,6 +9,7 @@ report's Coriolis error. doc/node.md documents parameters, topics, QoS and diagn
 """
 from __future__ import annotations
 
+import array
 import math
 import sys
 import time
@@ -32,7 +33,7 @@ from ledyn_ros.dynamics.urdf_export import hand_frame_name
 
 from . import qos
 from .conversions import (AccelerationEstimator, JointMatcher, Reason, Rejected, command_msg,
-                          coriolis_error_pct, effort_msg, joint_state_arrays, payload_arrays,
+                          coriolis_error_list, effort_msg, joint_state_arrays, payload_arrays,
                           payload_reason, stamp_ns, time_msg, trajectory_arrays)
 
 NODE_NAME = "inverse_dynamics"
@@ -210,6 +211,8 @@ class InverseDynamicsNode(Node):
         self._arm: Arm | None = None
         self._pending_payload = None           # a payload heard before the model arrived
         self._staged_model = None              # a robot_description parameter checked, not yet applied
+        self._out_msgs = None                  # output messages, reused sample after sample
+        self._sim_time = False
         self._last_stamp = {"joint_states": None, "reference": None}
         self._recorder = None
         self._recorder_status = "off"
@@ -217,6 +220,7 @@ class InverseDynamicsNode(Node):
         self._sink_status = "off"
 
         cfg = self._declare_parameters()
+        self._sim_time = bool(self.get_parameter("use_sim_time").value)
         self._state_source = cfg["state_source"]
         self._payload_model = cfg["payload_model"]
         self._terms = tuple(cfg["command_terms"])
@@ -362,7 +366,7 @@ class InverseDynamicsNode(Node):
         self.get_logger().error(f"model not loaded, keeping the previous one: {message}")
 
     def _on_robot_description(self, msg: String):
-        t_rx = self.get_clock().now().nanoseconds
+        t_rx = self._now_ns()
         self._stats.received["robot_description"] += 1
         self._record(self._description_sub, msg, t_rx, t_rx)
         if self.get_parameter("robot_description").value:
@@ -374,7 +378,7 @@ class InverseDynamicsNode(Node):
             self._model_failed(f"robot_description topic: {exc}")
 
     def _on_payload(self, msg: InertiaStamped):
-        t_rx = self.get_clock().now().nanoseconds
+        t_rx = self._now_ns()
         self._stats.received["payload"] += 1
         self._record(self._sub_payload, msg, t_rx, stamp_ns(msg.header.stamp))
         arm = self._arm
@@ -395,7 +399,7 @@ class InverseDynamicsNode(Node):
     # ---- states -------------------------------------------------------------------------------
     def _on_joint_states(self, msg: JointState):
         t0 = time.perf_counter()
-        t_rx = self.get_clock().now().nanoseconds
+        t_rx = self._now_ns()
         stamp = stamp_ns(msg.header.stamp)
         self._stats.received["joint_states"] += 1
         if self._recorder is not None:
@@ -425,7 +429,7 @@ class InverseDynamicsNode(Node):
 
     def _on_reference(self, msg: JointTrajectory):
         t0 = time.perf_counter()
-        t_rx = self.get_clock().now().nanoseconds
+        t_rx = self._now_ns()
         stamp = stamp_ns(msg.header.stamp)
         self._stats.received["reference"] += 1
         if self._recorder is not None:
@@ -454,21 +458,33 @@ class InverseDynamicsNode(Node):
         except LedynError as exc:                    # cannot happen after the checks; never crash on it
             self._reject(Rejected(Reason.NON_FINITE, str(exc)), self._state_source)
             return
-        if not np.all(np.isfinite(split.total)):     # e.g. overflow at absurd speeds: publish no NaN
+        total = split.total.tolist()
+        if not all(map(math.isfinite, total)):       # e.g. overflow at absurd speeds: publish no NaN
             self._reject(Rejected(Reason.NON_FINITE, "torques overflow to inf/NaN"), self._state_source)
             return
+        coriolis = split.coriolis.tolist()
+        values = {"total": total, "inertial": split.inertial.tolist(), "coriolis": coriolis,
+                  "gravity": split.gravity.tolist()}
         stamp = time_msg(t_ns)
-        names = arm.names
-        out = {"total": effort_msg(stamp, names, split.total)}
-        self._pub["total"].publish(out["total"])
-        for part in PARTS:
-            out[part] = effort_msg(stamp, names, getattr(split, part))
-            self._pub[part].publish(out[part])
-        command = command_msg(sum(getattr(split, t) for t in self._terms))
-        self._pub_command.publish(command)
-        error_pct = coriolis_error_pct(split)
-        error = effort_msg(stamp, names, error_pct)
-        self._pub_error.publish(error)
+        out = self._out_msgs
+        if out is None or out["names"] is not arm.names:
+            out = self._out_msgs = self._make_out_msgs(arm.names)
+        # the message objects are reused: publish() (and the recorder) serialise them at once
+        for part in ("total",) + PARTS:              # ~/total first: the latency that matters
+            msg = out[part]
+            msg.header.stamp = stamp
+            msg.effort = array.array("d", values[part])
+            self._publish(self._pub[part], msg)
+        terms = self._terms
+        cmd = values[terms[0]]
+        for term in terms[1:]:
+            cmd = [a + b for a, b in zip(cmd, values[term])]
+        out["effort_command"].data = array.array("d", cmd)
+        self._publish(self._pub_command, out["effort_command"])
+        error_pct = coriolis_error_list(coriolis, total)
+        out["coriolis_error"].header.stamp = stamp
+        out["coriolis_error"].effort = array.array("d", error_pct)
+        self._publish(self._pub_error, out["coriolis_error"])
 
         st = self._stats
         st.computed += 1
@@ -478,18 +494,36 @@ class InverseDynamicsNode(Node):
         if dt > st.period_time_max:
             st.period_time_max = dt
         if self._recorder is not None:
-            t_pub = self.get_clock().now().nanoseconds
-            for part, msg in out.items():
-                self._record(self._pub[part], msg, t_pub, t_ns)
-            self._record(self._pub_command, command, t_pub, t_ns)
-            self._record(self._pub_error, error, t_pub, t_ns)
+            t_pub = self._now_ns()
+            for part in ("total",) + PARTS:
+                self._record(self._pub[part], out[part], t_pub, t_ns)
+            self._record(self._pub_command, out["effort_command"], t_pub, t_ns)
+            self._record(self._pub_error, out["coriolis_error"], t_pub, t_ns)
         if self._sink is not None:
             try:
-                self._sink.log_split(t_ns, split, error_pct)
+                self._sink.log_split(t_ns, split, np.array(error_pct))
             except Exception as exc:  # noqa: BLE001 - a viewer problem must not stop the torques
                 self._sink_status = f"error: {exc}"
                 self.get_logger().error(f"rerun sink failed, streaming stopped: {exc}")
                 self._close_sink()
+
+    @staticmethod
+    def _publish(pub, msg):
+        # an output nobody subscribes to is not serialised (saves ~15 us per topic per sample)
+        if pub.get_subscription_count():
+            pub.publish(msg)
+
+    @staticmethod
+    def _make_out_msgs(names) -> dict:
+        out = {p: effort_msg(time_msg(0), names, [0.0] * len(names)) for p in ("total",) + PARTS}
+        out["coriolis_error"] = effort_msg(time_msg(0), names, [0.0] * len(names))
+        out["effort_command"] = command_msg([0.0] * len(names))
+        out["names"] = names
+        return out
+
+    def _now_ns(self) -> int:
+        # the node's clock (sim time when use_sim_time); the wall clock directly otherwise: it is cheaper
+        return time.time_ns() if not self._sim_time else self.get_clock().now().nanoseconds
 
     # ---- rejections and diagnostics -----------------------------------------------------------
     def _reject(self, r: Rejected, topic: str):

@@ -1,0 +1,222 @@
+"""Benchmark: the inverse_dynamics node against a pass-through node (the rclpy floor), in the same run.
+
+    scripts/netns-run .venv/bin/python benchmarks/bench_node.py [--seconds 10] [--rate 1000]
+                                                                [--executors events single_threaded]
+
+Four processes per run: a publisher of 6-joint sensor_msgs/JointState at --rate (stamp = wall time at
+publish), the node (puma560) and a pass-through node (republishes every JointState it receives,
+same QoS, same executor), both subscribed to that one topic, and this process, which receives
+~/total of both and measures latency = receive time - stamp. Loss counts the published samples
+that never came back. CPU is user+system time of each node process over the measured window.
+Prints a table and writes benchmarks/results/node.json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve()
+ROOT = HERE.parents[1]
+sys.path.insert(0, str(ROOT))
+RESULTS = ROOT / "benchmarks" / "results" / "node.json"
+JOINTS = [f"joint_{i}" for i in range(1, 7)]
+
+
+# ---- the pass-through node (role "passthrough") ----------------------------------------------
+def run_passthrough(ns: str, executor_kind: str) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from sensor_msgs.msg import JointState
+
+    from ledyn_ros.ros import qos
+    from ledyn_ros.ros.inverse_dynamics_node import make_executor
+
+    rclpy.init()
+    node = rclpy.create_node("passthrough", namespace=ns)
+    pub = node.create_publisher(JointState, "~/total", qos.OUTPUT)
+    node.create_subscription(JointState, "joint_states", pub.publish, qos.JOINT_STATES)
+    ex = make_executor(executor_kind)
+    ex.add_node(node)
+    try:
+        while rclpy.ok():
+            ex.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+# ---- the publisher (role "pub") --------------------------------------------------------------
+def run_publisher(ns: str, rate: float, seconds: float, subscribers: int) -> int:
+    import rclpy
+    from sensor_msgs.msg import JointState
+
+    from ledyn_ros.ros import qos
+    from ledyn_ros.ros.conversions import float_array, time_msg
+
+    rclpy.init()
+    node = rclpy.create_node("bench_publisher", namespace=ns)
+    pub = node.create_publisher(JointState, "joint_states", qos.JOINT_STATES)
+    end = time.monotonic() + 60
+    while pub.get_subscription_count() < subscribers and time.monotonic() < end:
+        time.sleep(0.05)
+    time.sleep(2.0)                                  # let both readers match this writer fully
+    n = int(rate * seconds)
+    period = 1.0 / rate
+    msg = JointState()
+    msg.name = JOINTS
+    first = last = None
+    t_next = time.perf_counter()
+    for i in range(n):
+        x = i * period
+        msg.position = float_array([math.sin(x + k) for k in range(6)])
+        msg.velocity = float_array([math.cos(x + k) for k in range(6)])
+        stamp = time.time_ns()
+        msg.header.stamp = time_msg(stamp)
+        pub.publish(msg)
+        first = stamp if first is None else first
+        last = stamp
+        t_next += period
+        wait = t_next - time.perf_counter()
+        if wait > 0:
+            time.sleep(wait)
+    print(json.dumps({"sent": n, "first": first, "last": last}), flush=True)
+    time.sleep(0.5)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+# ---- the driver: receives both outputs and measures ------------------------------------------
+def percentile(sorted_values, p):
+    if not sorted_values:
+        return float("nan")
+    k = min(len(sorted_values) - 1, max(0, int(round(p / 100.0 * (len(sorted_values) - 1)))))
+    return sorted_values[k]
+
+
+def cpu_seconds(pid: int) -> float:
+    import psutil
+    t = psutil.Process(pid).cpu_times()
+    return t.user + t.system
+
+
+def one_run(executor_kind: str, rate: float, seconds: float) -> list[dict]:
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+    from sensor_msgs.msg import JointState
+
+    from ledyn_ros.ros import qos
+    from ledyn_ros.ros.conversions import stamp_ns
+
+    ns = f"/bench_{executor_kind}_{os.getpid()}"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    procs = {
+        "node": subprocess.Popen([sys.executable, "-m", "ledyn_ros.ros.inverse_dynamics_node", "--ros-args",
+                                  "-r", f"__ns:={ns}", "-p", f"executor:={executor_kind}",
+                                  "--log-level", "warn"], cwd=ROOT, env=env),
+        "passthrough": subprocess.Popen([sys.executable, str(HERE), "--role", "passthrough", "--ns", ns,
+                                         "--executor-kind", executor_kind], cwd=ROOT, env=env),
+    }
+    rclpy.init()
+    sink = rclpy.create_node("bench_sink")
+    received = {"node": [], "passthrough": []}
+
+    def on(kind):
+        lst = received[kind]
+        return lambda m: lst.append((time.time_ns(), stamp_ns(m.header.stamp)))
+    sink.create_subscription(JointState, f"{ns}/inverse_dynamics/total", on("node"), qos.OUTPUT)
+    sink.create_subscription(JointState, f"{ns}/passthrough/total", on("passthrough"), qos.OUTPUT)
+    ex = EventsExecutor()
+    ex.add_node(sink)
+    end = time.monotonic() + 60
+    while time.monotonic() < end and not all(
+            sink.count_publishers(f"{ns}/{n}/total") for n in ("inverse_dynamics", "passthrough")):
+        ex.spin_once(timeout_sec=0.05)
+    pub = subprocess.Popen([sys.executable, str(HERE), "--role", "pub", "--ns", ns, "--rate", str(rate),
+                            "--seconds", str(seconds), "--subscribers", "2"], cwd=ROOT, env=env,
+                           stdout=subprocess.PIPE, text=True)
+    cpu0 = None
+    while pub.poll() is None:
+        ex.spin_once(timeout_sec=0.01)
+        if cpu0 is None and any(received.values()):
+            cpu0 = {k: cpu_seconds(p.pid) for k, p in procs.items()}
+            wall0 = time.monotonic()
+    cpu1 = {k: cpu_seconds(p.pid) for k, p in procs.items()}
+    wall = time.monotonic() - wall0
+    info = json.loads(pub.stdout.read().strip().splitlines()[-1])
+    t_end = time.monotonic() + 1.0                  # the last answers
+    while time.monotonic() < t_end:
+        ex.spin_once(timeout_sec=0.01)
+    for p in procs.values():
+        p.send_signal(signal.SIGINT)
+    for p in procs.values():
+        p.wait(timeout=10)
+    sink.destroy_node()
+    rclpy.try_shutdown()
+
+    rows = []
+    for kind in ("passthrough", "node"):
+        got = {stamp: rx for rx, stamp in received[kind] if info["first"] <= stamp <= info["last"]}
+        lat = sorted((rx - stamp) * 1e-6 for stamp, rx in got.items())
+        rows.append({"executor": executor_kind, "process": kind, "sent": info["sent"], "received": len(got),
+                     "lost": info["sent"] - len(got), "p50_ms": percentile(lat, 50),
+                     "p99_ms": percentile(lat, 99), "max_ms": lat[-1] if lat else float("nan"),
+                     "cpu_pct": 100.0 * (cpu1[kind] - cpu0[kind]) / wall})
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--role", choices=("driver", "pub", "passthrough"), default="driver")
+    ap.add_argument("--ns", default="/bench")
+    ap.add_argument("--rate", type=float, default=1000.0)
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--subscribers", type=int, default=2)
+    ap.add_argument("--executor-kind", default="events")
+    ap.add_argument("--executors", nargs="+", default=["events", "single_threaded"])
+    ap.add_argument("--no-write", action="store_true", help="print only, do not write results/node.json")
+    a = ap.parse_args(argv)
+    if a.role == "passthrough":
+        return run_passthrough(a.ns, a.executor_kind)
+    if a.role == "pub":
+        return run_publisher(a.ns, a.rate, a.seconds, a.subscribers)
+
+    rows = []
+    for kind in a.executors:
+        rows += one_run(kind, a.rate, a.seconds)
+    header = f"{'executor':<16}{'process':<13}{'sent':>7}{'lost':>6}{'p50 ms':>9}{'p99 ms':>9}{'max ms':>9}{'CPU %':>8}"
+    print(header)
+    print("-" * len(header))
+    for r in rows:
+        print(f"{r['executor']:<16}{r['process']:<13}{r['sent']:>7}{r['lost']:>6}{r['p50_ms']:>9.3f}"
+              f"{r['p99_ms']:>9.3f}{r['max_ms']:>9.3f}{r['cpu_pct']:>8.1f}")
+    for kind in a.executors:
+        pt, nd = [r for r in rows if r["executor"] == kind]
+        print(f"{kind}: node/pass-through p50 x{nd['p50_ms'] / pt['p50_ms']:.2f}, "
+              f"p99 x{nd['p99_ms'] / pt['p99_ms']:.2f}")
+    if not a.no_write:
+        RESULTS.parent.mkdir(parents=True, exist_ok=True)
+        RESULTS.write_text(json.dumps({
+            "command": "scripts/netns-run .venv/bin/python benchmarks/bench_node.py "
+                       + " ".join(argv if argv is not None else sys.argv[1:]),
+            "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "machine": {"cpus": os.cpu_count(), "load_avg_1min_at_end": os.getloadavg()[0],
+                        "python": platform.python_version()},
+            "rate_hz": a.rate, "seconds": a.seconds, "rows": rows}, indent=2) + "\n")
+        print(f"wrote {RESULTS.relative_to(ROOT)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
