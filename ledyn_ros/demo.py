@@ -39,6 +39,8 @@ ENTRY = {
 }
 ARMS = ("stanford", "puma560")
 STOP_GRACE_S = (5.0, 3.0, 2.0)     # after SIGINT, after SIGTERM, after SIGKILL
+TIME_BUDGET_S = 165.0              # the whole demo stays under three minutes
+CLOSED_LOOP_MIN_S = 30.0
 NETNS_RUN = Path(__file__).resolve().parents[1] / "scripts" / "netns-run"
 
 
@@ -124,11 +126,24 @@ class Children:
         except PermissionError:
             return False
 
+    @staticmethod
+    def _descendants(pid: int) -> dict:
+        """{pid: psutil.Process} of every process below ``pid`` (which may have started sessions of
+        its own, out of reach of its process group)."""
+        try:
+            import psutil
+            return {p.pid: p for p in psutil.Process(pid).children(recursive=True)}
+        except Exception:  # noqa: BLE001 - gone already, or psutil missing: the group still gets it
+            return {}
+
     def stop(self, child: Child) -> int | None:
-        """SIGINT, then SIGTERM, then SIGKILL to the child's group; returns its exit code."""
+        """SIGINT, then SIGTERM, then SIGKILL to the child's group (and to any descendant that left
+        it); returns the child's exit code."""
+        below = self._descendants(child.pid)
         for sig, grace in zip((signal.SIGINT, signal.SIGTERM, signal.SIGKILL), STOP_GRACE_S):
             if child.proc.poll() is not None and not self._group_alive(child):
                 break
+            below.update(self._descendants(child.pid))
             self._signal_group(child, sig)
             deadline = time.monotonic() + grace
             while time.monotonic() < deadline:
@@ -139,7 +154,32 @@ class Children:
             child.proc.wait(timeout=1.0)
         except subprocess.TimeoutExpired:
             pass
+        self._reap(below.values())
         return child.proc.returncode
+
+    @staticmethod
+    def _reap(procs) -> None:
+        """SIGTERM, then SIGKILL, to descendants still alive once their parent is gone."""
+        try:
+            import psutil
+        except ImportError:
+            return
+        def running(p):
+            try:
+                return p.is_running() and p.status() != psutil.STATUS_ZOMBIE
+            except psutil.Error:
+                return False
+
+        left = [p for p in procs if running(p)]
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            if not left:
+                return
+            for p in left:
+                try:
+                    p.send_signal(sig)
+                except psutil.Error:
+                    pass
+            _, left = psutil.wait_procs(left, timeout=STOP_GRACE_S[2])
 
     @staticmethod
     def _group_alive(child: Child) -> bool:
@@ -197,6 +237,7 @@ class DemoResult:
     core_rows: list[dict] = field(default_factory=list)
     max_table_diff: float = math.nan
     closed_loop: str = "not run"
+    closed_loop_files: list[Path] = field(default_factory=list)
     seconds: float = 0.0
 
 
@@ -354,25 +395,34 @@ def run_demo(out_dir: Path, arms=ARMS, speeds=None, loads=None, bag_root: Path |
     log(tables_text.rstrip())
 
     if closed_loop:
-        result.closed_loop = run_closed_loop(children, out_dir, log)
+        budget = max(CLOSED_LOOP_MIN_S, TIME_BUDGET_S - (time.monotonic() - t0))
+        result.closed_loop, result.closed_loop_files = run_closed_loop(children, out_dir, budget, log)
     result.seconds = time.monotonic() - t0
     return result
 
 
-def run_closed_loop(children: Children, out_dir: Path, log=print) -> str:
-    """The closed-loop experiment, briefly, when it is installed."""
+def run_closed_loop(children: Children, out_dir: Path, timeout_s: float, log=print) -> tuple[str, list]:
+    """The closed-loop experiment (``closed_loop --quick``: two sim arms, two nodes, with and without
+    the Coriolis/centripetal feed-forward), when it is installed; stopped if it overruns."""
     if not module_available(ENTRY["closed_loop"]):
-        return "not available (ledyn_ros.ros.closed_loop not installed)"
+        return "not available (ledyn_ros.ros.closed_loop not installed)", []
     cl_dir = out_dir / "closed_loop"
     cl_dir.mkdir(parents=True, exist_ok=True)
-    child = children.run("closed_loop", command("closed_loop", "--quick", "--out", str(cl_dir)), 90.0)
+    log(f"\ndemo: closed loop (quick), at most {timeout_s:.0f} s ...")
+    try:
+        child = children.run("closed_loop", command("closed_loop", "--quick", "--out", str(cl_dir)), timeout_s)
+    except DemoError as e:
+        log(f"demo: closed loop stopped: {e}")
+        return f"stopped after {timeout_s:.0f} s (the demo's time budget)", []
     text = child.log_path.read_text(errors="replace")
     if child.proc.returncode != 0:
-        log(f"demo: closed loop failed (exit {child.proc.returncode}); log {child.log_path}")
-        return f"failed (exit {child.proc.returncode}), log {child.log_path}"
-    log("\nClosed loop (feed-forward with and without the Coriolis/centripetal part):")
+        log(f"demo: closed loop failed (exit {child.proc.returncode}); log {child.log_path}:\n{child.tail()}")
+        return f"failed (exit {child.proc.returncode}), log {child.log_path}", []
+    log("Closed loop: RMS tracking error with the full feed-forward and without the "
+        "Coriolis/centripetal part:")
     log(text.rstrip())
-    return f"ran, outputs in {cl_dir}"
+    files = sorted(p for p in cl_dir.rglob("*") if p.suffix in (".png", ".csv", ".md", ".txt"))
+    return f"ran, outputs in {cl_dir}", files
 
 
 def report(result: DemoResult, log=print) -> None:
@@ -393,6 +443,8 @@ def report(result: DemoResult, log=print) -> None:
     for p in result.figures:
         log(f"  figure: {p}")
     log(f"  closed loop: {result.closed_loop}")
+    for p in result.closed_loop_files:
+        log(f"    {p}")
     log(f"Finished in {result.seconds:.1f} s.")
 
 
@@ -456,7 +508,8 @@ def main(argv=None) -> int:
             "bags": [str(r.bag) for r in result.runs], "rrd": [str(r.rrd) for r in result.runs],
             "tables": [str(p) for p in result.table_files], "figures": [str(p) for p in result.figures],
             "max_table_diff": result.max_table_diff, "seconds": result.seconds,
-            "closed_loop": result.closed_loop}, indent=2))
+            "closed_loop": result.closed_loop,
+            "closed_loop_files": [str(p) for p in result.closed_loop_files]}, indent=2))
         return 0 if result.max_table_diff <= 1e-9 else 1
     except KeyboardInterrupt:
         print("\ndemo: interrupted; stopping every process it started ...", file=sys.stderr)

@@ -47,13 +47,16 @@ def watch_descendants(proc, until=None, timeout_s=300.0):
     parent = psutil.Process(proc.pid)
     while proc.poll() is None and time.monotonic() < deadline:
         try:
-            for c in parent.children(recursive=True):
-                try:
-                    seen.setdefault(c.pid, " ".join(c.cmdline())[:200])
-                except (psutil.NoSuchProcess, psutil.AccessDenied):
-                    pass
-        except psutil.NoSuchProcess:
-            break
+            children = parent.children(recursive=True)
+        except psutil.Error:          # a process of the tree vanished mid-scan: look again
+            children = []
+        for c in children:
+            try:
+                cmd = " ".join(c.cmdline())[:200]
+                if cmd:
+                    seen[c.pid] = cmd
+            except psutil.Error:
+                pass
         if until is not None and until(seen):
             return seen
         time.sleep(0.05)
@@ -134,7 +137,7 @@ def test_demo_small_end_to_end(tmp_path):
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_interrupted_demo_leaves_no_process_behind(tmp_path, sig):
-    proc = start_demo(tmp_path, "--no-closed-loop")
+    proc = start_demo(tmp_path, "--no-closed-loop", "--speeds", "0.5,1,1.5,2,2.5,3")
     seen = watch_descendants(proc, until=lambda s: any("inverse_dynamics_node" in c for c in s.values()),
                              timeout_s=120)
     assert proc.poll() is None, "the demo ended before its node started"
@@ -148,3 +151,23 @@ def test_interrupted_demo_leaves_no_process_behind(tmp_path, sig):
         time.sleep(0.1)
     assert alive(seen) == []
     assert "interrupted" in (tmp_path / "demo.log").read_text(errors="replace")
+
+
+def test_stop_reaches_a_grandchild_that_left_the_process_group(tmp_path):
+    """A child that starts its own session below it (as closed_loop does) and is then killed:
+    the grandchild is still found and stopped."""
+    from ledyn_ros.demo import Children
+    ch = Children(tmp_path / "logs")
+    code = ("import subprocess, sys, time, signal\n"
+            "signal.signal(signal.SIGINT, signal.SIG_IGN); signal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
+            "p = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(300)'], start_new_session=True)\n"
+            "print(p.pid, flush=True); time.sleep(300)\n")
+    child = ch.start("stubborn", [sys.executable, "-c", code])
+    deadline = time.monotonic() + 60
+    while not child.log_path.read_text().strip() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    grandchild = int(child.log_path.read_text().split()[0])
+    assert psutil.pid_exists(grandchild)
+    ch.stop_all()
+    assert child.proc.poll() is not None                 # SIGKILL after SIGINT and SIGTERM were ignored
+    assert alive([grandchild]) == []
