@@ -212,7 +212,7 @@ class SimArmNode(Node):
         if p["rerun"]:
             try:
                 from ledyn_ros.viz.rerun_sink import RerunSink
-                self.sink = RerunSink(p["rerun"], self.names, app_id="ledyn_sim_arm")
+                self.sink = RerunSink(p["rerun"], self.names, app_id="ledyn_sim_arm", model=robot)
             except Exception as exc:  # noqa: BLE001 - ImportError, a bad target, no viewer
                 self.get_logger().error(f"rerun '{p['rerun']}' not available, running without it: {exc}")
         self.get_logger().info(
