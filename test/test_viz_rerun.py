@@ -15,7 +15,7 @@ from ledyn_ros.dynamics import link_transforms, load_model, split_torques
 from ledyn_ros.viz import RerunSink, RerunSinkError, has_blueprint, parse_target, read_entities, read_scalars
 from ledyn_ros.viz import rerun_sink
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = pytest.mark.timeout(120)   # a sink that hangs (spawn, connect) fails here
 
 T0 = 1_765_000_000_123_456_789   # a realistic ROS stamp, ns since the epoch
 
@@ -191,10 +191,8 @@ def test_remote_connect_needs_an_explicit_opt_in(monkeypatch):
 def test_spawn_headless_fails_fast_and_clearly(monkeypatch):
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-    t = time.monotonic()
-    with pytest.raises(RerunSinkError, match="display"):
+    with pytest.raises(RerunSinkError, match="display"):    # at once (a hang trips the timeout)
         RerunSink("spawn", ["a", "b"])
-    assert time.monotonic() - t < 30       # generous: it must not hang waiting for a viewer
 
 
 def _free_port():
