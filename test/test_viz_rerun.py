@@ -383,3 +383,28 @@ def test_samples_are_sent_in_the_background_while_logging(tmp_path):
     sink.close()
     assert not sink._thread.is_alive()
     assert len(read_scalars(path)[f"/torque/{m.joint_names[0]}/total"][0]) == 1
+
+
+def test_blueprint_lays_out_one_plot_per_joint(tmp_path, puma):
+    from ledyn_ros.viz import blueprint_views
+    path = tmp_path / "bp.rrd"
+    with RerunSink(f"save:{path}", puma.joint_names, model=puma) as sink:
+        sink.log_split(T0, split_torques(puma, *[np.full(6, 0.4)] * 3))
+        sink.log_joint_state(T0, np.full(6, 0.4), np.zeros(6), prefix="state")
+    views = blueprint_views(path)
+    for j in puma.joint_names:
+        assert ("TimeSeries", f"torque/{j}", f"{j} force parts") in views
+        assert ("TimeSeries", f"state/{j}", f"state {j}") in views
+    assert any(c == "TimeSeries" and o == "error" for c, o, _ in views)
+    assert any(c == "3D" and o == "arm" for c, o, _ in views)
+
+
+def test_a_joint_state_only_sink_gets_no_torque_tabs_once_it_logs(tmp_path):
+    from ledyn_ros.viz import blueprint_views
+    m = load_model("planar2")
+    path = tmp_path / "sim.rrd"
+    with RerunSink(f"save:{path}", m.joint_names) as sink:
+        sink.log_joint_state(T0, [0.1, 0.2], [0.0, 0.0])
+    reader_views = blueprint_views(path)           # every blueprint sent, the last active
+    assert ("TimeSeries", f"sim/{m.joint_names[0]}", f"sim {m.joint_names[0]}") in reader_views
+    assert sink._blueprint_split is False

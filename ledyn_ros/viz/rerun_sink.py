@@ -156,14 +156,15 @@ def _entity_part(name: str) -> str:
 
 # ----------------------------------------------------------------------------------- blueprint
 
-def make_blueprint(joint_names, state_prefixes=(), with_pose: bool = False) -> rrb.Blueprint:
+def make_blueprint(joint_names, state_prefixes=(), with_pose: bool = False,
+                   with_split: bool = True) -> rrb.Blueprint:
     """One plot per joint of its four force parts, one plot of every joint's error, the joint
     states (one plot per joint and prefix) and, with a model, the arm in 3D; as tabs."""
     joints = [_entity_part(j) for j in joint_names]
     torque = rrb.Grid(*[rrb.TimeSeriesView(origin=f"torque/{j}", name=f"{name} force parts")
                         for j, name in zip(joints, joint_names)], name="torques")
     error = rrb.TimeSeriesView(origin="error", name="Coriolis/centripetal error % (§4.2)")
-    tabs = [torque, error]
+    tabs = [torque, error] if with_split else []
     for prefix in state_prefixes:
         tabs.append(rrb.Grid(*[rrb.TimeSeriesView(origin=f"{prefix}/{j}", name=f"{prefix} {name}")
                                for j, name in zip(joints, joint_names)], name=f"{prefix} state"))
@@ -273,6 +274,8 @@ class RerunSink:
         self._pose_buf = _Columns()
         self._last_pose_ns: int | None = None
         self.error: str | None = None          # set when the background sender failed
+        self._split_seen = False
+        self._blueprint_split = True
         self._closed = False
         self.close_error: str | None = None
         self.path = Path(self.where) if self.kind == "save" else None
@@ -320,8 +323,12 @@ class RerunSink:
                 raise RerunSinkError(f"cannot spawn the viewer: {e}", field="target") from None
 
     def _send_blueprint(self):
+        """The layout of what has been logged (before anything: the force parts and the pose);
+        a sink that only ever logs joint states (the sim arm) gets no empty torque tabs."""
+        split = self._split_seen or not self._state_prefixes
+        self._blueprint_split = split
         self.rec.send_blueprint(make_blueprint(self.joint_names, self._state_prefixes,
-                                               with_pose=self.model is not None),
+                                               with_pose=self.model is not None, with_split=split),
                                 make_active=True, make_default=True)
 
     def _log_static(self):
@@ -354,6 +361,12 @@ class RerunSink:
         if self.error is not None:
             raise RerunSinkError(f"streaming failed: {self.error}")
 
+    def _note_split(self):
+        if not self._split_seen:
+            self._split_seen = True
+            if not self._blueprint_split:
+                self._send_blueprint()
+
     def _pending(self) -> int:
         return len(self._split_buf.stamps) + sum(len(b.stamps) for b in self._state_bufs.values())
 
@@ -365,6 +378,7 @@ class RerunSink:
         err = _errors(error_pct, self.n, None, "error_pct")
         if err is None:
             err = np.full(self.n, np.nan)
+        self._note_split()
         with self._lock:
             self._split_buf.add(t, error=err, **parts)
             full = self._pending() >= FLUSH_ROWS
@@ -413,6 +427,7 @@ class RerunSink:
         N = stamps.size
         parts = _split_parts(split_batch, self.n, N, "split_batch")
         err = _errors(error_pct_batch, self.n, N, "error_pct_batch")
+        self._note_split()
         self.flush()
         with self._send_lock:
             self._send_split(stamps.astype(np.int64), parts, err)
@@ -568,5 +583,25 @@ def has_blueprint(path) -> bool:
     return bool(rr.chunk.RrdReader(str(path)).blueprints())
 
 
+def blueprint_views(path) -> set[tuple[str, str, str]]:
+    """{(view class, origin, name)} of every view in the .rrd's blueprints (the sink sends its
+    blueprint as the default and again when a joint-state prefix appears)."""
+    reader = rr.chunk.RrdReader(str(path))
+    views: dict[str, dict] = {}
+    for store in reader.blueprints():
+        for chunk in reader.stream(store=store):
+            if not chunk.entity_path.startswith("/view/"):
+                continue
+            batch = chunk.to_record_batch()
+            v = views.setdefault(f"{store.recording_id}{chunk.entity_path}", {})
+            for key, col in (("class", "ViewBlueprint:class_identifier"),
+                             ("origin", "ViewBlueprint:space_origin"), ("name", "ViewBlueprint:display_name")):
+                if col in batch.schema.names:
+                    vals = [x for x in batch.column(col).to_pylist() if x]
+                    if vals:
+                        v[key] = vals[-1][0] if isinstance(vals[-1], list) else vals[-1]
+    return {(v["class"], v.get("origin", ""), v.get("name", "")) for v in views.values() if v.get("class")}
+
+
 __all__ = ["RerunSink", "RerunSinkError", "parse_target", "make_blueprint", "read_scalars",
-           "read_entities", "has_blueprint", "disable_telemetry", "PARTS", "TIMELINE", "DEFAULT_URL"]
+           "read_entities", "has_blueprint", "blueprint_views", "disable_telemetry", "PARTS", "TIMELINE", "DEFAULT_URL"]
