@@ -231,6 +231,8 @@ def test_bad_arguments_and_data_are_refused_and_the_sink_keeps_working(tmp_path,
             RerunSink(f"save:{tmp_path / 'x.rrd'}", names)
     with pytest.raises(RerunSinkError, match="model"):
         RerunSink(f"save:{tmp_path / 'x.rrd'}", ["a", "b"], model=puma)
+    with pytest.raises(RerunSinkError, match="model"):
+        RerunSink(f"save:{tmp_path / 'x.rrd'}", ["a", "b"], model="puma560")
     with pytest.raises(RerunSinkError, match="app_id"):
         RerunSink(f"save:{tmp_path / 'x.rrd'}", ["a"], app_id="")
 

@@ -260,6 +260,9 @@ class RerunSink:
         if recording_name is not None and not isinstance(recording_name, str):
             raise RerunSinkError(f"must be a string or None, got {recording_name!r}",
                                  field="recording_name")
+        if model is not None and not (hasattr(model, "joint_names") and hasattr(model, "links")):
+            raise RerunSinkError(f"must be a RobotModel (load_model), got {type(model).__name__}",
+                                 field="model")
         if model is not None and list(model.joint_names) != names:
             raise RerunSinkError(f"model joints {list(model.joint_names)} differ from {names}",
                                  field="model")
