@@ -410,3 +410,23 @@ def test_a_joint_state_only_sink_gets_no_torque_tabs_once_it_logs(tmp_path):
     reader_views = blueprint_views(path)           # every blueprint sent, the last active
     assert ("TimeSeries", f"sim/{m.joint_names[0]}", f"sim {m.joint_names[0]}") in reader_views
     assert sink._blueprint_split is False
+
+
+@pytest.mark.parametrize("env, match", [
+    ({}, "headless"),
+    ({"DISPLAY": ":97"}, "no X server socket"),
+    ({"WAYLAND_DISPLAY": "wayland-97", "XDG_RUNTIME_DIR": "/nonexistent"}, "does not exist"),
+])
+def test_display_problems_are_named(env, match):
+    assert match in rerun_sink.display_problem(env)
+
+
+def test_a_viewer_that_does_not_come_up_is_an_error_not_a_hang(tmp_path, monkeypatch):
+    fake = tmp_path / "rerun"
+    fake.write_text("#!/bin/sh\nexit 1\n")
+    fake.chmod(0o755)
+    monkeypatch.setattr(rerun_sink, "display_problem", lambda environ=None: None)
+    monkeypatch.setattr(rerun_sink, "_viewer_executable", lambda: str(fake))
+    monkeypatch.setattr(rerun_sink, "SPAWN_PORT", _free_port())
+    with pytest.raises(RerunSinkError, match="does not listen"):
+        RerunSink("spawn", ["a"])

@@ -52,6 +52,7 @@ import rerun.blueprint as rrb  # noqa: E402
 
 RERUN_VERSION = "0.41.0"
 DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"
+SPAWN_PORT = 9876
 URL_SCHEMES = ("rerun", "rerun+http", "rerun+https")
 ALLOW_REMOTE_ENV = "LEDYN_RERUN_ALLOW_REMOTE"   # "1": allow a connect:<url> to a non-loopback host
 TIMELINE = "stamp"
@@ -134,10 +135,26 @@ def _probe_viewer(url: str, timeout_s: float = 1.0) -> None:
                              f"(`rerun`) or use 'save:<path.rrd>'", field="target") from None
 
 
-def _has_display() -> bool:
+def display_problem(environ=os.environ) -> str | None:
+    """Why a viewer window cannot open here (None: it may). Linux only: no DISPLAY/WAYLAND_DISPLAY,
+    or a local one whose socket does not exist (checked, so that headless fails at once)."""
     if sys.platform != "linux":
-        return True
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+        return None
+    wayland, x11 = environ.get("WAYLAND_DISPLAY"), environ.get("DISPLAY")
+    if wayland:
+        sock = Path(wayland) if wayland.startswith("/") else Path(environ.get("XDG_RUNTIME_DIR", "/run/user")) / wayland
+        if sock.exists():
+            return None
+        if not x11:
+            return f"WAYLAND_DISPLAY={wayland} but {sock} does not exist"
+    if not x11:
+        return "no display (DISPLAY and WAYLAND_DISPLAY unset: headless)"
+    host, _, rest = x11.partition(":")
+    if host in ("", "unix"):                    # a local X server listens on /tmp/.X11-unix/X<n>
+        number = rest.split(".")[0]
+        if not (number.isdigit() and Path(f"/tmp/.X11-unix/X{number}").exists()):
+            return f"DISPLAY={x11} but no X server socket /tmp/.X11-unix/X{number}"
+    return None
 
 
 def _viewer_executable() -> str | None:
@@ -314,16 +331,23 @@ class RerunSink:
             except (RuntimeError, ValueError) as e:
                 raise RerunSinkError(f"cannot connect to {self.where}: {e}", field="target") from None
         else:
-            if not _has_display():
-                raise RerunSinkError("'spawn' needs a display (DISPLAY/WAYLAND_DISPLAY unset: headless). "
-                                     "Use 'save:<path.rrd>' and open the file later, or "
-                                     "'connect' to a viewer started elsewhere.", field="target")
+            problem = display_problem()
+            if problem:
+                raise RerunSinkError(f"'spawn' needs a display: {problem}. Use 'save:<path.rrd>' and "
+                                     "open the file later, or 'connect' to a viewer started elsewhere.",
+                                     field="target")
             exe = _viewer_executable()
             try:
-                rr.spawn(executable_path=exe, recording=self.rec, default_blueprint=blueprint,
-                         hide_welcome_screen=True)
+                rr.spawn(port=SPAWN_PORT, connect=False, executable_path=exe, hide_welcome_screen=True)
             except (RuntimeError, OSError) as e:
                 raise RerunSinkError(f"cannot spawn the viewer: {e}", field="target") from None
+            url = f"rerun+http://127.0.0.1:{SPAWN_PORT}/proxy"
+            try:
+                _probe_viewer(url)
+            except RerunSinkError:
+                raise RerunSinkError(f"the spawned viewer does not listen at {url} (it could not "
+                                     "open a window?); use 'save:<path.rrd>'", field="target") from None
+            self.rec.connect_grpc(url, default_blueprint=blueprint)
 
     def _send_blueprint(self):
         """The layout of what has been logged (before anything: the force parts and the pose);
