@@ -3,10 +3,11 @@
     scripts/netns-run .venv/bin/python benchmarks/bench_node.py [--seconds 10] [--rate 1000]
                                                                 [--executors events single_threaded]
 
-Four processes per run: a publisher of 6-joint sensor_msgs/JointState at --rate (stamp = wall time at
+Five processes per run: a publisher of 6-joint sensor_msgs/JointState at --rate (stamp = wall time at
 publish), the node (puma560) and a pass-through node (republishes every JointState it receives,
 same QoS, same executor), both subscribed to that one topic, and this process, which receives
-~/total of both and measures latency = receive time - stamp. Loss counts the published samples
+~/total of both and measures latency = receive time - stamp, and a counter that subscribes to the
+node's five other outputs (so the node publishes all six; --total-only leaves it out). Loss counts the published samples
 that never came back. CPU is user+system time of each node process over the measured window.
 Prints a table and writes benchmarks/results/node.json.
 """
@@ -51,6 +52,40 @@ def run_passthrough(ns: str, executor_kind: str) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+# ---- the counter (role "counter"): subscribes to the node's other outputs, so that it publishes all
+def run_counter(ns: str) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.experimental import EventsExecutor
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from ledyn_ros.ros import qos
+
+    rclpy.init()
+    node = rclpy.create_node("bench_counter")
+    counts = {}
+    for name in ("inertial", "coriolis", "gravity", "coriolis_error", "effort_command"):
+        counts[name] = 0
+
+        def on(_msg, k=name):
+            counts[k] += 1
+        node.create_subscription(Float64MultiArray if name == "effort_command" else JointState,
+                                 f"{ns}/inverse_dynamics/{name}", on, qos.OUTPUT)
+    ex = EventsExecutor()
+    ex.add_node(node)
+    try:
+        while rclpy.ok():
+            ex.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        print(json.dumps(counts), flush=True)
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
@@ -111,7 +146,7 @@ def cpu_seconds(pid: int) -> float:
     return t.user + t.system
 
 
-def one_run(executor_kind: str, rate: float, seconds: float) -> list[dict]:
+def one_run(executor_kind: str, rate: float, seconds: float, all_outputs: bool) -> list[dict]:
     import rclpy
     from rclpy.experimental import EventsExecutor
     from sensor_msgs.msg import JointState
@@ -128,6 +163,9 @@ def one_run(executor_kind: str, rate: float, seconds: float) -> list[dict]:
         "passthrough": subprocess.Popen([sys.executable, str(HERE), "--role", "passthrough", "--ns", ns,
                                          "--executor-kind", executor_kind], cwd=ROOT, env=env),
     }
+    if all_outputs:
+        procs["counter"] = subprocess.Popen([sys.executable, str(HERE), "--role", "counter", "--ns", ns],
+                                            cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True)
     rclpy.init()
     sink = rclpy.create_node("bench_sink")
     received = {"node": [], "passthrough": []}
@@ -150,9 +188,9 @@ def one_run(executor_kind: str, rate: float, seconds: float) -> list[dict]:
     while pub.poll() is None:
         ex.spin_once(timeout_sec=0.01)
         if cpu0 is None and any(received.values()):
-            cpu0 = {k: cpu_seconds(p.pid) for k, p in procs.items()}
+            cpu0 = {k: cpu_seconds(p.pid) for k, p in procs.items() if k != "counter"}
             wall0 = time.monotonic()
-    cpu1 = {k: cpu_seconds(p.pid) for k, p in procs.items()}
+    cpu1 = {k: cpu_seconds(p.pid) for k, p in procs.items() if k != "counter"}
     wall = time.monotonic() - wall0
     info = json.loads(pub.stdout.read().strip().splitlines()[-1])
     t_end = time.monotonic() + 1.0                  # the last answers
@@ -160,8 +198,13 @@ def one_run(executor_kind: str, rate: float, seconds: float) -> list[dict]:
         ex.spin_once(timeout_sec=0.01)
     for p in procs.values():
         p.send_signal(signal.SIGINT)
-    for p in procs.values():
-        p.wait(timeout=10)
+    other = {}
+    for k, p in procs.items():
+        if k == "counter":
+            out, _ = p.communicate(timeout=10)
+            other = json.loads(out.strip().splitlines()[-1])
+        else:
+            p.wait(timeout=10)
     sink.destroy_node()
     rclpy.try_shutdown()
 
@@ -169,7 +212,9 @@ def one_run(executor_kind: str, rate: float, seconds: float) -> list[dict]:
     for kind in ("passthrough", "node"):
         got = {stamp: rx for rx, stamp in received[kind] if info["first"] <= stamp <= info["last"]}
         lat = sorted((rx - stamp) * 1e-6 for stamp, rx in got.items())
-        rows.append({"executor": executor_kind, "process": kind, "sent": info["sent"], "received": len(got),
+        rows.append({"executor": executor_kind, "process": kind, "all_outputs_subscribed": all_outputs,
+                     "other_outputs_received": other if kind == "node" else None,
+                     "sent": info["sent"], "received": len(got),
                      "lost": info["sent"] - len(got), "p50_ms": percentile(lat, 50),
                      "p99_ms": percentile(lat, 99), "max_ms": lat[-1] if lat else float("nan"),
                      "cpu_pct": 100.0 * (cpu1[kind] - cpu0[kind]) / wall})
@@ -178,7 +223,9 @@ def one_run(executor_kind: str, rate: float, seconds: float) -> list[dict]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--role", choices=("driver", "pub", "passthrough"), default="driver")
+    ap.add_argument("--role", choices=("driver", "pub", "passthrough", "counter"), default="driver")
+    ap.add_argument("--total-only", action="store_true",
+                    help="subscribe to ~/total only (the node then skips serialising its other outputs)")
     ap.add_argument("--ns", default="/bench")
     ap.add_argument("--rate", type=float, default=1000.0)
     ap.add_argument("--seconds", type=float, default=10.0)
@@ -189,12 +236,14 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.role == "passthrough":
         return run_passthrough(a.ns, a.executor_kind)
+    if a.role == "counter":
+        return run_counter(a.ns)
     if a.role == "pub":
         return run_publisher(a.ns, a.rate, a.seconds, a.subscribers)
 
     rows = []
     for kind in a.executors:
-        rows += one_run(kind, a.rate, a.seconds)
+        rows += one_run(kind, a.rate, a.seconds, all_outputs=not a.total_only)
     header = f"{'executor':<16}{'process':<13}{'sent':>7}{'lost':>6}{'p50 ms':>9}{'p99 ms':>9}{'max ms':>9}{'CPU %':>8}"
     print(header)
     print("-" * len(header))

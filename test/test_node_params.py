@@ -121,20 +121,33 @@ def test_bad_start_up_parameters_exit_non_zero_naming_them():
         assert "Traceback" not in out, out
 
 
+@pytest.mark.parametrize("executor", ["events", "single_threaded"])
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_signal_stops_the_node_cleanly(ros, sig, rng):
+def test_signal_stops_the_node_cleanly_while_it_computes(ros, sig, executor, rng):
     ns = unique_ns()
-    proc = NodeProcess(ns=ns)
+    proc = NodeProcess("-p", f"executor:={executor}", ns=ns)
     client = Client(ns)
     try:
         client.wait_connected(proc)
         names = load_model("puma560").joint_names
-        client.warm_up(lambda t: client.publish_js(names, np.zeros(6), np.zeros(6), t), Stamps(time.time_ns()))
-        rc, seconds = proc.stop(sig)
+        stamps = Stamps(time.time_ns())
+        client.warm_up(lambda t: client.publish_js(names, np.zeros(6), np.zeros(6), t), stamps)
+        n0 = len(client.got["total"])
+        for _ in range(30):                          # traffic flowing when the signal comes
+            client.publish_js(names, rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6), stamps.next(2_000_000))
+            client.spin_for(0.002)
+        assert client.spin_until(lambda: len(client.got["total"]) > n0 + 5)
+        t0 = time.monotonic()
+        proc.proc.send_signal(sig)
+        while proc.alive() and time.monotonic() - t0 < 20:
+            client.publish_js(names, rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6), stamps.next(2_000_000))
+            client.spin_for(0.002)
+        seconds = time.monotonic() - t0
+        rc, _ = proc.stop(sig)
         assert rc == 0, proc.log()
-        # the "within a second"; the loop wakes every 0.1 s, a loaded machine adds to it
+        # the "within a second"; the loop looks at the flag every 0.1 s at most
         assert seconds < 2.0, f"took {seconds:.2f} s to stop"
-        assert "Traceback" not in proc.log(), proc.log()
+        assert "Traceback" not in proc.log() and "Exception" not in proc.log(), proc.log()
     finally:
         client.close()
         proc.close()

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import array
 import math
+import signal
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -24,6 +25,7 @@ from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParam
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
@@ -674,15 +676,36 @@ def make_executor(kind: str):
     return SingleThreadedExecutor()
 
 
-def spin_until_shutdown(node: Node, executor) -> None:
+class StopFlag:
+    """SIGINT/SIGTERM set it; the spin loop ends at its next turn (at most 0.1 s later).
+
+    rclpy's own handlers shut the context down from another thread, possibly in the middle of a
+    callback, whose next publish then raises; here the context is shut down only after spinning
+    stopped, so a signal never interrupts a sample half-published.
+    """
+
+    def __init__(self):
+        self.stopped = False
+        self.previous = {sig: signal.signal(sig, self._handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def _handler(self, signum, frame):
+        self.stopped = True
+
+    def restore(self):
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+
+
+def spin_until_stopped(node: Node, executor, stop: StopFlag) -> None:
     """spin_once in a loop: EventsExecutor.spin() did not dispatch here (rclpy 7.1.6), spin_once does."""
     executor.add_node(node)
-    while rclpy.ok():
+    while not stop.stopped and rclpy.ok():
         executor.spin_once(timeout_sec=0.1)
 
 
 def main(argv=None) -> int:
-    rclpy.init(args=argv)
+    stop = StopFlag()
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
         try:
@@ -691,7 +714,7 @@ def main(argv=None) -> int:
             print(f"{NODE_NAME}: {exc}", file=sys.stderr)
             return 2
         executor = make_executor(node.get_parameter("executor").value)
-        spin_until_shutdown(node, executor)
+        spin_until_stopped(node, executor, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -699,6 +722,7 @@ def main(argv=None) -> int:
             node.close()
             node.destroy_node()
         rclpy.try_shutdown()
+        stop.restore()
     return 0
 
 
