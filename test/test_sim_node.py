@@ -258,7 +258,7 @@ def test_clean_exit_on_signal(sig):
                                        (("-p", "clock:=moon"), "clock")])
 def test_bad_startup_parameter_exits_naming_it(args, word):
     proc, _ = _start_and_wait(*args)
-    rc, _ = proc.stop(timeout=60.0) if False else (proc.proc.wait(timeout=60.0), 0)
+    rc = proc.proc.wait(timeout=60.0)            # exits by itself
     assert rc == 2 and word in proc.log() and "Traceback" not in proc.log(), proc.log()
 
 

@@ -58,6 +58,7 @@ class Config:
     seconds: float = 6.0                 # per operating point, fades included
     ramp: float = 1.0                    # fade-in / fade-out, s
     settle: float = 0.5                  # rest at home between operating points, s
+    payload_settle: float = 1.5          # rest at home after a payload change, s (sim time)
     sim_publish_rate: float = 250.0      # Hz: also the reference rate (physics stays at the 1 ms step)
     real_time_factor: float = 0.5        # what the sims aim at (a busy machine slows them further);
                                          # below 1 the pipeline's wall-clock latency costs less sim time
@@ -71,7 +72,8 @@ class Config:
 
     @classmethod
     def quick(cls, **kw):
-        base = dict(speeds=(1.0, 3.0), payloads=(0.0, 2.0), seconds=3.5, ramp=0.7, real_time_factor=1.0)
+        base = dict(speeds=(1.0, 3.0), payloads=(0.0, 2.0), seconds=3.5, ramp=0.7, real_time_factor=1.0,
+                    payload_settle=1.0)
         base.update(kw)
         return cls(**base)
 
@@ -344,7 +346,7 @@ def run_experiment(cfg: Config, out_dir, log=print) -> tuple[list, dict]:
             driver.publish_payload(payload, cfg.payload_com, np.eye(3) * payload * cfg.payload_gyration ** 2,
                                    frame)
             since = dict(driver.sim_now)
-            driver.spin(60.0, until=lambda: driver.sim_time_passed(since, cfg.settle))
+            driver.spin(60.0, until=lambda: driver.sim_time_passed(since, cfg.payload_settle))
             for speed in cfg.speeds:
                 for attempt in range(RETRIES + 1):
                     traj = SinusoidTrajectory(robot, speed_scale=speed, ramp_time=cfg.ramp, duration=cfg.seconds)
