@@ -281,11 +281,23 @@ def run_arm(children: Children, arm: str, out_dir: Path, bag_root: Path, speeds,
         "-p", f"rerun:=save:{run.rrd}", "-p", "diagnostics_period:=0.2"), f"inverse_dynamics_{arm}")
     started.append(node)
     try:
-        sweep = children.run("paper_sweep", command(
+        sweep = children.start("paper_sweep", command(
             "paper_sweep", "--model", arm, "--speeds", ",".join(f"{v:g}" for v in speeds),
             "--loads", ",".join(f"{x:g}" for x in loads), "--timeout", f"{timeout_s / 2:g}",
             "--out", str(run.sweep_csv), *(["--wait-joint-states"] if with_sim else [])),
-            timeout_s, f"paper_sweep_{arm}")
+            f"paper_sweep_{arm}")
+        deadline = time.monotonic() + timeout_s
+        while sweep.proc.poll() is None:          # the sweep, unless a process it needs dies first
+            for c in started:
+                if c.proc.poll() is not None:
+                    children.stop(sweep)
+                    raise DemoError(f"{c.name} for {arm} exited ({c.proc.returncode}) during the sweep; "
+                                    f"log {c.log_path}:\n{c.tail()}")
+            if time.monotonic() > deadline:
+                children.stop(sweep)
+                raise DemoError(f"paper_sweep for {arm} did not finish within {timeout_s:g} s; "
+                                f"log {sweep.log_path}:\n{sweep.tail()}")
+            time.sleep(0.05)
         text = sweep.log_path.read_text(errors="replace")
         if sweep.proc.returncode != 0:
             raise DemoError(f"paper_sweep for {arm} failed (exit {sweep.proc.returncode}):\n{text}\n"
@@ -489,6 +501,13 @@ def main(argv=None) -> int:
         args = parse_args(argv)
     except SystemExit as e:
         return 2 if e.code else 0
+    from .dynamics import LedynError, load_model
+    for arm in args.arms:
+        try:
+            load_model(arm)
+        except (LedynError, OSError) as e:
+            print(f"demo: --arms: {e}", file=sys.stderr)
+            return 2
     try:
         ensure_netns(argv)
     except DemoError as e:

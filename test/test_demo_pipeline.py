@@ -171,3 +171,16 @@ def test_stop_reaches_a_grandchild_that_left_the_process_group(tmp_path):
     ch.stop_all()
     assert child.proc.poll() is not None                 # SIGKILL after SIGINT and SIGTERM were ignored
     assert alive([grandchild]) == []
+
+
+@pytest.mark.parametrize("args, match", [
+    (["--arms", "no_such_arm"], "no_such_arm"),
+    (["--arms", ","], "--arms"),
+    (["--speeds", "fast"], "--speeds"),
+    (["--loads", "-1"], "--loads"),
+])
+def test_bad_demo_arguments_exit_2_before_starting_anything(tmp_path, args, match):
+    out = subprocess.run([sys.executable, "-m", "ledyn_ros.demo", *args, "--out", str(tmp_path / "o")],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and match in out.stderr
+    assert not (tmp_path / "o").exists()
