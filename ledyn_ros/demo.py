@@ -197,10 +197,6 @@ class Children:
         return [c.pid for c in self.children]
 
 
-class _Interrupted(Exception):
-    pass
-
-
 def install_signal_handlers():
     """SIGTERM (and SIGHUP) behave like Ctrl-C: unwind, stopping every child on the way out."""
     def handler(signum, frame):
