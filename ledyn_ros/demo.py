@@ -243,15 +243,6 @@ def _newest_bag(bag_dir: Path, before: set) -> Path | None:
     return max(found, key=lambda p: p.stat().st_mtime) if found else None
 
 
-def _wait_for(cond, timeout_s: float, poll_s: float = 0.05) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(poll_s)
-    return cond()
-
-
 def run_arm(children: Children, arm: str, out_dir: Path, bag_root: Path, speeds, loads,
             with_sim: bool, log=print, timeout_s: float = 60.0) -> ArmRun:
     """Sim arm + node + sweep for one arm; the node's bag and .rrd are closed when it returns."""
