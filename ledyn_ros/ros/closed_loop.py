@@ -44,6 +44,8 @@ RUNS = {"all": ["inertial", "coriolis", "gravity"], "no_coriolis": ["inertial", 
 STOP_GRACE_S = (2.0, 2.0, 1.0)      # after SIGINT, after SIGTERM, after SIGKILL
 GAP_S = 0.03                        # a gap in a sim's stamps longer than this is a disturbance
 RETRIES = 2                         # a disturbed operating point is run again up to this often
+STALE_S = 0.025                     # feed-forward older than this (sim time) is stale ...
+STALE_FRACTION = 0.02               # ... and more than this share of stale states is a disturbance
 
 
 class ExperimentError(RuntimeError):
@@ -69,11 +71,12 @@ class Config:
     feedforward: str = "node"            # "node" (inverse_dynamics processes) | "core" (in-process)
     startup_timeout: float = 40.0
     segment_timeout: float = 120.0       # wall time for one operating point
+    retries: int = RETRIES               # a disturbed operating point is run again up to this often
 
     @classmethod
     def quick(cls, **kw):
-        base = dict(speeds=(1.0, 3.0), payloads=(0.0, 2.0), seconds=3.5, ramp=0.7, real_time_factor=1.0,
-                    payload_settle=1.0)
+        base = dict(speeds=(1.0, 3.0), payloads=(0.0, 2.0), seconds=3.0, ramp=0.6, payload_settle=1.0,
+                    retries=1)
         base.update(kw)
         return cls(**base)
 
@@ -183,6 +186,7 @@ class _Driver:
         self.home = SinusoidTrajectory(robot).home
         self.pub_ref, self.pub_payload, self.pub_ff = {}, {}, {}
         self.samples = {run: [] for run in RUNS}          # (stamp_ns, error (n,), ff (n,))
+        self.refs = {run: [] for run in RUNS}             # (stamp_ns, q, qd, qdd) sent
         self.sim_now = {run: None for run in RUNS}        # the last stamp heard from each sim
         self.active = {run: None for run in RUNS}         # (trajectory, t0_ns) or None: hold home
         for run in RUNS:
@@ -215,6 +219,7 @@ class _Driver:
             traj, t0 = seg
             q, qd, qdd = traj.sample((t_ns - t0) * 1e-9)
         self.pub_ref[run].publish(self.reference_msg(self.robot.joint_names, q, qd, qdd, t_ns))
+        self.refs[run].append((t_ns, q, qd, qdd))
         if run in self.pub_ff:
             parts = split_torques(self.robot_loaded, q, qd, qdd)
             self.pub_ff[run].publish(self.command_msg(parts.total if run == "all" else parts.without_coriolis()))
@@ -272,10 +277,36 @@ def _check_alive(children):
             raise ExperimentError(f"{c.name} exited ({c.proc.returncode}):\n{c.tail()}")
 
 
+def feedforward_age(refs, samples, model, run: str) -> np.ndarray:
+    """For each tracking sample (stamp, error, ff in use): how old (sim time, s) the reference is
+    whose feed-forward the arm was applying — found by matching the applied values against the
+    feed-forward of every reference sent (same parts as the node computes). NaN where none matches."""
+    if not refs or not samples:
+        return np.full(len(samples), np.nan)
+    st = np.array([r[0] for r in refs], dtype=np.int64)
+    parts = split_torques(model, np.array([r[1] for r in refs]), np.array([r[2] for r in refs]),
+                          np.array([r[3] for r in refs]))
+    F = parts.total if run == "all" else parts.without_coriolis()
+    scale = max(float(np.abs(F).max()), 1e-9)
+    ages = np.full(len(samples), np.nan)
+    for k, (t, _, f) in enumerate(samples):
+        hi = int(np.searchsorted(st, t, side="right"))
+        lo = max(0, hi - 200)
+        if hi == lo or f.shape != F.shape[1:]:
+            continue
+        d = np.abs(F[lo:hi] - f).max(axis=1)
+        j = int(np.argmin(d))
+        if d[j] <= 1e-6 * scale:
+            ages[k] = (t - st[lo + j]) * 1e-9
+    return ages
+
+
 def _segment(driver, robot, traj, t0, cfg, payload, speed):
     """The two TrackingRuns of one operating point, and per sim the disturbances seen in it: stamp
-    gaps > GAP_S (states lost) and states where the feed-forward had timed out (none applied)."""
+    gaps > GAP_S (states lost), states where the feed-forward had timed out (none applied), and
+    states whose feed-forward was older than STALE_S (a process held up by the machine's load)."""
     runs, disturbances = [], {}
+    loaded = driver.robot_loaded
     for run in RUNS:
         lo = t0[run] + int(cfg.ramp * 1e9)
         hi = t0[run] + int((cfg.seconds - cfg.ramp) * 1e9)
@@ -286,10 +317,15 @@ def _segment(driver, robot, traj, t0, cfg, payload, speed):
         st = np.array([w[0] for w in win], dtype=np.int64)
         gaps = int(np.sum(np.diff(st) > GAP_S * 1e9))
         no_ff = int(sum(not np.any(f != 0) for (_, _, f) in win))
-        disturbances[run] = gaps + no_ff
+        ages = feedforward_age(driver.refs[run], win, loaded, run)
+        known = ages[np.isfinite(ages)]
+        stale = int(np.sum(known > STALE_S)) + int(np.sum(~np.isfinite(ages)))
+        disturbances[run] = gaps + no_ff + (stale if stale > STALE_FRACTION * len(win) else 0)
         runs.append(TrackingRun(robot.name, payload, speed, run, list(robot.joint_names),
                                 np.array([w[1] for w in win]), float(traj.peak_velocity().max()),
-                                extra=dict(gaps=gaps, no_feedforward=no_ff)))
+                                extra=dict(gaps=gaps, no_feedforward=no_ff, stale=stale,
+                                           ff_age_median_ms=float(np.median(known) * 1e3) if known.size else np.nan,
+                                           ff_age_p95_ms=float(np.percentile(known, 95) * 1e3) if known.size else np.nan)))
     return runs, disturbances
 
 
@@ -348,10 +384,11 @@ def run_experiment(cfg: Config, out_dir, log=print) -> tuple[list, dict]:
             since = dict(driver.sim_now)
             driver.spin(60.0, until=lambda: driver.sim_time_passed(since, cfg.payload_settle))
             for speed in cfg.speeds:
-                for attempt in range(RETRIES + 1):
+                for attempt in range(cfg.retries + 1):
                     traj = SinusoidTrajectory(robot, speed_scale=speed, ramp_time=cfg.ramp, duration=cfg.seconds)
                     for r in RUNS:
                         driver.samples[r].clear()
+                        driver.refs[r].clear()
                     t0 = dict(driver.sim_now)
                     for r in RUNS:
                         driver.active[r] = (traj, t0[r])
@@ -368,10 +405,11 @@ def run_experiment(cfg: Config, out_dir, log=print) -> tuple[list, dict]:
                     disturbed = sum(dist.values())
                     log(f"  payload {payload:g} kg, speed {speed:g} (peak {a.peak_velocity:.2f} rad/s): RMS "
                         f"error, max over joints: {a.rms.max():.3g} with all parts, {b.rms.max():.3g} "
-                        "without Coriolis"
-                        + (f"  [disturbed {dist}: " + ("again]" if attempt < RETRIES else "kept, flagged]")
+                        f"without Coriolis; feed-forward age median {a.extra['ff_age_median_ms']:.1f} / "
+                        f"{b.extra['ff_age_median_ms']:.1f} ms"
+                        + (f"  [disturbed {dist}: " + ("again]" if attempt < cfg.retries else "kept, flagged]")
                            if disturbed else ""))
-                    if not disturbed or attempt == RETRIES:
+                    if not disturbed or attempt == cfg.retries:
                         runs += seg
                         break
         status = {r: {k: d.get(k) for k in ("publish_rate_achieved_hz", "real_time_factor", "slips")}
@@ -392,9 +430,9 @@ def main(argv=None) -> int:
     ap.add_argument("--speeds", type=float, nargs="+", help="speed scales (default 0.5 1 2 3; quick: 1 3)")
     ap.add_argument("--payloads", type=float, nargs="+", help="payload masses, kg (default 0 1 2; quick: 0 2)")
     ap.add_argument("--seconds", type=float, help="per operating point, s (default 6; quick: 4)")
-    ap.add_argument("--quick", action="store_true", help="fewer, shorter operating points, real time")
+    ap.add_argument("--quick", action="store_true", help="fewer, shorter operating points, one retry")
     ap.add_argument("--real-time-factor", type=float, help="sim seconds per wall second the sims aim at "
-                    "(default 0.5; quick: 1)")
+                    "(default 0.5)")
     ap.add_argument("--feedforward", choices=("node", "core"), default="node",
                     help="node: inverse_dynamics processes (default); core: computed in this process")
     ap.add_argument("--out", default="bags/closed_loop", help="output folder (tables, figure, logs)")
