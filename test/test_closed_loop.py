@@ -84,3 +84,22 @@ def test_closed_loop_with_the_node_shows_the_coriolis_part_matters(tmp_path):
     # every process it started is gone, and each exited on its own signal handling
     assert set(paths["exit_codes"]) == {"sim_all", "sim_no_coriolis", "id_all", "id_no_coriolis"}
     assert all(code == 0 for code in paths["exit_codes"].values()), paths["exit_codes"]
+
+
+def test_feedforward_age_finds_the_reference_the_applied_values_came_from():
+    from ledyn_ros.dynamics import load_model, split_torques
+    from ledyn_ros.ros.closed_loop import feedforward_age
+    from ledyn_ros.sim.trajectory import SinusoidTrajectory
+    model = load_model("puma560")
+    tr = SinusoidTrajectory(model, speed_scale=2.0, ramp_time=0.0)
+    refs = [(int(k * 4e6), *tr.sample(k * 4e-3)) for k in range(100)]
+    samples = []
+    for k, lag in ((50, 0), (60, 3), (70, 10)):                 # applied: the ff of reference k - lag
+        _, q, qd, qdd = refs[k - lag]
+        ff = split_torques(model, q, qd, qdd).without_coriolis()
+        samples.append((refs[k][0], np.zeros(6), ff))
+    samples.append((refs[80][0], np.zeros(6), np.full(6, 123.0)))   # matches nothing
+    ages = feedforward_age(refs, samples, model, "no_coriolis")
+    assert np.allclose(ages[:3], [0.0, 0.012, 0.040]) and np.isnan(ages[3])
+    # the full feed-forward does not match f1 values: Coriolis is not zero on a moving arm
+    assert np.all(np.isnan(feedforward_age(refs, samples[:3], model, "all")))
