@@ -42,6 +42,14 @@ def test_loads_by_name_and_by_path():
     np.testing.assert_array_equal(a.J, b.J)
 
 
+def test_available_models_are_models_only():
+    from ledyn_ros.dynamics import available_models
+    names = available_models()
+    assert {"puma560", "stanford", "planar2"} <= set(names)
+    for n in names:
+        assert load_model(n).n >= 1
+
+
 def test_unknown_model_name_lists_available():
     with pytest.raises(ModelError) as ei:
         load_model("no_such_arm")

@@ -97,7 +97,7 @@ def test_formats_and_csv_columns():
     assert md.count("| v |") == 3
     parsed = list(csv.DictReader(io.StringIO(paper.rows_to_csv(rows))))
     assert list(parsed[0]) == paper.COLUMNS and len(parsed) == 36
-    assert float(parsed[0]["E1"]) == pytest.approx(rows[0]["E1"], rel=1e-5)
+    assert float(parsed[0]["E1"]) == rows[0]["E1"]                 # full precision
 
 
 def test_figures_written(tmp_path):
@@ -115,7 +115,7 @@ def test_cli_csv_prints_computed_values_only():
     assert len(rows) == 36 and list(rows[0]) == paper.COLUMNS
     ref = {(int(x["table"]), x["arm"], float(x["v"])): x for x in rows}
     for c in paper.compute_rows():
-        assert float(ref[(c["table"], c["arm"], c["v"])]["E2"]) == pytest.approx(c["E2"], rel=1e-5)
+        assert float(ref[(c["table"], c["arm"], c["v"])]["E2"]) == pytest.approx(c["E2"], rel=1e-12)
 
 
 def test_cli_text_markdown_figures_timing(tmp_path):

@@ -87,7 +87,8 @@ def rows_to_csv(rows) -> str:
     w = csv.DictWriter(buf, fieldnames=COLUMNS, lineterminator="\n", extrasaction="ignore")
     w.writeheader()
     for r in rows:
-        w.writerow({k: (f"{r[k]:.6g}" if isinstance(r[k], float) else r[k]) for k in COLUMNS})
+        # full precision (shortest round-trip text): the CSV is compared with other computations
+        w.writerow({k: (repr(float(r[k])) if isinstance(r[k], float) else r[k]) for k in COLUMNS})
     return buf.getvalue()
 
 

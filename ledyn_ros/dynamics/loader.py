@@ -60,7 +60,8 @@ def available_models() -> list[str]:
     names = set()
     for d in model_search_path():
         if d.is_dir():
-            names.update(p.stem for p in d.glob("*.yaml") if not p.stem.endswith("_params"))
+            # node parameter files (``node: ros__parameters:``) live in config/ too; they are no models
+            names.update(p.stem for p in d.glob("*.yaml") if "ros__parameters" not in p.read_text())
     return sorted(names)
 
 
