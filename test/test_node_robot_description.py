@@ -71,16 +71,17 @@ def test_model_from_the_robot_description_topic(ros, rng):
         assert values["_level"] == DiagnosticStatus.ERROR and "inertial" in values["model_error"]
         assert "link_3" in proc.log()
 
-        # a good one: the node computes with it, exactly as the core does with the same URDF
-        publish_description(client, STANFORD_URDF)
+        # a payload heard before any model is kept, and applied when the model comes
         from_urdf = load_model(STANFORD_URDF)
-        client.wait_diag(lambda v: v["model"] == "stanford" and v["model_error"] == "none")
-        answer_matches(client, stamps, from_urdf, rng)
-
-        # a payload in the URDF's hand frame
         I = np.diag([1e-3, 2e-3, 2e-3])
         client.publish_payload(0.8, (0.0, 0.0, 0.04), I, hand_frame_name(from_urdf))
-        client.wait_diag(lambda v: float(v["payload_mass_kg"]) == 0.8)
+        client.spin_for(0.5)
+        assert float(client.wait_diag(lambda v: True)["payload_mass_kg"]) == 0.0    # no model, no payload yet
+
+        # a good URDF: the node computes with it, exactly as the core does with the same URDF
+        publish_description(client, STANFORD_URDF)
+        client.wait_diag(lambda v: v["model"] == "stanford" and v["model_error"] == "none")
+        assert float(client.diag_values()["payload_mass_kg"]) == 0.8
         loaded = from_urdf.with_payload(0.8, com=(0.0, 0.0, 0.04), inertia=I)
         answer_matches(client, stamps, loaded, rng)
 
