@@ -183,3 +183,17 @@ def test_divergence_is_reported_and_reset_recovers():
     arm.step(10)
     q, qd = arm.state()
     assert np.all(np.isfinite(q)) and np.all(np.isfinite(qd))
+
+
+def test_trajectory_with_duration_fades_out_to_rest_at_home():
+    tr = SinusoidTrajectory(load_model("puma560"), speed_scale=2.0, ramp_time=0.5, duration=3.0)
+    for t in (3.0, 3.5, 10.0):
+        q, qd, qdd = tr.sample(t)
+        assert np.allclose(q, tr.home) and np.allclose(qd, 0) and np.allclose(qdd, 0)
+    h = 1e-6
+    for t in (0.2, 1.5, 2.7):
+        q, qd, qdd = tr.sample(t)
+        assert np.allclose((tr.sample(t + h)[0] - tr.sample(t - h)[0]) / (2 * h), qd, atol=1e-5)
+        assert np.allclose((tr.sample(t + h)[1] - tr.sample(t - h)[1]) / (2 * h), qdd, atol=1e-4)
+    with pytest.raises(ValueError):
+        SinusoidTrajectory(load_model("puma560"), ramp_time=1.0, duration=1.5)
