@@ -337,3 +337,25 @@ def test_trajectory_publisher_and_speed_change():
         node.destroy_node()
         rc, _ = proc.stop()
     assert rc == 0, proc.log()
+
+
+def test_sim_clock_mode_publishes_clock_with_the_state_stamps():
+    from rosgraph_msgs.msg import Clock
+    if not rclpy.ok():
+        rclpy.init()
+    proc, ns = _start_and_wait("-p", "clock:=sim", "-p", "real_time_factor:=0.5")
+    client = Client(ns)
+    clocks = []
+    client.node.create_subscription(Clock, f"{ns}/clock", clocks.append, 10)
+    try:
+        assert client.spin_until(lambda: len(clocks) > 20 and len(client.js) > 20, START_TIMEOUT), proc.log()
+        c = {m.clock.sec * 10**9 + m.clock.nanosec for m in clocks}
+        s = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in client.js]
+        assert len(c & set(s)) > 10                          # the same instants
+        # on the 100 Hz grid of sim time (a best-effort sample may be missing, never a slip)
+        assert all(b > a and abs((b - a + 5_000_000) % 10_000_000 - 5_000_000) < 1000
+                   for a, b in zip(s[-10:], s[-9:]))
+    finally:
+        client.close()
+        rc, _ = proc.stop()
+    assert rc == 0

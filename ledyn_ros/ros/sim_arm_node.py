@@ -38,7 +38,6 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
@@ -202,8 +201,11 @@ class SimArmNode(Node):
         self.pub_js = self.create_publisher(JointState, "joint_states", qos.OUTPUT)
         self.pub_err = self.create_publisher(JointState, "~/tracking_error", qos.OUTPUT)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS)
-        self.pub_clock = (self.create_publisher(Clock, "clock", qos.OUTPUT) if self.clock_mode == "sim"
-                          else None)
+        self.pub_clock = self._Clock = None
+        if self.clock_mode == "sim":
+            from rosgraph_msgs.msg import Clock       # only needed here
+            self._Clock = Clock
+            self.pub_clock = self.create_publisher(Clock, "clock", qos.OUTPUT)
         self.create_subscription(Float64MultiArray, "effort_command", self._on_effort, qos.OUTPUT)
         self.create_subscription(JointTrajectory, "reference", self._on_reference, qos.REFERENCE)
         self.create_subscription(InertiaStamped, "payload", self._on_payload, qos.PAYLOAD)
@@ -312,7 +314,7 @@ class SimArmNode(Node):
         em.effort = float_array(arm.feedforward_at(arm.time))
         self.pub_err.publish(em)
         if self.pub_clock is not None:
-            self.pub_clock.publish(Clock(clock=stamp))
+            self.pub_clock.publish(self._Clock(clock=stamp))
         self.published += 1
         if self.sink is not None:
             try:
