@@ -197,3 +197,13 @@ def test_trajectory_with_duration_fades_out_to_rest_at_home():
         assert np.allclose((tr.sample(t + h)[1] - tr.sample(t - h)[1]) / (2 * h), qdd, atol=1e-4)
     with pytest.raises(ValueError):
         SinusoidTrajectory(load_model("puma560"), ramp_time=1.0, duration=1.5)
+
+
+def test_sim_and_tracking_import_no_ros():
+    import subprocess
+    import sys
+    code = ("import sys, ledyn_ros.sim, ledyn_ros.analysis.tracking; "
+            "bad = [m for m in ('rclpy', 'rerun', 'sensor_msgs', 'matplotlib') if m in sys.modules]; "
+            "print(bad); sys.exit(1 if bad else 0)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
