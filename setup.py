@@ -11,6 +11,7 @@ EXECUTABLES = {
     "sim_arm": "ledyn_ros.ros.sim_arm_node:main",
     "trajectory_publisher": "ledyn_ros.ros.trajectory_publisher:main",
     "paper_sweep": "ledyn_ros.ros.paper_sweep:main",
+    "closed_loop": "ledyn_ros.ros.closed_loop:main",
     "recorder": "ledyn_ros.ros.recorder_node:main",
     "replay": "ledyn_ros.ros.replay:main",
     "ledyn_tables": "ledyn_ros.analysis.cli:main",
