@@ -232,6 +232,8 @@ def main(argv=None) -> int:
     ap.add_argument("--subscribers", type=int, default=2)
     ap.add_argument("--executor-kind", default="events")
     ap.add_argument("--executors", nargs="+", default=["events", "single_threaded"])
+    ap.add_argument("--nice", type=int, default=0,
+                    help="nice value for all benchmark processes (e.g. -10 on a shared machine; needs root)")
     ap.add_argument("--no-write", action="store_true", help="print only, do not write results/node.json")
     a = ap.parse_args(argv)
     if a.role == "passthrough":
@@ -241,6 +243,9 @@ def main(argv=None) -> int:
     if a.role == "pub":
         return run_publisher(a.ns, a.rate, a.seconds, a.subscribers)
 
+    if a.nice:
+        # before any thread or child exists: every process and thread of the run inherits it
+        os.nice(a.nice)
     rows = []
     for kind in a.executors:
         rows += one_run(kind, a.rate, a.seconds, all_outputs=not a.total_only)
@@ -262,7 +267,7 @@ def main(argv=None) -> int:
             "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "machine": {"cpus": os.cpu_count(), "load_avg_1min_at_end": os.getloadavg()[0],
                         "python": platform.python_version()},
-            "rate_hz": a.rate, "seconds": a.seconds, "rows": rows}, indent=2) + "\n")
+            "rate_hz": a.rate, "seconds": a.seconds, "nice": a.nice, "rows": rows}, indent=2) + "\n")
         print(f"wrote {RESULTS.relative_to(ROOT)}")
     return 0
 

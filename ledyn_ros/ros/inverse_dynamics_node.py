@@ -10,6 +10,7 @@ report's Coriolis error. doc/node.md documents parameters, topics, QoS and diagn
 from __future__ import annotations
 
 import array
+import gc
 import math
 import signal
 import sys
@@ -714,6 +715,10 @@ def main(argv=None) -> int:
             print(f"{NODE_NAME}: {exc}", file=sys.stderr)
             return 2
         executor = make_executor(node.get_parameter("executor").value)
+        # the ~40k objects of the start-up (rclpy, numpy, the compiled model) never die: keep them
+        # out of the cyclic collector, whose full passes over them stalled the node for >10 ms
+        gc.collect()
+        gc.freeze()
         spin_until_stopped(node, executor, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
