@@ -146,7 +146,8 @@ def cpu_seconds(pid: int) -> float:
     return t.user + t.system
 
 
-def one_run(executor_kind: str, rate: float, seconds: float, all_outputs: bool) -> list[dict]:
+def one_run(executor_kind: str, rate: float, seconds: float, all_outputs: bool,
+            node_env: dict | None = None) -> list[dict]:
     import rclpy
     from rclpy.experimental import EventsExecutor
     from sensor_msgs.msg import JointState
@@ -159,7 +160,7 @@ def one_run(executor_kind: str, rate: float, seconds: float, all_outputs: bool) 
     procs = {
         "node": subprocess.Popen([sys.executable, "-m", "ledyn_ros.ros.inverse_dynamics_node", "--ros-args",
                                   "-r", f"__ns:={ns}", "-p", f"executor:={executor_kind}",
-                                  "--log-level", "warn"], cwd=ROOT, env=env),
+                                  "--log-level", "warn"], cwd=ROOT, env=dict(env, **(node_env or {}))),
         "passthrough": subprocess.Popen([sys.executable, str(HERE), "--role", "passthrough", "--ns", ns,
                                          "--executor-kind", executor_kind], cwd=ROOT, env=env),
     }
@@ -234,6 +235,8 @@ def main(argv=None) -> int:
     ap.add_argument("--executors", nargs="+", default=["events", "single_threaded"])
     ap.add_argument("--nice", type=int, default=0,
                     help="nice value for all benchmark processes (e.g. -10 on a shared machine; needs root)")
+    ap.add_argument("--node-async", action="store_true",
+                    help="run the node (only) with RMW_FASTRTPS_PUBLICATION_MODE=ASYNCHRONOUS")
     ap.add_argument("--no-write", action="store_true", help="print only, do not write results/node.json")
     a = ap.parse_args(argv)
     if a.role == "passthrough":
@@ -248,7 +251,8 @@ def main(argv=None) -> int:
         os.nice(a.nice)
     rows = []
     for kind in a.executors:
-        rows += one_run(kind, a.rate, a.seconds, all_outputs=not a.total_only)
+        rows += one_run(kind, a.rate, a.seconds, all_outputs=not a.total_only,
+                        node_env={"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"} if a.node_async else None)
     header = f"{'executor':<16}{'process':<13}{'sent':>7}{'lost':>6}{'p50 ms':>9}{'p99 ms':>9}{'max ms':>9}{'CPU %':>8}"
     print(header)
     print("-" * len(header))
@@ -267,7 +271,8 @@ def main(argv=None) -> int:
             "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "machine": {"cpus": os.cpu_count(), "load_avg_1min_at_end": os.getloadavg()[0],
                         "python": platform.python_version()},
-            "rate_hz": a.rate, "seconds": a.seconds, "nice": a.nice, "rows": rows}, indent=2) + "\n")
+            "rate_hz": a.rate, "seconds": a.seconds, "nice": a.nice, "node_async": a.node_async,
+            "rows": rows}, indent=2) + "\n")
         print(f"wrote {RESULTS.relative_to(ROOT)}")
     return 0
 
