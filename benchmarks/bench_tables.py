@@ -147,6 +147,19 @@ def main() -> int:
               f"analysis peak RSS {res['analysis']['peak_rss_mb']:.0f} MB (target < 500 MB)")
         if "raw" in res:
             print(f"analysis / raw read (no decoding): {res['analysis']['seconds'] / res['raw']['seconds']:.2f}x")
+        out = Path(__file__).resolve().parent / "results" / "tables.json"
+        prev = {}
+        if out.is_file():
+            try:
+                prev = json.loads(out.read_text()).get("runs", {})
+            except ValueError:
+                prev = {}
+        prev.update(res)        # modes not run this time keep their last figures
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps({"bag": str(bag), "minutes": a.minutes, "rate_hz": RATE_HZ,
+                                   "messages_per_sample": 7, "size_mb": size / 1e6,
+                                   "ratio_analysis_to_decode": ratio, "runs": prev}, indent=2) + "\n")
+        print(f"results: {out}")
         if a.minutes < 60:
             f = 60.0 / a.minutes
             print(f"extrapolated to one hour (linear, x{f:g}): analysis {res['analysis']['seconds'] * f:.0f} s, "
