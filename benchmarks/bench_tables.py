@@ -147,7 +147,8 @@ def main() -> int:
               f"analysis peak RSS {res['analysis']['peak_rss_mb']:.0f} MB (target < 500 MB)")
         if "raw" in res:
             print(f"analysis / raw read (no decoding): {res['analysis']['seconds'] / res['raw']['seconds']:.2f}x")
-        out = Path(__file__).resolve().parent / "results" / "tables.json"
+        out = Path(__file__).resolve().parent / "results" / (
+            "tables.json" if a.minutes == 60 else f"tables_{a.minutes:g}min.json")
         prev = {}
         if out.is_file():
             try:
