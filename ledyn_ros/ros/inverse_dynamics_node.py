@@ -12,7 +12,6 @@ from __future__ import annotations
 import array
 import gc
 import math
-import signal
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -23,10 +22,8 @@ import rclpy.exceptions
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import InertiaStamped
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
@@ -35,6 +32,7 @@ from ledyn_ros.dynamics import LedynError, PayloadError, load_model, split_torqu
 from ledyn_ros.dynamics.urdf_export import hand_frame_name
 
 from . import qos
+from .runtime import EXECUTORS, StartupError, StopFlag, make_executor, run_node
 from .conversions import (AccelerationEstimator, JointMatcher, Reason, Rejected, command_msg,
                           coriolis_error_list, effort_msg, joint_state_arrays, payload_arrays,
                           payload_reason, stamp_ns, time_msg, trajectory_arrays)
@@ -43,12 +41,7 @@ NODE_NAME = "inverse_dynamics"
 PARTS = ("inertial", "coriolis", "gravity")
 STATE_SOURCES = ("joint_states", "reference")
 PAYLOAD_MODELS = ("rigid_body", "paper")
-EXECUTORS = ("events", "single_threaded")
 FROM_DESCRIPTION = "robot_description"      # the value of `model` that takes the model from a URDF
-
-
-class StartupError(Exception):
-    """A start-up problem; the message names the parameter. main() exits with status 2."""
 
 
 # ---- parameters -----------------------------------------------------------------------------
@@ -670,33 +663,6 @@ class InverseDynamicsNode(Node):
         self._close_sink()
 
 
-def make_executor(kind: str):
-    if kind == "events":
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor()
-    return SingleThreadedExecutor()
-
-
-class StopFlag:
-    """SIGINT/SIGTERM set it; the spin loop ends at its next turn (at most 0.1 s later).
-
-    rclpy's own handlers shut the context down from another thread, possibly in the middle of a
-    callback, whose next publish then raises; here the context is shut down only after spinning
-    stopped, so a signal never interrupts a sample half-published.
-    """
-
-    def __init__(self):
-        self.stopped = False
-        self.previous = {sig: signal.signal(sig, self._handler) for sig in (signal.SIGINT, signal.SIGTERM)}
-
-    def _handler(self, signum, frame):
-        self.stopped = True
-
-    def restore(self):
-        for sig, handler in self.previous.items():
-            signal.signal(sig, handler)
-
-
 def spin_until_stopped(node: Node, executor, stop: StopFlag) -> None:
     """spin_once in a loop: EventsExecutor.spin() did not dispatch here (rclpy 7.1.6), spin_once does."""
     executor.add_node(node)
@@ -704,31 +670,17 @@ def spin_until_stopped(node: Node, executor, stop: StopFlag) -> None:
         executor.spin_once(timeout_sec=0.1)
 
 
+def _spin(node: "InverseDynamicsNode", stop: StopFlag) -> None:
+    executor = make_executor(node.get_parameter("executor").value)
+    # the ~40k objects of the start-up (rclpy, numpy, the compiled model) never die: keep them
+    # out of the cyclic collector, whose full passes over them stalled the node for >10 ms
+    gc.collect()
+    gc.freeze()
+    spin_until_stopped(node, executor, stop)
+
+
 def main(argv=None) -> int:
-    stop = StopFlag()
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
-    try:
-        try:
-            node = InverseDynamicsNode()
-        except StartupError as exc:
-            print(f"{NODE_NAME}: {exc}", file=sys.stderr)
-            return 2
-        executor = make_executor(node.get_parameter("executor").value)
-        # the ~40k objects of the start-up (rclpy, numpy, the compiled model) never die: keep them
-        # out of the cyclic collector, whose full passes over them stalled the node for >10 ms
-        gc.collect()
-        gc.freeze()
-        spin_until_stopped(node, executor, stop)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
-        stop.restore()
-    return 0
+    return run_node(NODE_NAME, InverseDynamicsNode, _spin, argv)
 
 
 if __name__ == "__main__":

@@ -35,7 +35,7 @@ import rclpy.exceptions
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import InertiaStamped
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -49,6 +49,7 @@ from ledyn_ros.sim.mjmodel import INTEGRATORS, SimModelError
 
 from . import qos
 from .conversions import float_array, stamp_ns, time_msg
+from .runtime import StartupError, make_executor, run_node
 
 NODE_NAME = "sim_arm"
 LOOP_PERIOD = 1e-3          # s of physics per pass of the real-time loop
@@ -86,10 +87,6 @@ PARAMS = {
     "rerun": ("", "Stream q, qd and the applied effort to Rerun: '' (off), 'spawn', 'connect', "
                   "'connect:<url>' or 'save:<path.rrd>'."),
 }
-
-
-class StartupError(Exception):
-    """A bad start-up parameter; the message names it."""
 
 
 def _vector(name, value, n, *, allow_empty=True):
@@ -366,8 +363,8 @@ class SimArmNode(Node):
         self.pub_diag.publish(arr)
         self._period = dict(t=now, pubs=0, sim=0.0, step_sum=0.0, step_max=0.0)
 
-    def run(self, executor):
-        """Step in real time, serving callbacks in between, until rclpy shuts down."""
+    def run(self, executor, stop):
+        """Step in real time, serving callbacks in between, until SIGINT/SIGTERM (``stop``)."""
         executor.add_node(self)
         # EventsExecutor.spin_once(timeout_sec=0) in a tight loop starved the DDS side here (rclpy
         # 7.1.6: a subscriber in another process received nothing); 0.1 ms is enough to let it work.
@@ -377,7 +374,7 @@ class SimArmNode(Node):
         wall_period = self.period / self.real_time_factor
         next_tick = time.monotonic()
         next_status = next_tick + self.status_period
-        while rclpy.ok():
+        while not stop.stopped and rclpy.ok():
             now = time.monotonic()
             if now >= next_tick:
                 lag = now - next_tick
@@ -435,31 +432,9 @@ class SimArmNode(Node):
               f"{self.slips} slip(s), rejected {dict(self.rejected)}", file=sys.stderr)
 
 
-def make_executor(kind: str):
-    if kind == "events":
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor()
-    return SingleThreadedExecutor()
-
-
 def main(argv=None) -> int:
-    rclpy.init(args=argv)
-    node = None
-    try:
-        try:
-            node = SimArmNode()
-        except StartupError as exc:
-            print(f"{NODE_NAME}: {exc}", file=sys.stderr)
-            return 2
-        node.run(make_executor(node.executor_kind))
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(NODE_NAME, SimArmNode, lambda node, stop: node.run(make_executor(node.executor_kind), stop),
+                    argv)
 
 
 if __name__ == "__main__":

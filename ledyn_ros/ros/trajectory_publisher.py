@@ -18,7 +18,7 @@ import numpy as np
 import rclpy
 import rclpy.exceptions
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
@@ -27,13 +27,10 @@ from ledyn_ros.sim.trajectory import SinusoidTrajectory
 
 from . import qos
 from .conversions import float_array, time_msg
+from .runtime import StartupError, make_executor, run_node
 
 NODE_NAME = "trajectory_publisher"
 VECTOR_PARAMS = ("home", "amplitude", "frequency", "phase")
-
-
-class StartupError(Exception):
-    pass
 
 
 def reference_msg(names, q, qd, qdd, stamp_ns: int) -> JointTrajectory:
@@ -127,11 +124,11 @@ class TrajectoryPublisher(Node):
         self.published += 1
         return t
 
-    def run(self, executor):
+    def run(self, executor, stop):
         executor.add_node(self)
         period = 1.0 / self.rate
         next_t = time.monotonic()
-        while rclpy.ok():
+        while not stop.stopped and rclpy.ok():
             now = time.monotonic()
             if now >= next_t:
                 try:
@@ -156,22 +153,8 @@ class TrajectoryPublisher(Node):
 
 
 def main(argv=None) -> int:
-    rclpy.init(args=argv)
-    node = None
-    try:
-        try:
-            node = TrajectoryPublisher()
-        except StartupError as exc:
-            print(f"{NODE_NAME}: {exc}", file=sys.stderr)
-            return 2
-        node.run(SingleThreadedExecutor())
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(NODE_NAME, TrajectoryPublisher,
+                    lambda node, stop: node.run(make_executor("single_threaded"), stop), argv)
 
 
 if __name__ == "__main__":
