@@ -121,11 +121,14 @@ def test_diagnostics_report_rate_timing_and_payload(live, rng):
                 "payload_mass_kg", "recorder", "rerun", "acceleration_not_estimated"):
         assert key in values, key
     assert int(values["acceleration_not_estimated"]) >= 1
-    # a burst of inputs shows as a non-zero input rate and a computation time
+    # a burst of inputs shows as a non-zero input rate and a computation time (in a diagnostics
+    # message that may arrive while the burst is still being sent)
+    since = len(client.diagnostics)
     for _ in range(20):
         q, qd = state(rng)
         client.publish_js(NAMES, q, qd, stamps.next(1_000_000))
         client.spin_for(0.005)
-    values = client.wait_diag(lambda v: float(v["input_rate_hz"]) > 0 and v["compute_time_mean_us"] != "n/a")
+    values = client.wait_diag(lambda v: float(v["input_rate_hz"]) > 0 and v["compute_time_mean_us"] != "n/a",
+                              since=since)
     assert float(values["compute_time_max_us"]) >= float(values["compute_time_mean_us"]) > 0
     assert values["_level"] == DiagnosticStatus.OK and proc.alive()

@@ -192,9 +192,10 @@ class Client:
         status = status or (self.diagnostics[-1] if self.diagnostics else None)
         return {kv.key: kv.value for kv in status.values} if status is not None else {}
 
-    def wait_diag(self, pred, timeout: float = ANSWER_TIMEOUT) -> dict:
-        """The first diagnostics values (received from now on) for which ``pred(values)`` holds."""
-        start = len(self.diagnostics)
+    def wait_diag(self, pred, timeout: float = ANSWER_TIMEOUT, since: int | None = None) -> dict:
+        """The first diagnostics values received from now on (or from message index ``since``, e.g.
+        ``len(client.diagnostics)`` taken before a burst) for which ``pred(values)`` holds."""
+        start = len(self.diagnostics) if since is None else since
         found = {}
 
         def check():

@@ -53,7 +53,7 @@ def to_urdf(model) -> str:
     base = base_link_name(model)
     note = f"exported by ledyn_ros from {model.source} ({model.convention} kinematics)"
     note = note.replace("--", "- -").rstrip("-")          # '--' may not appear in an XML comment
-    out = [f'<?xml version="1.0"?>', f"<robot name={quoteattr(model.name)}>",
+    out = ['<?xml version="1.0"?>', f"<robot name={quoteattr(model.name)}>",
            f"  <!-- {note} -->",
            f"  <link name={quoteattr(base)}/>"]
     prev_link, prev_post = base, np.eye(4)
