@@ -11,14 +11,17 @@ from ledyn_ros.analysis import paper
 from ledyn_ros.dynamics import load_model, split_torques
 
 
-def test_published_rows_are_the_reference_file():
+def test_published_rows_are_the_reports_tables():
     rows = paper.published_rows()
     assert len(rows) == 3 * 2 * 6
+    assert {(r["table"], r["load_kg"]) for r in rows} == {(2, 0.0), (3, 1.0), (4, 2.0)}
     r = next(r for r in rows if r["table"] == 2 and r["arm"] == "stanford" and r["v"] == 0.5)
     assert (r["E1"], r["E4"], r["E6"]) == (15.0, 60.8, 0.72)
-    with open(__import__("pathlib").Path(__file__).resolve().parents[2] / "shared/reference/paper_tables.csv") as fh:
-        shared = [ln for ln in fh if not ln.startswith("#")]
-    assert len(list(csv.DictReader(shared))) == len(rows)
+    r = next(r for r in rows if r["table"] == 3 and r["arm"] == "puma560" and r["v"] == 2.5)
+    assert (r["E4"], r["E6"]) == (2140.0, 44.4)
+    from importlib import resources
+    text = resources.files("ledyn_ros").joinpath("data/paper_tables.csv").read_text()
+    assert "Zomaya" in text and "Research Report 345" in text          # attribution ships with it
 
 
 def test_error_metric_is_the_reports():
