@@ -93,6 +93,11 @@ def test_record_and_rerun_save(ros, tmp_path, rng):
     for t, q, qd in sent:
         (i,) = np.nonzero(stamps_j1 == t)[0]
         assert totals_j1[i] == pytest.approx(split_torques(loaded, q, qd, np.zeros(6)).total[0], abs=1e-9)
+    # the state each sample belongs to is logged beside it (and drives the 3D pose)
+    stamps_q, q_j1 = series[f"/state/{NAMES[0]}/q"]
+    for t, q, qd in sent:
+        (i,) = np.nonzero(stamps_q == t)[0]
+        assert q_j1[i] == pytest.approx(q[0], abs=1e-12)
 
 
 def test_unwritable_bag_dir_and_absent_viewer_do_not_stop_the_node(ros, tmp_path, rng):

@@ -498,6 +498,8 @@ class InverseDynamicsNode(Node):
         if self._sink is not None:
             try:
                 self._sink.log_split(t_ns, split, np.array(error_pct))
+                # the state the torques belong to, and with it the arm's pose in 3D (throttled)
+                self._sink.log_joint_state(t_ns, q, qd, prefix="state")
             except Exception as exc:  # noqa: BLE001 - a viewer problem must not stop the torques
                 self._sink_status = f"error: {exc}"
                 self.get_logger().error(f"rerun sink failed, streaming stopped: {exc}")
