@@ -393,27 +393,43 @@ class InverseDynamicsNode(Node):
                                f"({self._payload_model})")
 
     # ---- states -------------------------------------------------------------------------------
-    def _on_joint_states(self, msg: JointState):
-        t0 = time.perf_counter()
+    def _intake(self, source: str, sub, msg):
+        """Count and record an input. Returns its (receive time, header stamp) in ns if it drives
+        the outputs (``state_source``), else None: it is then neither answered nor rejected."""
         t_rx = self._now_ns()
         stamp = stamp_ns(msg.header.stamp)
-        self._stats.received["joint_states"] += 1
+        self._stats.received[source] += 1
         if self._recorder is not None:
-            self._record(self._sub_js, msg, t_rx, stamp)
-        if self._state_source != "joint_states":
-            return
+            self._record(sub, msg, t_rx, stamp)
+        if self._state_source != source:
+            return None
         self._stats.period_inputs += 1
+        return t_rx, stamp
+
+    def _check_order(self, source: str, t: int, allow_repeat: bool):
+        last = self._last_stamp[source]
+        if last is not None and t < last:
+            raise Rejected(Reason.STAMP_BACKWARDS, f"stamp {t} ns is before the last {last} ns")
+        if last is not None and t == last and not allow_repeat:
+            raise Rejected(Reason.STAMP_REPEATED, f"stamp {t} ns repeats the last one")
+
+    def _model_or_reject(self) -> Arm:
         arm = self._arm
+        if arm is None:
+            raise Rejected(Reason.NO_MODEL, "no model yet (waiting for robot_description)")
+        return arm
+
+    def _on_joint_states(self, msg: JointState):
+        t0 = time.perf_counter()
+        times = self._intake("joint_states", self._sub_js, msg)
+        if times is None:
+            return
+        t_rx, stamp = times
         try:
-            if arm is None:
-                raise Rejected(Reason.NO_MODEL, "no model yet (waiting for robot_description)")
+            arm = self._model_or_reject()
             q, qd = joint_state_arrays(msg, arm.matcher)
             t = stamp or t_rx                         # receive time when the stamp is zero
-            last = self._last_stamp["joint_states"]
-            if last is not None and t < last:
-                raise Rejected(Reason.STAMP_BACKWARDS, f"stamp {t} ns is before the last {last} ns")
-            if last is not None and t == last:
-                raise Rejected(Reason.STAMP_REPEATED, f"stamp {t} ns repeats the last one")
+            self._check_order("joint_states", t, allow_repeat=False)   # no acceleration from a repeat
             qdd, estimated = self._accel.update(t, qd)
         except Rejected as r:
             self._reject(r, "joint_states")
@@ -425,23 +441,15 @@ class InverseDynamicsNode(Node):
 
     def _on_reference(self, msg: JointTrajectory):
         t0 = time.perf_counter()
-        t_rx = self._now_ns()
-        stamp = stamp_ns(msg.header.stamp)
-        self._stats.received["reference"] += 1
-        if self._recorder is not None:
-            self._record(self._sub_ref, msg, t_rx, stamp)
-        if self._state_source != "reference":
+        times = self._intake("reference", self._sub_ref, msg)
+        if times is None:
             return
-        self._stats.period_inputs += 1
-        arm = self._arm
+        t_rx, stamp = times
         try:
-            if arm is None:
-                raise Rejected(Reason.NO_MODEL, "no model yet (waiting for robot_description)")
+            arm = self._model_or_reject()
             q, qd, qdd, from_start = trajectory_arrays(msg, arm.matcher)
             t = (stamp or t_rx) + from_start         # the time the first point describes
-            last = self._last_stamp["reference"]
-            if last is not None and t < last:
-                raise Rejected(Reason.STAMP_BACKWARDS, f"stamp {t} ns is before the last {last} ns")
+            self._check_order("reference", t, allow_repeat=True)
         except Rejected as r:
             self._reject(r, "reference")
             return
