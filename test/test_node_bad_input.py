@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from ledyn_ros.dynamics import load_model
-from test_node_support import (Client, NodeProcess, Stamps, check_outputs, init_rclpy,
-                               shutdown_rclpy, unique_ns)
+from test_node_support import (check_outputs, live_node)
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -20,19 +19,8 @@ GOOD_INERTIA = np.diag([2e-3, 3e-3, 4e-3])
 
 @pytest.fixture(scope="module")
 def live():
-    init_rclpy()
-    ns = unique_ns()
-    proc = NodeProcess("-p", "diagnostics_period:=0.2", ns=ns)
-    client = Client(ns)
-    try:
-        client.wait_connected(proc)
-        stamps = Stamps(time.time_ns())
-        client.warm_up(lambda t: client.publish_js(NAMES, np.zeros(6), np.zeros(6), t), stamps)
-        yield proc, client, stamps
-    finally:
-        client.close()
-        proc.close()
-        shutdown_rclpy()
+    with live_node(NAMES, time.time_ns()) as running:
+        yield running
 
 
 def rejected(client, reason) -> int:

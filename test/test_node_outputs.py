@@ -10,8 +10,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 
 from ledyn_ros.dynamics import load_model
-from test_node_support import (Client, NodeProcess, Stamps, check_outputs, init_rclpy, shutdown_rclpy,
-                               unique_ns)
+from test_node_support import (check_outputs, live_node)
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -21,20 +20,9 @@ NAMES = MODEL.joint_names
 
 @pytest.fixture(scope="module")
 def live():
-    init_rclpy()
-    ns = unique_ns()
-    proc = NodeProcess("-p", "diagnostics_period:=0.2", ns=ns)
-    client = Client(ns)
-    try:
-        client.wait_connected(proc)
-        # stamps an hour behind the clock, so that a zero stamp (receive time) is never "backwards"
-        stamps = Stamps(time.time_ns() - 3600 * 1_000_000_000)
-        client.warm_up(lambda t: client.publish_js(NAMES, np.zeros(6), np.zeros(6), t), stamps)
-        yield proc, client, stamps
-    finally:
-        client.close()
-        proc.close()
-        shutdown_rclpy()
+    # stamps an hour behind the clock, so that a zero stamp (receive time) is never "backwards"
+    with live_node(NAMES, time.time_ns() - 3600 * 1_000_000_000) as running:
+        yield running
 
 
 def state(rng, n=6):

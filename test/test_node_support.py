@@ -6,6 +6,7 @@ the child processes inherit. Waiting is always polling for a condition, with a g
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -317,3 +318,23 @@ def init_rclpy():
 
 def shutdown_rclpy():
     rclpy.try_shutdown()
+
+
+@contextlib.contextmanager
+def live_node(names, stamp_origin_ns: int, *node_args):
+    """A node process (``diagnostics_period:=0.2`` plus ``node_args``) in a namespace of its own, a
+    connected client, and stamps from ``stamp_origin_ns``; warmed up with zero joint states."""
+    init_rclpy()
+    ns = unique_ns()
+    proc = NodeProcess("-p", "diagnostics_period:=0.2", *node_args, ns=ns)
+    client = Client(ns)
+    try:
+        client.wait_connected(proc)
+        stamps = Stamps(stamp_origin_ns)
+        n = len(names)
+        client.warm_up(lambda t: client.publish_js(names, np.zeros(n), np.zeros(n), t), stamps)
+        yield proc, client, stamps
+    finally:
+        client.close()
+        proc.close()
+        shutdown_rclpy()
