@@ -1,5 +1,4 @@
 """Every validation error names the file, the link and the field."""
-import copy
 from pathlib import Path
 
 import numpy as np

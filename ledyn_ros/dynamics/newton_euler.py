@@ -276,10 +276,10 @@ def ne_split_scalar(model, args):
 
 def ne_split(model, q, qd, qdd):
     """(inertial, coriolis, gravity, total) by Newton-Euler, for q, qd, qdd of shape (n,) or (N, n)."""
-    kern, pay = kernel_and_payload(model)
-    n = model.n
     if q.ndim == 1:
         return tuple(ne_split_scalar(model, q.tolist() + qd.tolist() + qdd.tolist()))
+    kern, pay = kernel_and_payload(model)
+    n = model.n
     N = q.shape[0]
     res = np.empty((4, n, N))
     for lo in range(0, N, CHUNK):
