@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from ledyn_ros.dynamics import (coriolis_tensor, gravity_vector, inertia_matrix, link_transforms, load_model,
-                                split_torques)
+from ledyn_ros.dynamics import (StateError, coriolis_tensor, gravity_vector, inertia_matrix, inverse_dynamics,
+                                link_transforms, load_model, split_torques)
 from ledyn_ros.dynamics.lagrange_euler import P_i, P_ij, P_ijk, delta_matrices
 
 ARMS = ["stanford", "puma560"]
@@ -53,6 +53,40 @@ def test_single_state_equals_batch_row(name, rng):
         one = split_torques(model, q[k], qd[k], qdd[k])
         np.testing.assert_allclose(one.total, batch.total[k], rtol=1e-13, atol=1e-12)
         np.testing.assert_allclose(one.coriolis, batch.coriolis[k], rtol=1e-13, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_total_alone_equals_the_splits_total(name, rng):
+    """inverse_dynamics (one RNEA pass, its own kernel) against split_torques' total, one state
+    and a batch across chunk boundaries."""
+    import ledyn_ros.dynamics.newton_euler as ne
+    model = MODELS[name]
+    q, qd, qdd = random_state(model, rng, N=23)
+    split = split_torques(model, q, qd, qdd)
+    batch = inverse_dynamics(model, q, qd, qdd)
+    assert batch.shape == (23, model.n)
+    rel_close(batch, split.total, rtol=1e-13)
+    for k in range(23):
+        one = inverse_dynamics(model, q[k], qd[k], qdd[k])
+        assert one.shape == (model.n,)
+        rel_close(one, split.total[k], rtol=1e-13)
+    ne_chunk = ne.CHUNK
+    try:
+        ne.CHUNK = 5
+        np.testing.assert_array_equal(inverse_dynamics(model, q, qd, qdd), batch)
+    finally:
+        ne.CHUNK = ne_chunk
+
+
+def test_total_alone_validates_like_the_split():
+    model = MODELS["puma560"]
+    z = np.zeros(model.n)
+    with pytest.raises(StateError, match="qd"):
+        inverse_dynamics(model, z, np.full(model.n, np.nan), z)
+    with pytest.raises(StateError, match="shape"):
+        inverse_dynamics(model, z, z, np.zeros((2, model.n)))
+    np.testing.assert_allclose(inverse_dynamics(model, z.tolist(), z, z), split_torques(model, z, z, z).total,
+                               rtol=1e-13)
 
 
 def test_batch_chunk_boundaries(monkeypatch, rng):

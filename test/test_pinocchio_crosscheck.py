@@ -3,7 +3,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from ledyn_ros.dynamics import inertia_matrix, load_model, split_torques
+from ledyn_ros.dynamics import inertia_matrix, inverse_dynamics, load_model, split_torques
 from ledyn_ros.dynamics.urdf_export import to_urdf
 
 ARMS = ["stanford", "puma560", "planar2"]
@@ -55,6 +55,7 @@ def test_split_matches_pinocchio(arm, method, rng):
         ref = pin_split(pm, pd, Q[k], QD[k], QDD[k])
         for part, r in zip(("inertial", "coriolis", "gravity", "total"), ref):
             assert_rel(getattr(ours, part)[k], r)
+        assert_rel(inverse_dynamics(model, Q[k], QD[k], QDD[k]), ref[3])
         M = pin.crba(pm, pd, Q[k])
         M = np.triu(M) + np.triu(M, 1).T
         assert_rel(inertia_matrix(model, Q[k]), M)

@@ -3,14 +3,15 @@
     from ledyn_ros.dynamics import load_model, split_torques
     model = load_model("puma560").with_payload(1.0)
     parts = split_torques(model, q, qd, qdd)      # .inertial .coriolis .gravity .total
+    total = inverse_dynamics(model, q, qd, qdd)   # the total alone, cheaper
 """
 from .errors import LedynError, ModelError, PayloadError, StateError
 from .lagrange_euler import (LETerms, P_i, P_ij, P_ijk, coriolis_tensor, delta_matrices, gravity_vector,
                              inertia_matrix, le_split, link_transforms)
 from .loader import available_models, load_model, model_from_dict
 from .model import Joint, Link, Payload, RobotModel, pseudo_inertia
-from .newton_euler import ne_split
-from .split import TorqueSplit, split_torques
+from .newton_euler import ne_split, ne_total
+from .split import TorqueSplit, inverse_dynamics, split_torques
 
 __all__ = [
     "LedynError", "ModelError", "PayloadError", "StateError",
@@ -18,5 +19,5 @@ __all__ = [
     "inertia_matrix", "le_split", "link_transforms",
     "available_models", "load_model", "model_from_dict",
     "Joint", "Link", "Payload", "RobotModel", "pseudo_inertia",
-    "ne_split", "TorqueSplit", "split_torques",
+    "ne_split", "ne_total", "TorqueSplit", "inverse_dynamics", "split_torques",
 ]

@@ -177,8 +177,9 @@ def _link_in_joint_frame(joint, link):
     return m, m * c, Ic + m * (np.dot(c, c) * np.eye(3) - np.outer(c, c))
 
 
-def _trace_split(model):
-    """Run the split RNEA on symbols; returns the kernel (inputs q, qd, qdd, last-link params)."""
+def _symbols(model):
+    """The kernel's inputs (q, qd, qdd, the last link's ten parameters, in this order) on a new
+    graph, and every link's spatial inertia in its joint's frame (constants, the last symbolic)."""
     g = Graph()
     n = model.n
     q = [g.input(f"q{i}") for i in range(n)]
@@ -191,7 +192,46 @@ def _trace_split(model):
         inertias.append((m, _const_vec(h), _const_mat(Ib)))
     m, hx, hy, hz, ixx, iyy, izz, ixy, ixz, iyz = pay
     inertias.append((m, (hx, hy, hz), ((ixx, ixy, ixz), (ixy, iyy, iyz), (ixz, iyz, izz))))
+    return g, q, qd, qdd, inertias
 
+
+def _kernel_name(kind: str, model) -> str:
+    # the model's name only decorates the function; any text must make a valid identifier
+    return f"{kind}_" + re.sub(r"\W", "_", model.name, flags=re.ASCII)
+
+
+def _trace_total(model):
+    """The plain RNEA (one forward pass with gravity, velocity and q̈ together, one backward
+    pass) on symbols: the total F of eq. (2) only (PUMA 560: 672 operations, the split's 1061)."""
+    g, q, qd, qdd, inertias = _symbols(model)
+    V, A = ZERO6, ((0.0, 0.0, 0.0), _scale(-1.0, _const_vec(model.gravity)))
+    frames, twists, F = [], [], []
+    for i, joint in enumerate(model.joints):
+        R, p = _joint_motion(joint, q[i], before=model.joints[i - 1].post if i else None)
+        E = tuple(tuple(R[c][r] for c in range(3)) for r in range(3))    # Rᵀ: parent → child
+        S = joint_twist(joint)
+        frames.append((E, p))
+        twists.append(S)
+        Sqd = _scale6(qd[i], S)
+        V = _vadd6(_X(E, p, V), Sqd)
+        A = _vadd6(_vadd6(_X(E, p, A), _scale6(qdd[i], S)), _crm(V, Sqd))
+        I = inertias[i]
+        F.append(_vadd6(_inertia_times(I, A), _crf(V, _inertia_times(I, V))))
+    tau = [None] * model.n
+    carry = ZERO6
+    for i in reversed(range(model.n)):
+        Fi = _vadd6(F[i], carry)
+        s, vs = twists[i]
+        tau[i] = _dot(s, Fi[0]) + _dot(vs, Fi[1])
+        E, p = frames[i]
+        carry = _XT(E, p, Fi)
+    return Kernel(g, tau, name=_kernel_name("total", model))
+
+
+def _trace_split(model):
+    """Run the split RNEA on symbols; returns the kernel (inputs q, qd, qdd, last-link params)."""
+    g, q, qd, qdd, inertias = _symbols(model)
+    n = model.n
     grav = _const_vec(model.gravity)
     V_prev = ZERO6
     A_D, A_C, A_G = ZERO6, ZERO6, ((0.0, 0.0, 0.0), _scale(-1.0, grav))
@@ -224,12 +264,11 @@ def _trace_split(model):
             carry = _XT(E, p, Fi)
     total = [tau["D"][i] + tau["C"][i] + tau["G"][i] for i in range(n)]
     outputs = tau["D"] + tau["C"] + tau["G"] + total
-    # the model's name only decorates the function; any text must make a valid identifier
-    return Kernel(g, outputs, name="split_" + re.sub(r"\W", "_", model.name, flags=re.ASCII))
+    return Kernel(g, outputs, name=_kernel_name("split", model))
 
 
 # Kernels depend on the kinematics, gravity and links 1..n-1 only: payload variants share one.
-_KERNELS: dict[str, Kernel] = {}
+_KERNELS: dict[tuple, Kernel] = {}
 _LOCK = threading.Lock()
 
 
@@ -246,15 +285,25 @@ def _fingerprint(model) -> str:
     return h.hexdigest()
 
 
-def split_kernel(model) -> Kernel:
-    key = _fingerprint(model)
+def _kernel(kind: str, trace, model) -> Kernel:
+    key = (kind, _fingerprint(model))
     k = _KERNELS.get(key)
     if k is None:
         with _LOCK:
             k = _KERNELS.get(key)
             if k is None:
-                k = _KERNELS[key] = _trace_split(model)
+                k = _KERNELS[key] = trace(model)
     return k
+
+
+def split_kernel(model) -> Kernel:
+    """Outputs: inertial (n), coriolis (n), gravity (n), total (n)."""
+    return _kernel("split", _trace_split, model)
+
+
+def total_kernel(model) -> Kernel:
+    """Outputs: the total (n) only."""
+    return _kernel("total", _trace_total, model)
 
 
 CHUNK = 8192   # states per array pass: temporaries stay in cache (measured best of 1k-16k), memory bounded
@@ -265,13 +314,39 @@ def kernel_and_payload(model):
     return model.derived("newton_euler", lambda: (split_kernel(model), payload_vector(model)))
 
 
-def ne_split_scalar(model, args):
-    """The split for one state given as a flat list [q..., qd..., qdd...] of floats.
+def ne_total_scalar(model, args) -> tuple:
+    """The total F of eq. (2) for one state given as a flat list [q..., qd..., qdd...] of floats,
+    as a tuple of n floats (for a caller that needs it before the split, like the node)."""
+    kern = model.derived("newton_euler_total", lambda: total_kernel(model))
+    return kern.scalar(*args, *kernel_and_payload(model)[1])
 
-    Returns a (4, n) array: inertial, coriolis, gravity, total.
-    """
+
+def ne_split_flat(model, args) -> tuple:
+    """The split for one state given as a flat list [q..., qd..., qdd...] of floats, as one tuple
+    of 4n floats: inertial, coriolis, gravity, total (no numpy on the way: the node's path)."""
     kern, pay = kernel_and_payload(model)
-    return np.array(kern.scalar(*args, *pay)).reshape(4, model.n)
+    return kern.scalar(*args, *pay)
+
+
+def ne_split_scalar(model, args):
+    """:func:`ne_split_flat` as a (4, n) array: inertial, coriolis, gravity, total."""
+    return np.array(ne_split_flat(model, args)).reshape(4, model.n)
+
+
+def ne_total(model, q, qd, qdd) -> np.ndarray:
+    """The total F of eq. (2) by the plain RNEA, for q, qd, qdd of shape (n,) or (N, n)."""
+    if q.ndim == 1:
+        return np.array(ne_total_scalar(model, q.tolist() + qd.tolist() + qdd.tolist()))
+    kern = model.derived("newton_euler_total", lambda: total_kernel(model))
+    pay = kernel_and_payload(model)[1]
+    N = q.shape[0]
+    res = np.empty((N, model.n))
+    for lo in range(0, N, CHUNK):
+        hi = min(N, lo + CHUNK)
+        cols = np.concatenate((q[lo:hi], qd[lo:hi], qdd[lo:hi]), axis=1).T.copy()
+        for k, v in enumerate(kern.array(*cols, *pay)):
+            res[lo:hi, k] = v
+    return res
 
 
 def ne_split(model, q, qd, qdd):

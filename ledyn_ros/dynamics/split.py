@@ -8,7 +8,7 @@ import numpy as np
 
 from .errors import StateError
 from .lagrange_euler import le_split
-from .newton_euler import ne_split, ne_split_scalar
+from .newton_euler import ne_split, ne_split_scalar, ne_total, ne_total_scalar
 
 METHODS = ("ne", "le")
 
@@ -66,6 +66,20 @@ def split_torques(model, q, qd, qdd, method: str = "ne") -> TorqueSplit:
         inertial, coriolis, gravity = le_split(model, q, qd, qdd)
         return TorqueSplit(inertial, coriolis, gravity, inertial + coriolis + gravity)
     raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+
+
+def inverse_dynamics(model, q, qd, qdd) -> np.ndarray:
+    """The total F = D(q)q̈ + C(q, q̇) + G(q) of eq. (2) alone, for one state (n,) or a batch (N, n),
+    by the plain recursive Newton-Euler pass: about 60 % of the operations of ``split_torques``,
+    for a caller that needs the total first (the node publishes it before the parts)."""
+    flat = _single_state(model, q, qd, qdd)
+    if flat is not None:
+        return np.array(ne_total_scalar(model, flat))
+    q, qd, qdd = (as_state(model, nm, x) for nm, x in (("q", q), ("qd", qd), ("qdd", qdd)))
+    if not (q.shape == qd.shape == qdd.shape):
+        raise StateError(f"q, qd and qdd must have the same shape, got {q.shape}, {qd.shape}, "
+                         f"{qdd.shape}", field="qd" if q.shape != qd.shape else "qdd")
+    return ne_total(model, q, qd, qdd)
 
 
 def _single_state(model, q, qd, qdd):
