@@ -38,6 +38,7 @@ class Reason(str, Enum):
     PAYLOAD_INERTIA = "payload_inertia"
     PAYLOAD_MODEL = "payload_model"          # the payload model cannot take it (eq. 18, massless hand)
     BAD_MODEL = "bad_model"                  # a robot_description that does not load
+    MALFORMED = "malformed"                  # bytes on joint_states that are no JointState CDR
 
 
 class Rejected(ValueError):
