@@ -9,7 +9,6 @@ report's Coriolis error. doc/node.md documents parameters, topics, QoS and diagn
 """
 from __future__ import annotations
 
-import array
 import gc
 import math
 import sys
@@ -28,14 +27,15 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
 
-from ledyn_ros.dynamics import LedynError, PayloadError, load_model, split_torques
+from ledyn_ros.dynamics import LedynError, PayloadError, TorqueSplit, load_model
+from ledyn_ros.dynamics.newton_euler import ne_split_flat, ne_total_scalar
 from ledyn_ros.dynamics.urdf_export import hand_frame_name
 
 from . import qos
 from .runtime import EXECUTORS, StartupError, StopFlag, make_executor, run_node
-from .conversions import (AccelerationEstimator, JointMatcher, Reason, Rejected, command_msg,
-                          coriolis_error_list, effort_msg, joint_state_arrays, payload_arrays,
-                          payload_reason, stamp_ns, time_msg, trajectory_arrays)
+from .cdr import CommandWriter, EffortStateWriter, JointStateReader
+from .conversions import (AccelerationEstimator, JointMatcher, Reason, Rejected, coriolis_error_list,
+                          joint_state_arrays, payload_arrays, payload_reason, stamp_ns, trajectory_arrays)
 
 NODE_NAME = "inverse_dynamics"
 PARTS = ("inertial", "coriolis", "gravity")
@@ -207,7 +207,8 @@ class InverseDynamicsNode(Node):
         self._arm: Arm | None = None
         self._pending_payload = None           # a payload heard before the model arrived
         self._staged_model = None              # a robot_description parameter checked, not yet applied
-        self._out_msgs = None                  # output messages, reused sample after sample
+        self._writers = None                   # CDR templates of the outputs, for the current joint names
+        self._js_reader = JointStateReader()   # joint_states arrive as CDR bytes (raw subscription)
         self._sim_time = False
         self._last_stamp = {"joint_states": None, "reference": None}
         self._recorder = None
@@ -251,8 +252,10 @@ class InverseDynamicsNode(Node):
         self._pub_error = self.create_publisher(JointState, "~/coriolis_error", qos.OUTPUT)
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS)
         # inputs
+        # joint_states as bytes: cdr.JointStateReader reads them in place (3x cheaper than rclpy's
+        # message objects); the outputs go out as bytes too (cdr.EffortStateWriter)
         self._sub_js = self.create_subscription(JointState, "joint_states", self._on_joint_states,
-                                                qos.JOINT_STATES)
+                                                qos.JOINT_STATES, raw=True)
         self._sub_ref = self.create_subscription(JointTrajectory, "reference", self._on_reference,
                                                  qos.REFERENCE)
         self._sub_payload = self.create_subscription(InertiaStamped, "payload", self._on_payload, qos.PAYLOAD)
@@ -393,18 +396,14 @@ class InverseDynamicsNode(Node):
                                f"({self._payload_model})")
 
     # ---- states -------------------------------------------------------------------------------
-    def _intake(self, source: str, sub, msg):
-        """Count and record an input. Returns its (receive time, header stamp) in ns if it drives
-        the outputs (``state_source``), else None: it is then neither answered nor rejected."""
-        t_rx = self._now_ns()
-        stamp = stamp_ns(msg.header.stamp)
+    def _counts(self, source: str) -> bool:
+        """Count an input; True if it drives the outputs (``state_source``). One that does not is
+        neither answered nor rejected."""
         self._stats.received[source] += 1
-        if self._recorder is not None:
-            self._record(sub, msg, t_rx, stamp)
         if self._state_source != source:
-            return None
+            return False
         self._stats.period_inputs += 1
-        return t_rx, stamp
+        return True
 
     def _check_order(self, source: str, t: int, allow_repeat: bool):
         last = self._last_stamp[source]
@@ -419,12 +418,20 @@ class InverseDynamicsNode(Node):
             raise Rejected(Reason.NO_MODEL, "no model yet (waiting for robot_description)")
         return arm
 
-    def _on_joint_states(self, msg: JointState):
+    def _on_joint_states(self, data: bytes):
         t0 = time.perf_counter()
-        times = self._intake("joint_states", self._sub_js, msg)
-        if times is None:
+        t_rx = self._now_ns()
+        try:
+            msg = self._js_reader.read(data)
+        except Rejected as r:                         # bytes that are no JointState: never recorded
+            if self._counts("joint_states"):
+                self._reject(r, "joint_states")
             return
-        t_rx, stamp = times
+        stamp = msg.stamp_ns
+        if self._recorder is not None:
+            self._record(self._sub_js, data if msg.size == len(data) else data[:msg.size], t_rx, stamp)
+        if not self._counts("joint_states"):
+            return
         try:
             arm = self._model_or_reject()
             q, qd = joint_state_arrays(msg, arm.matcher)
@@ -441,10 +448,11 @@ class InverseDynamicsNode(Node):
 
     def _on_reference(self, msg: JointTrajectory):
         t0 = time.perf_counter()
-        times = self._intake("reference", self._sub_ref, msg)
-        if times is None:
+        t_rx = self._now_ns()
+        stamp = stamp_ns(msg.header.stamp)
+        self._record(self._sub_ref, msg, t_rx, stamp)
+        if not self._counts("reference"):
             return
-        t_rx, stamp = times
         try:
             arm = self._model_or_reject()
             q, qd, qdd, from_start = trajectory_arrays(msg, arm.matcher)
@@ -457,38 +465,43 @@ class InverseDynamicsNode(Node):
         self._compute(arm, t, q, qd, qdd, t0)
 
     def _compute(self, arm: Arm, t_ns: int, q, qd, qdd, t0: float):
-        try:
-            split = split_torques(arm.model, q, qd, qdd)
-        except LedynError as exc:                    # cannot happen after the checks; never crash on it
-            self._reject(Rejected(Reason.NON_FINITE, str(exc)), self._state_source)
+        args = q.tolist() + qd.tolist() + qdd.tolist()
+        if not all(map(math.isfinite, args)):        # q̈ of an absurd velocity step overflows
+            self._reject(Rejected(Reason.NON_FINITE, "acceleration estimate overflows to inf"),
+                         self._state_source)
             return
-        total = split.total.tolist()
+        model = arm.model
+        # ~/total first, from the plain RNEA pass (60 % of the split's work): the latency that
+        # matters. The parts follow from the split kernel; their sum equals it to rounding.
+        total = ne_total_scalar(model, args)
         if not all(map(math.isfinite, total)):       # e.g. overflow at absurd speeds: publish no NaN
             self._reject(Rejected(Reason.NON_FINITE, "torques overflow to inf/NaN"), self._state_source)
             return
-        coriolis = split.coriolis.tolist()
-        values = {"total": total, "inertial": split.inertial.tolist(), "coriolis": coriolis,
-                  "gravity": split.gravity.tolist()}
-        stamp = time_msg(t_ns)
-        out = self._out_msgs
-        if out is None or out["names"] is not arm.names:
-            out = self._out_msgs = self._make_out_msgs(arm.names)
-        # the message objects are reused: publish() (and the recorder) serialise them at once
-        for part in ("total",) + PARTS:              # ~/total first: the latency that matters
-            msg = out[part]
-            msg.header.stamp = stamp
-            msg.effort = array.array("d", values[part])
-            self._publish(self._pub[part], msg)
+        sec, nanosec = divmod(t_ns, 1_000_000_000)
+        w = self._writers
+        if w is None or w[0] is not arm.names:
+            w = self._writers = (arm.names, EffortStateWriter(arm.names), CommandWriter(len(arm.names)))
+        _, state_w, command_w = w
+        out = [] if self._recorder is not None else None     # (publisher, bytes) for the bag
+        self._send(self._pub["total"], state_w.render, (sec, nanosec, total), out)
+
+        n = model.n
+        flat = ne_split_flat(model, args)
+        if not all(map(math.isfinite, flat)):        # cannot happen with a finite total; never publish it
+            self._reject(Rejected(Reason.NON_FINITE, "torque parts overflow to inf/NaN"), self._state_source)
+            self._record_outputs(out, t_ns)
+            return
+        inertial, coriolis, gravity = flat[:n], flat[n:2 * n], flat[2 * n:3 * n]
+        values = {"total": total, "inertial": inertial, "coriolis": coriolis, "gravity": gravity}
+        for part in PARTS:
+            self._send(self._pub[part], state_w.render, (sec, nanosec, values[part]), out)
         terms = self._terms
         cmd = values[terms[0]]
         for term in terms[1:]:
             cmd = [a + b for a, b in zip(cmd, values[term])]
-        out["effort_command"].data = array.array("d", cmd)
-        self._publish(self._pub_command, out["effort_command"])
+        self._send(self._pub_command, command_w.render, (cmd,), out)
         error_pct = coriolis_error_list(coriolis, total)
-        out["coriolis_error"].header.stamp = stamp
-        out["coriolis_error"].effort = array.array("d", error_pct)
-        self._publish(self._pub_error, out["coriolis_error"])
+        self._send(self._pub_error, state_w.render, (sec, nanosec, error_pct), out)
 
         st = self._stats
         st.computed += 1
@@ -497,14 +510,10 @@ class InverseDynamicsNode(Node):
         st.period_time_sum += dt
         if dt > st.period_time_max:
             st.period_time_max = dt
-        if self._recorder is not None:
-            t_pub = self._now_ns()
-            for part in ("total",) + PARTS:
-                self._record(self._pub[part], out[part], t_pub, t_ns)
-            self._record(self._pub_command, out["effort_command"], t_pub, t_ns)
-            self._record(self._pub_error, out["coriolis_error"], t_pub, t_ns)
+        self._record_outputs(out, t_ns)
         if self._sink is not None:
             try:
+                split = TorqueSplit(np.array(inertial), np.array(coriolis), np.array(gravity), np.array(total))
                 self._sink.log_split(t_ns, split, np.array(error_pct))
                 # the state the torques belong to, and with it the arm's pose in 3D (throttled)
                 self._sink.log_joint_state(t_ns, q, qd, prefix="state")
@@ -513,19 +522,24 @@ class InverseDynamicsNode(Node):
                 self.get_logger().error(f"rerun sink failed, streaming stopped: {exc}")
                 self._close_sink()
 
-    @staticmethod
-    def _publish(pub, msg):
-        # an output nobody subscribes to is not serialised (saves ~15 us per topic per sample)
-        if pub.get_subscription_count():
-            pub.publish(msg)
+    def _record_outputs(self, out, t_ns: int):
+        if out:
+            t_pub = self._now_ns()
+            for pub, data in out:
+                self._record(pub, data, t_pub, t_ns)
 
     @staticmethod
-    def _make_out_msgs(names) -> dict:
-        out = {p: effort_msg(time_msg(0), names, [0.0] * len(names)) for p in ("total",) + PARTS}
-        out["coriolis_error"] = effort_msg(time_msg(0), names, [0.0] * len(names))
-        out["effort_command"] = command_msg([0.0] * len(names))
-        out["names"] = names
-        return out
+    def _send(pub, render, args, out):
+        """Render and publish one output; an output nobody subscribes to (and no bag takes) is
+        not even rendered. ``out`` (a list, when recording) collects the bytes."""
+        subscribed = pub.get_subscription_count()
+        if not subscribed and out is None:
+            return
+        data = render(*args)
+        if subscribed:
+            pub.publish(data)
+        if out is not None:
+            out.append((pub, data))
 
     def _now_ns(self) -> int:
         # the node's clock (sim time when use_sim_time); the wall clock directly otherwise: it is cheaper
