@@ -8,6 +8,7 @@ inverse_dynamics:
     state_source: joint_states      # joint_states | reference
     acceleration_cutoff_hz: 0.0     # low-pass on the differenced velocities, 0 = off
     acceleration_max_dt: 0.5        # s; a longer gap restarts the estimate
+    joint_states_depth: 50          # reader history (best effort): ms of stall absorbed at 1 kHz
     payload_model: rigid_body       # rigid_body | paper (report eq. 18)
     command_terms: [inertial, coriolis, gravity]
     diagnostics_period: 1.0         # s

@@ -109,6 +109,8 @@ BAD_STARTS = [
     (("-p", "command_terms:=[gravity,friction]"), "'command_terms'"),
     (("-p", "payload_model:=cloud"), "'payload_model'"),
     (("-p", "rerun:=nowhere"), "'rerun'"),
+    (("-p", "joint_states_depth:=0"), "'joint_states_depth'"),
+    (("-p", "joint_states_depth:=2.5"), "'joint_states_depth'"),
 ]
 
 

@@ -20,7 +20,7 @@ import rclpy
 import rclpy.exceptions
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import InertiaStamped
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -51,7 +51,7 @@ class Param:
     default: object                # a value, or a Parameter.Type for an empty array
     description: str
     choices: tuple = ()            # allowed strings (each entry, for string arrays)
-    range: tuple | None = None     # (min, max) for doubles
+    range: tuple | None = None     # (min, max) for doubles and integers
     read_only: bool = False
 
     def descriptor(self) -> ParameterDescriptor:
@@ -59,7 +59,10 @@ class Param:
         if self.choices:
             d += f" One of: {', '.join(self.choices)}."
         desc = ParameterDescriptor(description=d, read_only=self.read_only)
-        if self.range is not None:
+        if self.range is not None and type(self.default) is int:
+            desc.integer_range = [IntegerRange(from_value=int(self.range[0]), to_value=int(self.range[1]), step=1)]
+            desc.additional_constraints = f"{self.range[0]} <= value <= {self.range[1]}"
+        elif self.range is not None:
             desc.floating_point_range = [FloatingPointRange(from_value=float(self.range[0]),
                                                             to_value=float(self.range[1]), step=0.0)]
             desc.additional_constraints = f"{self.range[0]} <= value <= {self.range[1]}"
@@ -83,6 +86,9 @@ PARAMS = (
           "estimated from joint_states velocities, Hz; 0 = no filter.", range=(0.0, 100000.0)),
     Param("acceleration_max_dt", 0.5, "A gap between joint_states stamps longer than this (s) restarts "
           "the acceleration estimate (zero acceleration, flagged); 0 = no limit.", range=(0.0, 3600.0)),
+    Param("joint_states_depth", qos.JOINT_STATES_DEPTH, "History depth of the joint_states reader (best "
+          "effort, volatile: sensor-data QoS, whose own depth is 5): at 1 kHz a stall of up to this many "
+          "ms costs latency instead of samples.", range=(1, 10000), read_only=True),
     Param("payload_model", "rigid_body", "How the payload joins the last link: rigid_body (mass, COM and "
           "inertia, parallel-axis theorem) or paper (report eq. 18: the last link scaled by the mass; COM "
           "and inertia of the message ignored).", choices=PAYLOAD_MODELS),
@@ -156,15 +162,16 @@ class Arm:
         return cls(bare, bare, names, JointMatcher(names), frames)
 
     def with_payload(self, payload, kind: str) -> "Arm":
-        """The same arm carrying ``payload`` (mass, com, inertia, frame) or none; raises Rejected."""
+        """The same arm carrying ``payload`` (mass, com, inertia, frame) or none; raises Rejected.
+        The model's kernels are compiled and its caches filled here, not on the next sample."""
         if payload is None:
-            return replace(self, model=self.bare, payload=None, kind=kind)
+            return replace(self, model=_primed(self.bare), payload=None, kind=kind)
         mass, com, inertia, frame = payload
         if frame not in self.frames:
             raise Rejected(Reason.PAYLOAD_FRAME, f"frame_id '{frame}' is not the last link's frame "
                                                  f"{list(self.frames)}")
         if mass == 0.0:                # an empty hand
-            return replace(self, model=self.bare, payload=payload, kind=kind)
+            return replace(self, model=_primed(self.bare), payload=payload, kind=kind)
         try:
             if kind == "paper":       # eq. 18: only the mass; the load takes the last link's COM and gyration
                 model = self.bare.with_payload(mass, kind="paper")
@@ -172,7 +179,16 @@ class Arm:
                 model = self.bare.with_payload(mass, com=com, inertia=inertia, kind="rigid_body")
         except PayloadError as exc:
             raise Rejected(payload_reason(exc), str(exc)) from None
-        return replace(self, model=model, payload=payload, kind=kind)
+        return replace(self, model=_primed(model), payload=payload, kind=kind)
+
+
+def _primed(model):
+    """``model`` after one evaluation of both kernels the node uses: tracing and compiling them
+    takes ~25 ms (PUMA), which on the first sample would drop the samples queued meanwhile."""
+    zeros = [0.0] * (3 * model.n)
+    ne_total_scalar(model, zeros)
+    ne_split_flat(model, zeros)
+    return model
 
 
 class Stats:
@@ -254,8 +270,9 @@ class InverseDynamicsNode(Node):
         # inputs
         # joint_states as bytes: cdr.JointStateReader reads them in place (3x cheaper than rclpy's
         # message objects); the outputs go out as bytes too (cdr.EffortStateWriter)
+        self._js_qos = qos.joint_states(cfg["joint_states_depth"])
         self._sub_js = self.create_subscription(JointState, "joint_states", self._on_joint_states,
-                                                qos.JOINT_STATES, raw=True)
+                                                self._js_qos, raw=True)
         self._sub_ref = self.create_subscription(JointTrajectory, "reference", self._on_reference,
                                                  qos.REFERENCE)
         self._sub_payload = self.create_subscription(InertiaStamped, "payload", self._on_payload, qos.PAYLOAD)
@@ -623,7 +640,7 @@ class InverseDynamicsNode(Node):
             rec.add_metadata("ledyn_ros", {"model": self._model_param, "payload_model": self._payload_model,
                                            "state_source": self._state_source,
                                            "joint_names": ",".join(arm.names) if arm else ""})
-            endpoints = [(self._sub_js, JointState, qos.JOINT_STATES), (self._sub_ref, JointTrajectory, qos.REFERENCE),
+            endpoints = [(self._sub_js, JointState, self._js_qos), (self._sub_ref, JointTrajectory, qos.REFERENCE),
                          (self._sub_payload, InertiaStamped, qos.PAYLOAD)]
             if self._description_sub is not None:
                 endpoints.append((self._description_sub, String, qos.ROBOT_DESCRIPTION))
