@@ -14,11 +14,15 @@ Prints a table and writes benchmarks/results/node.json.
 from __future__ import annotations
 
 import argparse
+import array
+import gc
 import json
 import math
 import os
 import platform
 import signal
+import statistics
+import struct
 import subprocess
 import sys
 import time
@@ -29,6 +33,7 @@ ROOT = HERE.parents[1]
 sys.path.insert(0, str(ROOT))
 RESULTS = ROOT / "benchmarks" / "results" / "node.json"
 JOINTS = [f"joint_{i}" for i in range(1, 7)]
+STAMP = struct.Struct("<iI")
 
 
 # ---- the pass-through node (role "passthrough") ----------------------------------------------
@@ -43,7 +48,12 @@ def run_passthrough(ns: str, executor_kind: str) -> int:
     rclpy.init()
     node = rclpy.create_node("passthrough", namespace=ns)
     pub = node.create_publisher(JointState, "~/total", qos.OUTPUT)
-    node.create_subscription(JointState, "joint_states", pub.publish, qos.JOINT_STATES)
+    received = [0]
+
+    def on(msg):
+        pub.publish(msg)
+        received[0] += 1
+    node.create_subscription(JointState, "joint_states", on, qos.JOINT_STATES)
     ex = make_executor(executor_kind)
     ex.add_node(node)
     try:
@@ -52,6 +62,7 @@ def run_passthrough(ns: str, executor_kind: str) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        print(json.dumps({"received": received[0]}), flush=True)
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
@@ -67,16 +78,25 @@ def run_counter(ns: str) -> int:
 
     from ledyn_ros.ros import qos
 
+    from diagnostic_msgs.msg import DiagnosticArray
+
     rclpy.init()
     node = rclpy.create_node("bench_counter")
     counts = {}
+    diag = {}
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name.startswith(f"{ns}/inverse_dynamics"):
+                diag.update({kv.key: kv.value for kv in st.values})
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, qos.DIAGNOSTICS)
     for name in ("inertial", "coriolis", "gravity", "coriolis_error", "effort_command"):
         counts[name] = 0
 
         def on(_msg, k=name):
             counts[k] += 1
         node.create_subscription(Float64MultiArray if name == "effort_command" else JointState,
-                                 f"{ns}/inverse_dynamics/{name}", on, qos.OUTPUT)
+                                 f"{ns}/inverse_dynamics/{name}", on, qos.OUTPUT, raw=True)
     ex = EventsExecutor()
     ex.add_node(node)
     try:
@@ -85,6 +105,8 @@ def run_counter(ns: str) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        counts["node_received"] = int(diag.get("received.joint_states", -1))
+        counts["node_computed"] = int(diag.get("computed_total", -1))
         print(json.dumps(counts), flush=True)
         node.destroy_node()
         rclpy.try_shutdown()
@@ -140,6 +162,25 @@ def percentile(sorted_values, p):
     return sorted_values[k]
 
 
+def machine_noise(before: dict | None = None) -> dict:
+    """CPU time stolen by the hypervisor and the share of time some task waited for a CPU (PSI),
+    over the span since ``before`` (in %); without ``before``, the raw counters to pass later."""
+    with open("/proc/stat") as f:
+        cpu = [int(x) for x in f.readline().split()[1:]]
+    try:
+        with open("/proc/pressure/cpu") as f:
+            some_us = int(f.readline().split("total=")[1])
+    except (OSError, IndexError, ValueError):
+        some_us = 0
+    now = {"t": time.monotonic(), "steal": cpu[7] if len(cpu) > 7 else 0, "all": sum(cpu), "some_us": some_us}
+    if before is None:
+        return now
+    span = max(now["t"] - before["t"], 1e-9)
+    ticks = max(now["all"] - before["all"], 1)
+    return {"steal_pct": 100.0 * (now["steal"] - before["steal"]) / ticks,
+            "cpu_pressure_pct": 100.0 * (now["some_us"] - before["some_us"]) * 1e-6 / span}
+
+
 def cpu_seconds(pid: int) -> float:
     import psutil
     t = psutil.Process(pid).cpu_times()
@@ -150,10 +191,8 @@ def one_run(executor_kind: str, rate: float, seconds: float, all_outputs: bool,
             node_env: dict | None = None) -> list[dict]:
     import rclpy
     from rclpy.experimental import EventsExecutor
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
-
-    from ledyn_ros.ros import qos
-    from ledyn_ros.ros.conversions import stamp_ns
 
     ns = f"/bench_{executor_kind}_{os.getpid()}"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -162,20 +201,30 @@ def one_run(executor_kind: str, rate: float, seconds: float, all_outputs: bool,
                                   "-r", f"__ns:={ns}", "-p", f"executor:={executor_kind}",
                                   "--log-level", "warn"], cwd=ROOT, env=dict(env, **(node_env or {}))),
         "passthrough": subprocess.Popen([sys.executable, str(HERE), "--role", "passthrough", "--ns", ns,
-                                         "--executor-kind", executor_kind], cwd=ROOT, env=env),
+                                         "--executor-kind", executor_kind], cwd=ROOT, env=env,
+                                        stdout=subprocess.PIPE, text=True),
     }
     if all_outputs:
         procs["counter"] = subprocess.Popen([sys.executable, str(HERE), "--role", "counter", "--ns", ns],
                                             cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True)
     rclpy.init()
     sink = rclpy.create_node("bench_sink")
-    received = {"node": [], "passthrough": []}
+    # (receive time, stamp) in ns, in flat int arrays: no object the cyclic GC would walk
+    received = {"node": (array.array("q"), array.array("q")), "passthrough": (array.array("q"), array.array("q"))}
 
     def on(kind):
-        lst = received[kind]
-        return lambda m: lst.append((time.time_ns(), stamp_ns(m.header.stamp)))
-    sink.create_subscription(JointState, f"{ns}/inverse_dynamics/total", on("node"), qos.OUTPUT)
-    sink.create_subscription(JointState, f"{ns}/passthrough/total", on("passthrough"), qos.OUTPUT)
+        rx, st = received[kind]
+
+        def record(data):
+            rx.append(time.time_ns())
+            # raw CDR: the stamp is the message's first field, after the 4-byte encapsulation header
+            sec, nanosec = STAMP.unpack_from(data, 4)
+            st.append(sec * 1_000_000_000 + nanosec)
+        return record
+    # a deep reader history: a stall of this measuring process must not count as a loss
+    deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+    sink.create_subscription(JointState, f"{ns}/inverse_dynamics/total", on("node"), deep, raw=True)
+    sink.create_subscription(JointState, f"{ns}/passthrough/total", on("passthrough"), deep, raw=True)
     ex = EventsExecutor()
     ex.add_node(sink)
     end = time.monotonic() + 60
@@ -185,25 +234,38 @@ def one_run(executor_kind: str, rate: float, seconds: float, all_outputs: bool,
     pub = subprocess.Popen([sys.executable, str(HERE), "--role", "pub", "--ns", ns, "--rate", str(rate),
                             "--seconds", str(seconds), "--subscribers", "2"], cwd=ROOT, env=env,
                            stdout=subprocess.PIPE, text=True)
-    cpu0 = None
+    cpu0, cpu1 = None, {}
+    gc.collect()
+    gc.freeze()
+    gc.disable()
     while pub.poll() is None:
         ex.spin_once(timeout_sec=0.01)
-        if cpu0 is None and any(received.values()):
-            cpu0 = {k: cpu_seconds(p.pid) for k, p in procs.items() if k != "counter"}
+        if cpu0 is None and any(rx for rx, _ in received.values()):
+            cpu0 = {k: cpu_seconds(p.pid) for k, p in procs.items()}
+            cpu0["publisher"], cpu0["measurer"] = cpu_seconds(pub.pid), time.process_time()
             wall0 = time.monotonic()
-    cpu1 = {k: cpu_seconds(p.pid) for k, p in procs.items() if k != "counter"}
+        if cpu0 is not None and "publisher" not in cpu1 and time.monotonic() - wall0 > 0.9 * seconds:
+            cpu1["publisher"] = cpu_seconds(pub.pid)          # before it ends; over a shorter window
+            pub_wall = time.monotonic() - wall0
+    cpu1.update({k: cpu_seconds(p.pid) for k, p in procs.items()}, measurer=time.process_time())
     wall = time.monotonic() - wall0
+    load = {k: round(100.0 * (cpu1[k] - cpu0[k]) / (pub_wall if k == "publisher" else wall), 1)
+            for k in cpu1}
     info = json.loads(pub.stdout.read().strip().splitlines()[-1])
-    t_end = time.monotonic() + 1.0                  # the last answers
+    t_end = time.monotonic() + 1.5                  # the last answers, and a diagnostics period
     while time.monotonic() < t_end:
         ex.spin_once(timeout_sec=0.01)
+    gc.enable()
     for p in procs.values():
         p.send_signal(signal.SIGINT)
-    other = {}
+    other, pass_received = {}, None
     for k, p in procs.items():
         if k == "counter":
             out, _ = p.communicate(timeout=10)
             other = json.loads(out.strip().splitlines()[-1])
+        elif k == "passthrough":
+            out, _ = p.communicate(timeout=10)
+            pass_received = json.loads(out.strip().splitlines()[-1])["received"]
         else:
             p.wait(timeout=10)
     sink.destroy_node()
@@ -211,14 +273,18 @@ def one_run(executor_kind: str, rate: float, seconds: float, all_outputs: bool,
 
     rows = []
     for kind in ("passthrough", "node"):
-        got = {stamp: rx for rx, stamp in received[kind] if info["first"] <= stamp <= info["last"]}
+        rxs, stamps = received[kind]
+        got = {stamp: rx for rx, stamp in zip(rxs, stamps) if info["first"] <= stamp <= info["last"]}
         lat = sorted((rx - stamp) * 1e-6 for stamp, rx in got.items())
         rows.append({"executor": executor_kind, "process": kind, "all_outputs_subscribed": all_outputs,
                      "other_outputs_received": other if kind == "node" else None,
+                     # samples that reached the process (the rest were lost on the way in)
+                     "process_received": other.get("node_received") if kind == "node" else pass_received,
                      "sent": info["sent"], "received": len(got),
                      "lost": info["sent"] - len(got), "p50_ms": percentile(lat, 50),
                      "p99_ms": percentile(lat, 99), "max_ms": lat[-1] if lat else float("nan"),
-                     "cpu_pct": 100.0 * (cpu1[kind] - cpu0[kind]) / wall})
+                     "cpu_pct": 100.0 * (cpu1[kind] - cpu0[kind]) / wall,
+                     "run_cpu_pct": load})
     return rows
 
 
@@ -233,6 +299,8 @@ def main(argv=None) -> int:
     ap.add_argument("--subscribers", type=int, default=2)
     ap.add_argument("--executor-kind", default="events")
     ap.add_argument("--executors", nargs="+", default=["events", "single_threaded"])
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="independent runs per executor (the machines are shared: the summary takes medians)")
     ap.add_argument("--nice", type=int, default=0,
                     help="nice value for all benchmark processes (e.g. -10 on a shared machine; needs root)")
     ap.add_argument("--node-async", action="store_true",
@@ -250,19 +318,50 @@ def main(argv=None) -> int:
         # before any thread or child exists: every process and thread of the run inherits it
         os.nice(a.nice)
     rows = []
-    for kind in a.executors:
-        rows += one_run(kind, a.rate, a.seconds, all_outputs=not a.total_only,
-                        node_env={"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"} if a.node_async else None)
-    header = f"{'executor':<16}{'process':<13}{'sent':>7}{'lost':>6}{'p50 ms':>9}{'p99 ms':>9}{'max ms':>9}{'CPU %':>8}"
+    for rnd in range(1, a.rounds + 1):
+        for kind in a.executors:
+            before = machine_noise()
+            got = one_run(kind, a.rate, a.seconds, all_outputs=not a.total_only,
+                          node_env={"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"} if a.node_async else None)
+            noise = machine_noise(before)
+            for r in got:
+                r.update(round=rnd, **noise)
+            rows += got
+    header = (f"{'round':<7}{'executor':<16}{'process':<13}{'sent':>7}{'lost':>6}{'lost in':>9}{'p50 ms':>9}"
+              f"{'p99 ms':>9}{'max ms':>9}{'CPU %':>8}")
     print(header)
     print("-" * len(header))
     for r in rows:
-        print(f"{r['executor']:<16}{r['process']:<13}{r['sent']:>7}{r['lost']:>6}{r['p50_ms']:>9.3f}"
-              f"{r['p99_ms']:>9.3f}{r['max_ms']:>9.3f}{r['cpu_pct']:>8.1f}")
+        lost_in = r["sent"] - r["process_received"] if r["process_received"] is not None else "?"
+        print(f"{r['round']:<7}{r['executor']:<16}{r['process']:<13}{r['sent']:>7}{r['lost']:>6}{lost_in:>9}"
+              f"{r['p50_ms']:>9.3f}{r['p99_ms']:>9.3f}{r['max_ms']:>9.3f}{r['cpu_pct']:>8.1f}")
+    print("lost: samples whose ~/total never reached the measuring process; lost in: of them, those "
+          "the node (or pass-through) never received")
+    summary = {}
     for kind in a.executors:
-        pt, nd = [r for r in rows if r["executor"] == kind]
-        print(f"{kind}: node/pass-through p50 x{nd['p50_ms'] / pt['p50_ms']:.2f}, "
-              f"p99 x{nd['p99_ms'] / pt['p99_ms']:.2f}")
+        runs = [(pt, nd) for pt, nd in zip(*(
+            [r for r in rows if r["executor"] == kind and r["process"] == proc] for proc in ("passthrough", "node")))]
+        for pt, nd in runs:
+            print(f"round {pt['round']} {kind}: node/pass-through p50 x{nd['p50_ms'] / pt['p50_ms']:.2f}, "
+                  f"p99 x{nd['p99_ms'] / pt['p99_ms']:.2f}; steal {pt['steal_pct']:.1f} %, CPU pressure "
+                  f"{pt['cpu_pressure_pct']:.1f} %; CPU % of each process: "
+                  + ", ".join(f"{k} {v}" for k, v in pt["run_cpu_pct"].items()))
+        med = statistics.median
+        summary[kind] = {
+            "rounds": len(runs),
+            "median_p50_ratio": med(nd["p50_ms"] / pt["p50_ms"] for pt, nd in runs),
+            "median_p99_ratio": med(nd["p99_ms"] / pt["p99_ms"] for pt, nd in runs),
+            "median_node_p50_ms": med(nd["p50_ms"] for _, nd in runs),
+            "median_node_p99_ms": med(nd["p99_ms"] for _, nd in runs),
+            "median_passthrough_p99_ms": med(pt["p99_ms"] for pt, _ in runs),
+            "node_lost": [nd["lost"] for _, nd in runs],
+            "passthrough_lost": [pt["lost"] for pt, _ in runs],
+            "median_node_cpu_pct": med(nd["cpu_pct"] for _, nd in runs),
+        }
+        sm = summary[kind]
+        print(f"{kind}, median of {len(runs)} rounds: p50 x{sm['median_p50_ratio']:.2f}, "
+              f"p99 x{sm['median_p99_ratio']:.2f}, node p99 {sm['median_node_p99_ms']:.2f} ms, "
+              f"lost node {sm['node_lost']} pass-through {sm['passthrough_lost']}")
     if not a.no_write:
         RESULTS.parent.mkdir(parents=True, exist_ok=True)
         RESULTS.write_text(json.dumps({
@@ -272,7 +371,7 @@ def main(argv=None) -> int:
             "machine": {"cpus": os.cpu_count(), "load_avg_1min_at_end": os.getloadavg()[0],
                         "python": platform.python_version()},
             "rate_hz": a.rate, "seconds": a.seconds, "nice": a.nice, "node_async": a.node_async,
-            "rows": rows}, indent=2) + "\n")
+            "summary": summary, "rows": rows}, indent=2) + "\n")
         print(f"wrote {RESULTS.relative_to(ROOT)}")
     return 0
 
