@@ -68,13 +68,20 @@ def test_record_and_rerun_save(ros, tmp_path, rng):
         assert counts[f"{ns}/joint_states"] >= n_total
         assert counts[f"{ns}/payload"] == 1
         assert counts["/diagnostics"] >= 1
-        totals = {}
-        conns = [c for c in reader.connections if c.topic == f"{ns}/inverse_dynamics/total"]
-        for conn, log_time, raw in reader.messages(connections=conns):
+        totals, inputs = {}, {}
+        # every message of every topic decodes with rosbags, which refuses a CDR of the wrong size:
+        # the node records raw bytes (its input as received, its outputs as rendered, cdr.py)
+        for conn, log_time, raw in reader.messages():
             m = reader.deserialize(raw, conn.msgtype)
-            totals[m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec] = np.asarray(m.effort)
+            if conn.topic == f"{ns}/inverse_dynamics/total":
+                totals[m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec] = np.asarray(m.effort)
+            elif conn.topic == f"{ns}/joint_states":
+                inputs[m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec] = (m.name, m.position,
+                                                                                        m.velocity)
     for t, q, qd in sent:
         np.testing.assert_allclose(totals[t], split_torques(loaded, q, qd, np.zeros(6)).total, rtol=0, atol=1e-9)
+        names, q_rec, qd_rec = inputs[t]
+        assert list(names) == NAMES and np.array_equal(q_rec, q) and np.array_equal(qd_rec, qd)
 
     (mcap_file,) = list(bag.glob("*.mcap"))
     with open(mcap_file, "rb") as f:

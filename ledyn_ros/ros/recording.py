@@ -11,7 +11,8 @@ What goes into the bag is what ``ros2 bag record`` writes on Jazzy:
   followed by every nested type's text after a line of 80 ``=`` and ``MSG: pkg/Type``;
 - one channel per topic, encoding ``cdr``, metadata ``offered_qos_profiles`` (rosbag2 v8 YAML) and
   ``topic_type_hash`` (RIHS01 from the type's generated description, when installed);
-- messages serialised by ``rclpy.serialization.serialize_message``;
+- messages serialised by ``rclpy.serialization.serialize_message`` (cut to their true length), or
+  CDR bytes the caller already has (the node's raw input and its outputs, ``cdr.py``);
 - chunks compressed (zstd, else lz4), closed by size (``chunk_size``) and by age (``chunk_seconds``,
   also when no message arrives: a background timer), so a SIGKILL loses at most about
   ``chunk_seconds`` of data; every closed chunk is flushed to the OS;
