@@ -63,22 +63,22 @@ def test_shuffled_order_and_extra_joints(live, rng):
     check_outputs(client.wait_outputs(t2), MODEL, q2, qd2, (qd2 - qd) / 0.01, NAMES)
 
 
-def test_a_burst_of_samples_is_answered_in_full(live, rng):
+def test_a_burst_of_samples_is_answered_in_full(rng):
     """40 states sent back to back (a sender catching up after a stall): the joint_states reader
-    keeps joint_states_depth = 50, so none is dropped while the node works through them."""
-    proc, client, stamps = live
-    before = client.wait_diag(lambda v: True)
-    n = 40
-    last = None
-    for _ in range(n):
-        q, qd = state(rng)
-        last = stamps.next(1_000_000)
-        client.publish_js(NAMES, q, qd, last)
-    # counted by the node itself (this client's own output readers keep only 10 per topic)
-    after = client.wait_diag(lambda v: int(v["computed_total"]) >= int(before["computed_total"]) + n)
-    assert int(after["received.joint_states"]) - int(before["received.joint_states"]) == n
-    assert int(after["computed_total"]) - int(before["computed_total"]) == n
-    assert int(after["rejected_total"]) == int(before["rejected_total"])
+    keeps joint_states_depth = 50, so none is dropped while the node works through them. (A node
+    of its own: the burst overflows a test client's output readers, which keep 10 per topic.)"""
+    with live_node(NAMES, time.time_ns()) as (proc, client, stamps):
+        before = client.wait_diag(lambda v: True)
+        n = 40
+        for _ in range(n):
+            q, qd = state(rng)
+            client.publish_js(NAMES, q, qd, stamps.next(1_000_000))
+        # counted by the node itself
+        after = client.wait_diag(lambda v: int(v["computed_total"]) >= int(before["computed_total"]) + n)
+        assert int(after["received.joint_states"]) - int(before["received.joint_states"]) == n
+        assert int(after["computed_total"]) - int(before["computed_total"]) == n
+        assert int(after["rejected_total"]) == int(before["rejected_total"])
+        assert proc.alive()
 
 
 def test_payload_changes_take_effect_on_the_next_sample(live, rng):

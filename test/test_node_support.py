@@ -311,13 +311,19 @@ def check_outputs(outs: dict, model, q, qd, qdd, names, terms=("inertial", "cori
     assert cmd.layout.dim[0].size == len(names)
 
 
+_USERS = [0]      # live_node() may nest (a test's own node inside a module's): shut down with the last
+
+
 def init_rclpy():
     if not rclpy.ok():
         rclpy.init()
+    _USERS[0] += 1
 
 
 def shutdown_rclpy():
-    rclpy.try_shutdown()
+    _USERS[0] = max(0, _USERS[0] - 1)
+    if _USERS[0] == 0:
+        rclpy.try_shutdown()
 
 
 @contextlib.contextmanager
