@@ -1,15 +1,18 @@
 """Benchmark: the inverse_dynamics node against a pass-through node (the rclpy floor), in the same run.
 
-    scripts/netns-run .venv/bin/python benchmarks/bench_node.py [--seconds 10] [--rate 1000]
+    scripts/netns-run .venv/bin/python benchmarks/bench_node.py [--seconds 10] [--rate 1000] [--rounds 3]
                                                                 [--executors events single_threaded]
+                                                                [--passthrough-raw] [--total-only]
 
 Five processes per run: a publisher of 6-joint sensor_msgs/JointState at --rate (stamp = wall time at
 publish), the node (puma560) and a pass-through node (republishes every JointState it receives,
-same QoS, same executor), both subscribed to that one topic, and this process, which receives
-~/total of both and measures latency = receive time - stamp, and a counter that subscribes to the
-node's five other outputs (so the node publishes all six; --total-only leaves it out). Loss counts the published samples
-that never came back. CPU is user+system time of each node process over the measured window.
-Prints a table and writes benchmarks/results/node.json.
+same QoS, same executor; --passthrough-raw: as bytes, without converting), both subscribed to that
+one topic, this process, which receives ~/total of both and measures latency = receive time - stamp,
+and a counter that subscribes to the node's five other outputs (so the node publishes all six;
+--total-only leaves it out) and reads the node's diagnostics. Loss counts the published samples that
+never came back, "lost in" those the node (pass-through) never received. CPU is user+system time of
+each process over the measured window. Each round starts every process anew; the summary takes
+medians over rounds. Prints a table and writes benchmarks/results/node.json (--no-write: not).
 """
 from __future__ import annotations
 
@@ -37,7 +40,7 @@ STAMP = struct.Struct("<iI")
 
 
 # ---- the pass-through node (role "passthrough") ----------------------------------------------
-def run_passthrough(ns: str, executor_kind: str) -> int:
+def run_passthrough(ns: str, executor_kind: str, raw: bool = False) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import JointState
@@ -53,7 +56,8 @@ def run_passthrough(ns: str, executor_kind: str) -> int:
     def on(msg):
         pub.publish(msg)
         received[0] += 1
-    node.create_subscription(JointState, "joint_states", on, qos.JOINT_STATES)
+    # typed: what an ordinary rclpy node does; raw: bytes in, the same bytes out (no conversion)
+    node.create_subscription(JointState, "joint_states", on, qos.JOINT_STATES, raw=raw)
     ex = make_executor(executor_kind)
     ex.add_node(node)
     try:
@@ -188,7 +192,7 @@ def cpu_seconds(pid: int) -> float:
 
 
 def one_run(executor_kind: str, rate: float, seconds: float, all_outputs: bool,
-            node_env: dict | None = None) -> list[dict]:
+            node_env: dict | None = None, passthrough_raw: bool = False) -> list[dict]:
     import rclpy
     from rclpy.experimental import EventsExecutor
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -201,7 +205,8 @@ def one_run(executor_kind: str, rate: float, seconds: float, all_outputs: bool,
                                   "-r", f"__ns:={ns}", "-p", f"executor:={executor_kind}",
                                   "--log-level", "warn"], cwd=ROOT, env=dict(env, **(node_env or {}))),
         "passthrough": subprocess.Popen([sys.executable, str(HERE), "--role", "passthrough", "--ns", ns,
-                                         "--executor-kind", executor_kind], cwd=ROOT, env=env,
+                                         "--executor-kind", executor_kind]
+                                        + (["--passthrough-raw"] if passthrough_raw else []), cwd=ROOT, env=env,
                                         stdout=subprocess.PIPE, text=True),
     }
     if all_outputs:
@@ -277,6 +282,7 @@ def one_run(executor_kind: str, rate: float, seconds: float, all_outputs: bool,
         got = {stamp: rx for rx, stamp in zip(rxs, stamps) if info["first"] <= stamp <= info["last"]}
         lat = sorted((rx - stamp) * 1e-6 for stamp, rx in got.items())
         rows.append({"executor": executor_kind, "process": kind, "all_outputs_subscribed": all_outputs,
+                     "passthrough": "raw" if passthrough_raw else "typed",
                      "other_outputs_received": other if kind == "node" else None,
                      # samples that reached the process (the rest were lost on the way in)
                      "process_received": other.get("node_received") if kind == "node" else pass_received,
@@ -305,10 +311,13 @@ def main(argv=None) -> int:
                     help="nice value for all benchmark processes (e.g. -10 on a shared machine; needs root)")
     ap.add_argument("--node-async", action="store_true",
                     help="run the node (only) with RMW_FASTRTPS_PUBLICATION_MODE=ASYNCHRONOUS")
+    ap.add_argument("--passthrough-raw", action="store_true",
+                    help="the pass-through takes and republishes raw CDR bytes (a lower floor than "
+                         "an ordinary rclpy node, which converts messages)")
     ap.add_argument("--no-write", action="store_true", help="print only, do not write results/node.json")
     a = ap.parse_args(argv)
     if a.role == "passthrough":
-        return run_passthrough(a.ns, a.executor_kind)
+        return run_passthrough(a.ns, a.executor_kind, a.passthrough_raw)
     if a.role == "counter":
         return run_counter(a.ns)
     if a.role == "pub":
@@ -322,7 +331,8 @@ def main(argv=None) -> int:
         for kind in a.executors:
             before = machine_noise()
             got = one_run(kind, a.rate, a.seconds, all_outputs=not a.total_only,
-                          node_env={"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"} if a.node_async else None)
+                          node_env={"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"} if a.node_async else None,
+                          passthrough_raw=a.passthrough_raw)
             noise = machine_noise(before)
             for r in got:
                 r.update(round=rnd, **noise)
