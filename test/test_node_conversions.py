@@ -138,11 +138,15 @@ def test_outputs_conversion_and_metric_matches_the_analysis_one(rng):
 
 
 def test_every_parameter_has_a_description_and_numbers_a_range():
+    assert any(type(p.default) is int for p in PARAMS)       # joint_states_depth
     for p in PARAMS:
         d = p.descriptor()
         assert d.description, p.name
         if isinstance(p.default, float):
             assert d.floating_point_range, p.name
+        if type(p.default) is int:
+            (r,) = d.integer_range
+            assert r.from_value <= p.default <= r.to_value and r.step == 1, p.name
     assert check_value("command_terms", []) and check_value("command_terms", ["gravity", "gravity"])
     assert check_value("command_terms", ["gravity"]) is None
     assert check_value("joint_names", ["a", "a"]) and check_value("rerun", "somewhere")
