@@ -5,7 +5,8 @@
 1. One state, all three parts (inertial, Coriolis/centripetal, gravity) and the total:
    ``split_torques`` against Pinocchio's three-way split from Python
    (rnea, nonLinearEffects, computeGeneralizedGravity). Blocks of the two alternate, so both see
-   the same machine load; the figure is the median over blocks of the per-block ratio.
+   the same machine load; the figure is the median over blocks of the per-block ratio. The same
+   for the total alone: ``inverse_dynamics`` against ``pin.rnea``.
 2. A batch of 10⁶ states: ``split_torques`` on (N, 6) arrays (vectorised, chunked) against a Python
    loop over Pinocchio's split (timed on a subset, per state), and the peak memory the batch adds
    beyond its inputs and outputs.
@@ -28,7 +29,7 @@ import pinocchio as pin
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from ledyn_ros.analysis.paper import table1_timing  # noqa: E402
-from ledyn_ros.dynamics import load_model, split_torques  # noqa: E402
+from ledyn_ros.dynamics import inverse_dynamics, load_model, split_torques  # noqa: E402
 from ledyn_ros.dynamics.urdf_export import to_urdf  # noqa: E402
 
 
@@ -52,13 +53,17 @@ def per_call(fn, n):
     return (time.perf_counter() - t0) / n
 
 
-def single_state(arm, blocks, calls):
+def single_state(arm, blocks, calls, total_only=False):
     model = load_model(arm)
     pm, pd = pin_setup(model)
     rng = np.random.default_rng(1)
     q, qd, qdd = rng.uniform(-1, 1, size=(3, model.n))
-    ours = lambda: split_torques(model, q, qd, qdd)     # noqa: E731
-    theirs = lambda: pin_split(pm, pd, q, qd, qdd)      # noqa: E731
+    if total_only:                                        # the total alone: one RNEA pass each
+        ours = lambda: inverse_dynamics(model, q, qd, qdd)   # noqa: E731
+        theirs = lambda: pin.rnea(pm, pd, q, qd, qdd)        # noqa: E731
+    else:
+        ours = lambda: split_torques(model, q, qd, qdd)     # noqa: E731
+        theirs = lambda: pin_split(pm, pd, q, qd, qdd)      # noqa: E731
     ours(), theirs()
     t_ours, t_pin, ratios = [], [], []
     for _ in range(blocks):
@@ -67,7 +72,7 @@ def single_state(arm, blocks, calls):
         t_pin.append(a)
         t_ours.append(b)
         ratios.append(b / a)
-    return {"arm": arm, "ours_us": statistics.median(t_ours) * 1e6, "pinocchio_us": statistics.median(t_pin) * 1e6,
+    return {"arm": arm, "what": "total" if total_only else "split", "ours_us": statistics.median(t_ours) * 1e6, "pinocchio_us": statistics.median(t_pin) * 1e6,
             "ratio": statistics.median(ratios)}
 
 
@@ -113,6 +118,12 @@ def main():
     for arm in ("puma560", "stanford"):
         r = single_state(arm, blocks, calls)
         res["single"].append(r)
+        print(f"{arm:10s} {r['ours_us']:9.2f} {r['pinocchio_us']:9.2f} {r['ratio']:9.2f}")
+    print("One state, the total alone: inverse_dynamics against pin.rnea")
+    res["single_total"] = []
+    for arm in ("puma560", "stanford"):
+        r = single_state(arm, blocks, calls, total_only=True)
+        res["single_total"].append(r)
         print(f"{arm:10s} {r['ours_us']:9.2f} {r['pinocchio_us']:9.2f} {r['ratio']:9.2f}")
     print(f"\nBatch of {N} states vs a Python loop over Pinocchio's split")
     print(f"{'arm':10s} {'ours µs/st':>11s} {'pin loop':>9s} {'speedup':>8s} {'scratch MB':>11s} {'outputs MB':>11s}")
