@@ -31,6 +31,8 @@ setup(
         (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml"))),
     ],
     install_requires=["setuptools", "numpy", "pyyaml"],
+    # optional: one-state kernels in machine code (ledyn_ros/dynamics/jit.py); without it, Python
+    extras_require={"jit": ["numba"]},
     zip_safe=False,
     maintainer="ledyn_ros developers",
     maintainer_email="ledyn@example.com",

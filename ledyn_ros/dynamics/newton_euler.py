@@ -27,7 +27,7 @@ import threading
 
 import numpy as np
 
-from . import symbolic
+from . import jit, symbolic
 from .symbolic import Graph, Kernel
 
 # ---- 3-vector helpers on tuples of scalars (floats or symbols) ------------------------------
@@ -314,18 +314,29 @@ def kernel_and_payload(model):
     return model.derived("newton_euler", lambda: (split_kernel(model), payload_vector(model)))
 
 
+def compile_kernels(model) -> str:
+    """Machine code for both one-state kernels of ``model`` now (``jit.py``), instead of after
+    ``jit.AUTO_AFTER`` calls; returns the status (what was done, or why the Python kernels stay)."""
+    if jit.mode() == "off":
+        return "off (LEDYN_JIT=off)"
+    model.derived("newton_euler_total", lambda: total_kernel(model)).compiled()
+    kern = kernel_and_payload(model)[0]
+    kern.compiled()
+    return kern.jit_status
+
+
 def ne_total_scalar(model, args) -> tuple:
     """The total F of eq. (2) for one state given as a flat list [q..., qd..., qdd...] of floats,
     as a tuple of n floats (for a caller that needs it before the split, like the node)."""
     kern = model.derived("newton_euler_total", lambda: total_kernel(model))
-    return kern.scalar(*args, *kernel_and_payload(model)[1])
+    return kern.one(*args, *kernel_and_payload(model)[1])
 
 
 def ne_split_flat(model, args) -> tuple:
     """The split for one state given as a flat list [q..., qd..., qdd...] of floats, as one tuple
     of 4n floats: inertial, coriolis, gravity, total (no numpy on the way: the node's path)."""
     kern, pay = kernel_and_payload(model)
-    return kern.scalar(*args, *pay)
+    return kern.one(*args, *pay)
 
 
 def ne_split_scalar(model, args):

@@ -10,8 +10,11 @@ element-wise), so both paths share one derivation.
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
+
+from . import jit
 
 _CONST, _INPUT, _ADD, _SUB, _MUL, _NEG, _SIN, _COS = range(8)
 
@@ -150,10 +153,13 @@ class Kernel:
     """Straight-line code for ``outputs`` of ``graph``, callable on floats or on numpy arrays.
 
     ``scalar(*inputs)`` and ``array(*inputs)`` return a tuple with one entry per output; an output
-    that folded to a constant comes back as a float in both.
+    that folded to a constant comes back as a float in both. ``one(*inputs)`` is ``scalar`` for
+    callers evaluating one state at a time: it switches itself to machine code (``jit.py``) when
+    numba is there and the kernel is called often enough, or when ``compiled()`` is asked for.
     """
 
     def __init__(self, graph: Graph, outputs, name: str = "kernel"):
+        self.name = name
         self.input_names = list(graph.inputs)
         self.source, self.n_ops = _emit(graph, [graph.value(o) for o in outputs], self.input_names, name)
         code = compile(self.source, f"<ledyn symbolic {name}>", "exec")
@@ -163,6 +169,29 @@ class Kernel:
         exec(code, ns_array)
         self.scalar = ns_scalar[name]
         self.array = ns_array[name]
+        self.jit_status = "not compiled"
+        self._compiled = None
+        self._calls = 0
+        self._lock = threading.Lock()
+        m = jit.mode()
+        self.one = self.scalar if m == "off" else self._counting
+        self._auto_after = 1 if m == "always" else jit.AUTO_AFTER
+
+    def _counting(self, *args):
+        self._calls += 1
+        if self._calls >= self._auto_after:
+            self.one = self.compiled()
+        return self.scalar(*args)
+
+    def compiled(self):
+        """The machine-code kernel (compiled now if need be), or ``scalar`` if it cannot be had
+        (``jit_status`` says why). Also makes ``one`` that function."""
+        with self._lock:
+            if self._compiled is None:
+                fn, self.jit_status = jit.compile_source(self.name, self.source, len(self.input_names))
+                self._compiled = fn if fn is not None else self.scalar
+            self.one = self._compiled
+            return self._compiled
 
 
 def _emit(graph: Graph, outputs, input_names, name, max_depth: int = 12):

@@ -28,7 +28,7 @@ from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
 
 from ledyn_ros.dynamics import LedynError, PayloadError, TorqueSplit, load_model
-from ledyn_ros.dynamics.newton_euler import ne_split_flat, ne_total_scalar
+from ledyn_ros.dynamics.newton_euler import compile_kernels, ne_split_flat, ne_total_scalar
 from ledyn_ros.dynamics.urdf_export import hand_frame_name
 
 from . import qos
@@ -182,9 +182,14 @@ class Arm:
         return replace(self, model=_primed(model), payload=payload, kind=kind)
 
 
+_JIT_STATUS = ["not compiled"]
+
+
 def _primed(model):
-    """``model`` after one evaluation of both kernels the node uses: tracing and compiling them
-    takes ~25 ms (PUMA), which on the first sample would drop the samples queued meanwhile."""
+    """``model`` with both kernels the node uses traced and compiled to machine code now (numba,
+    ``dynamics/jit.py``; ~2 s the first time, then loaded from the disk cache), not on a sample,
+    where even the ~25 ms of tracing alone would drop the samples queued meanwhile."""
+    _JIT_STATUS[0] = compile_kernels(model)
     zeros = [0.0] * (3 * model.n)
     ne_total_scalar(model, zeros)
     ne_split_flat(model, zeros)
@@ -599,7 +604,8 @@ class InverseDynamicsNode(Node):
                    ("payload_frame", frame)]
         else:
             kv += [("payload_mass_kg", "0.0"), ("payload_frame", "")]
-        kv += [("command_terms", ",".join(self._terms)), ("recorder", self._recorder_status),
+        kv += [("command_terms", ",".join(self._terms)), ("kernels", _JIT_STATUS[0]),
+               ("recorder", self._recorder_status),
                ("rerun", self._sink_status)]
 
         if arm is None:

@@ -1,0 +1,112 @@
+"""Machine-code kernels (ledyn_ros/dynamics/jit.py): the same numbers as the Python kernels, bit for
+bit; switched to when asked or after enough calls; the Python kernels whenever numba cannot serve."""
+import subprocess
+import sys
+
+import numba  # noqa: F401 - pinned in requirements.lock: the compiled path is tested, never skipped
+import numpy as np
+import pytest
+
+from ledyn_ros.dynamics import inverse_dynamics, jit, load_model, split_torques
+from ledyn_ros.dynamics.newton_euler import (_trace_split, _trace_total, compile_kernels, payload_vector,
+                                             split_kernel, total_kernel)
+
+MODELS = {
+    "puma560": load_model("puma560"),
+    "stanford+body": load_model("stanford").with_payload(1.5, com=(0.01, -0.02, 0.05),
+                                                         inertia=np.diag([2e-3, 3e-3, 4e-3])),
+    "planar2+paper": load_model("planar2").with_payload(0.5, kind="paper"),
+}
+
+
+def random_args(model, rng, k):
+    q = rng.uniform(-np.pi, np.pi, size=(k, model.n))
+    q[:, model.prismatic] = rng.uniform(0.3, 1.2, size=(k, int(model.prismatic.sum())))
+    return np.concatenate([q, rng.normal(scale=3, size=(k, 2 * model.n))], axis=1)
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_compiled_kernels_equal_the_python_ones_bit_for_bit(name, rng):
+    model = MODELS[name]
+    pay = payload_vector(model)
+    for kern in (split_kernel(model), total_kernel(model)):
+        fast = kern.compiled()
+        assert fast is not kern.scalar, kern.jit_status
+        assert kern.jit_status.startswith("compiled by numba")
+        for row in random_args(model, rng, 300):
+            args = (*row.tolist(), *pay)
+            assert fast(*args) == kern.scalar(*args)      # tuples of floats: every bit
+
+
+def test_compiled_path_through_the_public_calls(rng):
+    model = MODELS["stanford+body"]
+    compile_kernels(model)
+    row = random_args(model, rng, 1)[0]
+    q, qd, qdd = np.split(row, 3)
+    split = split_torques(model, q, qd, qdd)
+    batch = split_torques(model, q[None], qd[None], qdd[None])   # numpy path, never compiled
+    np.testing.assert_allclose(split.total, batch.total[0], rtol=1e-13, atol=1e-12)
+    np.testing.assert_allclose(inverse_dynamics(model, q, qd, qdd), split.total, rtol=1e-13, atol=1e-12)
+
+
+def test_one_switches_after_auto_after_calls(monkeypatch):
+    monkeypatch.setenv("LEDYN_JIT", "auto")
+    monkeypatch.setattr(jit, "AUTO_AFTER", 5)
+    model = MODELS["planar2+paper"]
+    kern = _trace_total(model)                       # a kernel of its own, not the shared one
+    args = [0.1] * (3 * model.n) + list(payload_vector(model))
+    first = kern.one
+    for _ in range(4):
+        kern.one(*args)
+    assert kern.one is first and kern.jit_status == "not compiled"
+    kern.one(*args)                                  # the 5th call compiles
+    assert kern.one is not first and kern.jit_status.startswith("compiled")
+    assert kern.one(*args) == kern.scalar(*args)
+
+
+def test_modes_off_and_always(monkeypatch):
+    model = MODELS["planar2+paper"]
+    args = [0.2] * (3 * model.n) + list(payload_vector(model))
+    monkeypatch.setenv("LEDYN_JIT", "off")
+    kern = _trace_split(model)
+    assert kern.one is kern.scalar
+    assert compile_kernels(model).startswith("off")
+    monkeypatch.setenv("LEDYN_JIT", "always")
+    kern = _trace_split(model)
+    kern.one(*args)
+    assert kern.jit_status.startswith("compiled") and kern.one(*args) == kern.scalar(*args)
+
+
+def test_without_numba_the_python_kernel_stays(monkeypatch):
+    monkeypatch.setitem(sys.modules, "numba", None)  # import numba -> ImportError
+    model = MODELS["planar2+paper"]
+    kern = _trace_total(model)
+    assert kern.compiled() is kern.scalar and kern.jit_status == "numba not installed"
+    assert kern.one is kern.scalar
+
+
+def test_unwritable_cache_compiles_in_memory(monkeypatch, tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    monkeypatch.setenv("LEDYN_CACHE_DIR", str(blocker))       # cannot hold a folder
+    model = MODELS["planar2+paper"]
+    kern = _trace_total(model)
+    fast = kern.compiled()
+    assert fast is not kern.scalar and "not cached" in kern.jit_status
+    args = [0.3] * (3 * model.n) + list(payload_vector(model))
+    assert fast(*args) == kern.scalar(*args)
+
+
+def test_a_later_process_loads_the_cached_kernel(tmp_path):
+    code = ("import sys; from ledyn_ros.dynamics import load_model; "
+            "from ledyn_ros.dynamics.newton_euler import compile_kernels; "
+            "print(compile_kernels(load_model('planar2')))")
+    env = {"LEDYN_CACHE_DIR": str(tmp_path), "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
+    for _ in range(2):
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+        assert out.returncode == 0, out.stderr
+        assert f"cached in {tmp_path / 'kernels'}" in out.stdout, out.stdout
+    sources = sorted(p.name for p in (tmp_path / "kernels").glob("ledyn_kernel_*.py"))
+    assert len(sources) == 2                                    # total and split, written once
+    index = list((tmp_path / "kernels" / "__pycache__").glob("ledyn_kernel_*.nbi"))
+    assert len(index) == 2                                      # numba's own cache of each
