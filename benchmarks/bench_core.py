@@ -30,6 +30,7 @@ import pinocchio as pin
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from ledyn_ros.analysis.paper import table1_timing  # noqa: E402
 from ledyn_ros.dynamics import inverse_dynamics, load_model, split_torques  # noqa: E402
+from ledyn_ros.dynamics.newton_euler import compile_kernels, split_kernel, total_kernel  # noqa: E402
 from ledyn_ros.dynamics.urdf_export import to_urdf  # noqa: E402
 
 
@@ -53,8 +54,15 @@ def per_call(fn, n):
     return (time.perf_counter() - t0) / n
 
 
-def single_state(arm, blocks, calls, total_only=False):
+def single_state(arm, blocks, calls, total_only=False, python_kernels=False):
+    """ours against Pinocchio for one state; ``python_kernels``: with the kernels evaluated by
+    CPython (as with LEDYN_JIT=off or without numba) instead of numba's machine code."""
     model = load_model(arm)
+    status = compile_kernels(model)
+    if python_kernels:
+        for kern in (split_kernel(model), total_kernel(model)):
+            kern.one = kern.scalar
+        status = "python"
     pm, pd = pin_setup(model)
     rng = np.random.default_rng(1)
     q, qd, qdd = rng.uniform(-1, 1, size=(3, model.n))
@@ -72,7 +80,10 @@ def single_state(arm, blocks, calls, total_only=False):
         t_pin.append(a)
         t_ours.append(b)
         ratios.append(b / a)
-    return {"arm": arm, "what": "total" if total_only else "split", "ours_us": statistics.median(t_ours) * 1e6, "pinocchio_us": statistics.median(t_pin) * 1e6,
+    if python_kernels:                                    # back to machine code for what follows
+        compile_kernels(model)
+    return {"arm": arm, "what": "total" if total_only else "split", "kernels": status,
+            "ours_us": statistics.median(t_ours) * 1e6, "pinocchio_us": statistics.median(t_pin) * 1e6,
             "ratio": statistics.median(ratios)}
 
 
@@ -113,18 +124,18 @@ def main():
     blocks, calls, N, loop_n = (5, 500, 20_000, 2_000) if args.quick else (15, 2_000, 1_000_000, 20_000)
     res = {"python": platform.python_version(), "numpy": np.__version__, "pinocchio": pin.__version__,
            "single": [], "batch": []}
-    print("One state, all three parts + total (median of alternating blocks)")
-    print(f"{'arm':10s} {'ours µs':>9s} {'pin µs':>9s} {'ours/pin':>9s}")
-    for arm in ("puma560", "stanford"):
-        r = single_state(arm, blocks, calls)
-        res["single"].append(r)
-        print(f"{arm:10s} {r['ours_us']:9.2f} {r['pinocchio_us']:9.2f} {r['ratio']:9.2f}")
-    print("One state, the total alone: inverse_dynamics against pin.rnea")
     res["single_total"] = []
-    for arm in ("puma560", "stanford"):
-        r = single_state(arm, blocks, calls, total_only=True)
-        res["single_total"].append(r)
-        print(f"{arm:10s} {r['ours_us']:9.2f} {r['pinocchio_us']:9.2f} {r['ratio']:9.2f}")
+    for title, key, total_only in (("all three parts + total: split_torques against Pinocchio's three calls",
+                                    "single", False),
+                                   ("the total alone: inverse_dynamics against pin.rnea", "single_total", True)):
+        print(f"One state, {title} (median of alternating blocks)")
+        print(f"{'arm':10s} {'kernels':8s} {'ours µs':>9s} {'pin µs':>9s} {'ours/pin':>9s}")
+        for arm in ("puma560", "stanford"):
+            for python_kernels in (False, True):
+                r = single_state(arm, blocks, calls, total_only=total_only, python_kernels=python_kernels)
+                res[key].append(r)
+                print(f"{arm:10s} {'python' if python_kernels else 'numba':8s} {r['ours_us']:9.2f} "
+                      f"{r['pinocchio_us']:9.2f} {r['ratio']:9.2f}")
     print(f"\nBatch of {N} states vs a Python loop over Pinocchio's split")
     print(f"{'arm':10s} {'ours µs/st':>11s} {'pin loop':>9s} {'speedup':>8s} {'scratch MB':>11s} {'outputs MB':>11s}")
     for arm in ("puma560", "stanford"):

@@ -1,4 +1,4 @@
-"""The dynamics core: numpy only, nothing from ROS.
+"""The dynamics core: numpy (and numba, optional, for one-state kernels), nothing from ROS.
 
     from ledyn_ros.dynamics import load_model, split_torques
     model = load_model("puma560").with_payload(1.0)
