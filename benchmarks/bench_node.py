@@ -37,10 +37,11 @@ sys.path.insert(0, str(ROOT))
 RESULTS = ROOT / "benchmarks" / "results" / "node.json"
 JOINTS = [f"joint_{i}" for i in range(1, 7)]
 STAMP = struct.Struct("<iI")
+PASSTHROUGH_INPUT = "joint_states_passthrough"     # the pass-through's own input with --input staggered
 
 
 # ---- the pass-through node (role "passthrough") ----------------------------------------------
-def run_passthrough(ns: str, executor_kind: str, raw: bool = False) -> int:
+def run_passthrough(ns: str, executor_kind: str, raw: bool = False, topic: str = "joint_states") -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import JointState
@@ -57,7 +58,7 @@ def run_passthrough(ns: str, executor_kind: str, raw: bool = False) -> int:
         pub.publish(msg)
         received[0] += 1
     # typed: what an ordinary rclpy node does; raw: bytes in, the same bytes out (no conversion)
-    node.create_subscription(JointState, "joint_states", on, qos.JOINT_STATES, raw=raw)
+    node.create_subscription(JointState, topic, on, qos.JOINT_STATES, raw=raw)
     ex = make_executor(executor_kind)
     ex.add_node(node)
     try:
@@ -118,7 +119,7 @@ def run_counter(ns: str) -> int:
 
 
 # ---- the publisher (role "pub") --------------------------------------------------------------
-def run_publisher(ns: str, rate: float, seconds: float, subscribers: int) -> int:
+def run_publisher(ns: str, rate: float, seconds: float, subscribers: int, staggered: bool = False) -> int:
     import rclpy
     from sensor_msgs.msg import JointState
 
@@ -127,11 +128,16 @@ def run_publisher(ns: str, rate: float, seconds: float, subscribers: int) -> int
 
     rclpy.init()
     node = rclpy.create_node("bench_publisher", namespace=ns)
-    pub = node.create_publisher(JointState, "joint_states", qos.JOINT_STATES)
+    # shared: one topic that both read; staggered: one topic each, the pass-through's half a
+    # period after the node's, so that the two never wake at the same instant
+    pubs = [node.create_publisher(JointState, "joint_states", qos.JOINT_STATES)]
+    if staggered:
+        pubs.append(node.create_publisher(JointState, PASSTHROUGH_INPUT, qos.JOINT_STATES))
+    want = 1 if staggered else subscribers
     end = time.monotonic() + 60
-    while pub.get_subscription_count() < subscribers and time.monotonic() < end:
+    while any(p.get_subscription_count() < want for p in pubs) and time.monotonic() < end:
         time.sleep(0.05)
-    time.sleep(2.0)                                  # let both readers match this writer fully
+    time.sleep(2.0)                                  # let the readers match these writers fully
     n = int(rate * seconds)
     period = 1.0 / rate
     msg = JointState()
@@ -142,11 +148,16 @@ def run_publisher(ns: str, rate: float, seconds: float, subscribers: int) -> int
         x = i * period
         msg.position = float_array([math.sin(x + k) for k in range(6)])
         msg.velocity = float_array([math.cos(x + k) for k in range(6)])
-        stamp = time.time_ns()
-        msg.header.stamp = time_msg(stamp)
-        pub.publish(msg)
-        first = stamp if first is None else first
-        last = stamp
+        for k, pub in enumerate(pubs):
+            if k:
+                wait = t_next + 0.5 * period - time.perf_counter()
+                if wait > 0:
+                    time.sleep(wait)
+            stamp = time.time_ns()
+            msg.header.stamp = time_msg(stamp)
+            pub.publish(msg)
+            first = stamp if first is None else first
+            last = stamp
         t_next += period
         wait = t_next - time.perf_counter()
         if wait > 0:
@@ -192,7 +203,7 @@ def cpu_seconds(pid: int) -> float:
 
 
 def one_run(executor_kind: str, rate: float, seconds: float, all_outputs: bool,
-            node_env: dict | None = None, passthrough_raw: bool = False) -> list[dict]:
+            node_env: dict | None = None, passthrough_raw: bool = False, staggered: bool = False) -> list[dict]:
     import rclpy
     from rclpy.experimental import EventsExecutor
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -206,7 +217,8 @@ def one_run(executor_kind: str, rate: float, seconds: float, all_outputs: bool,
                                   "--log-level", "warn"], cwd=ROOT, env=dict(env, **(node_env or {}))),
         "passthrough": subprocess.Popen([sys.executable, str(HERE), "--role", "passthrough", "--ns", ns,
                                          "--executor-kind", executor_kind]
-                                        + (["--passthrough-raw"] if passthrough_raw else []), cwd=ROOT, env=env,
+                                        + (["--passthrough-raw"] if passthrough_raw else [])
+                                        + (["--pt-topic", PASSTHROUGH_INPUT] if staggered else []), cwd=ROOT, env=env,
                                         stdout=subprocess.PIPE, text=True),
     }
     if all_outputs:
@@ -237,7 +249,8 @@ def one_run(executor_kind: str, rate: float, seconds: float, all_outputs: bool,
             sink.count_publishers(f"{ns}/{n}/total") for n in ("inverse_dynamics", "passthrough")):
         ex.spin_once(timeout_sec=0.05)
     pub = subprocess.Popen([sys.executable, str(HERE), "--role", "pub", "--ns", ns, "--rate", str(rate),
-                            "--seconds", str(seconds), "--subscribers", "2"], cwd=ROOT, env=env,
+                            "--seconds", str(seconds), "--subscribers", "2"]
+                           + (["--input", "staggered"] if staggered else []), cwd=ROOT, env=env,
                            stdout=subprocess.PIPE, text=True)
     cpu0, cpu1 = None, {}
     gc.collect()
@@ -283,6 +296,7 @@ def one_run(executor_kind: str, rate: float, seconds: float, all_outputs: bool,
         lat = sorted((rx - stamp) * 1e-6 for stamp, rx in got.items())
         rows.append({"executor": executor_kind, "process": kind, "all_outputs_subscribed": all_outputs,
                      "passthrough": "raw" if passthrough_raw else "typed",
+                     "input": "staggered" if staggered else "shared",
                      "other_outputs_received": other if kind == "node" else None,
                      # samples that reached the process (the rest were lost on the way in)
                      "process_received": other.get("node_received") if kind == "node" else pass_received,
@@ -314,14 +328,18 @@ def main(argv=None) -> int:
     ap.add_argument("--passthrough-raw", action="store_true",
                     help="the pass-through takes and republishes raw CDR bytes (a lower floor than "
                          "an ordinary rclpy node, which converts messages)")
+    ap.add_argument("--input", choices=("shared", "staggered"), default="shared",
+                    help="shared: node and pass-through read one joint_states topic (they wake together "
+                         "and compete for the CPUs); staggered: one topic each, half a period apart")
+    ap.add_argument("--pt-topic", default="joint_states", help=argparse.SUPPRESS)
     ap.add_argument("--no-write", action="store_true", help="print only, do not write results/node.json")
     a = ap.parse_args(argv)
     if a.role == "passthrough":
-        return run_passthrough(a.ns, a.executor_kind, a.passthrough_raw)
+        return run_passthrough(a.ns, a.executor_kind, a.passthrough_raw, a.pt_topic)
     if a.role == "counter":
         return run_counter(a.ns)
     if a.role == "pub":
-        return run_publisher(a.ns, a.rate, a.seconds, a.subscribers)
+        return run_publisher(a.ns, a.rate, a.seconds, a.subscribers, a.input == "staggered")
 
     if a.nice:
         # before any thread or child exists: every process and thread of the run inherits it
@@ -332,7 +350,7 @@ def main(argv=None) -> int:
             before = machine_noise()
             got = one_run(kind, a.rate, a.seconds, all_outputs=not a.total_only,
                           node_env={"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"} if a.node_async else None,
-                          passthrough_raw=a.passthrough_raw)
+                          passthrough_raw=a.passthrough_raw, staggered=a.input == "staggered")
             noise = machine_noise(before)
             for r in got:
                 r.update(round=rnd, **noise)

@@ -108,11 +108,11 @@ def test_paper_payload_uses_the_mass_only():
 def test_acceleration_estimate_first_sample_difference_gap_and_low_pass():
     est = AccelerationEstimator(2, cutoff_hz=0.0, max_dt=0.5)
     qdd, ok = est.update(1_000_000_000, np.array([1.0, 2.0]))
-    assert not ok and qdd.tolist() == [0.0, 0.0]
+    assert not ok and list(qdd) == [0.0, 0.0]
     qdd, ok = est.update(1_010_000_000, np.array([1.5, 1.0]))
     assert ok and np.allclose(qdd, [50.0, -100.0], rtol=0, atol=1e-12)
     qdd, ok = est.update(2_010_000_000, np.array([0.0, 0.0]))        # a 1 s gap: start again
-    assert not ok and qdd.tolist() == [0.0, 0.0]
+    assert not ok and list(qdd) == [0.0, 0.0]
 
     fc, dt = 10.0, 0.001
     est = AccelerationEstimator(1, cutoff_hz=fc)

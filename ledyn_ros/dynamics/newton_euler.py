@@ -325,6 +325,15 @@ def compile_kernels(model) -> str:
     return kern.jit_status
 
 
+def one_state_kernels(model) -> tuple:
+    """``(total, split, payload)`` for a caller that evaluates one state at a time itself (the
+    node): ``total(*q, *qd, *qdd, *payload)`` gives the n torques, ``split(...)`` the 4n of
+    :func:`ne_split_flat`. Whatever the kernels are now (machine code after :func:`compile_kernels`)."""
+    total = model.derived("newton_euler_total", lambda: total_kernel(model))
+    split, pay = kernel_and_payload(model)
+    return total.one, split.one, pay
+
+
 def ne_total_scalar(model, args) -> tuple:
     """The total F of eq. (2) for one state given as a flat list [q..., qd..., qdd...] of floats,
     as a tuple of n floats (for a caller that needs it before the split, like the node)."""

@@ -77,17 +77,22 @@ class JointMatcher:
 
     def __init__(self, joint_names):
         self.joint_names = tuple(joint_names)
-        self._cache: dict[tuple, np.ndarray] = {}
+        self._cache: dict[tuple, tuple] = {}
 
     def index(self, names) -> np.ndarray:
+        return self.positions(names)[0]
+
+    def positions(self, names) -> tuple:
+        """(index array, the same as a tuple of ints) of ``names``; raises Rejected."""
         key = tuple(names)
-        idx = self._cache.get(key)
-        if idx is None:
+        hit = self._cache.get(key)
+        if hit is None:
             idx = self._match(key)
+            hit = (idx, tuple(idx.tolist()))
             if len(self._cache) >= self.CACHE_SIZE:
                 self._cache.clear()
-            self._cache[key] = idx
-        return idx
+            self._cache[key] = hit
+        return hit
 
     def _match(self, names: tuple) -> np.ndarray:
         if not names:
@@ -106,41 +111,47 @@ class JointMatcher:
         return np.array([pos[nm] for nm in self.joint_names], dtype=np.intp)
 
 
-def _pick(values, idx: np.ndarray, n_names: int, field: str, empty_reason: Reason) -> np.ndarray:
-    """The entries ``idx`` of one array field, checked for length and finiteness."""
+def _pick(values, idx: tuple, n_names: int, field: str, empty_reason: Reason) -> list:
+    """The entries ``idx`` of one array field as floats, checked for length and finiteness.
+    Plain floats, not numpy: for six joints a list comprehension is several times cheaper."""
     if len(values) == 0:
         raise Rejected(empty_reason, f"{field} is empty")
     if len(values) != n_names:
         raise Rejected(Reason.LENGTH_MISMATCH, f"{field} has {len(values)} entries for {n_names} names")
-    if isinstance(values, array.array):           # what rclpy gives: no copy to look at it
-        a = np.frombuffer(values, dtype=np.float64)[idx]
-    else:
-        a = np.asarray(values, dtype=np.float64)[idx]
-    if not np.isfinite(a).all():
+    every = values.tolist() if hasattr(values, "tolist") else [float(v) for v in values]
+    out = [every[i] for i in idx]
+    if not all(map(math.isfinite, out)):
         raise Rejected(Reason.NON_FINITE, f"{field} contains NaN or inf")
-    return a
+    return out
 
 
-def joint_state_arrays(msg, matcher: JointMatcher) -> tuple[np.ndarray, np.ndarray]:
-    """(q, qd) in model order from a sensor_msgs/JointState; effort is not used and not checked."""
-    idx = matcher.index(msg.name)
+def joint_state_lists(msg, matcher: JointMatcher) -> tuple[list, list]:
+    """(q, qd) in model order, as float lists, from a sensor_msgs/JointState (or the node's
+    ``cdr.JointStateView``); effort is not used and not checked."""
+    idx = matcher.positions(msg.name)[1]
     n = len(msg.name)
     q = _pick(msg.position, idx, n, "position", Reason.EMPTY_POSITION)
     qd = _pick(msg.velocity, idx, n, "velocity", Reason.EMPTY_VELOCITY)
     return q, qd
 
 
+def joint_state_arrays(msg, matcher: JointMatcher) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`joint_state_lists` as numpy arrays."""
+    q, qd = joint_state_lists(msg, matcher)
+    return np.array(q), np.array(qd)
+
+
 def trajectory_arrays(msg, matcher: JointMatcher) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """(q, qd, qdd, time_from_start_ns) of the first point of a trajectory_msgs/JointTrajectory."""
     if len(msg.points) == 0:
         raise Rejected(Reason.NO_POINTS, "trajectory has no points")
-    idx = matcher.index(msg.joint_names)
+    idx = matcher.positions(msg.joint_names)[1]
     n = len(msg.joint_names)
     p = msg.points[0]
     q = _pick(p.positions, idx, n, "points[0].positions", Reason.EMPTY_POSITION)
     qd = _pick(p.velocities, idx, n, "points[0].velocities", Reason.EMPTY_VELOCITY)
     qdd = _pick(p.accelerations, idx, n, "points[0].accelerations", Reason.EMPTY_ACCELERATION)
-    return q, qd, qdd, duration_ns(p.time_from_start)
+    return np.array(q), np.array(qd), np.array(qdd), duration_ns(p.time_from_start)
 
 
 # ---- payload --------------------------------------------------------------------------------
@@ -219,7 +230,8 @@ def coriolis_error_list(coriolis, total) -> list:
 class AccelerationEstimator:
     """q̈ from joint_states: velocities differenced over stamps, with an optional first-order low-pass.
 
-    ``update(t_ns, qd)`` returns ``(qdd, estimated)``. The first sample, and the first after a gap
+    ``update(t_ns, qd)`` returns ``(qdd, estimated)``, qdd a list of floats (qd: any sequence of
+    floats; plain floats because for six joints they are cheaper than numpy). The first sample, and the first after a gap
     longer than ``max_dt`` seconds (0: no limit) or a ``reset()``, has no previous velocity: it gives
     q̈ = 0 with ``estimated = False``. The low-pass (``cutoff_hz`` > 0) is
     y_k = y_{k-1} + α (x_k - y_{k-1}), α = dt / (dt + 1/(2π f_c)), started at the first difference.
@@ -237,20 +249,21 @@ class AccelerationEstimator:
         self._qd = None
         self._y = None
 
-    def update(self, t_ns: int, qd: np.ndarray) -> tuple[np.ndarray, bool]:
+    def update(self, t_ns: int, qd) -> tuple[list, bool]:
+        qd = qd.tolist() if hasattr(qd, "tolist") else list(qd)
         prev_t, prev_qd = self._t, self._qd
         self._t, self._qd = t_ns, qd
         if prev_t is None:
             self._y = None
-            return np.zeros(self.n), False
+            return [0.0] * self.n, False
         dt = (t_ns - prev_t) * 1e-9
         if dt <= 0.0 or (self.max_dt > 0.0 and dt > self.max_dt):
             self._y = None
-            return np.zeros(self.n), False
-        raw = (qd - prev_qd) / dt
+            return [0.0] * self.n, False
+        raw = [(a - b) / dt for a, b in zip(qd, prev_qd)]
         if self.cutoff_hz <= 0.0 or self._y is None:
             self._y = raw
         else:
-            tau = 1.0 / (2.0 * math.pi * self.cutoff_hz)
-            self._y = self._y + (dt / (dt + tau)) * (raw - self._y)
+            alpha = dt / (dt + 1.0 / (2.0 * math.pi * self.cutoff_hz))
+            self._y = [y + alpha * (x - y) for x, y in zip(raw, self._y)]
         return self._y, True

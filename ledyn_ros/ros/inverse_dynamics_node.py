@@ -28,14 +28,14 @@ from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
 
 from ledyn_ros.dynamics import LedynError, PayloadError, TorqueSplit, load_model
-from ledyn_ros.dynamics.newton_euler import compile_kernels, ne_split_flat, ne_total_scalar
+from ledyn_ros.dynamics.newton_euler import compile_kernels, one_state_kernels
 from ledyn_ros.dynamics.urdf_export import hand_frame_name
 
 from . import qos
 from .runtime import EXECUTORS, StartupError, StopFlag, make_executor, run_node
 from .cdr import CommandWriter, EffortStateWriter, JointStateReader
 from .conversions import (AccelerationEstimator, JointMatcher, Reason, Rejected, coriolis_error_list,
-                          joint_state_arrays, payload_arrays, payload_reason, stamp_ns, trajectory_arrays)
+                          joint_state_lists, payload_arrays, payload_reason, stamp_ns, trajectory_arrays)
 
 NODE_NAME = "inverse_dynamics"
 PARTS = ("inertial", "coriolis", "gravity")
@@ -151,6 +151,7 @@ class Arm:
     frames: tuple                  # frame_ids a payload may be given in
     payload: tuple | None = None   # (mass, com, inertia, frame_id) of the last good payload message
     kind: str = "rigid_body"
+    kernels: tuple = ()            # (total, split, payload parameters) of ``model``, see _primed
 
     @classmethod
     def of(cls, bare, joint_names):
@@ -165,13 +166,13 @@ class Arm:
         """The same arm carrying ``payload`` (mass, com, inertia, frame) or none; raises Rejected.
         The model's kernels are compiled and its caches filled here, not on the next sample."""
         if payload is None:
-            return replace(self, model=_primed(self.bare), payload=None, kind=kind)
+            return replace(self, **_primed(self.bare), payload=None, kind=kind)
         mass, com, inertia, frame = payload
         if frame not in self.frames:
             raise Rejected(Reason.PAYLOAD_FRAME, f"frame_id '{frame}' is not the last link's frame "
                                                  f"{list(self.frames)}")
         if mass == 0.0:                # an empty hand
-            return replace(self, model=_primed(self.bare), payload=payload, kind=kind)
+            return replace(self, **_primed(self.bare), payload=payload, kind=kind)
         try:
             if kind == "paper":       # eq. 18: only the mass; the load takes the last link's COM and gyration
                 model = self.bare.with_payload(mass, kind="paper")
@@ -179,21 +180,23 @@ class Arm:
                 model = self.bare.with_payload(mass, com=com, inertia=inertia, kind="rigid_body")
         except PayloadError as exc:
             raise Rejected(payload_reason(exc), str(exc)) from None
-        return replace(self, model=_primed(model), payload=payload, kind=kind)
+        return replace(self, **_primed(model), payload=payload, kind=kind)
 
 
 _JIT_STATUS = ["not compiled"]
 
 
-def _primed(model):
-    """``model`` with both kernels the node uses traced and compiled to machine code now (numba,
-    ``dynamics/jit.py``; ~2 s the first time, then loaded from the disk cache), not on a sample,
-    where even the ~25 ms of tracing alone would drop the samples queued meanwhile."""
+def _primed(model) -> dict:
+    """The Arm fields for ``model``: the model and its one-state kernels, traced and compiled to
+    machine code now (numba, ``dynamics/jit.py``; ~2 s the first time, then loaded from the disk
+    cache), not on a sample, where even the ~25 ms of tracing alone would drop the samples queued
+    meanwhile."""
     _JIT_STATUS[0] = compile_kernels(model)
-    zeros = [0.0] * (3 * model.n)
-    ne_total_scalar(model, zeros)
-    ne_split_flat(model, zeros)
-    return model
+    kernels = one_state_kernels(model)
+    zeros = [0.0] * (3 * model.n) + list(kernels[2])
+    kernels[0](*zeros)
+    kernels[1](*zeros)
+    return {"model": model, "kernels": kernels}
 
 
 class Stats:
@@ -456,7 +459,7 @@ class InverseDynamicsNode(Node):
             return
         try:
             arm = self._model_or_reject()
-            q, qd = joint_state_arrays(msg, arm.matcher)
+            q, qd = joint_state_lists(msg, arm.matcher)
             t = stamp or t_rx                         # receive time when the stamp is zero
             self._check_order("joint_states", t, allow_repeat=False)   # no acceleration from a repeat
             qdd, estimated = self._accel.update(t, qd)
@@ -484,18 +487,19 @@ class InverseDynamicsNode(Node):
             self._reject(r, "reference")
             return
         self._last_stamp["reference"] = t
-        self._compute(arm, t, q, qd, qdd, t0)
+        self._compute(arm, t, q.tolist(), qd.tolist(), qdd.tolist(), t0)
 
-    def _compute(self, arm: Arm, t_ns: int, q, qd, qdd, t0: float):
-        args = q.tolist() + qd.tolist() + qdd.tolist()
-        if not all(map(math.isfinite, args)):        # q̈ of an absurd velocity step overflows
+    def _compute(self, arm: Arm, t_ns: int, q: list, qd: list, qdd: list, t0: float):
+        """q, qd (checked finite) and qdd as float lists, in model order."""
+        if not all(map(math.isfinite, qdd)):         # q̈ of an absurd velocity step overflows
             self._reject(Rejected(Reason.NON_FINITE, "acceleration estimate overflows to inf"),
                          self._state_source)
             return
-        model = arm.model
+        total_fn, split_fn, pay = arm.kernels
+        args = (*q, *qd, *qdd, *pay)
         # ~/total first, from the plain RNEA pass (60 % of the split's work): the latency that
         # matters. The parts follow from the split kernel; their sum equals it to rounding.
-        total = ne_total_scalar(model, args)
+        total = total_fn(*args)
         if not all(map(math.isfinite, total)):       # e.g. overflow at absurd speeds: publish no NaN
             self._reject(Rejected(Reason.NON_FINITE, "torques overflow to inf/NaN"), self._state_source)
             return
@@ -507,8 +511,8 @@ class InverseDynamicsNode(Node):
         out = [] if self._recorder is not None else None     # (publisher, bytes) for the bag
         self._send(self._pub["total"], state_w.render, (sec, nanosec, total), out)
 
-        n = model.n
-        flat = ne_split_flat(model, args)
+        n = len(q)
+        flat = split_fn(*args)
         if not all(map(math.isfinite, flat)):        # cannot happen with a finite total; never publish it
             self._reject(Rejected(Reason.NON_FINITE, "torque parts overflow to inf/NaN"), self._state_source)
             self._record_outputs(out, t_ns)
