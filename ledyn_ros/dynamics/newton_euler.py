@@ -200,16 +200,36 @@ def _kernel_name(kind: str, model) -> str:
     return f"{kind}_" + re.sub(r"\W", "_", model.name, flags=re.ASCII)
 
 
+def _joint_step(model, i, qi):
+    """Joint i's frame in its parent's on symbols -- E (= Rᵀ: parent → child) and p -- and its
+    twist S."""
+    joint = model.joints[i]
+    R, p = _joint_motion(joint, qi, before=model.joints[i - 1].post if i else None)
+    E = tuple(tuple(R[c][r] for c in range(3)) for r in range(3))
+    return E, p, joint_twist(joint)
+
+
+def _joint_forces(F, frames, twists) -> list:
+    """The backward pass: τ_i = S_iᵀ (F_i + Σ_children X_jᵀ F_j) from the link wrenches F."""
+    tau = [None] * len(F)
+    carry = ZERO6
+    for i in reversed(range(len(F))):
+        Fi = _vadd6(F[i], carry)
+        s, vs = twists[i]
+        tau[i] = _dot(s, Fi[0]) + _dot(vs, Fi[1])
+        E, p = frames[i]
+        carry = _XT(E, p, Fi)
+    return tau
+
+
 def _trace_total(model):
     """The plain RNEA (one forward pass with gravity, velocity and q̈ together, one backward
     pass) on symbols: the total F of eq. (2) only (PUMA 560: 672 operations, the split's 1061)."""
     g, q, qd, qdd, inertias = _symbols(model)
     V, A = ZERO6, ((0.0, 0.0, 0.0), _scale(-1.0, _const_vec(model.gravity)))
     frames, twists, F = [], [], []
-    for i, joint in enumerate(model.joints):
-        R, p = _joint_motion(joint, q[i], before=model.joints[i - 1].post if i else None)
-        E = tuple(tuple(R[c][r] for c in range(3)) for r in range(3))    # Rᵀ: parent → child
-        S = joint_twist(joint)
+    for i in range(model.n):
+        E, p, S = _joint_step(model, i, q[i])
         frames.append((E, p))
         twists.append(S)
         Sqd = _scale6(qd[i], S)
@@ -217,15 +237,7 @@ def _trace_total(model):
         A = _vadd6(_vadd6(_X(E, p, A), _scale6(qdd[i], S)), _crm(V, Sqd))
         I = inertias[i]
         F.append(_vadd6(_inertia_times(I, A), _crf(V, _inertia_times(I, V))))
-    tau = [None] * model.n
-    carry = ZERO6
-    for i in reversed(range(model.n)):
-        Fi = _vadd6(F[i], carry)
-        s, vs = twists[i]
-        tau[i] = _dot(s, Fi[0]) + _dot(vs, Fi[1])
-        E, p = frames[i]
-        carry = _XT(E, p, Fi)
-    return Kernel(g, tau, name=_kernel_name("total", model))
+    return Kernel(g, _joint_forces(F, frames, twists), name=_kernel_name("total", model))
 
 
 def _trace_split(model):
@@ -236,10 +248,8 @@ def _trace_split(model):
     V_prev = ZERO6
     A_D, A_C, A_G = ZERO6, ZERO6, ((0.0, 0.0, 0.0), _scale(-1.0, grav))
     frames, twists, F_D, F_C, F_G = [], [], [], [], []
-    for i, joint in enumerate(model.joints):
-        R, p = _joint_motion(joint, q[i], before=model.joints[i - 1].post if i else None)
-        E = tuple(tuple(R[c][r] for c in range(3)) for r in range(3))    # Rᵀ: parent → child
-        S = joint_twist(joint)
+    for i in range(n):
+        E, p, S = _joint_step(model, i, q[i])
         frames.append((E, p))
         twists.append(S)
         Sqd = _scale6(qd[i], S)
@@ -252,19 +262,9 @@ def _trace_split(model):
         F_C.append(_vadd6(_inertia_times(I, A_C), _crf(V, _inertia_times(I, V))))
         F_G.append(_inertia_times(I, A_G))
         V_prev = V
-
-    tau = {"D": [None] * n, "C": [None] * n, "G": [None] * n}
-    for part, F in (("D", F_D), ("C", F_C), ("G", F_G)):
-        carry = ZERO6
-        for i in reversed(range(n)):
-            Fi = _vadd6(F[i], carry)
-            s, vs = twists[i]
-            tau[part][i] = _dot(s, Fi[0]) + _dot(vs, Fi[1])
-            E, p = frames[i]
-            carry = _XT(E, p, Fi)
-    total = [tau["D"][i] + tau["C"][i] + tau["G"][i] for i in range(n)]
-    outputs = tau["D"] + tau["C"] + tau["G"] + total
-    return Kernel(g, outputs, name=_kernel_name("split", model))
+    tau_D, tau_C, tau_G = (_joint_forces(F, frames, twists) for F in (F_D, F_C, F_G))
+    total = [tau_D[i] + tau_C[i] + tau_G[i] for i in range(n)]
+    return Kernel(g, tau_D + tau_C + tau_G + total, name=_kernel_name("split", model))
 
 
 # Kernels depend on the kinematics, gravity and links 1..n-1 only: payload variants share one.
