@@ -127,6 +127,8 @@ def test_diagnostics_report_rate_timing_and_payload(live, rng):
                 "payload_mass_kg", "recorder", "rerun", "acceleration_not_estimated"):
         assert key in values, key
     assert int(values["acceleration_not_estimated"]) >= 1
+    # the node runs the machine-code kernels (test_jit.py holds them against the CPython ones)
+    assert values["kernels"].startswith("compiled by numba"), values["kernels"]
     # a burst of inputs shows as a non-zero input rate and a computation time (in a diagnostics
     # message that may arrive while the burst is still being sent)
     since = len(client.diagnostics)
