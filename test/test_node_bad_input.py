@@ -163,7 +163,10 @@ def test_bad_reference_messages(live, rng):
              ("empty_velocity", lambda t: client.publish_ref(NAMES, z, [], z, t)),
              ("length_mismatch", lambda t: client.publish_ref(NAMES, z, z, np.zeros(4), t)),
              ("non_finite", lambda t: client.publish_ref(NAMES, z, z, np.full(6, np.nan), t)),
-             ("missing_joint", lambda t: client.publish_ref(NAMES[1:], z[1:], z[1:], z[1:], t))]
+             ("missing_joint", lambda t: client.publish_ref(NAMES[1:], z[1:], z[1:], z[1:], t)),
+             # stamp + time_from_start past what a ROS time (int32 seconds) can hold
+             ("stamp_range", lambda t: client.publish_ref(NAMES, z, z, z, (2**31 - 1) * 1_000_000_000,
+                                                          from_start_ns=5_000_000_000))]
     try:
         for reason, publish_bad in cases:
             before = rejected(client, reason)

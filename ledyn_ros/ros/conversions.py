@@ -31,6 +31,7 @@ class Reason(str, Enum):
     NON_FINITE = "non_finite"                # NaN or inf in a value the node uses
     STAMP_BACKWARDS = "stamp_backwards"
     STAMP_REPEATED = "stamp_repeated"        # joint_states: same stamp twice, no acceleration from it
+    STAMP_RANGE = "stamp_range"              # reference: stamp + time_from_start is no ROS time (int32 s)
     NO_MODEL = "no_model"                    # waiting for robot_description
     PAYLOAD_FRAME = "payload_frame"
     PAYLOAD_MASS = "payload_mass"

@@ -276,8 +276,8 @@ class InverseDynamicsNode(Node):
         self._pub_error = self.create_publisher(JointState, "~/coriolis_error", qos.OUTPUT)
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS)
         # inputs
-        # joint_states as bytes: cdr.JointStateReader reads them in place (3x cheaper than rclpy's
-        # message objects); the outputs go out as bytes too (cdr.EffortStateWriter)
+        # joint_states as bytes: cdr.JointStateReader reads them in place (several times cheaper than
+        # rclpy's message objects); the outputs go out as bytes too (cdr.EffortStateWriter)
         self._js_qos = qos.joint_states(cfg["joint_states_depth"])
         self._sub_js = self.create_subscription(JointState, "joint_states", self._on_joint_states,
                                                 self._js_qos, raw=True)
@@ -482,6 +482,9 @@ class InverseDynamicsNode(Node):
             arm = self._model_or_reject()
             q, qd, qdd, from_start = trajectory_arrays(msg, arm.matcher)
             t = (stamp or t_rx) + from_start         # the time the first point describes
+            if not -2**31 <= t // 1_000_000_000 < 2**31:
+                raise Rejected(Reason.STAMP_RANGE, f"header stamp + time_from_start = {t} ns is out of "
+                                                   "the range of a ROS time (int32 seconds)")
             self._check_order("reference", t, allow_repeat=True)
         except Rejected as r:
             self._reject(r, "reference")
