@@ -8,10 +8,8 @@ import numpy as np
 import pytest
 
 from rclpy.serialization import serialize_message
-from sensor_msgs.msg import JointState
 
 from ledyn_ros.dynamics import load_model
-from ledyn_ros.ros.conversions import float_array, time_msg
 from test_node_support import (check_outputs, live_node)
 
 pytestmark = pytest.mark.timeout(300)
@@ -25,14 +23,6 @@ GOOD_INERTIA = np.diag([2e-3, 3e-3, 4e-3])
 def live():
     with live_node(NAMES, time.time_ns()) as running:
         yield running
-
-
-def js_msg(names, q, qd, t_ns) -> JointState:
-    m = JointState()
-    m.header.stamp = time_msg(t_ns)
-    m.name = list(names)
-    m.position, m.velocity = float_array(q), float_array(qd)
-    return m
 
 
 def rejected(client, reason) -> int:
@@ -91,7 +81,7 @@ def test_bytes_that_are_no_joint_state_are_rejected_as_malformed(live, rng):
     sent = []
 
     def publish_bad(t):
-        raw = bytes(serialize_message(js_msg(NAMES, np.zeros(6), np.zeros(6), t)))
+        raw = bytes(serialize_message(client.js_msg(NAMES, np.zeros(6), np.zeros(6), t)))
         variants = [raw[:40], b"\x00\x07\x00\x00" + raw[4:], raw[:16] + b"\xff\xff\xff\x7f" + raw[20:]]
         data = variants[len(sent)]
         sent.append(data)

@@ -232,7 +232,8 @@ class Client:
                 for n, v in zip(names, fut.result().values)}
 
     # ---- publishing ---------------------------------------------------------------------------
-    def publish_js(self, names, q, qd, t_ns: int, effort=None):
+    @staticmethod
+    def js_msg(names, q, qd, t_ns: int, effort=None) -> JointState:
         m = JointState()
         m.header.stamp = time_msg(t_ns)
         m.name = list(names)
@@ -240,6 +241,10 @@ class Client:
         m.velocity = float_array(qd) if len(qd) else float_array([])
         if effort is not None:
             m.effort = float_array(effort)
+        return m
+
+    def publish_js(self, names, q, qd, t_ns: int, effort=None):
+        m = self.js_msg(names, q, qd, t_ns, effort)
         self.pub_js.publish(m)
         return m
 
