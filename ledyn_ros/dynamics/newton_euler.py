@@ -309,6 +309,11 @@ def total_kernel(model) -> Kernel:
 CHUNK = 8192   # states per array pass: temporaries stay in cache (measured best of 1k-16k), memory bounded
 
 
+def _total_of(model) -> Kernel:
+    """The model's total kernel, looked up once per model (the fingerprint is a hash)."""
+    return model.derived("newton_euler_total", lambda: total_kernel(model))
+
+
 def kernel_and_payload(model):
     """The model's compiled kernel and its last link's parameters, derived once per model."""
     return model.derived("newton_euler", lambda: (split_kernel(model), payload_vector(model)))
@@ -319,7 +324,7 @@ def compile_kernels(model) -> str:
     ``jit.AUTO_AFTER`` calls; returns the status (what was done, or why the Python kernels stay)."""
     if jit.mode() == "off":
         return "off (LEDYN_JIT=off)"
-    model.derived("newton_euler_total", lambda: total_kernel(model)).compiled()
+    _total_of(model).compiled()
     kern = kernel_and_payload(model)[0]
     kern.compiled()
     return kern.jit_status
@@ -329,7 +334,7 @@ def one_state_kernels(model) -> tuple:
     """``(total, split, payload)`` for a caller that evaluates one state at a time itself (the
     node): ``total(*q, *qd, *qdd, *payload)`` gives the n torques, ``split(...)`` the 4n of
     :func:`ne_split_flat`. Whatever the kernels are now (machine code after :func:`compile_kernels`)."""
-    total = model.derived("newton_euler_total", lambda: total_kernel(model))
+    total = _total_of(model)
     split, pay = kernel_and_payload(model)
     return total.one, split.one, pay
 
@@ -337,7 +342,7 @@ def one_state_kernels(model) -> tuple:
 def ne_total_scalar(model, args) -> tuple:
     """The total F of eq. (2) for one state given as a flat list [q..., qd..., qdd...] of floats,
     as a tuple of n floats (for a caller that needs it before the split, like the node)."""
-    kern = model.derived("newton_euler_total", lambda: total_kernel(model))
+    kern = _total_of(model)
     return kern.one(*args, *kernel_and_payload(model)[1])
 
 
@@ -357,7 +362,7 @@ def ne_total(model, q, qd, qdd) -> np.ndarray:
     """The total F of eq. (2) by the plain RNEA, for q, qd, qdd of shape (n,) or (N, n)."""
     if q.ndim == 1:
         return np.array(ne_total_scalar(model, q.tolist() + qd.tolist() + qdd.tolist()))
-    kern = model.derived("newton_euler_total", lambda: total_kernel(model))
+    kern = _total_of(model)
     pay = kernel_and_payload(model)[1]
     N = q.shape[0]
     res = np.empty((N, model.n))

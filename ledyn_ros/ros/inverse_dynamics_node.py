@@ -152,6 +152,7 @@ class Arm:
     payload: tuple | None = None   # (mass, com, inertia, frame_id) of the last good payload message
     kind: str = "rigid_body"
     kernels: tuple = ()            # (total, split, payload parameters) of ``model``, see _primed
+    kernels_status: str = "not compiled"   # what compile_kernels said of them
 
     @classmethod
     def of(cls, bare, joint_names):
@@ -183,20 +184,13 @@ class Arm:
         return replace(self, **_primed(model), payload=payload, kind=kind)
 
 
-_JIT_STATUS = ["not compiled"]
-
-
 def _primed(model) -> dict:
     """The Arm fields for ``model``: the model and its one-state kernels, traced and compiled to
     machine code now (numba, ``dynamics/jit.py``; ~2 s the first time, then loaded from the disk
     cache), not on a sample, where even the ~25 ms of tracing alone would drop the samples queued
     meanwhile."""
-    _JIT_STATUS[0] = compile_kernels(model)
-    kernels = one_state_kernels(model)
-    zeros = [0.0] * (3 * model.n) + list(kernels[2])
-    kernels[0](*zeros)
-    kernels[1](*zeros)
-    return {"model": model, "kernels": kernels}
+    status = compile_kernels(model)
+    return {"model": model, "kernels": one_state_kernels(model), "kernels_status": status}
 
 
 class Stats:
@@ -611,7 +605,7 @@ class InverseDynamicsNode(Node):
                    ("payload_frame", frame)]
         else:
             kv += [("payload_mass_kg", "0.0"), ("payload_frame", "")]
-        kv += [("command_terms", ",".join(self._terms)), ("kernels", _JIT_STATUS[0]),
+        kv += [("command_terms", ",".join(self._terms)), ("kernels", arm.kernels_status if arm else "(no model)"),
                ("recorder", self._recorder_status),
                ("rerun", self._sink_status)]
 
