@@ -40,10 +40,27 @@ STAMP = struct.Struct("<iI")
 PASSTHROUGH_INPUT = "joint_states_passthrough"     # the pass-through's own input with --input staggered
 
 
+def spin_until_signal(node, executor, report) -> int:
+    """Spin ``node`` until SIGINT, then print ``report()`` as JSON (the driver reads the last line)."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    executor.add_node(node)
+    try:
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        print(json.dumps(report()), flush=True)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
 # ---- the pass-through node (role "passthrough") ----------------------------------------------
 def run_passthrough(ns: str, executor_kind: str, raw: bool = False, topic: str = "joint_states") -> int:
     import rclpy
-    from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import JointState
 
     from ledyn_ros.ros import qos
@@ -59,31 +76,18 @@ def run_passthrough(ns: str, executor_kind: str, raw: bool = False, topic: str =
         received[0] += 1
     # typed: what an ordinary rclpy node does; raw: bytes in, the same bytes out (no conversion)
     node.create_subscription(JointState, topic, on, qos.JOINT_STATES, raw=raw)
-    ex = make_executor(executor_kind)
-    ex.add_node(node)
-    try:
-        while rclpy.ok():
-            ex.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        print(json.dumps({"received": received[0]}), flush=True)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return spin_until_signal(node, make_executor(executor_kind), lambda: {"received": received[0]})
 
 
 # ---- the counter (role "counter"): subscribes to the node's other outputs, so that it publishes all
 def run_counter(ns: str) -> int:
     import rclpy
-    from rclpy.executors import ExternalShutdownException
+    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.experimental import EventsExecutor
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
 
     from ledyn_ros.ros import qos
-
-    from diagnostic_msgs.msg import DiagnosticArray
 
     rclpy.init()
     node = rclpy.create_node("bench_counter")
@@ -102,20 +106,11 @@ def run_counter(ns: str) -> int:
             counts[k] += 1
         node.create_subscription(Float64MultiArray if name == "effort_command" else JointState,
                                  f"{ns}/inverse_dynamics/{name}", on, qos.OUTPUT, raw=True)
-    ex = EventsExecutor()
-    ex.add_node(node)
-    try:
-        while rclpy.ok():
-            ex.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        counts["node_received"] = int(diag.get("received.joint_states", -1))
-        counts["node_computed"] = int(diag.get("computed_total", -1))
-        print(json.dumps(counts), flush=True)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+
+    def report():
+        return dict(counts, node_received=int(diag.get("received.joint_states", -1)),
+                    node_computed=int(diag.get("computed_total", -1)))
+    return spin_until_signal(node, EventsExecutor(), report)
 
 
 # ---- the publisher (role "pub") --------------------------------------------------------------
