@@ -191,13 +191,20 @@ def float_array(values) -> array.array:
     return a
 
 
-def effort_msg(stamp: Time, names: list, effort) -> JointState:
-    """A sensor_msgs/JointState carrying only names and efforts (position and velocity empty)."""
+def state_msg(stamp: Time, names: list, position=(), velocity=(), effort=()) -> JointState:
+    """A sensor_msgs/JointState with the given fields (an array left out stays empty)."""
     m = JointState()
     m.header.stamp = stamp
     m.name = names
+    m.position = float_array(position)
+    m.velocity = float_array(velocity)
     m.effort = float_array(effort)
     return m
+
+
+def effort_msg(stamp: Time, names: list, effort) -> JointState:
+    """A sensor_msgs/JointState carrying only names and efforts (position and velocity empty)."""
+    return state_msg(stamp, names, effort=effort)
 
 
 def command_msg(values, label: str = "joints") -> Float64MultiArray:

@@ -48,7 +48,7 @@ from ledyn_ros.sim import CommandRejected, SimArm, build_sim_model, default_home
 from ledyn_ros.sim.mjmodel import INTEGRATORS, SimModelError
 
 from . import qos
-from .conversions import float_array, stamp_ns, time_msg
+from .conversions import stamp_ns, state_msg, time_msg
 from .runtime import StartupError, make_executor, run_node
 
 NODE_NAME = "sim_arm"
@@ -295,21 +295,9 @@ class SimArmNode(Node):
         arm = self.arm
         stamp = time_msg(self.sim_to_ns(arm.time))
         q, qd = arm.state()
-        js = JointState()
-        js.header.stamp = stamp
-        js.name = self.names
-        js.position = float_array(q)
-        js.velocity = float_array(qd)
-        js.effort = float_array(arm.applied)
-        self.pub_js.publish(js)
+        self.pub_js.publish(state_msg(stamp, self.names, q, qd, arm.applied))
         e, ed = arm.tracking_error()
-        em = JointState()
-        em.header.stamp = stamp
-        em.name = self.names
-        em.position = float_array(e)
-        em.velocity = float_array(ed)
-        em.effort = float_array(arm.feedforward_at(arm.time))
-        self.pub_err.publish(em)
+        self.pub_err.publish(state_msg(stamp, self.names, e, ed, arm.feedforward_at(arm.time)))
         if self.pub_clock is not None:
             self.pub_clock.publish(self._Clock(clock=stamp))
         self.published += 1
