@@ -33,7 +33,8 @@ def generate(bag_dir: Path, minutes: float) -> Path:
     import numpy as np
 
     from ledyn_ros.dynamics import load_model, split_torques
-    from ledyn_ros.ros.recording import BagRecorder, record_split_run
+    from ledyn_ros.ros.recording import BagRecorder
+    from ledyn_ros.ros.synthetic_run import record_split_run
 
     model = load_model("puma560")
     rec = BagRecorder(str(bag_dir), prefix=f"bench_{minutes:g}min", chunk_size=1024 * 1024)
@@ -88,7 +89,7 @@ def child(mode: str, bag: str) -> None:
     extra = {}
     if mode in ("raw", "decode"):
         from mcap.reader import make_reader
-        from ledyn_ros.analysis.bag_reader import resolve_mcap
+        from ledyn_ros.bags.reader import resolve_mcap
         with open(resolve_mcap(bag), "rb") as f:
             if mode == "raw":
                 for _ in make_reader(f).iter_messages():

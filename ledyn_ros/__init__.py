@@ -3,6 +3,7 @@
 Layers (arrows point one way: everything uses ``dynamics``, ``dynamics`` uses nothing here):
 
 - ``ledyn_ros.dynamics``  numpy only: models, the report's Lagrange-Euler terms, Newton-Euler, payloads
+- ``ledyn_ros.bags``      the bag format: reader, topics, message definitions, stamps (no rclpy)
 - ``ledyn_ros.analysis``  the report's error metric and tables, bag analysis, figures
 - ``ledyn_ros.ros``       the only place that imports rclpy or message types
 - ``ledyn_ros.viz``       the only place that imports rerun

@@ -20,7 +20,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from ledyn_ros.analysis.bag_reader import BagStream
+from ledyn_ros.bags.reader import BagStream
 from ledyn_ros.ros import qos as node_qos
 from ledyn_ros.ros import recording
 from ledyn_ros.ros.recording import SEPARATOR, BagRecorder
@@ -262,7 +262,7 @@ print(json.dumps({"ok": ok, "failed": failed, "error": rec.error, "closed": clos
                   "mcap": str(rec.mcap_path)}))
 sys.stdout.flush()
 # the bag as far as it got is still readable
-from ledyn_ros.analysis.bag_reader import BagStream
+from ledyn_ros.bags.reader import BagStream
 s = BagStream(rec.mcap_path)
 n = sum(1 for _ in s.messages())
 print(json.dumps({"readable": n, "complete": s.report.complete}))

@@ -14,7 +14,7 @@ from rclpy.duration import Duration
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from ledyn_ros.analysis.bag_reader import BagStream
+from ledyn_ros.bags.reader import BagStream
 
 RELIABLE_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 

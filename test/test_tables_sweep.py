@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from ledyn_ros.analysis import bag_tables, cli, paper
-from ledyn_ros.analysis.bag_reader import BagError, BagStream, resolve_mcap
+from ledyn_ros.bags.reader import BagError, BagStream, resolve_mcap
 from ledyn_ros.dynamics import load_model, split_torques
-from ledyn_ros.ros.recording import BagRecorder, record_split_run
+from ledyn_ros.ros.recording import BagRecorder
+from ledyn_ros.ros.synthetic_run import record_split_run
 
 REPEATS = 3
 
@@ -242,7 +243,7 @@ def test_bags_without_ros_graph_need_no_rclpy_in_the_analysis():
     import subprocess
     import sys
     code = ("import sys; import ledyn_ros.analysis.cli, ledyn_ros.analysis.bag_tables, "
-            "ledyn_ros.analysis.bag_reader; print('rclpy' in sys.modules)")
+            "ledyn_ros.bags.reader; print('rclpy' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
 

@@ -1,8 +1,7 @@
 """The report's error tables from recorded runs: streaming, memory bounded, no ROS.
 
-A bag of the node (issue 3) holds its inputs (``joint_states``, ``reference``, ``payload``) and its
-outputs (``~/inertial``, ``~/coriolis``, ``~/gravity``, ``~/total``, ``~/coriolis_error``), each
-output stamped with the stamp of the state it was computed from. ``RunAnalysis`` joins them by
+A bag of the node holds its inputs and its outputs (``ledyn_ros.bags.topics``), each output
+stamped with the stamp of the state it was computed from. ``RunAnalysis`` joins them by
 stamp and, per sample, computes the report's error (§4.2)
 
     Error_i = |(f2_i − f1_i) / f2_i| · 100,   f2 = inertial + coriolis + gravity,  f1 = f2 − coriolis
@@ -31,27 +30,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..bags.stamps import stamp_ns
+from ..bags.topics import NEEDED, OUTPUT_KINDS
 from . import paper
 
-OUTPUT_KINDS = ("inertial", "coriolis", "gravity", "total", "coriolis_error")
-INPUT_KINDS = ("joint_states", "reference", "payload")
-NEEDED = ("inertial", "coriolis", "gravity")
 OP_TOL = 1e-9                  # how exactly a state must sit on an operating point
 HIST_LO, HIST_DECADES, HIST_PER_DECADE = -6.0, 12, 200
 HIST_BINS = HIST_DECADES * HIST_PER_DECADE
 STATE_WINDOW = 4096            # states kept for the join (about 4 s at 1 kHz)
 OUTPUT_WINDOW = 64             # samples whose outputs may still be arriving
 BLOCK = 4096                   # samples per vectorised block
-
-
-def topic_kind(topic: str) -> str | None:
-    """What a topic is, from its last name part: an input, an output, or None (not analysed)."""
-    last = topic.rstrip("/").rsplit("/", 1)[-1]
-    return last if last in OUTPUT_KINDS or last in INPUT_KINDS else None
-
-
-def stamp_ns(header) -> int:
-    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -379,7 +367,7 @@ class RunAnalysis:
         if idx is None:
             self.rejected_names += 1
             return
-        stamp = stamp_ns(msg.header)
+        stamp = stamp_ns(msg.header.stamp)
         pos, vel = np.asarray(msg.position, float), np.asarray(msg.velocity, float)
         if len(pos) != len(msg.name) or len(vel) != len(msg.name):
             self.rejected_names += 1
@@ -404,7 +392,7 @@ class RunAnalysis:
         def arr(x):
             a = np.asarray(x, float)
             return a[idx] if len(a) == n else np.full(len(idx), np.nan)
-        self._remember("reference", stamp_ns(msg.header), (arr(p.positions), arr(p.velocities),
+        self._remember("reference", stamp_ns(msg.header.stamp), (arr(p.positions), arr(p.velocities),
                                                            arr(p.accelerations)))
 
     def _payload(self, msg) -> None:
@@ -420,7 +408,7 @@ class RunAnalysis:
         if idx is None:
             self.rejected_names += 1
             return
-        stamp = stamp_ns(msg.header)
+        stamp = stamp_ns(msg.header.stamp)
         p = self.pending.get(stamp)
         if p is None:
             p = self.pending[stamp] = Pending(self.payload)

@@ -23,11 +23,11 @@ from pathlib import Path
 
 from ..dynamics import LedynError
 from . import paper
-from .bag_reader import BagError, BagStream
+from ..bags.reader import BagError, BagStream
+from ..bags.topics import DECODED, topic_kind
 from .bag_tables import (Recompute, RunAnalysis, format_binned, format_limits, paper_limits,
-                         paper_table, rows_csv, speed_limits, topic_kind)
+                         paper_table, rows_csv, speed_limits)
 
-DECODED = {"joint_states", "reference", "payload", "inertial", "coriolis", "gravity", "coriolis_error"}
 PROGRESS_MIN_BYTES = 8 * 2**20
 
 

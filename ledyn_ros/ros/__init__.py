@@ -5,8 +5,9 @@
 - ``conversions``: messages <-> numpy, and the checks that reject bad messages (with a reason).
 - ``qos``: the QoS profile of every topic, in one place.
 - ``runtime``: start-up errors, SIGINT/SIGTERM handling and executors shared by the executables.
-- ``recording``: ``BagRecorder``, ROS 2 MCAP bags written with the ``mcap`` library;
-  ``recorder_node`` (``recorder``) records named topics; ``replay`` plays a bag's inputs back.
+- ``recording``: ``BagRecorder``, ROS 2 MCAP bags written with the ``mcap`` library (the format
+  is ``ledyn_ros.bags``); ``recorder_node`` (``recorder``) records named topics; ``replay`` plays a
+  bag's inputs back; ``synthetic_run``: a computed run recorded as the node would (tests, benchmarks).
 - ``sim_arm_node`` (``sim_arm``), ``trajectory_publisher``: the MuJoCo arm and its reference.
 - ``paper_sweep``: the report's operating points through a running node; ``closed_loop``: tracking
   with and without the Coriolis/centripetal feed-forward.

@@ -27,6 +27,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
 
+from ledyn_ros.bags import topics
 from ledyn_ros.dynamics import LedynError, PayloadError, TorqueSplit, load_model
 from ledyn_ros.dynamics.newton_euler import compile_kernels, one_state_kernels
 from ledyn_ros.dynamics.urdf_export import hand_frame_name
@@ -38,8 +39,8 @@ from .conversions import (AccelerationEstimator, JointMatcher, Reason, Rejected,
                           joint_state_lists, payload_arrays, payload_reason, stamp_ns, trajectory_arrays)
 
 NODE_NAME = "inverse_dynamics"
-PARTS = ("inertial", "coriolis", "gravity")
-STATE_SOURCES = ("joint_states", "reference")
+PARTS = topics.PARTS
+STATE_SOURCES = topics.STATE_SOURCES
 PAYLOAD_MODELS = ("rigid_body", "paper")
 FROM_DESCRIPTION = "robot_description"      # the value of `model` that takes the model from a URDF
 
@@ -265,19 +266,20 @@ class InverseDynamicsNode(Node):
 
         # outputs (~/total first: it is published first, the latency that matters)
         self._pub = {p: self.create_publisher(JointState, f"~/{p}", qos.OUTPUT)
-                     for p in ("total",) + PARTS}
-        self._pub_command = self.create_publisher(Float64MultiArray, "~/effort_command", qos.OUTPUT)
-        self._pub_error = self.create_publisher(JointState, "~/coriolis_error", qos.OUTPUT)
+                     for p in (topics.TOTAL,) + PARTS}
+        self._pub_command = self.create_publisher(Float64MultiArray, f"~/{topics.EFFORT_COMMAND}", qos.OUTPUT)
+        self._pub_error = self.create_publisher(JointState, f"~/{topics.CORIOLIS_ERROR}", qos.OUTPUT)
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS)
         # inputs
         # joint_states as bytes: cdr.JointStateReader reads them in place (several times cheaper than
         # rclpy's message objects); the outputs go out as bytes too (cdr.EffortStateWriter)
         self._js_qos = qos.joint_states(cfg["joint_states_depth"])
-        self._sub_js = self.create_subscription(JointState, "joint_states", self._on_joint_states,
+        self._sub_js = self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_states,
                                                 self._js_qos, raw=True)
-        self._sub_ref = self.create_subscription(JointTrajectory, "reference", self._on_reference,
+        self._sub_ref = self.create_subscription(JointTrajectory, topics.REFERENCE, self._on_reference,
                                                  qos.REFERENCE)
-        self._sub_payload = self.create_subscription(InertiaStamped, "payload", self._on_payload, qos.PAYLOAD)
+        self._sub_payload = self.create_subscription(InertiaStamped, topics.PAYLOAD, self._on_payload,
+                                                     qos.PAYLOAD)
 
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)

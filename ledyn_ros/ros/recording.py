@@ -7,8 +7,7 @@
     rec.close()                                          # summary + index, then metadata.yaml
 
 What goes into the bag is what ``ros2 bag record`` writes on Jazzy:
-- one schema per type, named ``pkg/msg/Type``, encoding ``ros2msg``, data = the type's ``.msg`` text
-  followed by every nested type's text after a line of 80 ``=`` and ``MSG: pkg/Type``;
+- one schema per type, as ``ledyn_ros.bags.definitions`` describes;
 - one channel per topic, encoding ``cdr``, metadata ``offered_qos_profiles`` (rosbag2 v8 YAML) and
   ``topic_type_hash`` (RIHS01 from the type's generated description, when installed);
 - messages serialised by ``rclpy.serialization.serialize_message`` (cut to their true length), or
@@ -26,13 +25,9 @@ from __future__ import annotations
 
 import datetime as _dt
 import errno
-import json
 import os
-import re
-import sys
 import threading
 import time
-from functools import lru_cache
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -40,152 +35,18 @@ import yaml
 from mcap.writer import CompressionType, Writer
 from rclpy.serialization import serialize_message
 
-PROFILE = "ros2"
-SCHEMA_ENCODING = "ros2msg"
-MESSAGE_ENCODING = "cdr"
-ROSBAG2_VERSION = 8           # what rosbag2 on Jazzy writes
-ROS_DISTRO = "jazzy"
-SEPARATOR = "=" * 80
+from ..bags.definitions import (MESSAGE_ENCODING, PROFILE, ROS_DISTRO, ROSBAG2_VERSION,  # noqa: F401
+                                SCHEMA_ENCODING, SEPARATOR, RecordingError, message_definition,
+                                type_hash, type_name_of)
+from ..bags.stamps import sec_nanosec
+
 # RMW_DURATION_INFINITE as rosbag2 (v8) writes it
 _INFINITE = {"sec": 9223372036, "nsec": 854775807}
 
-_BUILTIN_TYPES = {
-    "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32",
-    "uint32", "int64", "uint64", "string", "wstring",
-}
-
-
-class RecordingError(Exception):
-    """A message definition that cannot be found or a type that cannot be recorded."""
-
 
 # ----------------------------------------------------------------------------------------------
-# Message types and their definitions
+# What rclpy's serialisation leaves behind
 # ----------------------------------------------------------------------------------------------
-
-def type_name_of(msg_type) -> str:
-    """``pkg/msg/Type`` of an rclpy message class (or instance), or of a string given in any of
-    the forms ``pkg/msg/Type``, ``pkg/Type``."""
-    if isinstance(msg_type, str):
-        parts = msg_type.strip().split("/")
-        if len(parts) == 2:
-            parts = [parts[0], "msg", parts[1]]
-        if len(parts) != 3 or not all(parts):
-            raise RecordingError(f"not a message type name: {msg_type!r}")
-        return "/".join(parts)
-    cls = msg_type if isinstance(msg_type, type) else type(msg_type)
-    module = getattr(cls, "__module__", "") or ""
-    pieces = module.split(".")
-    if len(pieces) < 2 or pieces[1] not in ("msg", "srv", "action"):
-        raise RecordingError(f"{cls!r} is not a generated ROS 2 message class")
-    return f"{pieces[0]}/{pieces[1]}/{cls.__name__}"
-
-
-def _share_dirs(pkg: str) -> list[Path]:
-    """Candidate ``share/<pkg>`` folders: the ament index, then the installed Python module's
-    prefix (a pip/venv install has ``<prefix>/lib/pythonX/site-packages/<pkg>`` and
-    ``<prefix>/share/<pkg>``), then ``sys.prefix``."""
-    found: list[Path] = []
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        found.append(Path(get_package_share_directory(pkg)))
-    except Exception:  # noqa: BLE001 - not indexed (no AMENT_PREFIX_PATH) is an ordinary case
-        pass
-    try:
-        import importlib.util
-        spec = importlib.util.find_spec(pkg)
-        origins = list(spec.submodule_search_locations or []) if spec else []
-        if spec and spec.origin:
-            origins.append(spec.origin)
-        for origin in origins:
-            for parent in Path(origin).resolve().parents:
-                candidate = parent / "share" / pkg
-                if candidate.is_dir():
-                    found.append(candidate)
-                    break
-    except (ImportError, ValueError):
-        pass
-    found.append(Path(sys.prefix) / "share" / pkg)
-    out: list[Path] = []
-    for p in found:
-        if p not in out:
-            out.append(p)
-    return out
-
-
-@lru_cache(maxsize=None)
-def _msg_file(type_name: str) -> Path:
-    pkg, sub, name = type_name.split("/")
-    for share in _share_dirs(pkg):
-        path = share / sub / f"{name}.msg"
-        if path.is_file():
-            return path
-    raise RecordingError(f"no {sub}/{name}.msg found for {type_name} (looked in "
-                         f"{', '.join(str(p) for p in _share_dirs(pkg))})")
-
-
-def _nested_types(text: str, own_pkg: str) -> list[str]:
-    """``pkg/msg/Type`` of every non-builtin field type in a ``.msg`` text, in order."""
-    out: list[str] = []
-    for raw in text.splitlines():
-        line = raw.split("#", 1)[0].strip()
-        if not line:
-            continue
-        tokens = line.split(None, 2)
-        field_type = tokens[0]
-        if len(tokens) >= 2 and ("=" in tokens[1] or (len(tokens) == 3 and tokens[2].startswith("="))):
-            continue          # a constant (NAME=value): always a builtin type
-        base = re.sub(r"\[.*\]$", "", field_type)         # T[], T[3], T[<=3]
-        base = re.sub(r"<=\d+$", "", base)                 # string<=10
-        if base in _BUILTIN_TYPES:
-            continue
-        if "/" in base:
-            pkg, name = base.split("/")[0], base.split("/")[-1]
-        else:
-            pkg, name = own_pkg, base
-        tn = f"{pkg}/msg/{name}"
-        if tn not in out:
-            out.append(tn)
-    return out
-
-
-@lru_cache(maxsize=None)
-def message_definition(type_name: str) -> str:
-    """The full concatenated definition rosbag2 stores: the type's own ``.msg`` text, then for every
-    type it depends on (depth first, each once) a line of 80 ``=``, ``MSG: pkg/Type`` and its text."""
-    type_name = type_name_of(type_name)
-    root_text = _msg_file(type_name).read_text(encoding="utf-8").rstrip("\n")
-    parts = [root_text]
-    seen = {type_name}
-    stack = list(reversed(_nested_types(root_text, type_name.split("/")[0])))
-    while stack:
-        dep = stack.pop()
-        if dep in seen:
-            continue
-        seen.add(dep)
-        text = _msg_file(dep).read_text(encoding="utf-8").rstrip("\n")
-        pkg, _, name = dep.split("/")
-        parts.append(f"{SEPARATOR}\nMSG: {pkg}/{name}\n{text}")
-        stack.extend(reversed(_nested_types(text, pkg)))
-    return "\n".join(parts) + "\n"
-
-
-@lru_cache(maxsize=None)
-def type_hash(type_name: str) -> str:
-    """REP-2011 hash ``RIHS01_...`` from the generated ``<Type>.json``, or "" when not installed."""
-    pkg, sub, name = type_name_of(type_name).split("/")
-    for share in _share_dirs(pkg):
-        path = share / sub / f"{name}.json"
-        if path.is_file():
-            try:
-                doc = json.loads(path.read_text(encoding="utf-8"))
-                for entry in doc.get("type_hashes", []):
-                    if entry.get("type_name") == f"{pkg}/{sub}/{name}":
-                        return str(entry.get("hash_string", ""))
-            except (OSError, ValueError):
-                return ""
-    return ""
-
 
 class _CdrLength:
     """The true length of a CDR buffer from ``serialize_message``.
@@ -234,7 +95,8 @@ def _duration_dict(d) -> dict[str, int]:
     ns = int(getattr(d, "nanoseconds", 0) or 0)
     if ns <= 0 or ns >= 9223372036854775807:
         return dict(_INFINITE)        # unspecified = the rmw default, infinite
-    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+    sec, nsec = sec_nanosec(ns)
+    return {"sec": sec, "nsec": nsec}
 
 
 def qos_to_dict(qos) -> dict[str, Any]:
@@ -580,75 +442,3 @@ def record_topics_iter(names: Iterable[str]) -> list[str]:
             if part and part not in out:
                 out.append(part)
     return out
-
-
-def record_split_run(rec: BagRecorder, joint_names, stamps_ns, q, qd, qdd, split, loads=None,
-                     state_source: str = "reference", namespace: str = "/inverse_dynamics",
-                     error_pct=None, effort_command: bool = True, log_delay_ns: int = 0,
-                     state_order=None) -> int:
-    """Record a computed run the way the node does (issue 3's topics): for each sample its input
-    state (``reference`` JointTrajectory or ``joint_states`` JointState), a ``payload`` message
-    whenever the load (kg) changes, and the outputs ``<ns>/{inertial,coriolis,gravity,total,
-    coriolis_error}`` (JointState, efforts, stamped with the state's stamp) and
-    ``<ns>/effort_command``. ``split``: a TorqueSplit of (N, n) arrays. Returns the messages written.
-
-    For tests, benchmarks and demos without a running node; log time = stamp + ``log_delay_ns``.
-    ``state_order``: a permutation of the joints for the input messages (a real arm's
-    ``joint_states`` need not be in model order; the outputs always are).
-    """
-    import numpy as np
-    from builtin_interfaces.msg import Time
-    from geometry_msgs.msg import InertiaStamped
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray
-    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
-
-    from . import qos as node_qos
-    names = list(joint_names)
-    perm = list(range(len(names))) if state_order is None else [int(k) for k in state_order]
-    in_names = [names[k] for k in perm]
-    N = len(stamps_ns)
-    if error_pct is None:
-        c, f2 = np.abs(split.coriolis), np.abs(split.total)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            error_pct = np.where(f2 > 0, 100.0 * c / np.where(f2 > 0, f2, 1.0), np.where(c > 0, np.inf, 0.0))
-    in_topic = "reference" if state_source == "reference" else "joint_states"
-    rec.add_topic(in_topic, JointTrajectory if in_topic == "reference" else JointState,
-                  node_qos.REFERENCE if in_topic == "reference" else node_qos.JOINT_STATES)
-    rec.add_topic("payload", InertiaStamped, node_qos.PAYLOAD)
-    parts = {"inertial": split.inertial, "coriolis": split.coriolis, "gravity": split.gravity,
-             "total": split.total, "coriolis_error": error_pct}
-    for k in parts:
-        rec.add_topic(f"{namespace}/{k}", JointState, node_qos.OUTPUT)
-    if effort_command:
-        rec.add_topic(f"{namespace}/effort_command", Float64MultiArray, node_qos.OUTPUT)
-    written = 0
-    last_load = None
-    for i in range(N):
-        t = int(stamps_ns[i])
-        stamp = Time(sec=t // 1_000_000_000, nanosec=t % 1_000_000_000)
-        log = t + int(log_delay_ns)
-        load = float(loads[i]) if loads is not None else 0.0
-        if loads is not None and load != last_load:
-            p = InertiaStamped()
-            p.header.stamp = stamp
-            p.inertia.m = load
-            written += rec.write("payload", p, log, t)
-            last_load = load
-        if in_topic == "reference":
-            m = JointTrajectory(joint_names=in_names)
-            m.header.stamp = stamp
-            m.points = [JointTrajectoryPoint(positions=q[i][perm].tolist(), velocities=qd[i][perm].tolist(),
-                                             accelerations=qdd[i][perm].tolist())]
-        else:
-            m = JointState(name=in_names, position=q[i][perm].tolist(), velocity=qd[i][perm].tolist())
-            m.header.stamp = stamp
-        written += rec.write(in_topic, m, log, t)
-        for k, arr in parts.items():
-            o = JointState(name=names, effort=arr[i].tolist())
-            o.header.stamp = stamp
-            written += rec.write(f"{namespace}/{k}", o, log + 1, t)
-        if effort_command:
-            written += rec.write(f"{namespace}/effort_command",
-                                 Float64MultiArray(data=split.total[i].tolist()), log + 1, t)
-    return written

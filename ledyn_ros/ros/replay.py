@@ -24,8 +24,8 @@ from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from ..analysis.bag_reader import BagError, BagStream
-from ..analysis.bag_tables import INPUT_KINDS, topic_kind
+from ..bags.reader import BagError, BagStream
+from ..bags.topics import INPUT_KINDS, topic_kind
 from .recorder_node import message_class
 
 

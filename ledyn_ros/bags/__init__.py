@@ -1,0 +1,14 @@
+"""The bag format, shared by the ROS layer (recording, replay) and the offline analysis; no rclpy.
+
+- ``reader``: ``BagStream``, one streaming pass over a rosbag2 MCAP bag, damaged parts skipped and
+  counted (``ReadReport``), messages decoded with rosbags from the schemas stored in the bag.
+- ``topics``: the node's input and output topics and what kind each topic is.
+- ``definitions``: message type names, ``.msg`` definitions and type hashes as rosbag2 stores them.
+- ``stamps``: ``builtin_interfaces/Time`` <-> integer nanoseconds.
+"""
+from .reader import BagError, BagStream, RawMessage, ReadReport, resolve_mcap
+from .stamps import NS_PER_S, sec_nanosec, stamp_ns, to_ns
+from .topics import INPUT_KINDS, OUTPUT_KINDS, topic_kind
+
+__all__ = ["BagError", "BagStream", "RawMessage", "ReadReport", "resolve_mcap",
+           "NS_PER_S", "sec_nanosec", "stamp_ns", "to_ns", "INPUT_KINDS", "OUTPUT_KINDS", "topic_kind"]
