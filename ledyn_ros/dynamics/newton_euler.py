@@ -200,25 +200,32 @@ def _kernel_name(kind: str, model) -> str:
     return f"{kind}_" + re.sub(r"\W", "_", model.name, flags=re.ASCII)
 
 
-def _joint_step(model, i, qi):
+def _parents(model) -> list:
+    """Each joint's parent joint, -1 for the base: the recursion's only view of the topology (a
+    serial chain: joint i - 1). Both passes below follow it, the forward one from the parent, the
+    backward one into the parent."""
+    return list(range(-1, model.n - 1))
+
+
+def _joint_step(model, i, parent, qi):
     """Joint i's frame in its parent's on symbols -- E (= Rᵀ: parent → child) and p -- and its
     twist S."""
     joint = model.joints[i]
-    R, p = _joint_motion(joint, qi, before=model.joints[i - 1].post if i else None)
+    R, p = _joint_motion(joint, qi, before=model.joints[parent].post if parent >= 0 else None)
     E = tuple(tuple(R[c][r] for c in range(3)) for r in range(3))
     return E, p, joint_twist(joint)
 
 
-def _joint_forces(F, frames, twists) -> list:
+def _joint_forces(F, frames, twists, parents) -> list:
     """The backward pass: τ_i = S_iᵀ (F_i + Σ_children X_jᵀ F_j) from the link wrenches F."""
+    acc = list(F)
     tau = [None] * len(F)
-    carry = ZERO6
     for i in reversed(range(len(F))):
-        Fi = _vadd6(F[i], carry)
         s, vs = twists[i]
-        tau[i] = _dot(s, Fi[0]) + _dot(vs, Fi[1])
-        E, p = frames[i]
-        carry = _XT(E, p, Fi)
+        tau[i] = _dot(s, acc[i][0]) + _dot(vs, acc[i][1])
+        if parents[i] >= 0:
+            E, p = frames[i]
+            acc[parents[i]] = _vadd6(acc[parents[i]], _XT(E, p, acc[i]))
     return tau
 
 
@@ -226,44 +233,46 @@ def _trace_total(model):
     """The plain RNEA (one forward pass with gravity, velocity and q̈ together, one backward
     pass) on symbols: the total F of eq. (2) only (PUMA 560: 672 operations, the split's 1061)."""
     g, q, qd, qdd, inertias = _symbols(model)
-    V, A = ZERO6, ((0.0, 0.0, 0.0), _scale(-1.0, _const_vec(model.gravity)))
-    frames, twists, F = [], [], []
-    for i in range(model.n):
-        E, p, S = _joint_step(model, i, q[i])
+    parents = _parents(model)
+    base = (ZERO6, ((0.0, 0.0, 0.0), _scale(-1.0, _const_vec(model.gravity))))    # V_0, A_0
+    V, A, frames, twists, F = [], [], [], [], []
+    for i, parent in enumerate(parents):
+        Vp, Ap = (V[parent], A[parent]) if parent >= 0 else base
+        E, p, S = _joint_step(model, i, parent, q[i])
         frames.append((E, p))
         twists.append(S)
         Sqd = _scale6(qd[i], S)
-        V = _vadd6(_X(E, p, V), Sqd)
-        A = _vadd6(_vadd6(_X(E, p, A), _scale6(qdd[i], S)), _crm(V, Sqd))
+        V.append(_vadd6(_X(E, p, Vp), Sqd))
+        A.append(_vadd6(_vadd6(_X(E, p, Ap), _scale6(qdd[i], S)), _crm(V[i], Sqd)))
         I = inertias[i]
-        F.append(_vadd6(_inertia_times(I, A), _crf(V, _inertia_times(I, V))))
-    return Kernel(g, _joint_forces(F, frames, twists), name=_kernel_name("total", model))
+        F.append(_vadd6(_inertia_times(I, A[i]), _crf(V[i], _inertia_times(I, V[i]))))
+    return Kernel(g, _joint_forces(F, frames, twists, parents), name=_kernel_name("total", model))
 
 
 def _trace_split(model):
-    """Run the split RNEA on symbols; returns the kernel (inputs q, qd, qdd, last-link params)."""
+    """The split RNEA on symbols (the three passes of the module docstring sharing V and the
+    frames); outputs inertial (n), coriolis (n), gravity (n), total (n)."""
     g, q, qd, qdd, inertias = _symbols(model)
-    n = model.n
-    grav = _const_vec(model.gravity)
-    V_prev = ZERO6
-    A_D, A_C, A_G = ZERO6, ZERO6, ((0.0, 0.0, 0.0), _scale(-1.0, grav))
+    parents = _parents(model)
+    base = (ZERO6, ZERO6, ZERO6, ((0.0, 0.0, 0.0), _scale(-1.0, _const_vec(model.gravity))))
+    V, A_D, A_C, A_G = [], [], [], []
     frames, twists, F_D, F_C, F_G = [], [], [], [], []
-    for i in range(n):
-        E, p, S = _joint_step(model, i, q[i])
+    for i, parent in enumerate(parents):
+        Vp, ADp, ACp, AGp = (V[parent], A_D[parent], A_C[parent], A_G[parent]) if parent >= 0 else base
+        E, p, S = _joint_step(model, i, parent, q[i])
         frames.append((E, p))
         twists.append(S)
         Sqd = _scale6(qd[i], S)
-        V = _vadd6(_X(E, p, V_prev), Sqd)
-        A_D = _vadd6(_X(E, p, A_D), _scale6(qdd[i], S))
-        A_C = _vadd6(_X(E, p, A_C), _crm(V, Sqd))
-        A_G = _X(E, p, A_G)
+        V.append(_vadd6(_X(E, p, Vp), Sqd))
+        A_D.append(_vadd6(_X(E, p, ADp), _scale6(qdd[i], S)))
+        A_C.append(_vadd6(_X(E, p, ACp), _crm(V[i], Sqd)))
+        A_G.append(_X(E, p, AGp))
         I = inertias[i]
-        F_D.append(_inertia_times(I, A_D))
-        F_C.append(_vadd6(_inertia_times(I, A_C), _crf(V, _inertia_times(I, V))))
-        F_G.append(_inertia_times(I, A_G))
-        V_prev = V
-    tau_D, tau_C, tau_G = (_joint_forces(F, frames, twists) for F in (F_D, F_C, F_G))
-    total = [tau_D[i] + tau_C[i] + tau_G[i] for i in range(n)]
+        F_D.append(_inertia_times(I, A_D[i]))
+        F_C.append(_vadd6(_inertia_times(I, A_C[i]), _crf(V[i], _inertia_times(I, V[i]))))
+        F_G.append(_inertia_times(I, A_G[i]))
+    tau_D, tau_C, tau_G = (_joint_forces(F, frames, twists, parents) for F in (F_D, F_C, F_G))
+    total = [tau_D[i] + tau_C[i] + tau_G[i] for i in range(model.n)]
     return Kernel(g, tau_D + tau_C + tau_G + total, name=_kernel_name("split", model))
 
 
