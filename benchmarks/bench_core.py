@@ -29,8 +29,8 @@ import pinocchio as pin
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from ledyn_ros.analysis.paper import table1_timing  # noqa: E402
-from ledyn_ros.dynamics import inverse_dynamics, load_model, split_torques  # noqa: E402
-from ledyn_ros.dynamics.newton_euler import compile_kernels, split_kernel, total_kernel  # noqa: E402
+from ledyn_ros.dynamics import OneState, inverse_dynamics, load_model, split_torques  # noqa: E402
+from ledyn_ros.dynamics.newton_euler import kernels  # noqa: E402
 from ledyn_ros.dynamics.urdf_export import to_urdf  # noqa: E402
 
 
@@ -58,9 +58,10 @@ def single_state(arm, blocks, calls, total_only=False, python_kernels=False):
     """ours against Pinocchio for one state; ``python_kernels``: with the kernels evaluated by
     CPython (as with LEDYN_JIT=off or without numba) instead of numba's machine code."""
     model = load_model(arm)
-    status = compile_kernels(model)
+    status = OneState(model).compile()
     if python_kernels:
-        for kern in (split_kernel(model), total_kernel(model)):
+        k = kernels(model)
+        for kern in (k.split, k.total):
             kern.one = kern.scalar
         status = "python"
     pm, pd = pin_setup(model)
@@ -81,7 +82,7 @@ def single_state(arm, blocks, calls, total_only=False, python_kernels=False):
         t_ours.append(b)
         ratios.append(b / a)
     if python_kernels:                                    # back to machine code for what follows
-        compile_kernels(model)
+        OneState(model).compile()
     return {"arm": arm, "what": "total" if total_only else "split", "kernels": status,
             "ours_us": statistics.median(t_ours) * 1e6, "pinocchio_us": statistics.median(t_pin) * 1e6,
             "ratio": statistics.median(ratios)}

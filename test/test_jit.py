@@ -7,9 +7,8 @@ import numba  # noqa: F401 - pinned in requirements.lock: the compiled path is t
 import numpy as np
 import pytest
 
-from ledyn_ros.dynamics import inverse_dynamics, jit, load_model, split_torques
-from ledyn_ros.dynamics.newton_euler import (_trace_split, _trace_total, compile_kernels, payload_vector,
-                                             split_kernel, total_kernel)
+from ledyn_ros.dynamics import OneState, inverse_dynamics, jit, load_model, split_torques
+from ledyn_ros.dynamics.newton_euler import _trace_split, _trace_total, kernels, payload_vector
 
 MODELS = {
     "puma560": load_model("puma560"),
@@ -28,8 +27,9 @@ def random_args(model, rng, k):
 @pytest.mark.parametrize("name", MODELS)
 def test_compiled_kernels_equal_the_python_ones_bit_for_bit(name, rng):
     model = MODELS[name]
-    pay = payload_vector(model)
-    for kern in (split_kernel(model), total_kernel(model)):
+    k = kernels(model)
+    pay = k.payload
+    for kern in (k.split, k.total):
         fast = kern.compiled()
         assert fast is not kern.scalar, kern.jit_status
         assert kern.jit_status.startswith("compiled by numba")
@@ -40,7 +40,8 @@ def test_compiled_kernels_equal_the_python_ones_bit_for_bit(name, rng):
 
 def test_compiled_path_through_the_public_calls(rng):
     model = MODELS["stanford+body"]
-    compile_kernels(model)
+    arm = OneState(model)
+    assert arm.compile().startswith("compiled by numba") and arm.compiled
     row = random_args(model, rng, 1)[0]
     q, qd, qdd = np.split(row, 3)
     split = split_torques(model, q, qd, qdd)
@@ -70,7 +71,7 @@ def test_modes_off_and_always(monkeypatch):
     monkeypatch.setenv("LEDYN_JIT", "off")
     kern = _trace_split(model)
     assert kern.one is kern.scalar
-    assert compile_kernels(model).startswith("off")
+    assert OneState(model).compile().startswith("off")
     monkeypatch.setenv("LEDYN_JIT", "always")
     kern = _trace_split(model)
     kern.one(*args)
@@ -99,8 +100,8 @@ def test_unwritable_cache_compiles_in_memory(monkeypatch, tmp_path):
 
 def test_a_later_process_loads_the_cached_kernel(tmp_path):
     code = ("import sys; from ledyn_ros.dynamics import load_model; "
-            "from ledyn_ros.dynamics.newton_euler import compile_kernels; "
-            "print(compile_kernels(load_model('planar2')))")
+            "from ledyn_ros.dynamics import OneState; "
+            "print(OneState(load_model('planar2')).compile())")
     env = {"LEDYN_CACHE_DIR": str(tmp_path), "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
     for _ in range(2):
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)

@@ -1,16 +1,17 @@
 """The dynamics core: numpy (and numba, optional, for one-state kernels), nothing from ROS.
 
-    from ledyn_ros.dynamics import load_model, split_torques
+    from ledyn_ros.dynamics import OneState, inverse_dynamics, load_model, split_torques
     model = load_model("puma560").with_payload(1.0)
     parts = split_torques(model, q, qd, qdd)      # .inertial .coriolis .gravity .total
     total = inverse_dynamics(model, q, qd, qdd)   # the total alone, cheaper
+    arm = OneState(model)                         # one state from floats (the node's call)
 """
 from .errors import LedynError, ModelError, PayloadError, StateError
 from .lagrange_euler import (LETerms, P_i, P_ij, P_ijk, coriolis_tensor, delta_matrices, gravity_vector,
                              inertia_matrix, le_split, link_transforms)
 from .loader import available_models, load_model, model_from_dict
 from .model import Joint, Link, Payload, RobotModel, pseudo_inertia
-from .newton_euler import ne_split, ne_total
+from .one_state import OneState, Parts
 from .split import TorqueSplit, inverse_dynamics, split_torques
 
 __all__ = [
@@ -19,5 +20,5 @@ __all__ = [
     "inertia_matrix", "le_split", "link_transforms",
     "available_models", "load_model", "model_from_dict",
     "Joint", "Link", "Payload", "RobotModel", "pseudo_inertia",
-    "ne_split", "ne_total", "TorqueSplit", "inverse_dynamics", "split_torques",
+    "OneState", "Parts", "TorqueSplit", "inverse_dynamics", "split_torques",
 ]

@@ -24,6 +24,7 @@ from __future__ import annotations
 import hashlib
 import re
 import threading
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -305,97 +306,51 @@ def _kernel(kind: str, trace, model) -> Kernel:
     return k
 
 
-def split_kernel(model) -> Kernel:
-    """Outputs: inertial (n), coriolis (n), gravity (n), total (n)."""
-    return _kernel("split", _trace_split, model)
+@dataclass(frozen=True)
+class Kernels:
+    """A model's two kernels and the values of their payload inputs. Both take
+    ``(*q, *qd, *qdd, *payload)``; ``split`` gives inertial, coriolis, gravity and total (n each),
+    ``total`` the total alone (the plain RNEA, ~60 % of the split's operations)."""
+    split: Kernel
+    total: Kernel
+    payload: tuple
 
 
-def total_kernel(model) -> Kernel:
-    """Outputs: the total (n) only."""
-    return _kernel("total", _trace_total, model)
+def kernels(model) -> Kernels:
+    """The model's kernels, traced once per structure (shared by payload variants) and looked up
+    once per model."""
+    return model.derived("newton_euler", lambda: Kernels(_kernel("split", _trace_split, model),
+                                                         _kernel("total", _trace_total, model),
+                                                         payload_vector(model)))
 
 
 CHUNK = 8192   # states per array pass: temporaries stay in cache (measured best of 1k-16k), memory bounded
 
 
-def _total_of(model) -> Kernel:
-    """The model's total kernel, looked up once per model (the fingerprint is a hash)."""
-    return model.derived("newton_euler_total", lambda: total_kernel(model))
-
-
-def kernel_and_payload(model):
-    """The model's compiled kernel and its last link's parameters, derived once per model."""
-    return model.derived("newton_euler", lambda: (split_kernel(model), payload_vector(model)))
-
-
-def compile_kernels(model) -> str:
-    """Machine code for both one-state kernels of ``model`` now (``jit.py``), instead of after
-    ``jit.AUTO_AFTER`` calls; returns the status (what was done, or why the Python kernels stay)."""
-    if jit.mode() == "off":
-        return "off (LEDYN_JIT=off)"
-    _total_of(model).compiled()
-    kern = kernel_and_payload(model)[0]
-    kern.compiled()
-    return kern.jit_status
-
-
-def one_state_kernels(model) -> tuple:
-    """``(total, split, payload)`` for a caller that evaluates one state at a time itself (the
-    node): ``total(*q, *qd, *qdd, *payload)`` gives the n torques, ``split(...)`` the 4n of
-    :func:`ne_split_flat`. Whatever the kernels are now (machine code after :func:`compile_kernels`)."""
-    total = _total_of(model)
-    split, pay = kernel_and_payload(model)
-    return total.one, split.one, pay
-
-
-def ne_total_scalar(model, args) -> tuple:
-    """The total F of eq. (2) for one state given as a flat list [q..., qd..., qdd...] of floats,
-    as a tuple of n floats (for a caller that needs it before the split, like the node)."""
-    kern = _total_of(model)
-    return kern.one(*args, *kernel_and_payload(model)[1])
-
-
-def ne_split_flat(model, args) -> tuple:
-    """The split for one state given as a flat list [q..., qd..., qdd...] of floats, as one tuple
-    of 4n floats: inertial, coriolis, gravity, total (no numpy on the way: the node's path)."""
-    kern, pay = kernel_and_payload(model)
-    return kern.one(*args, *pay)
-
-
-def ne_split_scalar(model, args):
-    """:func:`ne_split_flat` as a (4, n) array: inertial, coriolis, gravity, total."""
-    return np.array(ne_split_flat(model, args)).reshape(4, model.n)
-
-
-def ne_total(model, q, qd, qdd) -> np.ndarray:
-    """The total F of eq. (2) by the plain RNEA, for q, qd, qdd of shape (n,) or (N, n)."""
-    if q.ndim == 1:
-        return np.array(ne_total_scalar(model, q.tolist() + qd.tolist() + qdd.tolist()))
-    kern = _total_of(model)
-    pay = kernel_and_payload(model)[1]
+def _batch(kern: Kernel, pay: tuple, q, qd, qdd, out) -> None:
+    """The kernel's outputs for N states (q, qd, qdd of shape (N, n)) into ``out[output, state]``,
+    evaluated on numpy columns CHUNK states at a time."""
     N = q.shape[0]
-    res = np.empty((N, model.n))
     for lo in range(0, N, CHUNK):
         hi = min(N, lo + CHUNK)
         cols = np.concatenate((q[lo:hi], qd[lo:hi], qdd[lo:hi]), axis=1).T.copy()
         for k, v in enumerate(kern.array(*cols, *pay)):
-            res[lo:hi, k] = v
-    return res
+            out[k, lo:hi] = v
 
 
-def ne_split(model, q, qd, qdd):
-    """(inertial, coriolis, gravity, total) by Newton-Euler, for q, qd, qdd of shape (n,) or (N, n)."""
-    if q.ndim == 1:
-        return tuple(ne_split_scalar(model, q.tolist() + qd.tolist() + qdd.tolist()))
-    kern, pay = kernel_and_payload(model)
-    n = model.n
-    N = q.shape[0]
+def ne_split(model, q, qd, qdd) -> tuple:
+    """(inertial, coriolis, gravity, total), each (N, n), for a batch q, qd, qdd of shape (N, n)
+    (checked by the caller); one state at a time: :class:`~ledyn_ros.dynamics.one_state.OneState`."""
+    k = kernels(model)
+    n, N = model.n, q.shape[0]
     res = np.empty((4, n, N))
-    for lo in range(0, N, CHUNK):
-        hi = min(N, lo + CHUNK)
-        cols = np.concatenate((q[lo:hi], qd[lo:hi], qdd[lo:hi]), axis=1).T.copy()
-        out = kern.array(*cols, *pay)
-        flat = res.reshape(4 * n, N)
-        for k, v in enumerate(out):
-            flat[k, lo:hi] = v
+    _batch(k.split, k.payload, q, qd, qdd, res.reshape(4 * n, N))
     return res[0].T, res[1].T, res[2].T, res[3].T
+
+
+def ne_total(model, q, qd, qdd) -> np.ndarray:
+    """The total F of eq. (2) by the plain RNEA, (N, n), for a batch of shape (N, n)."""
+    k = kernels(model)
+    res = np.empty((q.shape[0], model.n))
+    _batch(k.total, k.payload, q, qd, qdd, res.T)
+    return res

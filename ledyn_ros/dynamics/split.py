@@ -8,7 +8,8 @@ import numpy as np
 
 from .errors import StateError
 from .lagrange_euler import le_split
-from .newton_euler import ne_split, ne_split_scalar, ne_total, ne_total_scalar
+from .newton_euler import ne_split, ne_total
+from .one_state import OneState
 
 METHODS = ("ne", "le")
 
@@ -52,16 +53,12 @@ def split_torques(model, q, qd, qdd, method: str = "ne") -> TorqueSplit:
     Both are exact; they agree to rounding. The batch path is vectorised and chunked.
     """
     if method == "ne":
-        flat = _single_state(model, q, qd, qdd)
-        if flat is not None:                      # one state: the fast path, floats all the way
-            res = ne_split_scalar(model, flat)
-            return TorqueSplit(res[0], res[1], res[2], res[3])
-    q, qd, qdd = (as_state(model, nm, x) for nm, x in (("q", q), ("qd", qd), ("qdd", qdd)))
-    if not (q.shape == qd.shape == qdd.shape):
-        raise StateError(f"q, qd and qdd must have the same shape, got {q.shape}, {qd.shape}, "
-                         f"{qdd.shape}", field="qd" if q.shape != qd.shape else "qdd")
-    if method == "ne":
-        return TorqueSplit(*ne_split(model, q, qd, qdd))
+        floats, batch = _one_or_batch(model, q, qd, qdd)
+        if batch:
+            return TorqueSplit(*ne_split(model, *batch))
+        res = np.array(OneState(model).split(*floats))
+        return TorqueSplit(res[0], res[1], res[2], res[3])
+    q, qd, qdd = _checked(model, q, qd, qdd)
     if method == "le":
         inertial, coriolis, gravity = le_split(model, q, qd, qdd)
         return TorqueSplit(inertial, coriolis, gravity, inertial + coriolis + gravity)
@@ -72,25 +69,32 @@ def inverse_dynamics(model, q, qd, qdd) -> np.ndarray:
     """The total F = D(q)q̈ + C(q, q̇) + G(q) of eq. (2) alone, for one state (n,) or a batch (N, n),
     by the plain recursive Newton-Euler pass: about 60 % of the operations of ``split_torques``,
     for a caller that needs the total first (the node publishes it before the parts)."""
-    flat = _single_state(model, q, qd, qdd)
-    if flat is not None:
-        return np.array(ne_total_scalar(model, flat))
+    floats, batch = _one_or_batch(model, q, qd, qdd)
+    if batch:
+        return ne_total(model, *batch)
+    return np.array(OneState(model).total(*floats))
+
+
+def _checked(model, q, qd, qdd):
+    """q, qd, qdd as float arrays of one shape, (n,) or (N, n), finite; raises StateError naming
+    the one that is not."""
     q, qd, qdd = (as_state(model, nm, x) for nm, x in (("q", q), ("qd", qd), ("qdd", qdd)))
     if not (q.shape == qd.shape == qdd.shape):
         raise StateError(f"q, qd and qdd must have the same shape, got {q.shape}, {qd.shape}, "
                          f"{qdd.shape}", field="qd" if q.shape != qd.shape else "qdd")
-    return ne_total(model, q, qd, qdd)
+    return q, qd, qdd
 
 
-def _single_state(model, q, qd, qdd):
-    """[q..., qd..., qdd...] as floats if all three are finite 1-D float arrays of length n, else
-    None (the general path then validates and says what is wrong)."""
+def _one_or_batch(model, q, qd, qdd):
+    """``(floats, None)`` for one state -- (q, qd, qdd) as float lists, for :class:`OneState` -- or
+    ``(None, (q, qd, qdd))`` for a batch of checked (N, n) arrays. Finite (n,) float arrays take the
+    short way; anything else is checked (StateError naming what is wrong)."""
     n = model.n
-    out = []
-    for x in (q, qd, qdd):
-        if type(x) is not np.ndarray or x.shape != (n,) or x.dtype != np.float64:
-            return None
-        out += x.tolist()
-    if not all(map(math.isfinite, out)):
-        return None
-    return out
+    if all(type(x) is np.ndarray and x.shape == (n,) and x.dtype == np.float64 for x in (q, qd, qdd)):
+        floats = (q.tolist(), qd.tolist(), qdd.tolist())
+        if all(map(math.isfinite, floats[0] + floats[1] + floats[2])):
+            return floats, None
+    q, qd, qdd = _checked(model, q, qd, qdd)
+    if q.ndim == 2:
+        return None, (q, qd, qdd)
+    return (q.tolist(), qd.tolist(), qdd.tolist()), None

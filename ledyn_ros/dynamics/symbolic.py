@@ -183,6 +183,11 @@ class Kernel:
             self.one = self.compiled()
         return self.scalar(*args)
 
+    @property
+    def is_compiled(self) -> bool:
+        """Whether machine code is at hand (and so ``one`` is it)."""
+        return self._compiled is not None and self._compiled is not self.scalar
+
     def compiled(self):
         """The machine-code kernel (compiled now if need be), or ``scalar`` if it cannot be had
         (``jit_status`` says why). Also makes ``one`` that function."""

@@ -1,7 +1,7 @@
 """The ROS 2 layer: the only part of ledyn_ros that imports rclpy or message types.
 
-- ``inverse_dynamics_node``: the node (``ros2 run ledyn_ros inverse_dynamics``), a thin adapter
-  over :func:`ledyn_ros.dynamics.split_torques`.
+- ``inverse_dynamics_node``: the node (``ros2 run ledyn_ros inverse_dynamics``): checked messages
+  in, the core's one-state call (:class:`ledyn_ros.dynamics.OneState`), torques out.
 - ``conversions``: messages <-> numpy, and the checks that reject bad messages (with a reason).
 - ``qos``: the QoS profile of every topic, in one place.
 - ``runtime``: start-up errors, SIGINT/SIGTERM handling and executors shared by the executables.

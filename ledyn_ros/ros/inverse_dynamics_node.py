@@ -2,10 +2,10 @@
 
     ros2 run ledyn_ros inverse_dynamics --ros-args --params-file config/inverse_dynamics.yaml
 
-A thin adapter over :func:`ledyn_ros.dynamics.split_torques`: messages are converted and checked at
-the edge (``conversions``), the pure core computes F = D(q)q̈ + C(q, q̇) + G(q) (report eq. 2) split
-into its three parts, and the node publishes each part, their total, the effort command and the
-report's Coriolis error. doc/node.md documents parameters, topics, QoS and diagnostics.
+Messages are converted and checked at the edge (``conversions``); the core's one-state call
+(:class:`ledyn_ros.dynamics.OneState`, from the checked floats) computes F = D(q)q̈ + C(q, q̇) + G(q)
+(report eq. 2) and its three parts; the node publishes the total, each part, the effort command and
+the report's Coriolis error. doc/node.md documents parameters, topics, QoS and diagnostics.
 """
 from __future__ import annotations
 
@@ -28,8 +28,7 @@ from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
 
 from ledyn_ros.bags import topics
-from ledyn_ros.dynamics import LedynError, PayloadError, TorqueSplit, load_model
-from ledyn_ros.dynamics.newton_euler import compile_kernels, one_state_kernels
+from ledyn_ros.dynamics import LedynError, OneState, PayloadError, TorqueSplit, load_model
 from ledyn_ros.dynamics.urdf_export import hand_frame_name
 
 from . import qos
@@ -152,8 +151,7 @@ class Arm:
     frames: tuple                  # frame_ids a payload may be given in
     payload: tuple | None = None   # (mass, com, inertia, frame_id) of the last good payload message
     kind: str = "rigid_body"
-    kernels: tuple = ()            # (total, split, payload parameters) of ``model``, see _primed
-    kernels_status: str = "not compiled"   # what compile_kernels said of them
+    dynamics: OneState | None = None   # the one-state call for ``model``, compiled (see _primed)
 
     @classmethod
     def of(cls, bare, joint_names):
@@ -186,12 +184,13 @@ class Arm:
 
 
 def _primed(model) -> dict:
-    """The Arm fields for ``model``: the model and its one-state kernels, traced and compiled to
-    machine code now (numba, ``dynamics/jit.py``; ~2 s the first time, then loaded from the disk
-    cache), not on a sample, where even the ~25 ms of tracing alone would drop the samples queued
-    meanwhile."""
-    status = compile_kernels(model)
-    return {"model": model, "kernels": one_state_kernels(model), "kernels_status": status}
+    """The Arm fields for ``model``: the model and its one-state call, its kernels traced and
+    compiled to machine code now (numba, ``dynamics/jit.py``; ~2 s the first time, then loaded from
+    the disk cache), not on a sample, where even the ~25 ms of tracing alone would drop the samples
+    queued meanwhile."""
+    dynamics = OneState(model)
+    dynamics.compile()
+    return {"model": model, "dynamics": dynamics}
 
 
 class Stats:
@@ -494,11 +493,10 @@ class InverseDynamicsNode(Node):
             self._reject(Rejected(Reason.NON_FINITE, "acceleration estimate overflows to inf"),
                          self._state_source)
             return
-        total_fn, split_fn, pay = arm.kernels
-        args = (*q, *qd, *qdd, *pay)
+        dyn = arm.dynamics
         # ~/total first, from the plain RNEA pass (60 % of the split's work): the latency that
-        # matters. The parts follow from the split kernel; their sum equals it to rounding.
-        total = total_fn(*args)
+        # matters. The parts follow from the split pass; their sum equals it to rounding.
+        total = dyn.total(q, qd, qdd)
         if not all(map(math.isfinite, total)):       # e.g. overflow at absurd speeds: publish no NaN
             self._reject(Rejected(Reason.NON_FINITE, "torques overflow to inf/NaN"), self._state_source)
             return
@@ -510,21 +508,19 @@ class InverseDynamicsNode(Node):
         out = [] if self._recorder is not None else None     # (publisher, bytes) for the bag
         self._send(self._pub["total"], state_w.render, (sec, nanosec, total), out)
 
-        n = len(q)
-        flat = split_fn(*args)
-        if not all(map(math.isfinite, flat)):        # cannot happen with a finite total; never publish it
+        parts = dyn.split(q, qd, qdd)
+        if not all(map(math.isfinite, sum(parts, ()))):   # cannot happen with a finite total; never publish it
             self._reject(Rejected(Reason.NON_FINITE, "torque parts overflow to inf/NaN"), self._state_source)
             self._record_outputs(out, t_ns)
             return
-        inertial, coriolis, gravity = flat[:n], flat[n:2 * n], flat[2 * n:3 * n]
-        values = {"total": total, "inertial": inertial, "coriolis": coriolis, "gravity": gravity}
         for part in PARTS:
-            self._send(self._pub[part], state_w.render, (sec, nanosec, values[part]), out)
+            self._send(self._pub[part], state_w.render, (sec, nanosec, getattr(parts, part)), out)
         terms = self._terms
-        cmd = values[terms[0]]
+        cmd = getattr(parts, terms[0])
         for term in terms[1:]:
-            cmd = [a + b for a, b in zip(cmd, values[term])]
+            cmd = [a + b for a, b in zip(cmd, getattr(parts, term))]
         self._send(self._pub_command, command_w.render, (cmd,), out)
+        inertial, coriolis, gravity = parts.inertial, parts.coriolis, parts.gravity
         error_pct = coriolis_error_list(coriolis, total)
         self._send(self._pub_error, state_w.render, (sec, nanosec, error_pct), out)
 
@@ -607,7 +603,7 @@ class InverseDynamicsNode(Node):
                    ("payload_frame", frame)]
         else:
             kv += [("payload_mass_kg", "0.0"), ("payload_frame", "")]
-        kv += [("command_terms", ",".join(self._terms)), ("kernels", arm.kernels_status if arm else "(no model)"),
+        kv += [("command_terms", ",".join(self._terms)), ("kernels", arm.dynamics.status if arm else "(no model)"),
                ("recorder", self._recorder_status),
                ("rerun", self._sink_status)]
 
