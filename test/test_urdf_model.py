@@ -11,7 +11,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from urdf_reference import pin_parts
 from ledyn_ros.dynamics import ModelError, inertia_matrix, load_model, split_torques
+from ledyn_ros.dynamics.errors import ModelWarning
 from ledyn_ros.dynamics.model import pseudo_inertia
 from ledyn_ros.dynamics.urdf_export import hand_frame_name, to_urdf
 from ledyn_ros.dynamics.urdf_model import model_from_urdf
@@ -306,15 +308,22 @@ def test_fixed_bodies_fold_as_pseudo_inertias(arm):
     np.testing.assert_allclose(arm.links[2].J, J, rtol=0, atol=1e-14)
 
 
-def test_moving_side_branch_is_left_out(arm):
-    """A finger on a moving joint off the chain is not part of the serial model."""
+def test_moving_side_branch_is_folded(arm):
+    """A finger on a moving joint off the chain is held (at 0, or as given) and folded into l4."""
     finger = ('<joint name="finger_joint" type="prismatic"><parent link="l4"/><child link="finger"/>'
               '<axis xyz="1 0 0"/><limit lower="0" upper="0.04" effort="10" velocity="0.1"/></joint>'
               f'<link name="finger">{inertial("0 0 0.02", "0 0 0", 0.3, 1e-4, 0, 0, 1e-4, 0, 1e-4)}</link>')
-    m = model_from_urdf(arm_urdf(finger), tip="tool0")
-    assert m.joint_names == ARM_JOINTS
+    with pytest.warns(ModelWarning, match=r"finger_joint at 0 \(into 'l4'\)"):
+        m = model_from_urdf(arm_urdf(finger), tip="tool0")
+    assert m.joint_names == ARM_JOINTS and m.locked == {"finger_joint": 0.0}
+    assert m.links[3].mass == pytest.approx(arm.links[3].mass + 0.3)
     q, qd, qdd = states(m.n, 5, seed=7)
-    assert rel_err(split_torques(m, q, qd, qdd).total, split_torques(arm, q, qd, qdd).total) == 0.0
+    for held in (0.0, 0.03):
+        mh = model_from_urdf(arm_urdf(finger), tip="tool0", locked={"finger_joint": held})
+        ref = pin_parts(arm_urdf(finger), ARM_JOINTS, q, qd, qdd, held={"finger_joint": held})
+        for p in PARTS:
+            assert rel_err(getattr(split_torques(mh, q, qd, qdd), p), ref[p]) < 1e-9, p
+    assert rel_err(split_torques(m, q, qd, qdd).total, split_torques(arm, q, qd, qdd).total) > 1e-3
 
 
 def test_unnormalised_axis_is_normalised(arm):
@@ -384,55 +393,23 @@ def test_tip_selects_one_arm():
     right = model_from_urdf(tree, tip="right_tool")
     assert left.joint_names == ["torso_joint", "left_j1", "left_j2"]
     assert right.joint_names == ["torso_joint", "right_j1", "right_j2"]
-    # the torso body carries the camera; the other arm is left out
-    assert left.links[0].mass == pytest.approx(10.5)
-    assert left.total_mass == pytest.approx(10.5 + 1.5 + 0.8)
-    # the same as the tree with the right arm removed (and the camera folded by hand)
-    q, qd, qdd = states(3, 10, seed=9)
-    only_left = _drop_arm(tree, "right")
-    pm = model_from_urdf(only_left)                   # a single leaf left: tip by default
-    assert pm.joint_names == left.joint_names
-    for method in ("ne", "le"):
-        assert rel_err(split_torques(left, q, qd, qdd, method=method).total,
-                       split_torques(pm, q, qd, qdd, method=method).total) < 1e-13
-
-
-def _drop_arm(tree: str, side: str) -> str:
-    """The tree without one arm and without the camera (so that it has a single leaf)."""
-    from lxml import etree
-    root = etree.fromstring(tree)
-    for el in list(root):
-        name = el.get("name", "")
-        if name.startswith(side + "_") or name.startswith("camera"):
-            root.remove(el)
-    # the camera's mass goes with it: put it into the torso instead, as a fixed body would fold
-    torso = root.find("link[@name='torso']")
-    torso.remove(torso.find("inertial"))
-    m_t, m_c = 10.0, 0.5
-    c = (m_t * np.array([0, 0, 0.3]) + m_c * np.array([0.1, 0, 0.7])) / (m_t + m_c)
-    I = np.diag([0.5, 0.5, 0.2]) + np.eye(3) * 0.001
-    for m, p in ((m_t, np.array([0, 0, 0.3])), (m_c, np.array([0.1, 0, 0.7]))):
-        d = p - c
-        I = I + m * (d @ d * np.eye(3) - np.outer(d, d))
-    torso.append(etree.fromstring(inertial(" ".join(repr(float(v)) for v in c), "0 0 0", m_t + m_c, I[0, 0], I[0, 1],
-                                           I[0, 2], I[1, 1], I[1, 2], I[2, 2])))
-    return etree.tostring(root, encoding="unicode")
+    # the torso body carries the camera and the other arm, held at 0
+    assert left.links[0].mass == pytest.approx(10.5 + 1.5 + 0.8)
+    assert left.locked == {"right_j1": 0.0, "right_j2": 0.0}
+    assert left.total_mass == pytest.approx(10.5 + 2 * (1.5 + 0.8))
 
 
 def test_tip_selection_matches_pinocchio():
-    """The left arm chosen by tip= against Pinocchio on the tree with the right arm removed."""
+    """The left arm chosen by tip= against Pinocchio's tree with the right arm locked."""
     tree = two_arm_tree()
-    left = model_from_urdf(tree, tip="left_tool")
-    only_left = _drop_arm(tree, "right")
-    pmodel = pin.buildModelFromXML(only_left)
-    pmodel.gravity.linear = np.array(G)
-    data = pmodel.createData()
-    assert list(pmodel.names)[1:] == left.joint_names
     q, qd, qdd = states(3, 10, seed=10)
-    for k in range(10):
-        ref = pin.rnea(pmodel, data, q[k], qd[k], qdd[k])
+    for held in ({}, {"right_j1": 0.7, "right_j2": -1.2}):
+        left = model_from_urdf(tree, tip="left_tool", locked=held)
+        ref = pin_parts(tree, left.joint_names, q, qd, qdd, held=held)
         for method in ("ne", "le"):
-            assert rel_err(split_torques(left, q[k], qd[k], qdd[k], method=method).total, ref) < 1e-9
+            s = split_torques(left, q, qd, qdd, method=method)
+            for p in PARTS:
+                assert rel_err(getattr(s, p), ref[p]) < 1e-9, (method, p)
 
 
 def test_root_in_the_middle():
@@ -458,8 +435,9 @@ def test_root_in_the_middle():
 def test_tip_in_the_middle_of_the_chain(arm):
     m = model_from_urdf(ARM, tip="elbow_housing")
     assert m.joint_names == ["j1", "j2", "j3"]
-    # l3 is expressed in elbow_housing's frame and carries it (and nothing beyond j4)
-    assert m.links[2].mass == pytest.approx(4.0)
+    # l3 is expressed in elbow_housing's frame and carries it, and what hangs beyond, held at 0
+    assert m.links[2].mass == pytest.approx(4.0 + 1.1 + 0.6 + 0.9)
+    assert m.locked == {"j4": 0.0, "j5": 0.0}
     assert not np.allclose(m.joints[2].post, np.eye(4))
 
 
@@ -491,8 +469,15 @@ def test_non_physical_inertia_names_link_and_field():
     bad = ARM.replace('iyy="0.041"', 'iyy="0.141"')
     e = refuse(bad, r"link 'l2'.*field 'inertial/inertia'.*triangle inequality", tip="tool0")
     assert (e.link, e.field) == ("l2", "inertial/inertia")
-    e = refuse(ARM.replace('ixx="0.0004"', 'ixx="-0.0004"'), r"link 'camera'.*inertial/inertia", tip="tool0")
-    assert e.link == "camera"
+    # camera (fixed to l2) not physical alone, the body l2 + camera is: loaded, with a warning naming it
+    with pytest.warns(ModelWarning, match=r"link 'camera' \(part of the rigid body of link 'l2'\): its own "
+                                          r"inertia is not physical \(must be positive semi-definite"):
+        m = model_from_urdf(ARM.replace('ixx="0.0004"', 'ixx="-0.0004"'), tip="tool0")
+    assert len(m.warnings) == 1 and "camera" in m.warnings[0]
+    # so bad that the body is not physical either: refused, naming the body and the part
+    e = refuse(ARM.replace('ixx="0.0004"', 'ixx="-1.0"'), r"link 'l2'.*inertial/inertia.*link 'camera' alone: must be "
+               r"positive semi-definite", tip="tool0")
+    assert e.link == "l2"
 
 
 def test_negative_mass_names_link_and_field():

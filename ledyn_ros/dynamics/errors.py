@@ -42,3 +42,8 @@ class StateError(LedynError):
     def __init__(self, message: str, *, field: str | None = None):
         self.field = field
         super().__init__(f"{field}: {message}" if field else message)
+
+
+class ModelWarning(UserWarning):
+    """A robot model loaded, with something worth knowing (folded joints, a part admitted
+    although its own inertia is not physical...). The same text is in ``model.warnings``."""

@@ -31,12 +31,14 @@ def _frozen(a) -> np.ndarray:
     return a
 
 
-def check_inertial(mass, com, inertia, fail):
+def check_inertial(mass, com, inertia, fail, slack: float = 0.0):
     """Check one rigid body (mass, COM (3,), inertia about the COM (3,3)); ``fail(field, msg)`` raises.
 
     Returns the three as float arrays. Rejects non-finite numbers, negative mass, a tensor that is
     not symmetric, not positive semi-definite, or whose principal moments break the triangle
-    inequality (I_a + I_b >= I_c), which no real body can have.
+    inequality (I_a + I_b >= I_c), which no real body can have. ``slack`` (>= 0) relaxes the
+    triangle inequality to I_a + I_b >= (1 - slack)·I_c, for real data slightly off
+    (:func:`triangle_excess` tells how far off a tensor is).
     """
     try:
         m = float(mass)
@@ -69,10 +71,20 @@ def check_inertial(mass, com, inertia, fail):
     tol = INERTIA_RTOL * scale
     if lam[0] < -tol:
         fail("inertia", f"must be positive semi-definite, eigenvalues {lam.tolist()}")
-    if lam[0] + lam[1] < lam[2] - tol:
+    if lam[0] + lam[1] < (1.0 - slack) * lam[2] - tol:
         fail("inertia", f"principal moments {lam.tolist()} break the triangle inequality "
-                        "I_a + I_b >= I_c")
+                        f"I_a + I_b >= I_c by {100 * triangle_excess(I):.3g} %"
+                        + (f" (more than the inertia tolerance {slack})" if slack else ""))
     return m, c, I
+
+
+def triangle_excess(inertia) -> float:
+    """How far a symmetric inertia tensor breaks the triangle inequality, relative to its largest
+    principal moment: (I_c − I_a − I_b)/I_c, 0 when it holds."""
+    lam = np.linalg.eigvalsh(0.5 * (np.asarray(inertia, dtype=float) + np.asarray(inertia, dtype=float).T))
+    if lam[2] <= 0:
+        return 0.0
+    return max(0.0, float((lam[2] - lam[0] - lam[1]) / lam[2]))
 
 
 def pseudo_inertia(mass: float, com, inertia_com) -> np.ndarray:
@@ -137,11 +149,12 @@ class Joint:
 
 @dataclass(frozen=True, eq=False)
 class Payload:
-    """What the hand carries, in the last link's frame."""
+    """What the hand carries, in frame ``frame`` (None: the last link's frame)."""
     mass: float
     com: np.ndarray
     inertia: np.ndarray       # about the payload's own COM
     kind: str                 # "rigid_body" (parallel-axis) | "paper" (report eq. 18)
+    frame: str | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -155,6 +168,12 @@ class RobotModel:
     convention: str = "general"
     payload: Payload | None = None
     bare_links: tuple | None = field(default=None, repr=False)   # the links without payload
+    # frames a payload may be given in: name -> 4x4 pose in the last link's frame (None: that
+    # frame alone, under the last link's name); see with_payload
+    frames: dict | None = field(default=None, repr=False)
+    warnings: tuple = field(default=(), repr=False)              # what loading let through, worded
+    # moving joints of the description held rigid in the model (folded into a body): name -> position
+    locked: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self):
         if len(self.joints) != len(self.links):
@@ -191,6 +210,22 @@ class RobotModel:
         return _frozen(np.stack([l.J for l in self.links]))
 
     @property
+    def payload_frames(self) -> tuple:
+        """Names of the frames ``with_payload(frame=)`` accepts, the last link frame first."""
+        return tuple(self.frames) if self.frames else (self.links[-1].name,)
+
+    def frame_pose(self, frame: str | None) -> np.ndarray:
+        """Pose (4x4) of payload frame ``frame`` in the last link's frame; raises PayloadError
+        listing the accepted frames for any other."""
+        if frame is None or (not self.frames and frame == self.links[-1].name):
+            return np.eye(4)
+        if not self.frames or frame not in self.frames:
+            raise PayloadError(f"'{frame}' is not a frame rigidly attached to the last moving link "
+                               f"'{self.links[-1].name}'; accepted: {', '.join(self.payload_frames)}",
+                               field="frame")
+        return np.asarray(self.frames[frame], dtype=float)
+
+    @property
     def total_mass(self) -> float:
         return float(sum(l.mass for l in self.links))
 
@@ -205,12 +240,15 @@ class RobotModel:
         return cache[key]
 
     # ---- payloads (report §4.1) -----------------------------------------------------------
-    def with_payload(self, mass: float, com=(0.0, 0.0, 0.0), inertia=None, kind: str = "rigid_body"):
+    def with_payload(self, mass: float, com=(0.0, 0.0, 0.0), inertia=None, kind: str = "rigid_body",
+                     frame: str | None = None):
         """A new model whose hand carries ``mass`` kg; any payload this model had is replaced.
 
         kind="rigid_body": a body with its COM ``com`` and inertia about that COM ``inertia`` (3x3,
-            default zero: a point mass), in the last link's frame, joined to the last link by the
-            parallel-axis theorem. Pseudo-inertias add: J_n' = J_n + J_load.
+            default zero: a point mass), given in ``frame`` (default: the last link's frame; else
+            one of ``payload_frames``, e.g. a URDF tool frame fixed to the last moving link: COM
+            and inertia are moved into the last link's frame, c' = R c + p, I' = R I Rᵀ), joined
+            to the last link by the parallel-axis theorem. Pseudo-inertias add: J_n' = J_n + J_load.
         kind="paper": the report's eq. 18, J_n' = (m_n + m_load)/m_n · J_n — the load takes the
             last link's COM and radii of gyration; ``com`` and ``inertia`` must be left at defaults.
         """
@@ -221,6 +259,7 @@ class RobotModel:
         def fail(fld, msg):
             raise PayloadError(msg, field=fld)
 
+        T = self.frame_pose(frame)
         m, c, I = check_inertial(mass, com, inertia, fail)
         last = self.bare_links[-1]
         if m == 0.0 and kind == "rigid_body" and not np.any(I):
@@ -233,10 +272,11 @@ class RobotModel:
                 fail("kind", f"eq. 18 needs a last link with mass, '{last.name}' has {last.mass}")
             J = last.J * ((last.mass + m) / last.mass) if m > 0 else last.J
         else:
-            J = last.J + pseudo_inertia(m, c, I)
+            R = T[:3, :3]
+            J = last.J + pseudo_inertia(m, R @ c + T[:3, 3], R @ I @ R.T)
         mn, cn, In = inertial_from_pseudo(J)
         loaded = Link(last.name, mn, _frozen(cn), _frozen(0.5 * (In + In.T)))
-        payload = Payload(m, _frozen(c), _frozen(I), kind) if m > 0 else None
+        payload = Payload(m, _frozen(c), _frozen(I), kind, frame) if m > 0 else None
         return dataclasses.replace(self, links=self.bare_links[:-1] + (loaded,), payload=payload,
                                    bare_links=self.bare_links)
 

@@ -1,4 +1,4 @@
-"""Robot models from URDF: the serial chain between two links of a URDF tree (issue 6).
+"""Robot models from URDF: the serial chain between two links of a URDF tree.
 
     from ledyn_ros.dynamics import load_model
     m = load_model("arm.urdf", root="base_link", tip="tool0")     # or a URDF string, or model_from_urdf
@@ -12,25 +12,34 @@ How a URDF chain becomes a :class:`~ledyn_ros.dynamics.model.RobotModel` (see al
   normalised; ``offset`` is 0; ``post`` is the identity, except for the last joint (below).
 * Link frames. Model link i is the child link of moving joint i, in that URDF link's own frame,
   except the last one, which is expressed in the frame of the ``tip`` link: the last joint's
-  ``post`` is the fixed transform from its child link to ``tip``. So a payload (``with_payload``),
-  whose COM is given in the last link's frame, is given in the tip frame (a flange, ``tool0``...).
+  ``post`` is the fixed transform from its child link to ``tip``. A payload (``with_payload``) is
+  given in the tip frame by default, or in any link rigidly attached to the last moving link
+  (``frame=``: the model's ``frames`` hold their poses in the tip frame).
 * Inertials. A link's ``<inertial>`` (origin xyz/rpy, mass, full inertia tensor about the COM in the
   inertial frame) becomes COM = the origin's translation and inertia R·I·Rᵀ in the link frame.
-  Every link rigidly attached to a moving link through fixed joints (on the path or hanging off it)
-  is part of that body: its mass, COM and inertia are added by the parallel-axis theorem. Links
-  attached to the base through fixed joints only never move and are left out, as is every subtree
-  hanging off the chain through a moving joint (a gripper's fingers, another arm): the model is the
-  serial chain only.
+  Every link rigidly attached to a moving link is part of that body: through fixed joints (on the
+  path or hanging off it), and through moving joints off the chain, which are held at
+  ``locked[name]`` (default 0; a mimic joint follows its held master) and listed in a warning and
+  in ``model.locked``. Masses, COMs and inertias add by the parallel-axis theorem. Links attached
+  to the root through fixed joints only never move and are left out, and so is anything hanging
+  off them (a second arm on a fixed torso moves nothing the chain carries).
 * Checks, each raising :class:`ModelError` naming the element: XML that is not well formed (no
-  recovery), DTDs and entities, xacro elements, missing or duplicate names, dangling parent/child
-  links, a link with two parents, numbers that are malformed or not finite, a missing
-  ``<inertial>`` on the child link of a moving joint, a missing ``<mass>`` or inertia component
-  (never defaulted), a non-physical inertia (``model.check_inertial``), a zero axis, a missing
-  ``<limit>`` or limit effort/velocity on a revolute or prismatic joint, mimic, floating and planar
-  joints on the chain, unknown ``root``/``tip`` links, a tip not below the root, and a branching tree
-  with no ``tip`` (the message names the branching link and the leaves to choose from).
+  recovery), DTDs and entities, xacro left unexpanded (an element or attribute in a xacro
+  namespace, a ``${...}``/``$(...)`` expression; the bare ``xmlns:xacro`` declaration that xacro's
+  output keeps is harmless), missing or duplicate names, dangling parent/child links, a link with
+  two parents, numbers that are malformed or not finite, a missing ``<inertial>`` on the child
+  link of a moving joint of the chain, a missing ``<mass>`` or inertia component (never
+  defaulted), a body (after folding) whose inertia is not physical (``model.check_inertial``,
+  with ``inertia_tolerance`` as relative slack on the triangle inequality, admitted with a
+  warning), a zero axis, a missing ``<limit>`` or limit effort/velocity on a revolute or prismatic
+  joint, mimic, floating and planar joints on the chain (a fixed base is assumed), unknown
+  ``root``/``tip`` links, a tip not below the root, and a branching tree with no ``tip`` (the
+  message names the branching link and the leaves to choose from). A link that is not physical
+  on its own although its body is gets a warning naming it. Warnings are
+  :class:`~ledyn_ros.dynamics.errors.ModelWarning` s, their text also in ``model.warnings``.
 
-Parsing: the document is read by lxml with a strict parser (no recovery, no network, no entity
+Parsing: the document (a string or bytes whose first character after blanks and a byte-order mark
+is '<', else a path) is read by lxml with a strict parser (no recovery, no network, no entity
 expansion, no DTD); the checks above run on that XML tree, then ``yourdfpy`` (a maintained URDF
 parser on PyPI) builds the link/joint structure from its links and joints, stripped of visuals,
 collisions and everything else that plays no part in the dynamics: it never loads a mesh or fetches
@@ -44,14 +53,16 @@ import difflib
 import io
 import os
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
 from lxml import etree
 
-from .errors import ModelError
-from .model import PRISMATIC, REVOLUTE, Joint, Link, RobotModel, check_inertial
-from .transforms import inverse
+from .errors import ModelError, ModelWarning
+from .loader import urdf_text
+from .model import PRISMATIC, REVOLUTE, Joint, Link, RobotModel, check_inertial, triangle_excess
+from .transforms import axis_motion, inverse
 
 STRING_SOURCE = "<urdf string>"
 URDF_JOINT_TYPES = ("revolute", "continuous", "prismatic", "fixed", "floating", "planar")
@@ -59,7 +70,11 @@ MOVING_TYPES = {"revolute": REVOLUTE, "continuous": REVOLUTE, "prismatic": PRISM
 INERTIA_ATTRS = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
 AXIS_MIN_NORM = 1e-9
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z")
-_XACRO_NS = ("http://www.ros.org/wiki/xacro", "http://wiki.ros.org/xacro")
+
+
+def _is_xacro_ns(uri) -> bool:
+    """http://www.ros.org/wiki/xacro, http://ros.org/wiki/xacro, http://wiki.ros.org/xacro, ..."""
+    return bool(uri) and uri.rstrip("/#").endswith("/xacro")
 
 
 # ---- errors ---------------------------------------------------------------------------------
@@ -88,10 +103,12 @@ class _Where:
 
 
 def _read(source) -> tuple[bytes, str]:
+    """The document's bytes and its name (see ``loader.urdf_text``: a string is a document or a path)."""
+    text = urdf_text(source)
+    if text is not None:
+        return text, STRING_SOURCE
     if isinstance(source, bytes):
-        return source.lstrip(), STRING_SOURCE
-    if isinstance(source, str) and source.lstrip().startswith("<"):
-        return source.lstrip().encode("utf-8"), STRING_SOURCE
+        return source, STRING_SOURCE           # no '<' at all: the XML parser says what is wrong
     if isinstance(source, (str, os.PathLike)):
         p = Path(source)
         try:
@@ -115,9 +132,16 @@ def _parse_xml(data: bytes, w: _Where):
     for el in root.iter():
         if not isinstance(el.tag, str):
             w.fail("entity references are not accepted in a URDF", field="xml")
-        if etree.QName(el).namespace in _XACRO_NS:
-            w.fail(f"<{etree.QName(el).localname}> is a xacro element: expand the file with xacro "
-                   "first", field="xml")
+        if _is_xacro_ns(etree.QName(el).namespace):
+            w.fail(f"<{etree.QName(el).localname}> is a xacro element: expand with xacro first "
+                   "(xacro arm.urdf.xacro > arm.urdf)", field="xml")
+        for attr, value in el.attrib.items():
+            # xacro's output keeps the xmlns:xacro declaration, harmless; anything *in* the
+            # namespace, or a ${...}/$(...) expression, is xacro left unexpanded
+            if _is_xacro_ns(etree.QName(attr).namespace) or "${" in value or "$(" in value:
+                w.fail(f"<{etree.QName(el).localname} {etree.QName(attr).localname}=\"{value}\"> is xacro "
+                       "(a xacro attribute or expression): expand with xacro first "
+                       "(xacro arm.urdf.xacro > arm.urdf)", field="xml")
     if root.tag != "robot":
         w.fail(f"the document element must be <robot>, got <{root.tag}>", field="robot")
     if not root.get("name"):
@@ -277,13 +301,15 @@ def _yourdfpy_robot(root, w):
 
 
 def _leaves(start, children, joints):
-    out, stack = [], [start]
+    """The leaves below ``start`` that hang from it through at least one moving joint (a leaf
+    fixed to ``start`` through fixed joints only -- UR's ``base``, a world frame -- never moves)."""
+    out, stack = [], [(start, False)]
     while stack:
-        ln = stack.pop()
+        ln, moved = stack.pop()
         kids = children[ln]
-        if not kids:
+        if not kids and moved:
             out.append(ln)
-        stack.extend(joints[j].child for j in reversed(kids))
+        stack.extend((joints[j].child, moved or joints[j].type != "fixed") for j in reversed(kids))
     return out
 
 
@@ -295,13 +321,34 @@ def _default_root(link_names, parent_joint, w):
     return roots[0]
 
 
-def _default_tip(root, children, joints, w):
+def _default_tip(root, children, parent_joint, joints, w):
+    """The one leaf below ``root`` that moves; else the last moving link when every such leaf
+    hangs from the same one (frames fixed to it -- UR's ee_link and tool0 -- are payload frames
+    of that link)."""
     leaves = _leaves(root, children, joints)
+    if not leaves:
+        w.fail(f"no moving joint below root link '{root}'", field="tip")
     if len(leaves) == 1:
         return leaves[0]
-    ln = root
-    while len(children[ln]) == 1:
-        ln = joints[children[ln][0]].child
+    ends = []
+    for leaf in leaves:
+        ln = leaf
+        while joints[parent_joint[ln]].type == "fixed":
+            ln = joints[parent_joint[ln]].parent
+        if ln not in ends:
+            ends.append(ln)
+    if len(ends) == 1:
+        return ends[0]
+    above = []
+    for ln in ends:
+        chain = [ln]
+        while chain[-1] != root:
+            chain.append(joints[parent_joint[chain[-1]]].parent)
+        above.append(chain[::-1])
+    k = 0
+    while all(len(c) > k + 1 for c in above) and len({c[k + 1] for c in above}) == 1:
+        k += 1
+    ln = above[0][k]
     w.fail(f"the tree branches at link '{ln}' (joints {', '.join(children[ln])}); give tip= one of: "
            f"{', '.join(leaves)}", link=ln, field="tip")
 
@@ -325,19 +372,32 @@ def _origin(j) -> np.ndarray:
     return np.eye(4) if j.origin is None else np.asarray(j.origin, dtype=float)
 
 
+class _Unphysical(Exception):
+    pass
+
+
 def _part(ylink, T_link, w):
-    """(name, pose of the inertial frame in the body frame, mass, inertia about the COM) or None."""
+    """(name, pose of the inertial frame in the body frame, mass, inertia about the COM, problem)
+    or None; ``problem`` says what is not physical about this link's inertia alone (or is None):
+    only the rigid body it is part of must be physical."""
     inert = ylink.inertial
     if inert is None:
         return None
     fields = {"mass": "inertial/mass", "inertia": "inertial/inertia", "com": "inertial/origin"}
 
     def fail(fld, msg):
+        if fld == "inertia":
+            raise _Unphysical(msg)
         w.link(ylink.name, msg, fields.get(fld, f"inertial/{fld}"))
 
     T_in = np.eye(4) if inert.origin is None else np.asarray(inert.origin, dtype=float)
-    m, _, I = check_inertial(inert.mass, np.zeros(3), inert.inertia, fail)
-    return ylink.name, T_link @ T_in, m, I
+    I = np.asarray(inert.inertia, dtype=float)
+    try:
+        m, _, I = check_inertial(inert.mass, np.zeros(3), I, fail)
+        problem = None
+    except _Unphysical as exc:
+        m, problem = float(inert.mass), str(exc)
+    return ylink.name, T_link @ T_in, m, I, problem
 
 
 def _combine(parts):
@@ -348,7 +408,7 @@ def _combine(parts):
     else:
         com = np.zeros(3)
     I = np.zeros((3, 3))
-    for _, T, m, Ic in parts:
+    for _, T, m, Ic, _ in parts:
         R = T[:3, :3]
         d = T[:3, 3] - com
         I += R @ Ic @ R.T
@@ -375,12 +435,140 @@ def _ro(a) -> np.ndarray:
     return a
 
 
-def model_from_urdf(source, root=None, tip=None, name=None, gravity=(0.0, 0.0, -9.81)) -> RobotModel:
+def _locked_positions(coords, yjoints, locked, w) -> dict:
+    """The position of every moving joint that is no model joint: ``locked[name]`` (default 0); a
+    mimic joint follows its master (q = multiplier·q_master + offset)."""
+    locked = dict(locked or {})
+    for jn, q in locked.items():
+        j = yjoints.get(jn)
+        if j is None or j.type not in MOVING_TYPES:
+            w.fail(f"locked: '{jn}' is no revolute, continuous or prismatic joint of the robot", field="locked")
+        if jn in coords:
+            w.joint(jn, "is a joint of the model, it cannot be locked", "locked")
+        if j.mimic is not None:
+            w.joint(jn, f"mimics joint '{j.mimic.joint}': lock that one instead", "locked")
+        try:
+            locked[jn] = float(q)
+        except (TypeError, ValueError):
+            w.joint(jn, f"locked position must be a number, got {q!r}", "locked")
+        if not np.isfinite(locked[jn]):
+            w.joint(jn, f"locked position must be finite, got {q!r}", "locked")
+    out = {}
+
+    def position(jn, seen=()):
+        if jn in out:
+            return out[jn]
+        j = yjoints[jn]
+        if j.mimic is None:
+            out[jn] = locked.get(jn, 0.0)
+            return out[jn]
+        master = j.mimic.joint
+        if master not in yjoints or yjoints[master].type not in MOVING_TYPES:
+            w.joint(jn, f"mimics '{master}', which is no moving joint of the robot", "mimic")
+        if master in coords:
+            w.joint(jn, f"mimics joint '{master}' of the model but hangs off it: it is not rigid; "
+                        "choose a tip below it", "mimic")
+        if master in seen:
+            w.joint(jn, "mimic joints form a loop", "mimic")
+        mult = 1.0 if j.mimic.multiplier is None else float(j.mimic.multiplier)
+        off = 0.0 if j.mimic.offset is None else float(j.mimic.offset)
+        out[jn] = mult * position(master, seen + (jn,)) + off
+        return out[jn]
+
+    for jn, j in yjoints.items():
+        if j.type in MOVING_TYPES and jn not in coords:
+            position(jn)
+    return out
+
+
+def _axis(j, w) -> np.ndarray:
+    u = np.asarray(j.axis if j.axis is not None else (1.0, 0.0, 0.0), dtype=float)
+    norm = float(np.linalg.norm(u))
+    if not norm > AXIS_MIN_NORM:
+        w.joint(j.name, f"axis {u.tolist()} has no direction", "axis xyz")
+    return u / norm
+
+
+def _walk(root, coords, children, yjoints, ylinks, positions, w):
+    """The bodies of the model from ``root`` down: every joint in ``coords`` starts a body, every
+    other joint is rigid (fixed, or moving and held at ``positions``).
+
+    Returns (joints, parents, bodies, frames, folded): one dict per model joint in depth-first
+    order (children in document order), the index of each one's parent body (-1: the root), the
+    parts of each body posed in its link frame, the links rigidly attached to each body (name ->
+    pose; links past a held moving joint are not), and the held moving joints hanging from a moving body (name, position, that body's link).
+    """
+    joints, parents, bodies, frames, folded = [], [], [], [], []
+
+    def walk(link, T, body, rigid):
+        if body >= 0:
+            p = _part(ylinks[link], T, w)
+            if p is not None:
+                bodies[body].append(p)
+            if rigid:
+                frames[body][link] = T
+        for jn in children[link]:
+            j = yjoints[jn]
+            if jn in coords:
+                if j.type in ("floating", "planar"):
+                    w.joint(jn, f"is a {j.type} joint: a fixed base is assumed; give root='{j.child}' "
+                                "to take the robot from the link it carries", "type")
+                if ylinks[j.child].inertial is None:
+                    w.link(j.child, f"has no <inertial>, but joint '{jn}' moves it (give its mass, origin "
+                                    "and inertia; <mass value=\"0\"/> for a massless link)", "inertial")
+                joints.append(dict(name=jn, type=MOVING_TYPES[j.type], pre=T @ _origin(j), axis=_axis(j, w),
+                                   mimic=j.mimic, **_limits(j)))
+                parents.append(body)
+                bodies.append([])
+                frames.append({})
+                walk(j.child, np.eye(4), len(joints) - 1, True)
+            elif j.type == "fixed":
+                walk(j.child, T @ _origin(j), body, rigid)
+            elif body >= 0:              # a moving joint off the model, on a moving body: held
+                if j.type in ("floating", "planar"):
+                    w.joint(jn, f"is a {j.type} joint hanging off the model: it cannot be held rigid",
+                            "type")
+                motion = axis_motion(_axis(j, w), j.type == "prismatic", positions[jn])
+                folded.append((jn, positions[jn], yjoints[joints[body]["name"]].child))
+                walk(j.child, T @ _origin(j) @ motion, body, False)
+            # a moving joint on the root's rigid part moves nothing the model carries: left out
+
+    walk(root, np.eye(4), -1, True)
+    return joints, parents, bodies, frames, folded
+
+
+def _check_body(lname, parts, tolerance, w, notes):
+    """The body's (mass, COM, inertia about the COM) after checking it (with ``tolerance``) and
+    noting the links fixed to it that are not physical on their own."""
+    M, com, I = _combine(parts)
+    bad = [(n, prob) for n, _, _, _, prob in parts if prob is not None]
+    alone = "".join(f"; link '{n}' alone: {prob}" for n, prob in bad)
+
+    def fail(fld, msg):
+        w.link(lname, f"the rigid body (with the links fixed to it): {msg}{alone}", f"inertial/{fld}")
+
+    M, com, I = check_inertial(M, com, I, fail, slack=tolerance)
+    excess = triangle_excess(I)
+    if excess > 1e-9:
+        notes.append(f"link '{lname}': the rigid body's principal moments break the triangle "
+                     f"inequality by {100 * excess:.3g} %, admitted by inertia_tolerance={tolerance}")
+    for n, prob in bad:
+        if n != lname or len(parts) > 1:
+            notes.append(f"link '{n}' (part of the rigid body of link '{lname}'): its own inertia is not "
+                         f"physical ({prob}); the body it is part of is, so it is loaded")
+    return M, com, I
+
+
+def model_from_urdf(source, root=None, tip=None, name=None, gravity=(0.0, 0.0, -9.81), locked=None,
+                    inertia_tolerance: float = 0.0) -> RobotModel:
     """The serial chain from link ``root`` to link ``tip`` of a URDF (a document string or a path).
 
-    ``root`` defaults to the URDF's root link, ``tip`` to the single leaf below ``root`` (a tree
-    that branches needs ``tip``). ``name`` defaults to the robot's name; ``gravity`` is in the root
-    link's frame. See the module docstring for the link frames, folding of fixed joints and checks.
+    ``root`` defaults to the URDF's root link, ``tip`` to the single leaf below ``root`` reached
+    through a moving joint (a tree that branches needs ``tip``). Moving joints off the chain are
+    held at ``locked[name]`` (default 0) and their links folded into the body they hang from.
+    ``inertia_tolerance`` is the relative slack on the triangle inequality of each body's inertia.
+    ``name`` defaults to the robot's name; ``gravity`` is in the root link's frame. See the module
+    docstring for the link frames, folding and checks.
     """
     data, src = _read(source)
     w = _Where(src)
@@ -390,6 +578,12 @@ def model_from_urdf(source, root=None, tip=None, name=None, gravity=(0.0, 0.0, -
         w.fail(f"must be 3 numbers, got {gravity!r}", field="gravity")
     if g.shape != (3,) or not np.all(np.isfinite(g)):
         w.fail(f"must be 3 finite numbers, got {gravity!r}", field="gravity")
+    try:
+        tolerance = float(inertia_tolerance)
+    except (TypeError, ValueError):
+        tolerance = float("nan")
+    if not 0.0 <= tolerance < 1.0:
+        w.fail(f"must be a number in [0, 1), got {inertia_tolerance!r}", field="inertia_tolerance")
 
     xml = _parse_xml(data, w)
     link_names, parent_joint, children = _check_tree(xml, w)
@@ -405,69 +599,42 @@ def model_from_urdf(source, root=None, tip=None, name=None, gravity=(0.0, 0.0, -
             w.fail(f"unknown {fld} link '{val}'; {hint}the robot's {len(link_names)} links are: {shown}",
                    field=fld)
     root = _default_root(link_names, parent_joint, w) if root is None else root
-    tip = _default_tip(root, children, yjoints, w) if tip is None else tip
+    tip = _default_tip(root, children, parent_joint, yjoints, w) if tip is None else tip
     path = _path(root, tip, parent_joint, yjoints, w)
-    on_path = set(path)
-
-    joints, bodies = [], []          # bodies[i]: parts of moving link i, posed in its link frame
-    T = np.eye(4)                    # pose of the current path link in the current body's frame
-
-    def absorb(link_name, T_link):
-        """Add a link and everything fixed to it off the path to the current body."""
-        if bodies:
-            p = _part(ylinks[link_name], T_link, w)
-            if p is not None:
-                bodies[-1].append(p)
-        for jn in children[link_name]:
-            j = yjoints[jn]
-            if jn not in on_path and j.type == "fixed":
-                absorb(j.child, T_link @ _origin(j))
-
-    absorb(root, T)
-    for jn in path:
-        j = yjoints[jn]
-        if j.type == "fixed":
-            T = T @ _origin(j)
-            absorb(j.child, T)
-            continue
-        if j.type in ("floating", "planar"):
-            w.joint(jn, f"is a {j.type} joint: a {j.type} base is not a serial arm; give root="
-                        f"'{j.child}' to take the arm from the link it carries", "type")
-        if j.mimic is not None:
-            w.joint(jn, f"mimics joint '{j.mimic.joint}': mimic joints are not supported", "mimic")
-        u = np.asarray(j.axis if j.axis is not None else (1.0, 0.0, 0.0), dtype=float)
-        norm = float(np.linalg.norm(u))
-        if not norm > AXIS_MIN_NORM:
-            w.joint(jn, f"axis {u.tolist()} has no direction", "axis xyz")
-        if ylinks[j.child].inertial is None:
-            w.link(j.child, f"has no <inertial>, but joint '{jn}' moves it (give its mass, origin "
-                            "and inertia; <mass value=\"0\"/> for a massless link)", "inertial")
-        joints.append(dict(name=jn, type=MOVING_TYPES[j.type], pre=T @ _origin(j), axis=u / norm,
-                           offset=0.0, **_limits(j)))
-        bodies.append([])
-        T = np.eye(4)
-        absorb(j.child, T)
+    coords = {jn for jn in path if yjoints[jn].type != "fixed"}
+    positions = _locked_positions(coords, yjoints, locked, w)
+    joints, parents, bodies, frames, folded = _walk(root, coords, children, yjoints, ylinks, positions, w)
     if not joints:
         w.fail(f"no revolute, continuous or prismatic joint between root '{root}' and tip '{tip}'",
                field="tip")
+    for jd in joints:
+        if jd["mimic"] is not None:
+            w.joint(jd["name"], f"mimics joint '{jd['mimic'].joint}': mimic joints are not supported",
+                    "mimic")
 
     # the last link is expressed in the tip's frame: post = pose of the tip in that link's frame
+    T = frames[-1][tip]
     T_inv = inverse(T)
-    bodies[-1] = [(n, T_inv @ Tp, m, I) for n, Tp, m, I in bodies[-1]]
+    bodies[-1] = [(n, T_inv @ Tp, m, I, prob) for n, Tp, m, I, prob in bodies[-1]]
+    tip_frames = {tip: np.eye(4)}
+    tip_frames.update((n, T_inv @ Tf) for n, Tf in frames[-1].items() if n != tip)
+    notes = []
+    if folded:
+        notes.append("moving joints off the chain held rigid and folded into the body they hang from: "
+                     + ", ".join(f"{jn} at {q:g} (into '{body}')" for jn, q, body in folded))
     model_joints, model_links = [], []
     for k, (jd, parts) in enumerate(zip(joints, bodies)):
         last = k == len(joints) - 1
         post = T if last else np.eye(4)
         lname = yjoints[jd["name"]].child
-        M, com, I = _combine(parts)
-
-        def fail(fld, msg, _l=lname):
-            w.link(_l, f"the rigid body (with the links fixed to it): {msg}", f"inertial/{fld}")
-
-        M, com, I = check_inertial(M, com, I, fail)
+        M, com, I = _check_body(lname, parts, tolerance, w, notes)
         model_joints.append(Joint(jd["name"], jd["type"], _ro(jd["pre"]), _ro(jd["axis"]), 0.0, _ro(post),
                                   lower=jd["lower"], upper=jd["upper"], velocity=jd["velocity"],
                                   effort=jd["effort"]))
         model_links.append(Link(lname, M, _ro(com), _ro(I)))
+    for note in notes:
+        warnings.warn(f"{src}: {note}", ModelWarning, stacklevel=2)
     return RobotModel(str(name) if name is not None else robot.name, tuple(model_joints),
-                      tuple(model_links), _ro(g), source=src, convention="urdf")
+                      tuple(model_links), _ro(g), source=src, convention="urdf",
+                      frames={n: _ro(Tf) for n, Tf in tip_frames.items()}, warnings=tuple(notes),
+                      locked={jn: q for jn, q, _ in folded})

@@ -164,8 +164,8 @@ def payload_arrays(msg, frames) -> tuple[float, np.ndarray, np.ndarray]:
     """
     frames = tuple(frames)
     if msg.header.frame_id not in frames:
-        raise Rejected(Reason.PAYLOAD_FRAME,
-                       f"frame_id '{msg.header.frame_id}' is not the last link's frame {list(frames)}")
+        raise Rejected(Reason.PAYLOAD_FRAME, f"frame_id '{msg.header.frame_id}' is not a frame fixed to the "
+                                             f"last moving link; accepted: {', '.join(frames)}")
     i = msg.inertia
     mass = float(i.m)
     com = np.array([i.com.x, i.com.y, i.com.z], dtype=np.float64)

@@ -159,7 +159,9 @@ class Arm:
         if len(names) != bare.n:
             raise StartupError(f"parameter 'joint_names': {len(names)} names for the {bare.n} joints of "
                                f"model '{bare.name}'")
-        frames = (bare.links[-1].name, hand_frame_name(bare))
+        # a URDF model names the frames fixed to its last moving link; a YAML model's last link
+        # frame also goes by the name of the hand frame of its URDF export
+        frames = bare.payload_frames if bare.frames else (bare.links[-1].name, hand_frame_name(bare))
         return cls(bare, bare, names, JointMatcher(names), frames)
 
     def with_payload(self, payload, kind: str) -> "Arm":
@@ -169,15 +171,17 @@ class Arm:
             return replace(self, **_primed(self.bare), payload=None, kind=kind)
         mass, com, inertia, frame = payload
         if frame not in self.frames:
-            raise Rejected(Reason.PAYLOAD_FRAME, f"frame_id '{frame}' is not the last link's frame "
-                                                 f"{list(self.frames)}")
+            raise Rejected(Reason.PAYLOAD_FRAME, f"frame_id '{frame}' is not a frame fixed to the last "
+                                                 f"moving link; accepted: {', '.join(self.frames)}")
+        frame_arg = frame if self.bare.frames else None
         if mass == 0.0:                # an empty hand
             return replace(self, **_primed(self.bare), payload=payload, kind=kind)
         try:
             if kind == "paper":       # eq. 18: only the mass; the load takes the last link's COM and gyration
                 model = self.bare.with_payload(mass, kind="paper")
             else:
-                model = self.bare.with_payload(mass, com=com, inertia=inertia, kind="rigid_body")
+                model = self.bare.with_payload(mass, com=com, inertia=inertia, kind="rigid_body",
+                                               frame=frame_arg)
         except PayloadError as exc:
             raise Rejected(payload_reason(exc), str(exc)) from None
         return replace(self, **_primed(model), payload=payload, kind=kind)

@@ -1,0 +1,231 @@
+"""Real robot descriptions as users have them (the pinned example-robot-data wheel) against
+Pinocchio: chains chosen by root/tip with the bodies off the chain folded rigidly at their held
+positions (Pinocchio: buildReducedModel with those joints locked there), payloads in tool frames,
+the tip chosen by default, xacro and byte-order marks, the inertia checks on folded bodies.
+
+Plain pytest, no ROS.
+"""
+from __future__ import annotations
+
+import re
+import warnings
+
+import numpy as np
+import pytest
+from lxml import etree
+
+from urdf_reference import PARTS, description, pin_parts, rel_err, states
+from ledyn_ros.dynamics import ModelError, PayloadError, load_model, split_torques
+from ledyn_ros.dynamics.errors import ModelWarning
+
+# (description, root, tip, the moving joints held, with a position for some of them)
+CHAINS = {
+    "panda": ("panda_description/urdf/panda.urdf", "panda_link0", "panda_hand_tcp",
+              {"panda_finger_joint1": 0.03}),
+    "ur5": ("ur_description/urdf/ur5_robot.urdf", None, "tool0", {}),
+    "kinova": ("kinova_description/robots/kinova.urdf", None, "j2s6s200_end_effector", {}),
+    "pr2_right_arm": ("pr2_description/urdf/pr2.urdf", None, "r_gripper_palm_link",
+                      {"head_pan_joint": 0.7, "head_tilt_joint": -0.3, "l_shoulder_pan_joint": 0.4,
+                       "l_elbow_flex_joint": -1.1, "r_gripper_l_finger_joint": 0.05}),
+    "baxter_left_arm": ("baxter_description/urdf/baxter.urdf", None, "left_gripper",
+                        {"l_gripper_l_finger_joint": 0.01}),
+    "tiago_arm": ("tiago_description/robots/tiago.urdf", None, "arm_tool_link",
+                  {"head_1_joint": 0.4, "hand_thumb_joint": 0.5}),
+    "talos_left_arm": ("talos_data/robots/talos_full_v2.urdf", None, "gripper_left_base_link",
+                       {"arm_right_4_joint": -1.2, "head_2_joint": 0.2, "gripper_left_joint": -0.4}),
+    "xarm7": ("xarm_description/urdf/xarm7.urdf", None, None, {}),
+}
+
+
+def load(text, **kw):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ModelWarning)
+        return load_model(text, **kw)
+
+
+@pytest.mark.parametrize("robot", sorted(CHAINS))
+def test_real_chain_matches_pinocchio_reduced_model(robot):
+    rel, root, tip, locked = CHAINS[robot]
+    text = description(rel)
+    m = load(text, root=root, tip=tip, locked=locked)
+    assert set(locked) <= set(m.locked)
+    assert all(m.locked[j] == q for j, q in locked.items())
+    q, qd, qdd = states(m.n, 12, seed=len(robot))
+    ref = pin_parts(text, m.joint_names, q, qd, qdd, held=m.locked)
+    s = split_torques(m, q, qd, qdd)
+    for p in PARTS:
+        assert rel_err(getattr(s, p), ref[p]) < 1e-9, p
+    one = split_torques(m, q[0], qd[0], qdd[0])              # the one-state path too
+    assert rel_err(one.total, ref["total"][0]) < 1e-9
+
+
+def test_held_positions_matter_and_are_listed():
+    """PR2 torso to right arm: the head and the left arm are folded into the torso at their held
+    positions (tens of kg); moving them changes the torso's torque, and the warning lists them."""
+    text = description(CHAINS["pr2_right_arm"][0])
+    with pytest.warns(ModelWarning, match=r"held rigid and folded.*l_shoulder_pan_joint at 0 \(into 'torso_lift_link'\)"):
+        m0 = load_model(text, tip="r_gripper_palm_link")
+    m1 = load(text, tip="r_gripper_palm_link", locked={"l_shoulder_lift_joint": 1.0, "l_elbow_flex_joint": -1.5})
+    assert m0.joint_names == m1.joint_names and m0.joint_names[0] == "torso_lift_joint"
+    assert m0.links[0].mass > 40.0                          # the torso carries the head and the left arm
+    assert m1.links[0].mass == m0.links[0].mass
+    assert np.abs(m1.links[0].com - m0.links[0].com).max() > 1e-3     # the left arm moved
+    q, qd, qdd = states(m0.n, 3, seed=2)
+    for m in (m0, m1):
+        ref = pin_parts(text, m.joint_names, q, qd, qdd, held=m.locked)
+        assert rel_err(split_torques(m, q, qd, qdd).total, ref["total"]) < 1e-9
+
+
+def test_fingers_are_folded_not_dropped():
+    """Panda to its TCP: the fingers (mimic: the second follows the first) are part of the hand."""
+    text = description(CHAINS["panda"][0])
+    m = load(text, tip="panda_hand_tcp", locked={"panda_finger_joint1": 0.04})
+    assert m.locked == {"panda_finger_joint1": 0.04, "panda_finger_joint2": 0.04}
+    doc = etree.fromstring(text.encode())
+    masses = {el.get("name"): float(el.find("inertial/mass").get("value"))
+              for el in doc.findall("link") if el.find("inertial") is not None}
+    hand = ("panda_link7", "panda_link8", "panda_hand", "panda_leftfinger", "panda_rightfinger")
+    assert masses["panda_leftfinger"] > 0
+    assert m.links[-1].mass == pytest.approx(sum(masses.get(n, 0.0) for n in hand), rel=1e-12)
+
+
+def test_default_tip_ignores_frames_fixed_to_the_root_and_to_the_last_link():
+    """UR5: `base` hangs off base_link by a fixed joint, ee_link and tool0 off wrist_3_link: the
+    chain is determined; the tip is the last moving link and the others are its payload frames."""
+    m = load(description(CHAINS["ur5"][0]))
+    assert m.n == 6 and m.links[-1].name == "wrist_3_link"
+    assert set(m.payload_frames) == {"wrist_3_link", "ee_link", "tool0"}
+
+
+def test_branching_tree_without_tip_names_the_moving_ends():
+    with pytest.raises(ModelError, match=r"branches at link 'torso_lift_link'.*r_gripper") as ei:
+        load(description(CHAINS["pr2_right_arm"][0]))
+    assert ei.value.field == "tip"
+
+
+# ---- payload frames ------------------------------------------------------------------------------
+
+
+def payload_on(text, frame, mass, com, I):
+    """The description with the payload as a fixed link on ``frame`` (for Pinocchio)."""
+    c = " ".join(repr(float(v)) for v in com)
+    I = [[float(x) for x in row] for row in I]
+    extra = (f'<joint name="payload_joint" type="fixed"><parent link="{frame}"/><child link="payload"/></joint>'
+             f'<link name="payload"><inertial><origin xyz="{c}"/><mass value="{mass}"/>'
+             f'<inertia ixx="{I[0][0]!r}" ixy="{I[0][1]!r}" ixz="{I[0][2]!r}" iyy="{I[1][1]!r}" '
+             f'iyz="{I[1][2]!r}" izz="{I[2][2]!r}"/></inertial></link>')
+    return text.replace("</robot>", extra + "</robot>")
+
+
+@pytest.mark.parametrize("robot,frame", [("panda", "panda_hand"), ("panda", "panda_hand_tcp"),
+                                         ("panda", "panda_link7"), ("ur5", "wrist_3_link"), ("ur5", "ee_link"),
+                                         ("kinova", "j2s6s200_link_6"), ("kinova", "j2s6s200_end_effector")])
+def test_payload_in_any_frame_fixed_to_the_last_link(robot, frame):
+    rel, root, tip, locked = CHAINS[robot]
+    text = description(rel)
+    m = load(text, root=root, tip=tip, locked=locked)
+    I = np.array([[0.004, 0.0004, -0.0002], [0.0004, 0.003, 0.0003], [-0.0002, 0.0003, 0.005]])
+    com = (0.03, -0.02, 0.08)
+    loaded = m.with_payload(1.7, com=com, inertia=I, frame=frame)
+    assert loaded.payload.frame == frame
+    q, qd, qdd = states(m.n, 8, seed=9)
+    ref = pin_parts(payload_on(text, frame, 1.7, com, I), m.joint_names, q, qd, qdd, held=m.locked)
+    s = split_torques(loaded, q, qd, qdd)
+    for p in PARTS:
+        assert rel_err(getattr(s, p), ref[p]) < 1e-9, p
+    assert rel_err(split_torques(m, q, qd, qdd).total, ref["total"]) > 1e-3      # the payload matters
+
+
+def test_payload_frame_not_fixed_to_the_last_link_is_refused():
+    rel, root, tip, locked = CHAINS["panda"]
+    m = load(description(rel), root=root, tip=tip)
+    for frame in ("panda_link6", "panda_leftfinger", "world", "nonsense"):
+        with pytest.raises(PayloadError, match=r"accepted: panda_hand_tcp, .*panda_hand") as ei:
+            m.with_payload(1.0, frame=frame)
+        assert ei.value.field == "frame" and f"'{frame}'" in str(ei.value)
+
+
+# ---- xacro, byte-order marks ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("uri", ["http://ros.org/wiki/xacro", "http://www.ros.org/wiki/xacro",
+                                 "http://wiki.ros.org/xacro"])
+def test_xacro_left_in_is_refused(uri):
+    text = description(CHAINS["ur5"][0])
+    head = f'<robot xmlns:xacro="{uri}" name="ur5" '
+    body = re.sub(r"<robot\s[^>]*>", head + ">", text, count=1)
+    assert load(body).n == 6                                 # xacro's output keeps the declaration: fine
+    for bad in ('<xacro:property name="pi" value="3.14159"/>', '<xacro:include filename="arm.xacro"/>'):
+        with pytest.raises(ModelError, match=r"xacro element: expand with xacro first"):
+            load(body.replace("</robot>", bad + "</robot>"))
+    with pytest.raises(ModelError, match=r"xacro .*expand with xacro first"):
+        load(body.replace('<link name="tool0"', '<link xacro:if="1" name="tool0"'))
+    with pytest.raises(ModelError, match=r'name="\$\{pi/2\}"> is xacro.*expand with xacro first'):
+        load(body.replace('<link name="tool0"', '<link name="${pi/2}"'))
+
+
+def test_byte_order_mark_and_blanks_are_still_a_document():
+    text = description(CHAINS["ur5"][0])
+    ref = load(text)
+    for doc in ("\ufeff" + text, "\ufeff\n  " + text, "\n \ufeff" + text, ("\ufeff" + text).encode("utf-8"),
+                b"\n" + ("\ufeff" + text).encode("utf-8")):
+        m = load(doc)
+        assert m.joint_names == ref.joint_names and m.source == "<urdf string>"
+
+
+# ---- inertia checks on the bodies the dynamics uses ------------------------------------------------
+
+
+def test_unphysical_part_of_a_physical_body_is_a_warning():
+    """PR2's sensor_mount_link (fixed to the torso) breaks the triangle inequality alone; the torso
+    body it is part of does not: loaded, with a warning naming the link."""
+    with pytest.warns(ModelWarning, match=r"link 'sensor_mount_link' \(part of the rigid body of link "
+                                          r"'torso_lift_link'\): its own inertia is not physical"):
+        m = load_model(description(CHAINS["pr2_right_arm"][0]), tip="r_gripper_palm_link")
+    assert any("sensor_mount_link" in w for w in m.warnings)
+
+
+def _skewed(text, link, factor):
+    """``link``'s izz scaled so that its principal moments break the triangle inequality."""
+    pat = re.compile(rf'(<link name="{link}">.*?izz=")([0-9.eE+-]+)(")', flags=re.S)
+    return pat.sub(lambda mo: mo.group(1) + repr(float(mo.group(2)) * factor) + mo.group(3), text, count=1)
+
+
+def test_inertia_tolerance_admits_slightly_off_real_data():
+    text = description(CHAINS["ur5"][0])
+    m = load(text)
+    I = m.links[2].inertia                                    # forearm_link alone is its body
+    lam = np.linalg.eigvalsh(I)
+    # make izz so large that I_a + I_b = 0.98 I_c (2 % off), like TIAGo's arm_1_link
+    ixx, iyy = float(re.search(r'<link name="forearm_link">.*?ixx="([^"]+)"', text, re.S).group(1)), \
+        float(re.search(r'<link name="forearm_link">.*?iyy="([^"]+)"', text, re.S).group(1))
+    izz = float(re.search(r'<link name="forearm_link">.*?izz="([^"]+)"', text, re.S).group(1))
+    bad = _skewed(text, "forearm_link", (ixx + iyy) / 0.98 / izz)
+    assert lam.size == 3
+    with pytest.raises(ModelError, match=r"link 'forearm_link'.*triangle inequality.*by 2 %") as ei:
+        load(bad)
+    assert ei.value.field == "inertial/inertia"
+    with pytest.raises(ModelError, match=r"more than the inertia tolerance 0.01"):
+        load(bad, inertia_tolerance=0.01)
+    with pytest.warns(ModelWarning, match=r"link 'forearm_link'.*by 2 %, admitted by inertia_tolerance=0.03"):
+        ok = load_model(bad, inertia_tolerance=0.03)
+    assert ok.n == 6
+    for bad_tol in (-0.1, 1.0, "x", float("nan")):
+        with pytest.raises(ModelError, match="inertia_tolerance"):
+            load(text, inertia_tolerance=bad_tol)
+
+
+# ---- held joints: what may be given --------------------------------------------------------------
+
+
+def test_locked_refuses_what_cannot_be_held():
+    rel, root, tip, _ = CHAINS["panda"]
+    text = description(rel)
+    with pytest.raises(ModelError, match=r"locked: 'nope' is no revolute"):
+        load(text, tip=tip, locked={"nope": 0.0})
+    with pytest.raises(ModelError, match=r"joint 'panda_joint3'.*is a joint of the model"):
+        load(text, tip=tip, locked={"panda_joint3": 0.0})
+    with pytest.raises(ModelError, match=r"joint 'panda_finger_joint2'.*mimics joint 'panda_finger_joint1'"):
+        load(text, tip=tip, locked={"panda_finger_joint2": 0.01})
+    with pytest.raises(ModelError, match=r"joint 'panda_finger_joint1'.*must be finite"):
+        load(text, tip=tip, locked={"panda_finger_joint1": float("inf")})
