@@ -14,7 +14,7 @@ from ledyn_ros.ros.conversions import (AccelerationEstimator, JointMatcher, Reas
                                        coriolis_error_list, coriolis_error_pct, command_msg, effort_msg, float_array,
                                        joint_state_arrays, payload_arrays, stamp_ns, time_msg,
                                        trajectory_arrays)
-from ledyn_ros.ros.inverse_dynamics_node import PARAMS, Arm, check_value
+from ledyn_ros.ros.inverse_dynamics_node import Arm
 
 NAMES = ["a", "b", "c"]
 
@@ -136,18 +136,3 @@ def test_outputs_conversion_and_metric_matches_the_analysis_one(rng):
     assert stamp_ns(m.header.stamp) == 1_500_000_007 and list(m.effort) == [1.0, -2.0]
     assert list(command_msg(np.array([3.0, 4.0])).data) == [3.0, 4.0]
 
-
-def test_every_parameter_has_a_description_and_numbers_a_range():
-    assert any(type(p.default) is int for p in PARAMS)       # joint_states_depth
-    for p in PARAMS:
-        d = p.descriptor()
-        assert d.description, p.name
-        if isinstance(p.default, float):
-            assert d.floating_point_range, p.name
-        if type(p.default) is int:
-            (r,) = d.integer_range
-            assert r.from_value <= p.default <= r.to_value and r.step == 1, p.name
-    assert check_value("command_terms", []) and check_value("command_terms", ["gravity", "gravity"])
-    assert check_value("command_terms", ["gravity"]) is None
-    assert check_value("joint_names", ["a", "a"]) and check_value("rerun", "somewhere")
-    assert check_value("rerun", "save:x.rrd") is None and check_value("state_source", "reference") is None

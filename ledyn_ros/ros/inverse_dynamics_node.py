@@ -17,12 +17,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import rclpy
-import rclpy.exceptions
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import InertiaStamped
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
@@ -32,113 +30,15 @@ from ledyn_ros.dynamics import LedynError, OneState, PayloadError, TorqueSplit, 
 from ledyn_ros.dynamics.urdf_export import hand_frame_name
 
 from . import qos
-from .runtime import EXECUTORS, StartupError, StopFlag, make_executor, run_node
+from .params import FROM_DESCRIPTION, INVERSE_DYNAMICS
+from .runtime import StartupError, StopFlag, make_executor, run_node
 from .cdr import CommandWriter, EffortStateWriter, JointStateReader
 from .conversions import (AccelerationEstimator, JointMatcher, Reason, Rejected, coriolis_error_list,
                           joint_state_lists, payload_arrays, payload_reason, stamp_ns, trajectory_arrays)
 
 NODE_NAME = "inverse_dynamics"
 PARTS = topics.PARTS
-STATE_SOURCES = topics.STATE_SOURCES
-PAYLOAD_MODELS = ("rigid_body", "paper")
-FROM_DESCRIPTION = "robot_description"      # the value of `model` that takes the model from a URDF
-
-
-# ---- parameters -----------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Param:
-    name: str
-    default: object                # a value, or a Parameter.Type for an empty array
-    description: str
-    choices: tuple = ()            # allowed strings (each entry, for string arrays)
-    range: tuple | None = None     # (min, max) for doubles and integers
-    read_only: bool = False
-
-    def descriptor(self) -> ParameterDescriptor:
-        d = self.description
-        if self.choices:
-            d += f" One of: {', '.join(self.choices)}."
-        desc = ParameterDescriptor(description=d, read_only=self.read_only)
-        if self.range is not None and type(self.default) is int:
-            desc.integer_range = [IntegerRange(from_value=int(self.range[0]), to_value=int(self.range[1]), step=1)]
-            desc.additional_constraints = f"{self.range[0]} <= value <= {self.range[1]}"
-        elif self.range is not None:
-            desc.floating_point_range = [FloatingPointRange(from_value=float(self.range[0]),
-                                                            to_value=float(self.range[1]), step=0.0)]
-            desc.additional_constraints = f"{self.range[0]} <= value <= {self.range[1]}"
-        elif self.choices:
-            desc.additional_constraints = f"one of {list(self.choices)}"
-        return desc
-
-
-PARAMS = (
-    Param("model", "puma560", "Robot model: a name from config/ (puma560, stanford, planar2), a YAML or URDF "
-          "path, or 'robot_description' to take a URDF from the robot_description parameter or topic.",
-          read_only=True),
-    Param("robot_description", "", "URDF text used when model is 'robot_description'; empty: wait for the "
-          "robot_description topic (std_msgs/String, transient-local). Settable at run time."),
-    Param("joint_names", Parameter.Type.STRING_ARRAY, "Names of the model's joints in incoming and outgoing "
-          "messages, in model order; empty: the model's own names. Messages are matched by name in any "
-          "order; extra joints are ignored.", read_only=True),
-    Param("state_source", "joint_states", "Which input drives the outputs: measured joint_states "
-          "(acceleration estimated) or the reference trajectory (exact feed-forward).", choices=STATE_SOURCES),
-    Param("acceleration_cutoff_hz", 0.0, "Cut-off of the first-order low-pass on the acceleration "
-          "estimated from joint_states velocities, Hz; 0 = no filter.", range=(0.0, 100000.0)),
-    Param("acceleration_max_dt", 0.5, "A gap between joint_states stamps longer than this (s) restarts "
-          "the acceleration estimate (zero acceleration, flagged); 0 = no limit.", range=(0.0, 3600.0)),
-    Param("joint_states_depth", qos.JOINT_STATES_DEPTH, "History depth of the joint_states reader (best "
-          "effort, volatile: sensor-data QoS, whose own depth is 5): at 1 kHz a stall of up to this many "
-          "ms costs latency instead of samples.", range=(1, 10000), read_only=True),
-    Param("payload_model", "rigid_body", "How the payload joins the last link: rigid_body (mass, COM and "
-          "inertia, parallel-axis theorem) or paper (report eq. 18: the last link scaled by the mass; COM "
-          "and inertia of the message ignored).", choices=PAYLOAD_MODELS),
-    Param("command_terms", list(PARTS), "Parts summed into ~/effort_command (JointGroupEffortController).",
-          choices=PARTS),
-    Param("diagnostics_period", 1.0, "Period of the /diagnostics status, s.", range=(0.05, 60.0),
-          read_only=True),
-    Param("warn_period", 5.0, "Least time between two warnings of the same rejection reason, s.",
-          range=(0.0, 3600.0)),
-    Param("executor", "events", "Executor the node spins with: rclpy's EventsExecutor (faster) or the "
-          "SingleThreadedExecutor.", choices=EXECUTORS, read_only=True),
-    Param("record", False, "Record every message received and published to an MCAP bag in bag_dir.",
-          read_only=True),
-    Param("bag_dir", "bags", "Folder of the bags written when record is true.", read_only=True),
-    Param("rerun", "", "Stream to Rerun: '' (off), 'spawn', 'connect', 'connect:<url>' or "
-          "'save:<path.rrd>'.", read_only=True),
-)
-PARAM_BY_NAME = {p.name: p for p in PARAMS}
-
-
-def check_value(name: str, value) -> str | None:
-    """Why ``value`` is not acceptable for parameter ``name`` beyond its type and range (None: fine)."""
-    spec = PARAM_BY_NAME.get(name)
-    if spec is None:
-        return None
-    if name == "command_terms":
-        terms = list(value)
-        if not terms:
-            return "command_terms must name at least one of " + ", ".join(PARTS)
-        bad = [t for t in terms if t not in PARTS]
-        if bad:
-            return f"command_terms: unknown part(s) {bad}, expected some of {list(PARTS)}"
-        if len(set(terms)) != len(terms):
-            return f"command_terms: a part is listed twice in {terms}"
-        return None
-    if name == "joint_names":
-        names = list(value)
-        if any(not n for n in names):
-            return "joint_names: empty name"
-        if len(set(names)) != len(names):
-            return f"joint_names: a name is listed twice in {names}"
-        return None
-    if spec.choices and value not in spec.choices:
-        return f"{name} must be one of {list(spec.choices)}, got {value!r}"
-    if name == "rerun" and value and not (value in ("spawn", "connect") or value.startswith("connect:")
-                                         or value.startswith("save:")):
-        return f"rerun must be '', 'spawn', 'connect', 'connect:<url>' or 'save:<path.rrd>', got {value!r}"
-    if isinstance(value, float) and not math.isfinite(value):
-        return f"{name} must be finite, got {value}"
-    return None
+PARAMS = INVERSE_DYNAMICS
 
 
 # ---- the arm the node computes for: swapped as a whole, never mutated --------------------------
@@ -238,7 +138,7 @@ class InverseDynamicsNode(Node):
         self._sink = None
         self._sink_status = "off"
 
-        cfg = self._declare_parameters()
+        cfg = PARAMS.declare(self)
         self._sim_time = bool(self.get_parameter("use_sim_time").value)
         self._state_source = cfg["state_source"]
         self._payload_model = cfg["payload_model"]
@@ -299,33 +199,13 @@ class InverseDynamicsNode(Node):
             f"command = {' + '.join(self._terms)}")
 
     # ---- parameters -------------------------------------------------------------------------
-    def _declare_parameters(self) -> dict:
-        cfg = {}
-        for spec in PARAMS:
-            try:
-                self.declare_parameter(spec.name, spec.default, spec.descriptor())
-                try:
-                    value = self.get_parameter(spec.name).value
-                except rclpy.exceptions.ParameterUninitializedException:
-                    # an empty string array cannot be declared as a value (rclpy types [] as bytes)
-                    self.set_parameters([Parameter(spec.name, spec.default, [])])
-                    value = []
-            except (rclpy.exceptions.InvalidParameterValueException,
-                    rclpy.exceptions.InvalidParameterTypeException) as exc:
-                raise StartupError(f"parameter '{spec.name}': {exc}") from None
-            reason = check_value(spec.name, value)
-            if reason:
-                raise StartupError(f"parameter '{spec.name}': {reason}")
-            cfg[spec.name] = value
-        return cfg
-
     def _check_parameters(self, params) -> SetParametersResult:
         """Refuse a bad run-time value with a reason (type, range and read-only are rclpy's checks)."""
         self._staged_model = None
+        refused = PARAMS.refuse(params)
+        if refused is not None:
+            return refused
         for p in params:
-            reason = check_value(p.name, p.value)
-            if reason:
-                return SetParametersResult(successful=False, reason=reason)
             if p.name == "payload_model" and self._arm is not None and self._arm.payload is not None:
                 try:
                     self._arm.with_payload(self._arm.payload, p.value)

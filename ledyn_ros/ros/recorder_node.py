@@ -25,12 +25,12 @@ import time
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
-from rcl_interfaces.msg import ParameterDescriptor
 
+from .params import RECORDER
 from .recording import BagRecorder, record_topics_iter
+from .runtime import StartupError
 
 
 def message_class(type_name: str):
@@ -58,29 +58,14 @@ def stamp_of(msg) -> int | None:
 
 
 class RecorderNode(Node):
-    def __init__(self, topics: list[str], overrides: dict):
-        super().__init__("recorder")
-        d = ParameterDescriptor
-        self.declare_parameter("topics", Parameter.Type.STRING_ARRAY,
-                               d(description="topics to record (also given on the command line)"))
-        self.declare_parameter("bag_dir", overrides.get("bag_dir", "bags"),
-                               d(description="folder the new bag folder is created in"))
-        self.declare_parameter("prefix", overrides.get("prefix", "ledyn"), d(description="bag name prefix"))
-        self.declare_parameter("chunk_size", int(overrides.get("chunk_size", 256 * 1024)),
-                               d(description="close a chunk after this many bytes"))
-        self.declare_parameter("chunk_seconds", float(overrides.get("chunk_seconds", 0.5)),
-                               d(description="close a chunk after this many seconds (bounds loss on SIGKILL)"))
-        try:
-            from_param = list(self.get_parameter("topics").value or [])
-        except Exception:  # noqa: BLE001 - unset string array
-            from_param = []
-        self.wanted = [self._full(t) for t in record_topics_iter(list(topics) + from_param)]
+    def __init__(self, topics: list[str], overrides: dict, **kwargs):
+        super().__init__("recorder", **kwargs)
+        p = RECORDER.declare(self, overrides)
+        self.wanted = [self._full(t) for t in record_topics_iter(list(topics) + p["topics"])]
         if not self.wanted:
             raise SystemExit("recorder: no topics given (command line or parameter 'topics')")
-        self.rec = BagRecorder(self.get_parameter("bag_dir").value, self.get_parameter("prefix").value,
-                               chunk_size=int(self.get_parameter("chunk_size").value),
-                               chunk_seconds=float(self.get_parameter("chunk_seconds").value),
-                               logger=self.get_logger())
+        self.rec = BagRecorder(p["bag_dir"], p["prefix"], chunk_size=p["chunk_size"],
+                               chunk_seconds=p["chunk_seconds"], logger=self.get_logger())
         self.received = 0
         self.write_failures = 0
         self._subs = {}
@@ -168,6 +153,9 @@ def main(args=None) -> int:
             print(f"recorder: error: {node.rec.error} (recorded before it: {counts or 'nothing'})",
                   file=sys.stderr, flush=True)
         return 0 if ok else 1
+    except StartupError as exc:
+        print(f"recorder: {exc}", file=sys.stderr)
+        return 2
     except SystemExit as exc:
         print(exc, file=sys.stderr)
         return 2

@@ -20,7 +20,7 @@ the machine cannot keep up, the sim catches up by stepping faster for up to ``ma
 that slips (skips wall time, counted); it never changes its physics step. With ``clock:=sim`` the
 stamps are start time + sim time, never slip, and go out on ``clock`` too: on a loaded machine the
 sim then runs slower than real time and everything stamped from it stays consistent.
-doc/sim.md lists every parameter.
+doc/sim.md lists every parameter (from ``params.SIM_ARM``).
 """
 from __future__ import annotations
 
@@ -31,13 +31,10 @@ from collections import Counter
 
 import numpy as np
 import rclpy
-import rclpy.exceptions
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import InertiaStamped
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
@@ -45,103 +42,41 @@ from trajectory_msgs.msg import JointTrajectory
 from ledyn_ros.dynamics import LedynError, load_model
 from ledyn_ros.dynamics.urdf_export import hand_frame_name
 from ledyn_ros.sim import CommandRejected, SimArm, build_sim_model, default_home
-from ledyn_ros.sim.mjmodel import INTEGRATORS, SimModelError
+from ledyn_ros.sim.mjmodel import SimModelError
 
 from . import qos
 from .conversions import stamp_ns, state_msg, time_msg
+from .params import SIM_ARM
 from .runtime import StartupError, make_executor, run_node
 
 NODE_NAME = "sim_arm"
 LOOP_PERIOD = 1e-3          # s of physics per pass of the real-time loop
-DOUBLES = Parameter.Type.DOUBLE_ARRAY
-
-# name: (default, description)
-PARAMS = {
-    "model": ("puma560", "Robot model: a name from config/ or a YAML/URDF path."),
-    "timestep": (1e-3, "MuJoCo physics step, s (0 < timestep <= 0.1)."),
-    "integrator": ("rk4", f"MuJoCo integrator: {', '.join(sorted(INTEGRATORS))}."),
-    "publish_rate": (1000.0, "Rate of joint_states in real time, Hz (rounded to a whole number of steps)."),
-    "kp": (DOUBLES, "PD position gains, one or one per joint (N·m/rad, N/m); empty: from pd_bandwidth."),
-    "kd": (DOUBLES, "PD velocity gains, one or one per joint; empty: from pd_bandwidth."),
-    "pd_bandwidth": (4.0, "Bandwidth of the derived PD gains, Hz (Kp = M_ii w², Kd = 2 zeta w M_ii)."),
-    "pd_damping_ratio": (1.0, "Damping ratio zeta of the derived PD gains."),
-    "feedforward_timeout": (0.1, "Feed-forward older than this (s) is dropped (0 applies none)."),
-    "max_effort": (DOUBLES, "Clip the applied joint force to +-this, one or per joint; empty: no clip."),
-    "damping": (DOUBLES, "Joint viscous damping, one or per joint (N·m·s/rad); empty: none."),
-    "armature": (DOUBLES, "Joint armature (rotor inertia), one or per joint; empty: none."),
-    "frictionloss": (DOUBLES, "Joint dry friction, one or per joint; empty: none."),
-    "joint_limits": (True, "Enforce the model's finite joint limits (MuJoCo limit constraints)."),
-    "initial_positions": (DOUBLES, "Start posture in model order; empty: mid-range / 0 (default_home)."),
-    "reference_extrapolation": (0.1, "The reference is extrapolated from its stamp with its own "
-                                     "velocity and acceleration for up to this long (s), then held."),
-    "max_lag": (0.05, "Behind its schedule by more than this (s), the sim slips (clock 'wall': skips wall "
-                      "time, stamps jump) or slows down (clock 'sim') instead of catching up."),
-    "clock": ("wall", "wall: stamps follow the ROS clock (sim time locked to it, slips counted); sim: stamps "
-                      "are the sim's own time (start + sim time), published on 'clock' "
-                      "(rosgraph_msgs/Clock) for use_sim_time nodes, and a slow machine slows the sim "
-                      "down instead of making it jump."),
-    "real_time_factor": (1.0, "Sim seconds per wall second the loop aims at (0 < factor <= 10)."),
-    "status_period": (1.0, "Period of /diagnostics, s."),
-    "warn_period": (5.0, "Least time between two warnings of the same rejection reason, s."),
-    "executor": ("events", "events (rclpy EventsExecutor, spun with spin_once) or single_threaded."),
-    "rerun": ("", "Stream q, qd and the applied effort to Rerun: '' (off), 'spawn', 'connect', "
-                  "'connect:<url>' or 'save:<path.rrd>'."),
-}
+PARAMS = SIM_ARM
 
 
-def _vector(name, value, n, *, allow_empty=True):
-    a = np.asarray([] if value is None else list(value), dtype=float)
-    if a.size == 0 and allow_empty:
+def _vector(name, value, n):
+    """A one-or-per-joint parameter (floats, checked by the spec) as n numbers; None if unset or empty."""
+    if not value:
         return None
-    if a.size == 1:
-        a = np.full(n, a[0])
-    if a.shape != (n,) or not np.all(np.isfinite(a)):
-        raise StartupError(f"parameter '{name}': needs 1 or {n} finite numbers, got {list(value)}")
+    a = np.full(n, value[0]) if len(value) == 1 else np.asarray(value, dtype=float)
+    if a.shape != (n,):
+        raise StartupError(f"parameter '{name}': needs 1 or {n} numbers, got {value}")
     return a
 
 
 class SimArmNode(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        p = {}
-        for name, (default, desc) in PARAMS.items():
-            vector = default is DOUBLES      # one number or a list: dynamically typed, unset by default
-            try:
-                param = self.declare_parameter(
-                    name, None if vector else default,
-                    ParameterDescriptor(description=desc, read_only=True, dynamic_typing=vector))
-            except (rclpy.exceptions.InvalidParameterTypeException,
-                    rclpy.exceptions.InvalidParameterValueException) as exc:
-                raise StartupError(f"parameter '{name}': {exc}") from None
-            value = param.value
-            if vector and value is not None and not isinstance(value, (list, tuple, np.ndarray)):
-                value = [value]
-            if vector and value is not None:
-                try:
-                    value = [float(v) for v in value]
-                except (TypeError, ValueError):
-                    raise StartupError(f"parameter '{name}' must be numbers, got {value!r}") from None
-            p[name] = value
+        p = PARAMS.declare(self)
         try:
             robot = load_model(p["model"])
         except LedynError as exc:
             raise StartupError(f"parameter 'model': {exc}") from None
         n = robot.n
         self.robot = robot
-        for name in ("publish_rate", "timestep", "status_period", "pd_bandwidth"):
-            if not (math.isfinite(p[name]) and p[name] > 0):
-                raise StartupError(f"parameter '{name}' must be > 0, got {p[name]}")
-        for name in ("feedforward_timeout", "reference_extrapolation", "max_lag", "warn_period",
-                     "pd_damping_ratio"):
-            if not (math.isfinite(p[name]) and p[name] >= 0):
-                raise StartupError(f"parameter '{name}' must be >= 0, got {p[name]}")
-        if p["executor"] not in ("events", "single_threaded"):
-            raise StartupError(f"parameter 'executor' must be events or single_threaded, got {p['executor']!r}")
         extras = {}
         for name in ("damping", "armature", "frictionloss"):
             v = _vector(name, p[name], n)
-            if v is not None and np.any(v < 0):
-                raise StartupError(f"parameter '{name}' must be >= 0")
             extras[name] = 0.0 if v is None else v
         try:
             sim = build_sim_model(robot, timestep=p["timestep"], integrator=p["integrator"],
@@ -154,9 +89,6 @@ class SimArmNode(Node):
         q0 = default_home(robot) if q0 is None else q0
         kp, kd = _vector("kp", p["kp"], n), _vector("kd", p["kd"], n)
         max_effort = _vector("max_effort", p["max_effort"], n)
-        for name, v in (("kp", kp), ("kd", kd), ("max_effort", max_effort)):
-            if v is not None and np.any(v < 0):
-                raise StartupError(f"parameter '{name}' must be >= 0")
         try:
             self.arm = SimArm(sim, kp=kp, kd=kd, bandwidth=p["pd_bandwidth"],
                               damping_ratio=p["pd_damping_ratio"], ff_timeout=p["feedforward_timeout"],
@@ -175,11 +107,7 @@ class SimArmNode(Node):
         self.pub_period = self.pub_every * self.period
         self._loops = 0
         self.max_lag = float(p["max_lag"])
-        if p["clock"] not in ("wall", "sim"):
-            raise StartupError(f"parameter 'clock' must be wall or sim, got {p['clock']!r}")
         self.clock_mode = p["clock"]
-        if not (math.isfinite(p["real_time_factor"]) and 0 < p["real_time_factor"] <= 10):
-            raise StartupError(f"parameter 'real_time_factor' must be in (0, 10], got {p['real_time_factor']}")
         self.real_time_factor = float(p["real_time_factor"])
         self.status_period = float(p["status_period"])
         self.warn_period = float(p["warn_period"])

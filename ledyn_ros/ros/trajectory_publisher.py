@@ -10,14 +10,12 @@ continuous, so a run can sweep from slow to fast. ``duration`` > 0 ends the run 
 """
 from __future__ import annotations
 
-import math
 import sys
 import time
 
 import numpy as np
 import rclpy
-import rclpy.exceptions
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -27,9 +25,11 @@ from ledyn_ros.sim.trajectory import SinusoidTrajectory
 
 from . import qos
 from .conversions import float_array, time_msg
+from .params import TRAJECTORY_PUBLISHER
 from .runtime import StartupError, make_executor, run_node
 
 NODE_NAME = "trajectory_publisher"
+PARAMS = TRAJECTORY_PUBLISHER
 VECTOR_PARAMS = ("home", "amplitude", "frequency", "phase")
 
 
@@ -48,50 +48,19 @@ def reference_msg(names, q, qd, qdd, stamp_ns: int) -> JointTrajectory:
 class TrajectoryPublisher(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        ro = dict(read_only=True)
-        self.declare_parameter("model", "puma560", ParameterDescriptor(
-            description="Robot model: a name from config/ or a YAML/URDF path.", **ro))
-        self.declare_parameter("rate", 200.0, ParameterDescriptor(
-            description="Publishing rate, Hz.", floating_point_range=[FloatingPointRange(
-                from_value=0.1, to_value=10000.0)], **ro))
-        self.declare_parameter("speed_scale", 1.0, ParameterDescriptor(
-            description="Time scale of the sinusoids (1: the base frequencies); settable at run time.",
-            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=100.0)]))
-        self.declare_parameter("ramp_time", 1.0, ParameterDescriptor(
-            description="Quintic fade-in of the amplitudes from the home posture, s.", **ro))
-        self.declare_parameter("duration", 0.0, ParameterDescriptor(
-            description="Stop after this long, s (0: run until shut down).", **ro))
-        for name, desc in (("home", "Home posture in model order (rad / m); empty: mid-range or 0."),
-                           ("amplitude", "Amplitude per joint or one for all (rad / m); empty: 0.5 rad, "
-                                         "0.1 m; clipped to 90 % of the room to the nearer limit."),
-                           ("frequency", "Frequency per joint or one for all at speed_scale 1, Hz; "
-                                         "empty: 0.20, 0.26, ... 0.50."),
-                           ("phase", "Phase per joint or one for all, rad; empty: 0.")):
-            self.declare_parameter(name, None, ParameterDescriptor(description=desc, dynamic_typing=True, **ro))
+        p = PARAMS.declare(self)
         try:
-            self.robot = load_model(self.get_parameter("model").value)
+            self.robot = load_model(p["model"])
         except LedynError as exc:
             raise StartupError(f"parameter 'model': {exc}") from None
-        vec = {}
-        for name in VECTOR_PARAMS:
-            v = self.get_parameter(name).value
-            if v is None:
-                continue
-            try:
-                vec[name] = [float(x) for x in (v if isinstance(v, (list, tuple, np.ndarray)) else [v])]
-            except (TypeError, ValueError):
-                raise StartupError(f"parameter '{name}' must be numbers, got {v!r}") from None
-            if len(vec[name]) == 1:
-                vec[name] = vec[name][0]
+        vec = {name: p[name][0] if len(p[name]) == 1 else p[name] for name in VECTOR_PARAMS if p[name]}
         try:
-            self.traj = SinusoidTrajectory(self.robot, speed_scale=self.get_parameter("speed_scale").value,
-                                           ramp_time=self.get_parameter("ramp_time").value, **vec)
+            self.traj = SinusoidTrajectory(self.robot, speed_scale=p["speed_scale"], ramp_time=p["ramp_time"],
+                                           **vec)
         except ValueError as exc:
             raise StartupError(f"parameter: {exc}") from None
-        self.rate = float(self.get_parameter("rate").value)
-        self.duration = float(self.get_parameter("duration").value)
-        if not (math.isfinite(self.duration) and self.duration >= 0):
-            raise StartupError(f"parameter 'duration' must be >= 0, got {self.duration}")
+        self.rate = float(p["rate"])
+        self.duration = float(p["duration"])
         self.pub = self.create_publisher(JointTrajectory, "reference", qos.REFERENCE)
         self.t0_ns = self.get_clock().now().nanoseconds
         self.published = 0
@@ -102,11 +71,12 @@ class TrajectoryPublisher(Node):
             f"velocity {np.round(self.traj.peak_velocity(), 3).tolist()}, {self.rate} Hz")
 
     def _on_set(self, params):
+        refused = PARAMS.refuse(params)
+        if refused is not None:
+            return refused
         for p in params:
             if p.name == "speed_scale":
                 v = p.value
-                if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                    return SetParametersResult(successful=False, reason="speed_scale must be a number >= 0")
                 self.traj.set_speed_scale(float(v), self.elapsed())
                 self.get_logger().info(f"speed scale {v}: peak velocity "
                                        f"{np.round(self.traj.peak_velocity(), 3).tolist()}")

@@ -1,0 +1,407 @@
+"""The parameters of every node, declared in one table per node.
+
+A :class:`Param` says everything about one parameter: name, default (whose type is the
+parameter's), description, allowed strings, numeric range, whether it is read-only, and any
+further check. A :class:`Spec` is one node's table: it declares the parameters on the node with
+their descriptors (``ros2 param describe`` shows description and range), checks every value the
+same way at start-up (a bad one raises :class:`StartupError` naming it) and at run time
+(:meth:`Spec.refuse`), and renders the Markdown tables of README.md and doc/ (``markdown``,
+:func:`update_doc_blocks`), so the docs cannot drift from the code.
+
+Add a parameter to a node by adding a :class:`Param` to its spec below; rewrite the doc tables
+with ``python -m ledyn_ros.ros.params README.md doc/*.md``.
+"""
+from __future__ import annotations
+
+import math
+import re
+import sys
+from dataclasses import dataclass, replace
+from typing import Callable
+
+import rclpy.exceptions
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.parameter import Parameter
+
+from ledyn_ros.bags import topics
+
+from . import qos
+from .runtime import EXECUTORS, StartupError
+
+STRINGS = Parameter.Type.STRING_ARRAY   # default of a string array that is empty by default
+NUMBERS = "numbers"                     # default of "one number or a list", unset by default
+
+PARTS = topics.PARTS
+STATE_SOURCES = topics.STATE_SOURCES
+PAYLOAD_MODELS = ("rigid_body", "paper")
+CLOCKS = ("wall", "sim")
+INTEGRATORS = ("euler", "implicit", "implicitfast", "rk4")   # ledyn_ros.sim.mjmodel.INTEGRATORS (mujoco-free)
+FROM_DESCRIPTION = "robot_description"      # the value of the node's `model` that takes a URDF
+
+
+@dataclass(frozen=True)
+class Param:
+    name: str
+    default: object                # a value; STRINGS (empty string array) or NUMBERS (unset)
+    description: str
+    choices: tuple = ()            # allowed strings (each entry, for string arrays)
+    range: tuple | None = None     # (min, max) of a number (of each number, for NUMBERS); max may be inf
+    low_open: bool = False         # the minimum itself is not allowed: min < value
+    read_only: bool = False
+    check: Callable | None = None  # value -> reason it is refused, or None
+    brief: str = ""                # the short meaning README's table shows (else the description)
+
+    @property
+    def kind(self) -> str:
+        d = self.default
+        if d is NUMBERS:
+            return "numbers"
+        if d is STRINGS or isinstance(d, (list, tuple)):
+            return "strings"
+        if isinstance(d, bool):
+            return "bool"
+        if isinstance(d, int):
+            return "integer"
+        if isinstance(d, float):
+            return "double"
+        return "string"
+
+    def range_text(self) -> str:
+        lo, hi = (f"{v}" if self.kind == "integer" else f"{v:g}" for v in self.range)
+        low = f"> {lo}" if self.low_open else f">= {lo}"
+        return low if math.isinf(self.range[1]) else f"{low} and <= {hi}"
+
+    def descriptor(self) -> ParameterDescriptor:
+        d = self.description
+        if self.choices:
+            d += f" One of: {', '.join(self.choices)}."
+        desc = ParameterDescriptor(description=d, read_only=self.read_only,
+                                   dynamic_typing=self.kind == "numbers")
+        if self.range is not None and self.kind == "integer":
+            desc.integer_range = [IntegerRange(from_value=int(self.range[0]), to_value=int(self.range[1]), step=1)]
+        elif self.range is not None and self.kind == "double":
+            desc.floating_point_range = [FloatingPointRange(from_value=float(self.range[0]),
+                                                            to_value=float(self.range[1]), step=0.0)]
+        if self.range is not None:
+            desc.additional_constraints = ("each " if self.kind == "numbers" else "") + self.range_text()
+        elif self.choices:
+            desc.additional_constraints = f"one of {list(self.choices)}"
+        return desc
+
+    def reason(self, value) -> str | None:
+        """Why ``value`` is refused (None: fine). Types are rclpy's check; ``NUMBERS`` come normalised
+        (a list of floats or None, see :func:`numbers`)."""
+        name = self.name
+        if self.kind == "strings" and self.choices:
+            bad = [v for v in value if v not in self.choices]
+            if bad:
+                return f"{name}: unknown value(s) {bad}, expected some of {list(self.choices)}"
+        elif self.choices and value not in self.choices:
+            return f"{name} must be one of {list(self.choices)}, got {value!r}"
+        if self.kind in ("double", "integer", "numbers"):
+            for v in ([value] if self.kind != "numbers" else value or ()):
+                if not math.isfinite(v):
+                    return f"{name} must be finite, got {v}"
+                if self.range is not None:
+                    lo, hi = self.range
+                    if v < lo or v > hi or (self.low_open and v == lo):
+                        return f"{name} must be {self.range_text()}, got {v}"
+        return self.check(value) if self.check is not None else None
+
+
+def numbers(name: str, value) -> list[float] | None:
+    """A ``NUMBERS`` parameter's value as floats: unset -> None, one number -> [x]; else StartupError."""
+    if value is None:
+        return None
+    items = list(value) if isinstance(value, (list, tuple)) or hasattr(value, "tolist") else [value]
+    if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in items):
+        raise StartupError(f"parameter '{name}' must be numbers, got {value!r}")
+    return [float(v) for v in items]
+
+
+class Spec:
+    """The parameter table of one node."""
+
+    def __init__(self, node: str, params):
+        self.node = node
+        self.params = tuple(params)
+        self.by_name = {p.name: p for p in self.params}
+        if len(self.by_name) != len(self.params):
+            raise ValueError(f"{node}: a parameter is listed twice")
+
+    def __iter__(self):
+        return iter(self.params)
+
+    def __getitem__(self, name: str) -> Param:
+        return self.by_name[name]
+
+    def names(self) -> list[str]:
+        return [p.name for p in self.params]
+
+    def check(self, name: str, value) -> str | None:
+        spec = self.by_name.get(name)
+        return None if spec is None else spec.reason(value)
+
+    def declare(self, node, defaults: dict | None = None) -> dict:
+        """Declare every parameter on ``node`` (``defaults`` override the table's) and return the
+        values, each checked; StartupError names the first bad one."""
+        values = {}
+        for spec in self.params:
+            default = (defaults or {}).get(spec.name, spec.default)
+            try:
+                node.declare_parameter(spec.name, None if default is NUMBERS else default, spec.descriptor())
+                try:
+                    value = node.get_parameter(spec.name).value
+                except rclpy.exceptions.ParameterUninitializedException:
+                    # an empty string array cannot be declared as a value (rclpy types [] as bytes)
+                    node.set_parameters([Parameter(spec.name, STRINGS, [])])
+                    value = []
+            except (rclpy.exceptions.InvalidParameterValueException,
+                    rclpy.exceptions.InvalidParameterTypeException) as exc:
+                raise StartupError(f"parameter '{spec.name}': {exc}") from None
+            if spec.kind == "numbers":
+                value = numbers(spec.name, value)
+            elif spec.kind == "strings":
+                value = list(value)
+            reason = spec.reason(value)
+            if reason:
+                raise StartupError(f"parameter '{spec.name}': {reason}")
+            values[spec.name] = value
+        return values
+
+    def refuse(self, params) -> SetParametersResult | None:
+        """The refusal of the first bad value among ``params`` set at run time, or None."""
+        for p in params:
+            reason = self.check(p.name, p.value)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+        return None
+
+    # ---- documentation ------------------------------------------------------------------------
+    def markdown(self, brief: bool = False) -> str:
+        """The Markdown table of the parameters: full (doc/) or brief (README: default and meaning)."""
+        if brief:
+            rows = ["| parameter | default | meaning |", "|---|---|---|"]
+            rows += [f"| `{p.name}` | {_default_text(p)} | {p.brief or p.description} |" for p in self.params]
+        else:
+            rows = ["| parameter | type | default | range / values | run time | meaning |",
+                    "|---|---|---|---|---|---|"]
+            rows += [f"| `{p.name}` | {_TYPE_TEXT[p.kind]} | {_default_text(p)} | {_values_text(p)} | "
+                     f"{'read-only' if p.read_only else 'settable'} | {p.description} |" for p in self.params]
+        return "\n".join(rows)
+
+
+_TYPE_TEXT = {"numbers": "double or double[]", "strings": "string[]", "bool": "bool", "integer": "integer",
+              "double": "double", "string": "string"}
+
+
+def _default_text(p: Param) -> str:
+    if p.kind == "numbers":
+        return "unset"
+    if p.kind == "strings":
+        return "`[" + ", ".join(p.default if isinstance(p.default, (list, tuple)) else ()) + "]`"
+    if p.kind == "bool":
+        return f"`{str(p.default).lower()}`"
+    if p.kind == "string":
+        return f"`{p.default}`" if p.default else '`""`'
+    return f"`{p.default!r}`"
+
+
+def _values_text(p: Param) -> str:
+    parts = []
+    if p.choices:
+        parts.append(", ".join(f"`{c}`" for c in p.choices))
+    if p.range is not None:
+        parts.append(("each " if p.kind == "numbers" else "") + p.range_text().replace(">=", "≥")
+                     .replace("<=", "≤"))
+    return "; ".join(parts)
+
+
+# ---- checks beyond type, range and choices ------------------------------------------------------
+def _distinct(what: str, at_least_one: bool):
+    def check(value):
+        items = list(value)
+        if at_least_one and not items:
+            return f"{what} must name at least one of " + ", ".join(PARTS)
+        if any(not v for v in items):
+            return f"{what}: empty name"
+        if len(set(items)) != len(items):
+            return f"{what}: a name is listed twice in {items}"
+        return None
+    return check
+
+
+def _rerun_target(value) -> str | None:
+    if value and not (value in ("spawn", "connect") or value.startswith("connect:") or value.startswith("save:")):
+        return f"rerun must be '', 'spawn', 'connect', 'connect:<url>' or 'save:<path.rrd>', got {value!r}"
+    return None
+
+
+# ---- parameters more than one node has ----------------------------------------------------------
+MODEL = Param("model", "puma560", "Robot model: a name from config/ (puma560, stanford, planar2) or a YAML "
+              "or URDF path.", read_only=True)
+WARN_PERIOD = Param("warn_period", 5.0, "Least time between two warnings of the same rejection reason, s.",
+                    range=(0.0, 3600.0), brief="warning throttle per reason, s")
+EXECUTOR = Param("executor", "events", "Executor the node spins with: rclpy's EventsExecutor (faster) or the "
+                 "SingleThreadedExecutor.", choices=EXECUTORS, read_only=True,
+                 brief="`events` or `single_threaded`")
+RERUN = Param("rerun", "", "Stream to Rerun: '' (off), 'spawn', 'connect', 'connect:<url>' or "
+              "'save:<path.rrd>'.", read_only=True, check=_rerun_target,
+              brief="`spawn`, `connect[:url]` or `save:<file.rrd>`: live plots")
+INF = math.inf
+
+# ---- inverse_dynamics ---------------------------------------------------------------------------
+INVERSE_DYNAMICS = Spec("inverse_dynamics", (
+    replace(MODEL, description="Robot model: a name from config/ (puma560, stanford, planar2), a YAML or "
+            "URDF path, or 'robot_description' to take a URDF from the robot_description parameter or topic.",
+            brief="model name, YAML/URDF path, or `robot_description`"),
+    Param("robot_description", "", "URDF text used when model is 'robot_description'; empty: wait for the "
+          "robot_description topic (std_msgs/String, transient-local). Settable at run time.",
+          brief="URDF text (else the `robot_description` topic)"),
+    Param("joint_names", STRINGS, "Names of the model's joints in incoming and outgoing messages, in model "
+          "order; empty: the model's own names. Messages are matched by name in any order; extra joints are "
+          "ignored.", read_only=True, check=_distinct("joint_names", at_least_one=False),
+          brief="names of the model's joints in messages (matched by name, any order); empty: the model's"),
+    Param("state_source", "joint_states", "Which input drives the outputs: measured joint_states "
+          "(acceleration estimated) or the reference trajectory (exact feed-forward).", choices=STATE_SOURCES,
+          brief="which input drives the output"),
+    Param("acceleration_cutoff_hz", 0.0, "Cut-off of the first-order low-pass on the acceleration "
+          "estimated from joint_states velocities, Hz; 0 = no filter.", range=(0.0, 100000.0),
+          brief="first-order low-pass on the estimated q̈, Hz (0: off)"),
+    Param("acceleration_max_dt", 0.5, "A gap between joint_states stamps longer than this (s) restarts "
+          "the acceleration estimate (zero acceleration, flagged); 0 = no limit.", range=(0.0, 3600.0),
+          brief="a longer gap (s) restarts the estimate"),
+    Param("joint_states_depth", qos.JOINT_STATES_DEPTH, "History depth of the joint_states reader (best "
+          "effort, volatile: sensor-data QoS, whose own depth is 5): at 1 kHz a stall of up to this many "
+          "ms costs latency instead of samples.", range=(1, 10000), read_only=True,
+          brief="history of the `joint_states` reader: at 1 kHz, ms of stall absorbed without loss"),
+    Param("payload_model", "rigid_body", "How the payload joins the last link: rigid_body (mass, COM and "
+          "inertia, parallel-axis theorem) or paper (report eq. 18: the last link scaled by the mass; COM "
+          "and inertia of the message ignored). Refused at run time if the current payload does not fit.",
+          choices=PAYLOAD_MODELS, brief="`rigid_body` (parallel axis) or `paper` (report eq. 18)"),
+    Param("command_terms", list(PARTS), "Parts summed into ~/effort_command (JointGroupEffortController), "
+          "each at most once.", choices=PARTS, check=_distinct("command_terms", at_least_one=True),
+          brief="parts summed into `~/effort_command`"),
+    Param("diagnostics_period", 1.0, "Period of the /diagnostics status, s.", range=(0.05, 60.0),
+          read_only=True, brief="diagnostics rate, s"),
+    WARN_PERIOD,
+    EXECUTOR,
+    Param("record", False, "Record every message received and published to an MCAP bag in bag_dir.",
+          read_only=True, brief="record everything seen and published to an MCAP bag"),
+    Param("bag_dir", "bags", "Folder of the bags written when record is true (a new, timestamped folder "
+          "inverse_dynamics_<time> in it).", read_only=True, brief="where `record` puts its bags"),
+    RERUN,
+))
+
+# ---- sim_arm ------------------------------------------------------------------------------------
+_SIM_VECTOR = " One number for all joints or one per joint (model order)"
+SIM_ARM = Spec("sim_arm", tuple(replace(p, read_only=True) for p in (
+    MODEL,
+    Param("timestep", 1e-3, "MuJoCo physics step, s.", range=(0.0, 0.1), low_open=True),
+    Param("integrator", "rk4", "MuJoCo integrator.", choices=INTEGRATORS),
+    Param("publish_rate", 1000.0, "Rate of joint_states in real time, Hz (rounded to a whole number of "
+          "steps).", range=(0.0, INF), low_open=True),
+    Param("kp", NUMBERS, "PD position gains (N·m/rad, N/m)." + _SIM_VECTOR + "; unset: from pd_bandwidth.",
+          range=(0.0, INF)),
+    Param("kd", NUMBERS, "PD velocity gains." + _SIM_VECTOR + "; unset: from pd_bandwidth.", range=(0.0, INF)),
+    Param("pd_bandwidth", 4.0, "Bandwidth of the derived PD gains, Hz (Kp = M_ii w², Kd = 2 zeta w M_ii).",
+          range=(0.0, INF), low_open=True),
+    Param("pd_damping_ratio", 1.0, "Damping ratio zeta of the derived PD gains.", range=(0.0, INF)),
+    Param("feedforward_timeout", 0.1, "Feed-forward older than this (s) is dropped (0 applies none).",
+          range=(0.0, INF)),
+    Param("max_effort", NUMBERS, "Clip the applied joint force to +-this." + _SIM_VECTOR + "; unset: no clip.",
+          range=(0.0, INF)),
+    Param("damping", NUMBERS, "Joint viscous damping (N·m·s/rad)." + _SIM_VECTOR + "; unset: none.",
+          range=(0.0, INF)),
+    Param("armature", NUMBERS, "Joint armature (rotor inertia)." + _SIM_VECTOR + "; unset: none.",
+          range=(0.0, INF)),
+    Param("frictionloss", NUMBERS, "Joint dry friction." + _SIM_VECTOR + "; unset: none.", range=(0.0, INF)),
+    Param("joint_limits", True, "Enforce the model's finite joint limits (MuJoCo limit constraints)."),
+    Param("initial_positions", NUMBERS, "Start posture in model order; unset: mid-range where limited, else 0 "
+          "(default_home, the trajectory's home)."),
+    Param("reference_extrapolation", 0.1, "The reference is extrapolated from its stamp with its own "
+          "velocity and acceleration for up to this long (s), then held.", range=(0.0, INF)),
+    Param("max_lag", 0.05, "Behind its schedule by more than this (s), the sim slips (clock 'wall': skips "
+          "wall time, stamps jump) or slows down (clock 'sim') instead of catching up.", range=(0.0, INF)),
+    Param("clock", "wall", "wall: stamps follow the ROS clock (sim time locked to it, slips counted); sim: "
+          "stamps are the sim's own time (start + sim time), published on 'clock' (rosgraph_msgs/Clock) for "
+          "use_sim_time nodes, and a slow machine slows the sim down instead of making it jump.",
+          choices=CLOCKS),
+    Param("real_time_factor", 1.0, "Sim seconds per wall second the loop aims at.", range=(0.0, 10.0),
+          low_open=True),
+    Param("status_period", 1.0, "Period of /diagnostics, s.", range=(0.0, INF), low_open=True),
+    WARN_PERIOD,
+    replace(EXECUTOR, description="Executor: rclpy's EventsExecutor (spun with spin_once) or the "
+            "SingleThreadedExecutor."),
+    replace(RERUN, description="Stream q, q̇ and the applied effort (under sim/<joint>/…) and the 3D pose to "
+            "Rerun: '' (off), 'spawn', 'connect', 'connect:<url>' or 'save:<path.rrd>'."),
+)))
+
+# ---- trajectory_publisher -----------------------------------------------------------------------
+_TRAJ_VECTOR = " One number for all joints or one per joint"
+TRAJECTORY_PUBLISHER = Spec("trajectory_publisher", (
+    MODEL,
+    Param("rate", 200.0, "Publishing rate, Hz.", range=(0.1, 10000.0), read_only=True),
+    Param("speed_scale", 1.0, "Time scale of the sinusoids (1: the base frequencies); settable at run time, "
+          "the phase stays continuous.", range=(0.0, 100.0)),
+    Param("ramp_time", 1.0, "Quintic fade-in of the amplitudes from the home posture, s.", range=(0.0, INF),
+          read_only=True),
+    Param("duration", 0.0, "Stop after this long, s (0: run until shut down).", range=(0.0, INF),
+          read_only=True),
+    Param("home", NUMBERS, "Home posture in model order (rad / m); unset: mid-range or 0.", read_only=True),
+    Param("amplitude", NUMBERS, "Amplitude (rad / m)." + _TRAJ_VECTOR + "; unset: 0.5 rad, 0.1 m; clipped to "
+          "90 % of the room to the nearer limit.", read_only=True),
+    Param("frequency", NUMBERS, "Frequency at speed_scale 1, Hz." + _TRAJ_VECTOR + "; unset: 0.20, 0.26, ... "
+          "0.50.", read_only=True),
+    Param("phase", NUMBERS, "Phase, rad." + _TRAJ_VECTOR + "; unset: 0.", read_only=True),
+))
+
+# ---- recorder -----------------------------------------------------------------------------------
+RECORDER = Spec("recorder", (
+    Param("topics", STRINGS, "Topics to record (added to those given on the command line).", read_only=True),
+    Param("bag_dir", "bags", "Folder the new bag folder is created in (--bag-dir).", read_only=True),
+    Param("prefix", "ledyn", "Bag name prefix (--prefix).", read_only=True),
+    Param("chunk_size", 256 * 1024, "Close a chunk after this many bytes (--chunk-size).",
+          range=(1024, 2**31 - 1), read_only=True),
+    Param("chunk_seconds", 0.5, "Close a chunk after this many seconds: bounds the loss on SIGKILL "
+          "(--chunk-seconds).", range=(0.01, 3600.0), read_only=True),
+))
+
+SPECS = {s.node: s for s in (INVERSE_DYNAMICS, SIM_ARM, TRAJECTORY_PUBLISHER, RECORDER)}
+
+# ---- the tables in the docs ---------------------------------------------------------------------
+# <!-- parameters NODE [brief] --> ... <!-- end parameters -->: the table of SPECS[NODE] in between
+BLOCK = re.compile(r"(<!-- parameters (\w+)( brief)? -->\n)(.*?)(<!-- end parameters -->)", re.S)
+
+
+def update_doc_blocks(text: str) -> str:
+    """``text`` with every parameter block holding its node's table as the specs render it now."""
+    def render(m):
+        return m.group(1) + SPECS[m.group(2)].markdown(brief=bool(m.group(3))) + "\n" + m.group(5)
+    return BLOCK.sub(render, text)
+
+
+def doc_blocks(text: str) -> list[tuple[str, bool]]:
+    """The (node, brief) of every parameter block in ``text``."""
+    return [(m.group(2), bool(m.group(3))) for m in BLOCK.finditer(text)]
+
+
+def main(argv=None) -> int:
+    """Rewrite the parameter tables of the given Markdown files from the specs."""
+    paths = list(sys.argv[1:] if argv is None else argv)
+    if not paths:
+        print("usage: python -m ledyn_ros.ros.params FILE.md...", file=sys.stderr)
+        return 2
+    for path in paths:
+        with open(path, encoding="utf-8") as f:
+            old = f.read()
+        new = update_doc_blocks(old)
+        if new != old:
+            with open(path, "w", encoding="utf-8") as f:
+                f.write(new)
+            print(f"{path}: parameter tables rewritten")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
