@@ -2,11 +2,13 @@
 
     .venv/bin/python benchmarks/bench_core.py [--quick]
 
-1. One state, all three parts (inertial, Coriolis/centripetal, gravity) and the total:
-   ``split_torques`` against Pinocchio's three-way split from Python
-   (rnea, nonLinearEffects, computeGeneralizedGravity). Blocks of the two alternate, so both see
-   the same machine load; the figure is the median over blocks of the per-block ratio. The same
-   for the total alone: ``inverse_dynamics`` against ``pin.rnea``.
+1. One state, all three parts (inertial, Coriolis/centripetal, gravity) and the total, against
+   Pinocchio's three-way split from Python (rnea, nonLinearEffects, computeGeneralizedGravity):
+   ``split_torques`` (arrays, checked), ``OneState.split`` (the node's call, floats) and the
+   kernel alone; the same for the total alone (``inverse_dynamics``, ``OneState.total``, kernel)
+   against ``pin.rnea``. Blocks of each alternate with blocks of Pinocchio's, so both see the same
+   machine load; the figure is the median over blocks of the per-block ratio, and OneState's
+   overhead over the kernel the median of the per-block differences.
 2. A batch of 10⁶ states: ``split_torques`` on (N, 6) arrays (vectorised, chunked) against a Python
    loop over Pinocchio's split (timed on a subset, per state), and the peak memory the batch adds
    beyond its inputs and outputs.
@@ -55,37 +57,55 @@ def per_call(fn, n):
 
 
 def single_state(arm, blocks, calls, total_only=False, python_kernels=False):
-    """ours against Pinocchio for one state; ``python_kernels``: with the kernels evaluated by
-    CPython (as with LEDYN_JIT=off or without numba) instead of numba's machine code."""
+    """Ours against Pinocchio for one state: the public array call (``split_torques`` /
+    ``inverse_dynamics``, which check their inputs), the node's call (``OneState``, from floats)
+    and the kernel alone (the compiled function on a prepared argument tuple), each block of each
+    alternating with a block of Pinocchio's. ``python_kernels``: the kernels evaluated by CPython
+    (as with LEDYN_JIT=off or without numba) instead of numba's machine code."""
     model = load_model(arm)
-    status = OneState(model).compile()
+    one = OneState(model)
+    status = one.compile()
+    k = kernels(model)
+    saved = k.split.one, k.total.one
     if python_kernels:
-        k = kernels(model)
-        for kern in (k.split, k.total):
-            kern.one = kern.scalar
+        k.split.one, k.total.one = k.split.scalar, k.total.scalar
         status = "python"
     pm, pd = pin_setup(model)
     rng = np.random.default_rng(1)
     q, qd, qdd = rng.uniform(-1, 1, size=(3, model.n))
+    ql, qdl, qddl = q.tolist(), qd.tolist(), qdd.tolist()
+    args = (*ql, *qdl, *qddl, *k.payload)
     if total_only:                                        # the total alone: one RNEA pass each
-        ours = lambda: inverse_dynamics(model, q, qd, qdd)   # noqa: E731
+        kern = k.total
+        ours = {"array call": lambda: inverse_dynamics(model, q, qd, qdd),
+                "OneState": lambda: one.total(ql, qdl, qddl),
+                "kernel": lambda: kern.one(*args)}
         theirs = lambda: pin.rnea(pm, pd, q, qd, qdd)        # noqa: E731
     else:
-        ours = lambda: split_torques(model, q, qd, qdd)     # noqa: E731
+        kern = k.split
+        ours = {"array call": lambda: split_torques(model, q, qd, qdd),
+                "OneState": lambda: one.split(ql, qdl, qddl),
+                "kernel": lambda: kern.one(*args)}
         theirs = lambda: pin_split(pm, pd, q, qd, qdd)      # noqa: E731
-    ours(), theirs()
-    t_ours, t_pin, ratios = [], [], []
+    theirs()
+    for fn in ours.values():
+        fn()
+    t_pin, t_ours, ratios, overhead = [], {c: [] for c in ours}, {c: [] for c in ours}, []
     for _ in range(blocks):
-        a = per_call(theirs, calls)
-        b = per_call(ours, calls)
-        t_pin.append(a)
-        t_ours.append(b)
-        ratios.append(b / a)
-    if python_kernels:                                    # back to machine code for what follows
-        OneState(model).compile()
+        for c, fn in ours.items():
+            a = per_call(theirs, calls)
+            b = per_call(fn, calls)
+            t_pin.append(a)
+            t_ours[c].append(b)
+            ratios[c].append(b / a)
+        overhead.append(t_ours["OneState"][-1] - t_ours["kernel"][-1])
+    k.split.one, k.total.one = saved
+    med = statistics.median
     return {"arm": arm, "what": "total" if total_only else "split", "kernels": status,
-            "ours_us": statistics.median(t_ours) * 1e6, "pinocchio_us": statistics.median(t_pin) * 1e6,
-            "ratio": statistics.median(ratios)}
+            "pinocchio_us": med(t_pin) * 1e6,
+            "ours_us": {c: med(t) * 1e6 for c, t in t_ours.items()},
+            "ratio": {c: med(r) for c, r in ratios.items()},
+            "onestate_overhead_us": med(overhead) * 1e6}
 
 
 def batch(arm, N, loop_n):
@@ -126,17 +146,18 @@ def main():
     res = {"python": platform.python_version(), "numpy": np.__version__, "pinocchio": pin.__version__,
            "single": [], "batch": []}
     res["single_total"] = []
-    for title, key, total_only in (("all three parts + total: split_torques against Pinocchio's three calls",
-                                    "single", False),
-                                   ("the total alone: inverse_dynamics against pin.rnea", "single_total", True)):
-        print(f"One state, {title} (median of alternating blocks)")
-        print(f"{'arm':10s} {'kernels':8s} {'ours µs':>9s} {'pin µs':>9s} {'ours/pin':>9s}")
+    for title, key, total_only in (("all three parts + total, against Pinocchio's three calls", "single", False),
+                                   ("the total alone, against pin.rnea", "single_total", True)):
+        print(f"One state, {title} (µs, and ratio to Pinocchio: medians of alternating blocks)")
+        print(f"{'arm':10s} {'kernels':8s} {'pin':>6s} {'array call':>16s} {'OneState':>16s} {'kernel':>16s} "
+              f"{'OneState-kernel':>16s}")
         for arm in ("puma560", "stanford"):
             for python_kernels in (False, True):
                 r = single_state(arm, blocks, calls, total_only=total_only, python_kernels=python_kernels)
                 res[key].append(r)
-                print(f"{arm:10s} {'python' if python_kernels else 'numba':8s} {r['ours_us']:9.2f} "
-                      f"{r['pinocchio_us']:9.2f} {r['ratio']:9.2f}")
+                cols = " ".join(f"{r['ours_us'][c]:7.2f} ({r['ratio'][c]:5.2f}x)" for c in r["ours_us"])
+                print(f"{arm:10s} {'python' if python_kernels else 'numba':8s} {r['pinocchio_us']:6.2f} {cols} "
+                      f"{r['onestate_overhead_us']:16.2f}")
     print(f"\nBatch of {N} states vs a Python loop over Pinocchio's split")
     print(f"{'arm':10s} {'ours µs/st':>11s} {'pin loop':>9s} {'speedup':>8s} {'scratch MB':>11s} {'outputs MB':>11s}")
     for arm in ("puma560", "stanford"):

@@ -111,3 +111,20 @@ def test_a_later_process_loads_the_cached_kernel(tmp_path):
     assert len(sources) == 2                                    # total and split, written once
     index = list((tmp_path / "kernels" / "__pycache__").glob("ledyn_kernel_*.nbi"))
     assert len(index) == 2                                      # numba's own cache of each
+
+
+def test_compiled_kernels_are_called_past_numba_type_dispatch():
+    """``one`` is the machine code itself (jit.direct), not numba's dispatcher, which spends ~1 µs
+    finding the types of 28 float arguments; a wrong call still fails cleanly."""
+    from numba.core.dispatcher import Dispatcher
+    model = MODELS["puma560"]
+    k = kernels(model)
+    for kern in (k.split, k.total):
+        fast = kern.compiled()
+        assert not isinstance(fast, Dispatcher) and kern.one is fast
+        with pytest.raises(TypeError):
+            fast(1.0)                                # too few arguments
+        with pytest.raises(TypeError):
+            fast(*([None] * len(kern.input_names)))  # no floats
+    not_compiled = object()
+    assert jit.direct(not_compiled) is not_compiled  # nothing to bypass: returned as it is

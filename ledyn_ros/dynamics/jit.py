@@ -80,6 +80,18 @@ def compile_source(name: str, source: str, n_args: int):
             exec(compile(source, f"<ledyn jit {name}>", "exec"), ns)
             fn, where = numba.njit(ns[name]), "not cached (no writable cache folder)"
         fn(*([0.0] * n_args))                          # numba compiles (or loads) on the first call
-        return fn, f"compiled by numba {numba.__version__}, {where}"
+        return direct(fn), f"compiled by numba {numba.__version__}, {where}"
     except Exception as exc:  # noqa: BLE001 - any failure leaves the Python kernel in use
         return None, f"numba could not compile it: {type(exc).__name__}: {exc}"
+
+
+def direct(dispatcher):
+    """The machine code of a dispatcher compiled for one signature, called without numba's type
+    dispatch (~1 µs for 28 float arguments, as much as the PUMA's total itself): the same compiled
+    function, its arguments converted by the signature's types. The dispatcher itself if numba
+    offers no such handle."""
+    try:
+        (sig,) = dispatcher.signatures
+        return dispatcher.overloads[sig].entry_point
+    except Exception:  # noqa: BLE001 - numba internals of another version: keep its dispatcher
+        return dispatcher

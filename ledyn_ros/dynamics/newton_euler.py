@@ -252,7 +252,7 @@ def _trace_total(model):
 
 def _trace_split(model):
     """The split RNEA on symbols (the three passes of the module docstring sharing V and the
-    frames); outputs inertial (n), coriolis (n), gravity (n), total (n)."""
+    frames); outputs (inertial, coriolis, gravity, total), n each."""
     g, q, qd, qdd, inertias = _symbols(model)
     parents = _parents(model)
     base = (ZERO6, ZERO6, ZERO6, ((0.0, 0.0, 0.0), _scale(-1.0, _const_vec(model.gravity))))
@@ -274,7 +274,7 @@ def _trace_split(model):
         F_G.append(_inertia_times(I, A_G[i]))
     tau_D, tau_C, tau_G = (_joint_forces(F, frames, twists, parents) for F in (F_D, F_C, F_G))
     total = [tau_D[i] + tau_C[i] + tau_G[i] for i in range(model.n)]
-    return Kernel(g, tau_D + tau_C + tau_G + total, name=_kernel_name("split", model))
+    return Kernel(g, tau_D + tau_C + tau_G + total, name=_kernel_name("split", model), groups=4)
 
 
 # Kernels depend on the kinematics, gravity and links 1..n-1 only: payload variants share one.
@@ -309,7 +309,7 @@ def _kernel(kind: str, trace, model) -> Kernel:
 @dataclass(frozen=True)
 class Kernels:
     """A model's two kernels and the values of their payload inputs. Both take
-    ``(*q, *qd, *qdd, *payload)``; ``split`` gives inertial, coriolis, gravity and total (n each),
+    ``(*q, *qd, *qdd, *payload)``; ``split`` gives (inertial, coriolis, gravity, total), n each,
     ``total`` the total alone (the plain RNEA, ~60 % of the split's operations)."""
     split: Kernel
     total: Kernel
@@ -334,7 +334,8 @@ def _batch(kern: Kernel, pay: tuple, q, qd, qdd, out) -> None:
     for lo in range(0, N, CHUNK):
         hi = min(N, lo + CHUNK)
         cols = np.concatenate((q[lo:hi], qd[lo:hi], qdd[lo:hi]), axis=1).T.copy()
-        for k, v in enumerate(kern.array(*cols, *pay)):
+        res = kern.array(*cols, *pay)
+        for k, v in enumerate(res if kern.groups == 1 else [v for part in res for v in part]):
             out[k, lo:hi] = v
 
 

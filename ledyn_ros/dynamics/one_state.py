@@ -15,6 +15,7 @@ Newton-Euler pass; ``split`` the split pass, whose ``total`` equals it to roundi
 """
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 from . import jit
@@ -28,6 +29,9 @@ class Parts(NamedTuple):
     coriolis: tuple
     gravity: tuple
     total: tuple
+
+
+_parts = partial(tuple.__new__, Parts)    # Parts from the kernel's 4 tuples, no Python frame on the way
 
 
 class OneState:
@@ -47,9 +51,7 @@ class OneState:
 
     def split(self, q, qd, qdd) -> Parts:
         """The three parts and their total, each n floats."""
-        flat = self._split.one(*q, *qd, *qdd, *self._pay)
-        n = self.n
-        return Parts(flat[:n], flat[n:2 * n], flat[2 * n:3 * n], flat[3 * n:])
+        return _parts(self._split.one(*q, *qd, *qdd, *self._pay))
 
     def compile(self) -> str:
         """Both kernels in machine code now (``jit.py``) instead of after ``jit.AUTO_AFTER`` calls;

@@ -56,7 +56,7 @@ def split_torques(model, q, qd, qdd, method: str = "ne") -> TorqueSplit:
         floats, batch = _one_or_batch(model, q, qd, qdd)
         if batch:
             return TorqueSplit(*ne_split(model, *batch))
-        res = np.array(OneState(model).split(*floats))
+        res = np.array(sum(_one_state(model).split(*floats), ())).reshape(4, model.n)
         return TorqueSplit(res[0], res[1], res[2], res[3])
     q, qd, qdd = _checked(model, q, qd, qdd)
     if method == "le":
@@ -72,7 +72,11 @@ def inverse_dynamics(model, q, qd, qdd) -> np.ndarray:
     floats, batch = _one_or_batch(model, q, qd, qdd)
     if batch:
         return ne_total(model, *batch)
-    return np.array(OneState(model).total(*floats))
+    return np.array(_one_state(model).total(*floats))
+
+
+def _one_state(model) -> OneState:
+    return model.derived("one_state", lambda: OneState(model))
 
 
 def _checked(model, q, qd, qdd):

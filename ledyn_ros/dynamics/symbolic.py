@@ -152,16 +152,20 @@ def cos(x):
 class Kernel:
     """Straight-line code for ``outputs`` of ``graph``, callable on floats or on numpy arrays.
 
-    ``scalar(*inputs)`` and ``array(*inputs)`` return a tuple with one entry per output; an output
-    that folded to a constant comes back as a float in both. ``one(*inputs)`` is ``scalar`` for
+    ``scalar(*inputs)`` and ``array(*inputs)`` return a tuple with one entry per output -- or, with
+    ``groups=k``, a tuple of k tuples of consecutive outputs (the split's four parts, built by the
+    compiled code rather than sliced by the caller); an output that folded to a constant comes back
+    as a float in both. ``one(*inputs)`` is ``scalar`` for
     callers evaluating one state at a time: it switches itself to machine code (``jit.py``) when
     numba is there and the kernel is called often enough, or when ``compiled()`` is asked for.
     """
 
-    def __init__(self, graph: Graph, outputs, name: str = "kernel"):
+    def __init__(self, graph: Graph, outputs, name: str = "kernel", groups: int = 1):
         self.name = name
         self.input_names = list(graph.inputs)
-        self.source, self.n_ops = _emit(graph, [graph.value(o) for o in outputs], self.input_names, name)
+        self.groups = groups
+        self.source, self.n_ops = _emit(graph, [graph.value(o) for o in outputs], self.input_names, name,
+                                        groups)
         code = compile(self.source, f"<ledyn symbolic {name}>", "exec")
         ns_scalar = {"sin": math.sin, "cos": math.cos}
         ns_array = {"sin": np.sin, "cos": np.cos}
@@ -199,7 +203,7 @@ class Kernel:
             return self._compiled
 
 
-def _emit(graph: Graph, outputs, input_names, name, max_depth: int = 12):
+def _emit(graph: Graph, outputs, input_names, name, groups: int = 1, max_depth: int = 12):
     """Python source for the outputs: dead nodes dropped, single-use nodes inlined into their user
     (fewer loads and stores per operation), registers reused once a value is dead."""
     nodes = graph.nodes
@@ -286,5 +290,9 @@ def _emit(graph: Graph, outputs, input_names, name, max_depth: int = 12):
         lines.append(f"    {reg} = {expr}")
         text[i] = reg
     ret = ", ".join(text[o.i] for o in outputs)
+    if groups > 1:
+        size = len(outputs) // groups
+        ret = ", ".join("(" + ", ".join(text[o.i] for o in outputs[g * size:(g + 1) * size]) + ",)"
+                        for g in range(groups))
     src = f"def {name}({', '.join(input_names)}):\n" + "\n".join(lines) + f"\n    return ({ret},)\n"
     return src, n_ops
