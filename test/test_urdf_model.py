@@ -378,13 +378,15 @@ def two_arm_tree():
     </robot>"""
 
 
-def test_branching_tree_needs_a_tip():
-    with pytest.raises(ModelError) as ei:
-        model_from_urdf(two_arm_tree())
-    msg = str(ei.value)
-    assert "branches at link 'torso'" in msg and ei.value.field == "tip"
-    for leaf in ("camera", "left_tool", "right_tool"):
-        assert leaf in msg
+def test_branching_tree_without_tip_is_the_whole_tree():
+    tree = two_arm_tree()
+    m = model_from_urdf(tree)
+    assert m.joint_names == ["torso_joint", "left_j1", "left_j2", "right_j1", "right_j2"]
+    assert m.body_parents == (-1, 0, 1, 0, 3) and not m.serial
+    q, qd, qdd = states(m.n, 6, seed=8)
+    ref = pin_parts(tree, m.joint_names, q, qd, qdd)
+    for p in PARTS:
+        assert rel_err(getattr(split_torques(m, q, qd, qdd), p), ref[p]) < 1e-9, p
 
 
 def test_tip_selects_one_arm():
@@ -518,11 +520,17 @@ def test_zero_axis():
     assert e.field == "axis xyz" and e.joint == "j5"
 
 
-def test_mimic_joint_refused():
-    bad = ARM.replace('<limit lower="-2.0" upper="2.0" effort="120" velocity="2.0"/>',
-                      '<limit lower="-2.0" upper="2.0" effort="120" velocity="2.0"/><mimic joint="j1" multiplier="2"/>')
-    e = refuse(bad, r"joint 'j2'.*field 'mimic'.*mimics joint 'j1'", tip="tool0")
-    assert e.joint == "j2"
+def test_mimic_joint_on_the_chain_follows_its_master():
+    mimic = ARM.replace('<limit lower="-2.0" upper="2.0" effort="120" velocity="2.0"/>',
+                        '<limit lower="-2.0" upper="2.0" effort="120" velocity="2.0"/><mimic joint="j1" multiplier="2" offset="0.3"/>')
+    m = model_from_urdf(mimic, tip="tool0")
+    assert m.joint_names == ["j1", "j3", "j4", "j5"] and m.mimic[1] == (0, 2.0, 0.3)
+    q, qd, qdd = states(m.n, 8, seed=12)
+    ref = pin_parts(mimic, m.joint_names, q, qd, qdd, mimic={"j2": ("j1", 2.0, 0.3)})
+    for p in PARTS:
+        assert rel_err(getattr(split_torques(m, q, qd, qdd), p), ref[p]) < 1e-9, p
+    with pytest.raises(ModelError, match="a chain with mimic joints: the Lagrange-Euler terms are for a serial arm"):
+        split_torques(m, q, qd, qdd, method="le")
 
 
 @pytest.mark.parametrize("jtype", ["floating", "planar"])

@@ -15,7 +15,8 @@ import pytest
 from lxml import etree
 
 from urdf_reference import PARTS, description, pin_parts, rel_err, states
-from ledyn_ros.dynamics import ModelError, PayloadError, load_model, split_torques
+from ledyn_ros.dynamics import (ModelError, OneState, PayloadError, inertia_matrix, inverse_dynamics, load_model,
+                                split_torques)
 from ledyn_ros.dynamics.errors import ModelWarning
 
 # (description, root, tip, the moving joints held, with a position for some of them)
@@ -97,10 +98,88 @@ def test_default_tip_ignores_frames_fixed_to_the_root_and_to_the_last_link():
     assert set(m.payload_frames) == {"wrist_3_link", "ee_link", "tool0"}
 
 
-def test_branching_tree_without_tip_names_the_moving_ends():
-    with pytest.raises(ModelError, match=r"branches at link 'torso_lift_link'.*r_gripper") as ei:
-        load(description(CHAINS["pr2_right_arm"][0]))
-    assert ei.value.field == "tip"
+# ---- whole trees: no tip ----------------------------------------------------------------------------
+
+TREES = {
+    "panda": "panda_description/urdf/panda.urdf",             # the fingers: one mimics the other
+    "pr2": "pr2_description/urdf/pr2.urdf",                   # torso, head, two arms, grippers (mimic), casters
+    "tiago": "tiago_description/robots/tiago.urdf",
+    "talos": "talos_data/robots/talos_full_v2.urdf",          # legs, arms, head, grippers (mimic)
+    "baxter": "baxter_description/urdf/baxter.urdf",
+}
+
+
+def mimic_of(m) -> dict:
+    """name -> (master name, multiplier, offset) of the model's mimic joints."""
+    return {m.joints[i].name: (m.joints[mm[0]].name, mm[1], mm[2]) for i, mm in enumerate(m.mimic or ()) if mm}
+
+
+@pytest.fixture(scope="module", params=sorted(TREES))
+def tree(request):
+    text = description(TREES[request.param])
+    return request.param, text, load(text)
+
+
+def test_tree_matches_pinocchio_full_model(tree):
+    """No tip: every moving joint below the root; mimic joints follow their master and their
+    torque is folded onto it (Pinocchio's full model, projected the same way)."""
+    name, text, m = tree
+    assert not m.serial and m.locked == {}
+    assert all(-1 <= p < i for i, p in enumerate(m.body_parents))          # parents first
+    q, qd, qdd = states(m.n, 10, seed=3)
+    ref = pin_parts(text, m.joint_names, q, qd, qdd, mimic=mimic_of(m))
+    s = split_torques(m, q, qd, qdd)
+    assert s.total.shape == (10, m.n)
+    for p in PARTS:
+        assert rel_err(getattr(s, p), ref[p]) < 1e-9, p
+    assert rel_err(inverse_dynamics(m, q, qd, qdd), ref["total"]) < 1e-9
+    one = split_torques(m, q[3], qd[3], qdd[3])
+    assert one.total.shape == (m.n,)
+    for p in PARTS:
+        assert rel_err(getattr(one, p), ref[p][3]) < 1e-9, p
+    arm = OneState(m)
+    assert rel_err(np.array(arm.total(q[4].tolist(), qd[4].tolist(), qdd[4].tolist())), ref["total"][4]) < 1e-9
+
+
+def test_tree_joint_order_and_mimic_joints():
+    m = load(description(TREES["panda"]))
+    assert m.joint_names == [f"panda_joint{i}" for i in range(1, 8)] + ["panda_finger_joint1"]
+    assert [j.name for j in m.joints][-1] == "panda_finger_joint2"                # a body, not an output
+    assert mimic_of(m) == {"panda_finger_joint2": ("panda_finger_joint1", 1.0, 0.0)}
+    assert m.body_parents[-2:] == (6, 6)                                         # both fingers on the hand
+    pr2 = load(description(TREES["pr2"]))
+    names = [j.name for j in pr2.joints]
+    # depth first, children in document order: the whole right arm comes before the left one
+    assert names.index("r_wrist_roll_joint") < names.index("l_shoulder_pan_joint")
+    assert "r_gripper_l_finger_joint" in pr2.joint_names and "r_gripper_r_finger_joint" not in pr2.joint_names
+
+
+def test_lagrange_euler_refuses_a_tree():
+    m = load(description(TREES["panda"]))
+    q = np.zeros(m.n)
+    with pytest.raises(ModelError, match=r"'panda' is a kinematic tree: the Lagrange-Euler terms are for a "
+                                         r"serial arm; use method='ne'") as ei:
+        split_torques(m, q, q, q, method="le")
+    assert ei.value.field == "method"
+    with pytest.raises(ModelError, match="kinematic tree"):
+        inertia_matrix(m, q)
+
+
+def test_mimic_joint_on_the_chain_with_its_master_off_it_is_refused():
+    text = description(TREES["panda"])
+    with pytest.raises(ModelError, match=r"joint 'panda_finger_joint2'.*mimics joint 'panda_finger_joint1', "
+                                         r"which is not a joint of the model"):
+        load(text, tip="panda_rightfinger")
+
+
+def test_floating_base_is_refused_a_fixed_base_is_assumed():
+    text = description(TREES["panda"])
+    floating = text.replace('<link name="panda_link0">', '<link name="world"/><joint name="float" type="floating">'
+                            '<parent link="world"/><child link="panda_link0"/></joint><link name="panda_link0">')
+    with pytest.raises(ModelError, match=r"joint 'float'.*floating joint: a fixed base is assumed; give "
+                                         r"root='panda_link0'"):
+        load(floating)
+    assert load(floating, root="panda_link0").n == 8
 
 
 # ---- payload frames ------------------------------------------------------------------------------

@@ -3,7 +3,8 @@
     F_i = Σ_j P_ij q̈_j + Σ_j Σ_k P_ijk q̇_j q̇_k + P_i                                    (2)
 
 Every function takes one configuration ``q`` of shape (n,) or a batch (N, n); batch axes lead.
-Indices in code are 0-based (joint 0 is the report's joint 1).
+Indices in code are 0-based (joint 0 is the report's joint 1). The report's terms are those of a
+serial arm: a kinematic tree or a model with mimic joints is refused (Newton-Euler takes those).
 """
 from __future__ import annotations
 
@@ -11,7 +12,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import ModelError
 from .transforms import axis_motion, inverse
+
+
+def _serial_only(model) -> None:
+    """The terms of eqs. (7)-(16) index joints along one chain, each joint its own coordinate."""
+    if not model.serial:
+        what = "a kinematic tree" if model.parents is not None else "a chain with mimic joints"
+        raise ModelError(f"'{model.name}' is {what}: the Lagrange-Euler terms are for a serial arm; use "
+                         "method='ne' (Newton-Euler takes trees and mimic joints), or load one chain with "
+                         "tip=", source=model.source, field="method")
 
 
 @dataclass(frozen=True)
@@ -31,6 +42,7 @@ class LETerms:
 
 def link_transforms(model, q) -> np.ndarray:
     """H_l = A_1 A_2 … A_l for every link l, shape (..., n, 4, 4)."""
+    _serial_only(model)
     q = np.asarray(q, dtype=float)
     H = np.empty(q.shape + (4, 4))
     prev = None
@@ -59,6 +71,7 @@ def delta_matrices(model, q, H=None) -> LETerms:
     direction this is ^lδ_i = Rᵀu, ^ld_i = Rᵀ(u × p) (revolute) and ^ld_i = Rᵀu (prismatic), which
     is what is computed. ^lΔ_i = 0 when i > l.
     """
+    _serial_only(model)
     H = link_transforms(model, q) if H is None else H
     n = model.n
     batch = H.shape[:-3]

@@ -174,6 +174,12 @@ class RobotModel:
     warnings: tuple = field(default=(), repr=False)              # what loading let through, worded
     # moving joints of the description held rigid in the model (folded into a body): name -> position
     locked: dict = field(default_factory=dict, repr=False)
+    # a kinematic tree: the parent joint of each joint, -1 for the base (None: the serial chain
+    # i - 1); joints are ordered parents first
+    parents: tuple | None = None
+    # per joint None, or (master, multiplier, offset) for a mimic joint: q = multiplier·q_master +
+    # offset (master: the index of a joint that mimics none), likewise q̇, q̈ without the offset
+    mimic: tuple | None = None
 
     def __post_init__(self):
         if len(self.joints) != len(self.links):
@@ -185,15 +191,48 @@ class RobotModel:
             raise ModelError(f"joint names must be unique, got {names}", source=self.source, field="name")
         if self.bare_links is None:
             object.__setattr__(self, "bare_links", self.links)
+        nj = len(self.joints)
+        if self.parents is not None:
+            if len(self.parents) != nj or any(not -1 <= p < i for i, p in enumerate(self.parents)):
+                raise ModelError(f"parents must give each joint an earlier joint or -1, got {self.parents}",
+                                 source=self.source, field="parents")
+            if tuple(self.parents) == tuple(range(-1, nj - 1)):
+                object.__setattr__(self, "parents", None)           # a chain after all
+        if self.mimic is not None:
+            if len(self.mimic) != nj or any(m is not None and (not 0 <= m[0] < nj or self.mimic[m[0]] is not None)
+                                            for m in self.mimic):
+                raise ModelError("mimic must give each joint None or (master, multiplier, offset) with a "
+                                 "master that mimics none", source=self.source, field="mimic")
+            if all(m is None for m in self.mimic):
+                object.__setattr__(self, "mimic", None)
 
     # ---- names and sizes -------------------------------------------------------------------
     @property
     def n(self) -> int:
-        return len(self.joints)
+        """The number of coordinates: joints that mimic no other (every joint of most models)."""
+        return len(self.coordinates)
+
+    @cached_property
+    def coordinates(self) -> tuple:
+        """Indices of the joints that are coordinates (mimic none), in model order."""
+        if self.mimic is None:
+            return tuple(range(len(self.joints)))
+        return tuple(i for i, m in enumerate(self.mimic) if m is None)
 
     @property
     def joint_names(self) -> list[str]:
-        return [j.name for j in self.joints]
+        """Names of the coordinates: the joints states and torques are given for."""
+        return [self.joints[i].name for i in self.coordinates]
+
+    @property
+    def serial(self) -> bool:
+        """A serial chain, each joint its own coordinate (what the Lagrange-Euler terms need)."""
+        return self.parents is None and self.mimic is None
+
+    @property
+    def body_parents(self) -> tuple:
+        """The parent joint of each joint (-1: the base), for a chain or a tree."""
+        return tuple(range(-1, len(self.joints) - 1)) if self.parents is None else tuple(self.parents)
 
     @property
     def link_names(self) -> list[str]:
@@ -202,7 +241,7 @@ class RobotModel:
     @cached_property
     def prismatic(self) -> np.ndarray:
         """Boolean mask of prismatic joints, in model order."""
-        return _frozen([j.prismatic for j in self.joints]).astype(bool)
+        return _frozen([self.joints[i].prismatic for i in self.coordinates]).astype(bool)
 
     @cached_property
     def J(self) -> np.ndarray:

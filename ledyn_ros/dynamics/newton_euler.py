@@ -15,6 +15,11 @@ The split follows from linearity: the inertial part D(q)q̈ is the pass with V =
 the gravity part P_i is the pass with V = 0 and only A_0 = (0, −g); the Coriolis/centripetal
 part Σ_jk P_ijk q̇_j q̇_k is the pass with q̈ = 0 and no gravity.
 
+A kinematic tree (``model.parents``) runs the same passes from each joint's parent, the backward
+pass summing over the children as written; a mimic joint (q = multiplier·q_master + offset) takes
+its master's coordinate and adds multiplier·τ to the master's force, so the outputs are the n
+coordinates' (eq. 2 in those coordinates).
+
 The algorithm is run once per arm on symbols (``symbolic.py``), which folds the arm's structural
 zeros and ones away; the result is cached straight-line code evaluated on floats or numpy arrays.
 The last link's ten inertial parameters stay symbolic, so a payload change needs no recompiling.
@@ -179,13 +184,27 @@ def _link_in_joint_frame(joint, link):
 
 
 def _symbols(model):
-    """The kernel's inputs (q, qd, qdd, the last link's ten parameters, in this order) on a new
-    graph, and every link's spatial inertia in its joint's frame (constants, the last symbolic)."""
+    """The kernel's inputs (q, qd, qdd of the n coordinates, the last link's ten parameters, in
+    this order) on a new graph, as q, qd, qdd of every joint (a mimic joint's are its master's,
+    scaled and offset), and every link's spatial inertia in its joint's frame (constants, the
+    last symbolic)."""
     g = Graph()
     n = model.n
     q = [g.input(f"q{i}") for i in range(n)]
     qd = [g.input(f"qd{i}") for i in range(n)]
     qdd = [g.input(f"qdd{i}") for i in range(n)]
+    if model.mimic is not None:
+        coord = {body: k for k, body in enumerate(model.coordinates)}
+        qs, qds, qdds = [], [], []
+        for body, mim in enumerate(model.mimic):
+            if mim is None:
+                k = coord[body]
+                qs.append(q[k]), qds.append(qd[k]), qdds.append(qdd[k])
+                continue
+            k, mult, off = coord[mim[0]], float(mim[1]), float(mim[2])
+            qs.append(mult * q[k] + off if off else mult * q[k])
+            qds.append(mult * qd[k]), qdds.append(mult * qdd[k])
+        q, qd, qdd = qs, qds, qdds
     pay = [g.input(nm) for nm in ("m", "hx", "hy", "hz", "ixx", "iyy", "izz", "ixy", "ixz", "iyz")]
     inertias = []
     for joint, link in zip(model.joints[:-1], model.links[:-1]):
@@ -203,9 +222,22 @@ def _kernel_name(kind: str, model) -> str:
 
 def _parents(model) -> list:
     """Each joint's parent joint, -1 for the base: the recursion's only view of the topology (a
-    serial chain: joint i - 1). Both passes below follow it, the forward one from the parent, the
-    backward one into the parent."""
-    return list(range(-1, model.n - 1))
+    serial chain: joint i - 1; a tree: ``model.parents``, parents first). Both passes below follow
+    it, the forward one from the parent, the backward one into the parent."""
+    return list(model.body_parents)
+
+
+def _on_coordinates(model, tau) -> list:
+    """Joint forces of the n coordinates from those of every joint: a mimic joint's force acts on
+    its master through q = multiplier·q_master + offset, so it adds multiplier·τ (the virtual work
+    of the mimic joint written in the master's coordinate)."""
+    if model.mimic is None:
+        return tau
+    out = {body: tau[body] for body in model.coordinates}
+    for body, mim in enumerate(model.mimic):
+        if mim is not None:
+            out[mim[0]] = out[mim[0]] + float(mim[1]) * tau[body]
+    return [out[body] for body in model.coordinates]
 
 
 def _joint_step(model, i, parent, qi):
@@ -247,7 +279,8 @@ def _trace_total(model):
         A.append(_vadd6(_vadd6(_X(E, p, Ap), _scale6(qdd[i], S)), _crm(V[i], Sqd)))
         I = inertias[i]
         F.append(_vadd6(_inertia_times(I, A[i]), _crf(V[i], _inertia_times(I, V[i]))))
-    return Kernel(g, _joint_forces(F, frames, twists, parents), name=_kernel_name("total", model))
+    return Kernel(g, _on_coordinates(model, _joint_forces(F, frames, twists, parents)),
+                  name=_kernel_name("total", model))
 
 
 def _trace_split(model):
@@ -272,7 +305,8 @@ def _trace_split(model):
         F_D.append(_inertia_times(I, A_D[i]))
         F_C.append(_vadd6(_inertia_times(I, A_C[i]), _crf(V[i], _inertia_times(I, V[i]))))
         F_G.append(_inertia_times(I, A_G[i]))
-    tau_D, tau_C, tau_G = (_joint_forces(F, frames, twists, parents) for F in (F_D, F_C, F_G))
+    tau_D, tau_C, tau_G = (_on_coordinates(model, _joint_forces(F, frames, twists, parents))
+                           for F in (F_D, F_C, F_G))
     total = [tau_D[i] + tau_C[i] + tau_G[i] for i in range(model.n)]
     return Kernel(g, tau_D + tau_C + tau_G + total, name=_kernel_name("split", model), groups=4)
 
@@ -285,6 +319,8 @@ _LOCK = threading.Lock()
 def _fingerprint(model) -> str:
     h = hashlib.sha256()
     h.update(np.asarray(model.gravity, dtype=float).tobytes())
+    if not model.serial:                  # a chain's fingerprint stays what it was
+        h.update(repr((model.parents, model.mimic)).encode())
     for j in model.joints:
         h.update(j.type.encode())
         for a in (j.pre, j.axis, j.post, [j.offset]):

@@ -1,7 +1,17 @@
-"""Robot models from URDF: the serial chain between two links of a URDF tree.
+"""Robot models from URDF: the whole kinematic tree below a link, or the chain between two links.
 
     from ledyn_ros.dynamics import load_model
     m = load_model("arm.urdf", root="base_link", tip="tool0")     # or a URDF string, or model_from_urdf
+    t = load_model("robot.urdf")                                  # no tip: the tree below the root
+
+Without ``tip`` (and a description that branches into more than one moving chain) the model is the
+fixed-base tree below ``root``: every revolute, continuous and prismatic joint, depth first with
+children in document order (parents first, ``model.parents``), each link in its own frame. Mimic
+joints (on a tree or a chain) follow their master, q = multiplier·q_master + offset (likewise q̇,
+q̈), their force folded onto the master's; they are bodies but no coordinates (``model.joint_names``
+are the coordinates). A floating or planar joint is refused: a fixed base is assumed. The rest of
+this docstring is about chains; a tree takes the same rules wherever they apply (a tree's payload
+frames are those fixed to its last link in model order).
 
 How a URDF chain becomes a :class:`~ledyn_ros.dynamics.model.RobotModel` (see also doc/urdf.md):
 
@@ -32,9 +42,8 @@ How a URDF chain becomes a :class:`~ledyn_ros.dynamics.model.RobotModel` (see al
   defaulted), a body (after folding) whose inertia is not physical (``model.check_inertial``,
   with ``inertia_tolerance`` as relative slack on the triangle inequality, admitted with a
   warning), a zero axis, a missing ``<limit>`` or limit effort/velocity on a revolute or prismatic
-  joint, mimic, floating and planar joints on the chain (a fixed base is assumed), unknown
-  ``root``/``tip`` links, a tip not below the root, and a branching tree with no ``tip`` (the
-  message names the branching link and the leaves to choose from). A link that is not physical
+  joint, a mimic joint whose master is not in the model, floating and planar joints, unknown
+  ``root``/``tip`` links, a tip not below the root. A link that is not physical
   on its own although its body is gets a warning naming it. Warnings are
   :class:`~ledyn_ros.dynamics.errors.ModelWarning` s, their text also in ``model.warnings``.
 
@@ -324,7 +333,7 @@ def _default_root(link_names, parent_joint, w):
 def _default_tip(root, children, parent_joint, joints, w):
     """The one leaf below ``root`` that moves; else the last moving link when every such leaf
     hangs from the same one (frames fixed to it -- UR's ee_link and tool0 -- are payload frames
-    of that link)."""
+    of that link); else None: the robot below ``root`` is a tree."""
     leaves = _leaves(root, children, joints)
     if not leaves:
         w.fail(f"no moving joint below root link '{root}'", field="tip")
@@ -339,18 +348,7 @@ def _default_tip(root, children, parent_joint, joints, w):
             ends.append(ln)
     if len(ends) == 1:
         return ends[0]
-    above = []
-    for ln in ends:
-        chain = [ln]
-        while chain[-1] != root:
-            chain.append(joints[parent_joint[chain[-1]]].parent)
-        above.append(chain[::-1])
-    k = 0
-    while all(len(c) > k + 1 for c in above) and len({c[k + 1] for c in above}) == 1:
-        k += 1
-    ln = above[0][k]
-    w.fail(f"the tree branches at link '{ln}' (joints {', '.join(children[ln])}); give tip= one of: "
-           f"{', '.join(leaves)}", link=ln, field="tip")
+    return None                   # a tree
 
 
 def _path(root, tip, parent_joint, joints, w):
@@ -433,6 +431,42 @@ def _ro(a) -> np.ndarray:
     a = np.array(a, dtype=float)
     a.flags.writeable = False
     return a
+
+
+def _below(root, children, joints) -> list:
+    """Every joint below link ``root``, depth first, children in document order."""
+    out, stack = [], list(reversed(children[root]))
+    while stack:
+        jn = stack.pop()
+        out.append(jn)
+        stack.extend(reversed(children[joints[jn].child]))
+    return out
+
+
+def _mimic_table(joints, w):
+    """Per model joint None or (master index, multiplier, offset), a master that mimics none
+    (a mimic of a mimic composes: q = a·(b·q_m + c) + d)."""
+    index = {jd["name"]: i for i, jd in enumerate(joints)}
+    table = []
+    for jd in joints:
+        mim, mult, off, seen = jd["mimic"], 1.0, 0.0, {jd["name"]}
+        while mim is not None:
+            master = mim.joint
+            if master not in index:
+                w.joint(jd["name"], f"mimics joint '{master}', which is not a joint of the model: choose "
+                                    "root and tip so that both are on the chain, or neither", "mimic")
+            if master in seen:
+                w.joint(jd["name"], "mimic joints form a loop", "mimic")
+            seen.add(master)
+            a = 1.0 if mim.multiplier is None else float(mim.multiplier)
+            b = 0.0 if mim.offset is None else float(mim.offset)
+            mult, off = mult * a, mult * b + off
+            nxt = joints[index[master]]["mimic"]
+            if nxt is None:
+                break
+            mim = nxt
+        table.append(None if jd["mimic"] is None else (index[master], mult, off))
+    return tuple(table) if any(m is not None for m in table) else None
 
 
 def _locked_positions(coords, yjoints, locked, w) -> dict:
@@ -561,10 +595,12 @@ def _check_body(lname, parts, tolerance, w, notes):
 
 def model_from_urdf(source, root=None, tip=None, name=None, gravity=(0.0, 0.0, -9.81), locked=None,
                     inertia_tolerance: float = 0.0) -> RobotModel:
-    """The serial chain from link ``root`` to link ``tip`` of a URDF (a document string or a path).
+    """The chain from link ``root`` to link ``tip`` of a URDF (a document string or a path), or
+    the whole tree below ``root``.
 
     ``root`` defaults to the URDF's root link, ``tip`` to the single leaf below ``root`` reached
-    through a moving joint (a tree that branches needs ``tip``). Moving joints off the chain are
+    through a moving joint (or the one last moving link they all hang from); a description that
+    branches into several moving chains gives the tree. Moving joints off the chain are
     held at ``locked[name]`` (default 0) and their links folded into the body they hang from.
     ``inertia_tolerance`` is the relative slack on the triangle inequality of each body's inertia.
     ``name`` defaults to the robot's name; ``gravity`` is in the root link's frame. See the module
@@ -600,17 +636,19 @@ def model_from_urdf(source, root=None, tip=None, name=None, gravity=(0.0, 0.0, -
                    field=fld)
     root = _default_root(link_names, parent_joint, w) if root is None else root
     tip = _default_tip(root, children, parent_joint, yjoints, w) if tip is None else tip
-    path = _path(root, tip, parent_joint, yjoints, w)
-    coords = {jn for jn in path if yjoints[jn].type != "fixed"}
+    if tip is None:                              # the whole tree below root
+        coords = set(_below(root, children, yjoints)) - {jn for jn, j in yjoints.items() if j.type == "fixed"}
+    else:
+        path = _path(root, tip, parent_joint, yjoints, w)
+        coords = {jn for jn in path if yjoints[jn].type != "fixed"}
     positions = _locked_positions(coords, yjoints, locked, w)
     joints, parents, bodies, frames, folded = _walk(root, coords, children, yjoints, ylinks, positions, w)
     if not joints:
         w.fail(f"no revolute, continuous or prismatic joint between root '{root}' and tip '{tip}'",
                field="tip")
-    for jd in joints:
-        if jd["mimic"] is not None:
-            w.joint(jd["name"], f"mimics joint '{jd['mimic'].joint}': mimic joints are not supported",
-                    "mimic")
+    mimic = _mimic_table(joints, w)
+    if tip is None:
+        tip = yjoints[joints[-1]["name"]].child  # a tree's payload frames: those of its last link
 
     # the last link is expressed in the tip's frame: post = pose of the tip in that link's frame
     T = frames[-1][tip]
@@ -637,4 +675,4 @@ def model_from_urdf(source, root=None, tip=None, name=None, gravity=(0.0, 0.0, -
     return RobotModel(str(name) if name is not None else robot.name, tuple(model_joints),
                       tuple(model_links), _ro(g), source=src, convention="urdf",
                       frames={n: _ro(Tf) for n, Tf in tip_frames.items()}, warnings=tuple(notes),
-                      locked={jn: q for jn, q, _ in folded})
+                      locked={jn: q for jn, q, _ in folded}, parents=tuple(parents), mimic=mimic)
