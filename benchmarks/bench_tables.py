@@ -57,7 +57,7 @@ def generate(bag_dir: Path, minutes: float) -> Path:
         loads = np.floor(t / 600.0) % 3                                        # 0/1/2 kg, 10 min each
         parts = {}
         for load in np.unique(loads):
-            m = models.get(load) or models.setdefault(load, model.with_payload(float(load), kind="paper")
+            m = models.get(load) or models.setdefault(load, model.with_payload(float(load), payload_model="paper")
                                                       if load else model)
             sel = loads == load
             parts[load] = (sel, split_torques(m, q[sel], qd[sel], qdd[sel]))

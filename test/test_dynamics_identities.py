@@ -13,7 +13,7 @@ def variants():
     for arm in ARMS:
         base = load_model(arm)
         yield f"{arm}", base
-        yield f"{arm}+paper1kg", base.with_payload(1.0, kind="paper")
+        yield f"{arm}+paper1kg", base.with_payload(1.0, payload_model="paper")
         yield f"{arm}+body2kg", base.with_payload(2.0, com=(0.02, -0.01, 0.06),
                                                   inertia=np.diag([2e-3, 3e-3, 1.5e-3]))
 
@@ -233,7 +233,7 @@ def test_pseudo_inertia_diagonal_form_of_report():
 def test_paper_payload_scales_last_pseudo_inertia(arm):
     """Eq. (18): J_n' = (m_n + m_load)/m_n · J_n; the other links are untouched."""
     base = load_model(arm)
-    loaded = base.with_payload(2.0, kind="paper")
+    loaded = base.with_payload(2.0, payload_model="paper")
     mn = base.links[-1].mass
     np.testing.assert_allclose(loaded.J[-1], base.J[-1] * (mn + 2.0) / mn, rtol=1e-13)
     np.testing.assert_array_equal(loaded.J[:-1], base.J[:-1])

@@ -188,8 +188,8 @@ def test_errors_are_value_errors():
     (dict(mass=1.0, inertia=-np.eye(3)), "inertia"),                        # not PSD
     (dict(mass=1.0, inertia=[[1, 0.5, 0], [0, 1, 0], [0, 0, 1]]), "inertia"),   # not symmetric
     (dict(mass=1.0, inertia=np.full((3, 3), np.nan)), "inertia"),
-    (dict(mass=1.0, kind="magic"), "kind"),
-    (dict(mass=1.0, com=(0, 0, 0.1), kind="paper"), "kind"),
+    (dict(mass=1.0, payload_model="magic"), "payload_model"),
+    (dict(mass=1.0, com=(0, 0, 0.1), payload_model="paper"), "payload_model"),
 ])
 def test_bad_payload_rejected_naming_field(kwargs, field):
     model = load_model("stanford")
@@ -203,6 +203,30 @@ def test_zero_payload_is_the_bare_arm():
     model = load_model("stanford")
     assert model.with_payload(0.0).links == model.links
     assert model.with_payload(0.0).payload is None
+
+
+def test_carrying_decides_the_payload_model_in_one_place():
+    """A payload as a message gives it (mass, COM, inertia): "paper" (eq. 18) takes the mass alone,
+    "rigid_body" all three; a zero mass is the bare arm itself."""
+    model = load_model("stanford")
+    com, inertia = (0.0, 0.01, 0.05), np.diag([1e-3, 2e-3, 2.5e-3])
+    q = qd = qdd = np.linspace(0.3, 0.8, model.n)
+
+    def total(m):
+        return split_torques(m, q, qd, qdd).total
+    paper = model.carrying("paper", 1.5, com=com, inertia=inertia)
+    assert paper.payload.payload_model == "paper"
+    np.testing.assert_array_equal(total(paper), total(model.with_payload(1.5, payload_model="paper")))
+    rigid = model.carrying("rigid_body", 1.5, com=com, inertia=inertia)
+    assert rigid.payload.payload_model == "rigid_body"
+    np.testing.assert_array_equal(total(rigid), total(model.with_payload(
+        1.5, com=com, inertia=inertia, payload_model="rigid_body")))
+    assert np.abs(total(rigid) - total(paper)).max() > 1e-3
+    assert model.carrying("paper", 0.0, com=com) is model
+    assert rigid.carrying("rigid_body", 0.0).payload is None
+    with pytest.raises(PayloadError) as ei:
+        model.carrying("cloud", 1.0)
+    assert ei.value.field == "payload_model" and "cloud" in str(ei.value)
 
 
 # ---- states ---------------------------------------------------------------------------------

@@ -117,8 +117,8 @@ def test_point_mass_and_paper_payload(name):
     last = model.links[-1]
     for kind, payload in (("rigid_body", (2.0, np.array([0.0, 0.0, 0.1]), np.zeros((3, 3)))),
                           ("paper", (1.0, last.com, last.inertia * (1.0 / last.mass)))):
-        loaded = (model.with_payload(*payload, kind="rigid_body") if kind == "rigid_body"
-                  else model.with_payload(1.0, kind="paper"))
+        loaded = (model.with_payload(*payload, payload_model="rigid_body") if kind == "rigid_body"
+                  else model.with_payload(1.0, payload_model="paper"))
         in_place = build_sim_model(model)
         in_place.set_payload(*payload)
         rebuilt = build_sim_model(model, payload=payload)

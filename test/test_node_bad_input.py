@@ -232,7 +232,7 @@ def test_run_time_parameters_take_effect(live, rng):
         q, qd = rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6)
         t = stamps.fresh()
         client.publish_js(NAMES, q, qd, t)
-        check_outputs(client.wait_outputs(t), MODEL.with_payload(2.0, kind="paper"), q, qd, np.zeros(6),
+        check_outputs(client.wait_outputs(t), MODEL.with_payload(2.0, payload_model="paper"), q, qd, np.zeros(6),
                       NAMES, terms=("gravity", "inertial"))
     finally:
         assert all(r.successful for r in client.set_parameters(

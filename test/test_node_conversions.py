@@ -8,10 +8,9 @@ from geometry_msgs.msg import InertiaStamped
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from ledyn_ros.analysis.paper import coriolis_error_pct as paper_metric
-from ledyn_ros.dynamics import load_model, split_torques
+from ledyn_ros.dynamics import coriolis_error_list, coriolis_error_pct, load_model, split_torques
 from ledyn_ros.ros.conversions import (AccelerationEstimator, JointMatcher, Reason, Rejected,
-                                       coriolis_error_list, coriolis_error_pct, command_msg, effort_msg, float_array,
+                                       command_msg, effort_msg, float_array,
                                        joint_state_arrays, payload_arrays, stamp_ns, time_msg,
                                        trajectory_arrays)
 from ledyn_ros.ros.inverse_dynamics_node import Arm
@@ -101,7 +100,7 @@ def test_paper_payload_uses_the_mass_only():
     good = arm.with_payload((1.0, np.array([0.1, 0, 0]), np.eye(3) * 1e-3, "link_6"), "paper")
     q = np.full(6, 0.4)
     np.testing.assert_array_equal(split_torques(good.model, q, q, q).total,
-                                  split_torques(bare.with_payload(1.0, kind="paper"), q, q, q).total)
+                                  split_torques(bare.with_payload(1.0, payload_model="paper"), q, q, q).total)
     assert Arm.of(bare, ["j1", "j2", "j3", "j4", "j5", "j6"]).matcher.joint_names[0] == "j1"
 
 
@@ -124,14 +123,14 @@ def test_acceleration_estimate_first_sample_difference_gap_and_low_pass():
     assert y[0] == pytest.approx(1000.0 * (1 - alpha))
 
 
-def test_outputs_conversion_and_metric_matches_the_analysis_one(rng):
+def test_outputs_conversion_and_the_nodes_metric_is_the_cores(rng):
     model = load_model("stanford")
     s = split_torques(model, *(rng.uniform(-1, 1, 6) for _ in range(3)))
-    np.testing.assert_allclose(coriolis_error_pct(s), paper_metric(s), rtol=1e-14, atol=0)
-    np.testing.assert_allclose(coriolis_error_list(s.coriolis.tolist(), s.total.tolist()), paper_metric(s),
-                               rtol=1e-14, atol=0)
+    assert coriolis_error_list(s.coriolis.tolist(), s.total.tolist()) == coriolis_error_pct(s).tolist()
+    np.testing.assert_allclose(coriolis_error_pct(s), np.abs(s.coriolis / s.total) * 100, rtol=1e-15)
     zero = type(s)(np.zeros(3), np.array([0.0, 1.0, -1.0]), np.zeros(3), np.array([0.0, 0.0, -4.0]))
-    assert coriolis_error_pct(zero).tolist() == [0.0, math.inf, 25.0] == paper_metric(zero).tolist()
+    assert coriolis_error_pct(zero).tolist() == [0.0, math.inf, 25.0] == coriolis_error_list(zero.coriolis,
+                                                                                              zero.total)
     m = effort_msg(time_msg(1_500_000_007), ["a", "b"], np.array([1.0, -2.0]))
     assert stamp_ns(m.header.stamp) == 1_500_000_007 and list(m.effort) == [1.0, -2.0]
     assert list(command_msg(np.array([3.0, 4.0])).data) == [3.0, 4.0]

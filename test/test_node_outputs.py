@@ -90,7 +90,7 @@ def test_payload_changes_take_effect_on_the_next_sample(live, rng):
     for mass, com, I, frame in cases:
         client.publish_payload(mass, com, I, frame)
         client.wait_diag(lambda v, m=mass: float(v["payload_mass_kg"]) == m)
-        loaded = MODEL.with_payload(mass, com=com, inertia=I, kind="rigid_body")
+        loaded = MODEL.with_payload(mass, com=com, inertia=I, payload_model="rigid_body")
         q, qd = state(rng)
         t = stamps.fresh()
         client.publish_js(NAMES, q, qd, t)

@@ -52,7 +52,7 @@ def test_params_file_reference_input(ros, tmp_path, rng):
 
         client.publish_payload(1.0, frame="link_6")      # eq. 18: the last link scaled by (m6 + 1)/m6
         client.wait_diag(lambda v: float(v["payload_mass_kg"]) == 1.0)
-        model = STANFORD.with_payload(1.0, kind="paper")
+        model = STANFORD.with_payload(1.0, payload_model="paper")
         order = [3, 0, 5, 1, 4, 2]
         for from_start in (0, 50_000_000):
             q, qd, qdd = rng.uniform(-1, 1, 6), rng.uniform(-2, 2, 6), rng.uniform(-3, 3, 6)

@@ -14,7 +14,7 @@ MODELS = {
     "puma560": load_model("puma560"),
     "stanford+body": load_model("stanford").with_payload(1.5, com=(0.01, -0.02, 0.05),
                                                          inertia=np.diag([2e-3, 3e-3, 4e-3])),
-    "planar2+paper": load_model("planar2").with_payload(0.5, kind="paper"),
+    "planar2+paper": load_model("planar2").with_payload(0.5, payload_model="paper"),
     "urdf arm": load_model(ARM, tip="tool0"),
 }
 

@@ -54,7 +54,7 @@ def test_sweep_answers_equal_the_core_and_the_bag_holds_them(children, tmp_path)
     assert [(float(r["load_kg"]), float(r["v"])) for r in rows] == [(l, v) for l in LOADS for v in SPEEDS]
     for r in rows:
         load, v = float(r["load_kg"]), float(r["v"])
-        m = model.with_payload(load, kind="paper") if load > 0 else model
+        m = model.with_payload(load, payload_model="paper") if load > 0 else model
         n = model.n
         # q = 0.4 for every joint, the prismatic joint 3 included (0.4 m, v m/s, v m/s²)
         want = split_torques(m, np.full(n, 0.4), np.full(n, v), np.full(n, v)).total

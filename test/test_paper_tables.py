@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ledyn_ros.analysis import paper
-from ledyn_ros.dynamics import load_model, split_torques
+from ledyn_ros.dynamics import coriolis_error_pct, load_model, split_torques
 
 
 def test_published_rows_are_the_reports_tables():
@@ -26,15 +26,15 @@ def test_published_rows_are_the_reports_tables():
 
 def test_error_metric_is_the_reports():
     """Error = |(f2 − f1)/f2|·100 with f1 = f2 without the Coriolis/centripetal part (§4.2)."""
-    model = load_model("puma560").with_payload(1.0, kind="paper")
+    model = load_model("puma560").with_payload(1.0, payload_model="paper")
     q, qd, qdd = paper.operating_state(model, 1.5)
     s = split_torques(model, q, qd, qdd)
     f2, f1 = s.total, s.without_coriolis()
-    np.testing.assert_allclose(paper.coriolis_error_pct(s), np.abs((f2 - f1) / f2) * 100, rtol=1e-13)
+    np.testing.assert_allclose(coriolis_error_pct(s), np.abs((f2 - f1) / f2) * 100, rtol=1e-13)
 
 
 def test_error_metric_edge_cases():
-    e = paper.coriolis_error_pct(coriolis=np.array([0.0, 1.0, 2.0]), total=np.array([0.0, 0.0, -4.0]))
+    e = coriolis_error_pct(coriolis=np.array([0.0, 1.0, 2.0]), total=np.array([0.0, 0.0, -4.0]))
     assert e[0] == 0.0 and e[1] == np.inf and e[2] == pytest.approx(50.0)
 
 
@@ -59,7 +59,7 @@ def test_rows_equal_direct_core_computation():
     for r in rows:
         model = load_model("stanford")
         if r["load_kg"]:
-            model = model.with_payload(r["load_kg"], kind="paper")
+            model = model.with_payload(r["load_kg"], payload_model="paper")
         s = split_torques(model, *paper.operating_state(model, r["v"]))
         e = np.abs(s.coriolis / s.total) * 100
         np.testing.assert_allclose([r[f"E{i}"] for i in range(1, 7)], e, rtol=1e-12)
@@ -81,7 +81,7 @@ def test_point_mass_at_hand_origin_leaves_E6_alone_but_a_cube_does_not():
     """The report's own load (a cube centred at the hand origin, on joint 6's axis) as a point mass
     adds nothing to joint 6's torque, so E6 cannot depend on it either; a cube with its rotational
     inertia (m s²/6 about each axis) does change joint 6's torque."""
-    rows = paper.compute_rows(payload_kind="rigid_body", arms=("stanford",))
+    rows = paper.compute_rows(payload_model="rigid_body", arms=("stanford",))
     e6 = [r["E6"] for r in rows if r["v"] == 1.0]
     assert max(e6) == pytest.approx(min(e6), rel=1e-9)
     base = load_model("stanford")

@@ -83,7 +83,7 @@ def test_paper_payload_matches_pinocchio_with_scaled_last_body(arm, rng):
     """Eq. (18) is a scaling of the last body's whole inertia, which Pinocchio can do on its own."""
     base = load_model(arm)
     load = 2.0
-    model = base.with_payload(load, kind="paper")
+    model = base.with_payload(load, payload_model="paper")
     pm = pin_model(base)
     last = pm.njoints - 1
     Y = pm.inertias[last]

@@ -9,7 +9,7 @@ import pytest
 
 from ledyn_ros.analysis import bag_tables, cli, paper
 from ledyn_ros.bags.reader import BagError, BagStream, resolve_mcap
-from ledyn_ros.dynamics import load_model, split_torques
+from ledyn_ros.dynamics import coriolis_error_pct, load_model, split_torques
 from ledyn_ros.ros.recording import BagRecorder
 from ledyn_ros.ros.synthetic_run import record_split_run
 
@@ -24,7 +24,7 @@ def sweep_bag(tmp_path, arm, state_source="reference"):
                                    "joint_names": ",".join(base.joint_names)})
     t = 1_000_000_000
     for load in paper.LOADS_BY_TABLE.values():
-        model = base.with_payload(load, kind="paper") if load else base
+        model = base.with_payload(load, payload_model="paper") if load else base
         for v in paper.OPERATING_V:
             q, qd, qdd = (np.tile(x, (REPEATS, 1)) for x in paper.operating_state(model, v))
             s = split_torques(model, q, qd, qdd)
@@ -109,7 +109,7 @@ def random_run_bag(tmp_path, rng, n=3000):
     loads = np.where(np.arange(n) < n // 2, 0.0, 1.5)
     out = []
     for load, sl in ((0.0, slice(0, n // 2)), (1.5, slice(n // 2, n))):
-        model = base.with_payload(load, kind="rigid_body") if load else base
+        model = base.with_payload(load, payload_model="rigid_body") if load else base
         out.append(split_torques(model, q[sl], qd[sl], qdd[sl]))
     s = type(out[0])(*(np.concatenate([getattr(o, k) for o in out]) for k in ("inertial", "coriolis", "gravity", "total")))
     # the joint order of the state messages must not matter (the outputs carry model order)
@@ -117,7 +117,7 @@ def random_run_bag(tmp_path, rng, n=3000):
     record_split_run(rec, base.joint_names, stamps, q, qd, qdd, s, loads=loads, state_source="joint_states",
                      state_order=[3, 0, 5, 1, 4, 2])
     assert rec.close()
-    err = paper.coriolis_error_pct(s)
+    err = coriolis_error_pct(s)
     return rec.path, q, qd, loads, err
 
 

@@ -256,7 +256,7 @@ def test_arm_matches_pinocchio(arm, method):
 def test_arm_with_payload_matches_pinocchio(arm, method):
     I = np.array([[0.004, 0.0004, -0.0002], [0.0004, 0.003, 0.0003], [-0.0002, 0.0003, 0.005]])
     com = (0.03, -0.02, 0.08)
-    loaded = arm.with_payload(1.7, com=com, inertia=I, kind="rigid_body")
+    loaded = arm.with_payload(1.7, com=com, inertia=I, payload_model="rigid_body")
     q, qd, qdd = states(arm.n, 25, seed=4)
     ref, _, _ = pin_split(arm_urdf(payload_link(1.7, com, I)), q, qd, qdd)
     s = split_torques(loaded, q, qd, qdd, method=method)

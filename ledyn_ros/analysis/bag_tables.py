@@ -32,6 +32,7 @@ import numpy as np
 
 from ..bags.stamps import stamp_ns
 from ..bags.topics import NEEDED, OUTPUT_KINDS
+from ..dynamics.metric import coriolis_error_pct
 from . import paper
 
 OP_TOL = 1e-9                  # how exactly a state must sit on an operating point
@@ -241,13 +242,11 @@ class Recompute:
         m = self._models.get(key)
         if m is None:
             mass, com, inertia = payload
-            if mass <= 0:
+            if mass <= 0:                  # none, or one the node refused (a negative mass)
                 m = self.base
-            elif self.payload_model == "paper":      # eq. 18: the mass only
-                m = self.base.with_payload(mass, kind="paper")
             else:
-                m = self.base.with_payload(mass, com=tuple(com), kind="rigid_body",
-                                           inertia=np.array(inertia, dtype=float).reshape(3, 3))
+                m = self.base.carrying(self.payload_model, mass, com=tuple(com),
+                                       inertia=np.array(inertia, dtype=float).reshape(3, 3))
             self._models[key] = m
         return m
 
@@ -472,7 +471,7 @@ class RunAnalysis:
         pkeys = [b[3] for b in buf]
         loads = np.fromiter((k[0] for k in pkeys), dtype=float, count=N)
         total = I + C + G
-        err = paper.coriolis_error_pct(coriolis=C, total=total)
+        err = coriolis_error_pct(coriolis=C, total=total)
         rec_err = [b[1].get("coriolis_error") for b in buf]
         have = [i for i, e in enumerate(rec_err) if e is not None]
         if have:
@@ -490,7 +489,7 @@ class RunAnalysis:
             full, parts = self.recompute.run(pkeys, q, qd, qdd, {"inertial": I, "coriolis": C, "gravity": G})
             if full.any():
                 tot = parts[full].sum(axis=1)
-                err_re = paper.coriolis_error_pct(coriolis=parts[full, 1], total=tot)
+                err_re = coriolis_error_pct(coriolis=parts[full, 1], total=tot)
                 self.binned_re.add(loads[full], speed[full], err_re)
                 opf = op[full]
                 if opf.any():

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..dynamics import load_model, split_torques
 from ..dynamics.lagrange_euler import P_i, P_ij, P_ijk, delta_matrices
+from ..dynamics.metric import coriolis_error_pct
 
 Q_OP = 0.4
 OPERATING_V = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
@@ -27,21 +28,6 @@ ARMS = ("stanford", "puma560")
 ARM_TITLES = {"stanford": "Stanford", "puma560": "PUMA 560"}
 COLUMNS = ["table", "load_kg", "arm", "v"] + [f"E{i}" for i in range(1, 7)]
 TABLE1_PUBLISHED_S = {"I": 0.208, "II": 0.147}     # report Table 1, SUN workstation, FORTRAN
-
-
-def coriolis_error_pct(split=None, *, coriolis=None, total=None) -> np.ndarray:
-    """|(f2 − f1)/f2|·100 = |coriolis/total|·100 per joint (§4.2); any shape.
-
-    Where f2 = 0 the error is undefined: it is +inf if the Coriolis part is not zero there, and 0
-    if both are zero. Never NaN for finite input.
-    """
-    if split is not None:
-        coriolis, total = split.coriolis, split.total
-    c = np.abs(np.asarray(coriolis, dtype=float))
-    f2 = np.abs(np.asarray(total, dtype=float))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        e = np.where(f2 > 0, 100.0 * c / np.where(f2 > 0, f2, 1.0), np.where(c > 0, np.inf, 0.0))
-    return e
 
 
 def operating_state(model, v: float):
@@ -61,17 +47,17 @@ def published_rows() -> list[dict]:
     return rows
 
 
-def compute_rows(arms=ARMS, payload_kind: str = "paper", method: str = "ne", models=None) -> list[dict]:
+def compute_rows(arms=ARMS, payload_model: str = "paper", method: str = "ne", models=None) -> list[dict]:
     """Tables 2-4 computed: one row per (table, arm, v), the same columns as ``published_rows``.
 
-    payload_kind "paper" is the report's eq. 18; "rigid_body" puts the load as a point mass at the
+    payload_model "paper" is the report's eq. 18; "rigid_body" puts the load as a point mass at the
     hand origin (the report's "cube ... with its centre of mass at the origin of the hand").
     """
     rows = []
     for table, load in LOADS_BY_TABLE.items():
         for arm in arms:
             base = (models or {}).get(arm) or load_model(arm)
-            model = base.with_payload(load, kind=payload_kind) if load > 0 else base
+            model = base.carrying(payload_model, load)
             states = [operating_state(model, v) for v in OPERATING_V]
             q, qd, qdd = (np.stack(x) for x in zip(*states))
             err = coriolis_error_pct(split_torques(model, q, qd, qdd, method=method))

@@ -25,7 +25,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     try:
         rows = paper.compute_rows(arms=[a for a in args.arms.split(",") if a],
-                                  payload_kind=args.payload_model, method=args.method)
+                                  payload_model=args.payload_model, method=args.method)
     except LedynError as exc:
         print(f"ledyn_paper_tables: {exc}", file=sys.stderr)
         return 2

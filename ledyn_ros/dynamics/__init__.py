@@ -10,7 +10,8 @@ from .errors import LedynError, ModelError, PayloadError, StateError
 from .lagrange_euler import (LETerms, P_i, P_ij, P_ijk, coriolis_tensor, delta_matrices, gravity_vector,
                              inertia_matrix, le_split, link_transforms)
 from .loader import available_models, load_model, model_from_dict
-from .model import Joint, Link, Payload, RobotModel, pseudo_inertia
+from .metric import coriolis_error_list, coriolis_error_pct
+from .model import PAYLOAD_MODELS, Joint, Link, Payload, RobotModel, pseudo_inertia
 from .one_state import OneState, Parts
 from .split import TorqueSplit, inverse_dynamics, split_torques
 
@@ -19,6 +20,7 @@ __all__ = [
     "LETerms", "P_i", "P_ij", "P_ijk", "coriolis_tensor", "delta_matrices", "gravity_vector",
     "inertia_matrix", "le_split", "link_transforms",
     "available_models", "load_model", "model_from_dict",
-    "Joint", "Link", "Payload", "RobotModel", "pseudo_inertia",
+    "coriolis_error_list", "coriolis_error_pct",
+    "PAYLOAD_MODELS", "Joint", "Link", "Payload", "RobotModel", "pseudo_inertia",
     "OneState", "Parts", "TorqueSplit", "inverse_dynamics", "split_torques",
 ]

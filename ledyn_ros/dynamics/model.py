@@ -19,7 +19,7 @@ from .errors import ModelError, PayloadError
 
 REVOLUTE, PRISMATIC = "revolute", "prismatic"
 JOINT_TYPES = (REVOLUTE, PRISMATIC)
-PAYLOAD_KINDS = ("rigid_body", "paper")
+PAYLOAD_MODELS = ("rigid_body", "paper")   # how a payload joins the last link (``with_payload``)
 
 # Relative tolerance of the physical checks on an inertia tensor (symmetry, PSD, triangle inequality).
 INERTIA_RTOL = 1e-9
@@ -153,7 +153,7 @@ class Payload:
     mass: float
     com: np.ndarray
     inertia: np.ndarray       # about the payload's own COM
-    kind: str                 # "rigid_body" (parallel-axis) | "paper" (report eq. 18)
+    payload_model: str        # "rigid_body" (parallel-axis) | "paper" (report eq. 18)
     frame: str | None = None
 
 
@@ -279,20 +279,23 @@ class RobotModel:
         return cache[key]
 
     # ---- payloads (report §4.1) -----------------------------------------------------------
-    def with_payload(self, mass: float, com=(0.0, 0.0, 0.0), inertia=None, kind: str = "rigid_body",
-                     frame: str | None = None):
+    def with_payload(self, mass: float, com=(0.0, 0.0, 0.0), inertia=None,
+                     payload_model: str = "rigid_body", frame: str | None = None):
         """A new model whose hand carries ``mass`` kg; any payload this model had is replaced.
 
-        kind="rigid_body": a body with its COM ``com`` and inertia about that COM ``inertia`` (3x3,
-            default zero: a point mass), given in ``frame`` (default: the last link's frame; else
-            one of ``payload_frames``, e.g. a URDF tool frame fixed to the last moving link: COM
-            and inertia are moved into the last link's frame, c' = R c + p, I' = R I Rᵀ), joined
-            to the last link by the parallel-axis theorem. Pseudo-inertias add: J_n' = J_n + J_load.
-        kind="paper": the report's eq. 18, J_n' = (m_n + m_load)/m_n · J_n — the load takes the
-            last link's COM and radii of gyration; ``com`` and ``inertia`` must be left at defaults.
+        payload_model="rigid_body": a body with its COM ``com`` and inertia about that COM
+            ``inertia`` (3x3, default zero: a point mass), given in ``frame`` (default: the last
+            link's frame; else one of ``payload_frames``, e.g. a URDF tool frame fixed to the last
+            moving link: COM and inertia are moved into the last link's frame, c' = R c + p,
+            I' = R I Rᵀ), joined to the last link by the parallel-axis theorem. Pseudo-inertias
+            add: J_n' = J_n + J_load.
+        payload_model="paper": the report's eq. 18, J_n' = (m_n + m_load)/m_n · J_n — the load
+            takes the last link's COM and radii of gyration; ``com`` and ``inertia`` must be left
+            at defaults.
         """
-        if kind not in PAYLOAD_KINDS:
-            raise PayloadError(f"unknown kind '{kind}', expected one of {PAYLOAD_KINDS}", field="kind")
+        if payload_model not in PAYLOAD_MODELS:
+            raise PayloadError(f"unknown payload_model '{payload_model}', expected one of {PAYLOAD_MODELS}",
+                               field="payload_model")
         inertia = np.zeros((3, 3)) if inertia is None else inertia
 
         def fail(fld, msg):
@@ -301,23 +304,39 @@ class RobotModel:
         T = self.frame_pose(frame)
         m, c, I = check_inertial(mass, com, inertia, fail)
         last = self.bare_links[-1]
-        if m == 0.0 and kind == "rigid_body" and not np.any(I):
+        if m == 0.0 and payload_model == "rigid_body" and not np.any(I):
             return self.without_payload()
-        if kind == "paper":
+        if payload_model == "paper":
             if np.any(c != 0) or np.any(I != 0):
-                fail("kind", "the report's eq. 18 scales the last link; it takes no COM or inertia "
-                             "(use kind='rigid_body' for those)")
+                fail("payload_model", "the report's eq. 18 scales the last link; it takes no COM or "
+                                      "inertia (use payload_model='rigid_body' for those)")
             if m > 0 and last.mass <= 0:
-                fail("kind", f"eq. 18 needs a last link with mass, '{last.name}' has {last.mass}")
+                fail("payload_model", f"eq. 18 needs a last link with mass, '{last.name}' has {last.mass}")
             J = last.J * ((last.mass + m) / last.mass) if m > 0 else last.J
         else:
             R = T[:3, :3]
             J = last.J + pseudo_inertia(m, R @ c + T[:3, 3], R @ I @ R.T)
         mn, cn, In = inertial_from_pseudo(J)
         loaded = Link(last.name, mn, _frozen(cn), _frozen(0.5 * (In + In.T)))
-        payload = Payload(m, _frozen(c), _frozen(I), kind, frame) if m > 0 else None
+        payload = Payload(m, _frozen(c), _frozen(I), payload_model, frame) if m > 0 else None
         return dataclasses.replace(self, links=self.bare_links[:-1] + (loaded,), payload=payload,
                                    bare_links=self.bare_links)
 
     def without_payload(self) -> "RobotModel":
         return dataclasses.replace(self, links=self.bare_links, payload=None)
+
+    def carrying(self, payload_model: str, mass: float, com=(0.0, 0.0, 0.0), inertia=None,
+                 frame: str | None = None) -> "RobotModel":
+        """The model carrying a payload as a message describes one (mass, COM, inertia about the
+        COM, in ``frame``: see ``with_payload``), joined as ``payload_model`` says: the one place
+        that choice is made. "paper" (eq. 18) uses the mass alone — the load takes the last link's
+        COM and radii of gyration, so a COM, inertia or frame given is not used; "rigid_body" uses
+        them all. A mass of 0 is an empty hand: the model without payload."""
+        if payload_model not in PAYLOAD_MODELS:
+            raise PayloadError(f"unknown payload_model '{payload_model}', expected one of "
+                               f"{PAYLOAD_MODELS}", field="payload_model")
+        if mass == 0.0:
+            return self if self.payload is None else self.without_payload()
+        if payload_model == "paper":
+            return self.with_payload(mass, payload_model="paper")
+        return self.with_payload(mass, com=com, inertia=inertia, payload_model="rigid_body", frame=frame)

@@ -180,7 +180,7 @@ def payload_arrays(msg, frames) -> tuple[float, np.ndarray, np.ndarray]:
 def payload_reason(exc: PayloadError) -> Reason:
     """The rejection reason of a PayloadError raised by ``RobotModel.with_payload``."""
     return {"mass": Reason.PAYLOAD_MASS, "inertia": Reason.PAYLOAD_INERTIA, "com": Reason.PAYLOAD_NON_FINITE,
-            "kind": Reason.PAYLOAD_MODEL}.get(exc.field, Reason.PAYLOAD_INERTIA)
+            "payload_model": Reason.PAYLOAD_MODEL}.get(exc.field, Reason.PAYLOAD_INERTIA)
 
 
 # ---- outputs --------------------------------------------------------------------------------
@@ -214,24 +214,6 @@ def command_msg(values, label: str = "joints") -> Float64MultiArray:
     m.layout.dim = [MultiArrayDimension(label=label, size=n, stride=n)]
     m.data = float_array(values)
     return m
-
-
-def coriolis_error_pct(split) -> np.ndarray:
-    """The report's per-joint error of neglecting Coriolis/centripetal forces, |(f2 - f1)/f2|·100 (§4.2).
-
-    f2 = total, f1 = total without the Coriolis part, so this is |coriolis/total|·100. Where the
-    total is exactly zero the error is 0 if the Coriolis part is zero too, else inf (never NaN) —
-    the definition of ``ledyn_ros.analysis.paper.coriolis_error_pct``, which the tests compare with.
-    """
-    return np.array(coriolis_error_list(np.asarray(split.coriolis, dtype=np.float64).tolist(),
-                                        np.asarray(split.total, dtype=np.float64).tolist()))
-
-
-def coriolis_error_list(coriolis, total) -> list:
-    """:func:`coriolis_error_pct` on one state given as float lists: the node's per-sample path
-    (plain floats: a few µs, where the numpy version of 6 elements costs tens)."""
-    return [abs(c / f2) * 100.0 if f2 != 0.0 else (0.0 if c == 0.0 else math.inf)
-            for c, f2 in zip(coriolis, total)]
 
 
 # ---- acceleration estimate ------------------------------------------------------------------

@@ -27,14 +27,15 @@ from trajectory_msgs.msg import JointTrajectory
 
 from ledyn_ros.bags import topics
 from ledyn_ros.dynamics import LedynError, OneState, PayloadError, TorqueSplit, load_model
+from ledyn_ros.dynamics.metric import coriolis_error_list
 from ledyn_ros.dynamics.urdf_export import hand_frame_name
 
 from . import qos
 from .params import FROM_DESCRIPTION, INVERSE_DYNAMICS
 from .runtime import StartupError, StopFlag, make_executor, run_node
 from .cdr import CommandWriter, EffortStateWriter, JointStateReader
-from .conversions import (AccelerationEstimator, JointMatcher, Reason, Rejected, coriolis_error_list,
-                          joint_state_lists, payload_arrays, payload_reason, stamp_ns, trajectory_arrays)
+from .conversions import (AccelerationEstimator, JointMatcher, Reason, Rejected, joint_state_lists,
+                          payload_arrays, payload_reason, stamp_ns, trajectory_arrays)
 
 NODE_NAME = "inverse_dynamics"
 PARTS = topics.PARTS
@@ -50,7 +51,7 @@ class Arm:
     matcher: JointMatcher
     frames: tuple                  # frame_ids a payload may be given in
     payload: tuple | None = None   # (mass, com, inertia, frame_id) of the last good payload message
-    kind: str = "rigid_body"
+    payload_model: str = "rigid_body"
     dynamics: OneState | None = None   # the one-state call for ``model``, compiled (see _primed)
 
     @classmethod
@@ -64,27 +65,21 @@ class Arm:
         frames = bare.payload_frames if bare.frames else (bare.links[-1].name, hand_frame_name(bare))
         return cls(bare, bare, names, JointMatcher(names), frames)
 
-    def with_payload(self, payload, kind: str) -> "Arm":
+    def with_payload(self, payload, payload_model: str) -> "Arm":
         """The same arm carrying ``payload`` (mass, com, inertia, frame) or none; raises Rejected.
         The model's kernels are compiled and its caches filled here, not on the next sample."""
         if payload is None:
-            return replace(self, **_primed(self.bare), payload=None, kind=kind)
+            return replace(self, **_primed(self.bare), payload=None, payload_model=payload_model)
         mass, com, inertia, frame = payload
         if frame not in self.frames:
             raise Rejected(Reason.PAYLOAD_FRAME, f"frame_id '{frame}' is not a frame fixed to the last "
                                                  f"moving link; accepted: {', '.join(self.frames)}")
         frame_arg = frame if self.bare.frames else None
-        if mass == 0.0:                # an empty hand
-            return replace(self, **_primed(self.bare), payload=payload, kind=kind)
         try:
-            if kind == "paper":       # eq. 18: only the mass; the load takes the last link's COM and gyration
-                model = self.bare.with_payload(mass, kind="paper")
-            else:
-                model = self.bare.with_payload(mass, com=com, inertia=inertia, kind="rigid_body",
-                                               frame=frame_arg)
+            model = self.bare.carrying(payload_model, mass, com=com, inertia=inertia, frame=frame_arg)
         except PayloadError as exc:
             raise Rejected(payload_reason(exc), str(exc)) from None
-        return replace(self, **_primed(model), payload=payload, kind=kind)
+        return replace(self, **_primed(model), payload=payload, payload_model=payload_model)
 
 
 def _primed(model) -> dict:

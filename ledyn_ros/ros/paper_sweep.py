@@ -251,7 +251,7 @@ class PaperSweep:
         for k, load in enumerate(self.loads, start=1):
             self.set_payload(load, k)
             self._loaded_kg = load
-            expected_model = (self.model.with_payload(load, kind=self.payload_model) if load > 0
+            expected_model = (self.model.with_payload(load, payload_model=self.payload_model) if load > 0
                               else self.model)
             for v in self.speeds:
                 result.samples.append(self.point(v, expected_model))

@@ -24,6 +24,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.parameter import Parameter
 
 from ledyn_ros.bags import topics
+from ledyn_ros.dynamics.model import PAYLOAD_MODELS
 
 from . import qos
 from .runtime import EXECUTORS, StartupError
@@ -33,7 +34,6 @@ NUMBERS = "numbers"                     # default of "one number or a list", uns
 
 PARTS = topics.PARTS
 STATE_SOURCES = topics.STATE_SOURCES
-PAYLOAD_MODELS = ("rigid_body", "paper")
 CLOCKS = ("wall", "sim")
 INTEGRATORS = ("euler", "implicit", "implicitfast", "rk4")   # ledyn_ros.sim.mjmodel.INTEGRATORS (mujoco-free)
 FROM_DESCRIPTION = "robot_description"      # the value of the node's `model` that takes a URDF

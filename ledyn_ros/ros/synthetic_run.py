@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from ..bags import topics
 from ..bags.stamps import sec_nanosec
+from ..dynamics.metric import coriolis_error_pct
 from .recording import BagRecorder
 
 
@@ -28,7 +29,6 @@ def record_split_run(rec: BagRecorder, joint_names, stamps_ns, q, qd, qdd, split
     ``state_order``: a permutation of the joints for the input messages (a real arm's
     ``joint_states`` need not be in model order; the outputs always are).
     """
-    import numpy as np
     from builtin_interfaces.msg import Time
     from geometry_msgs.msg import InertiaStamped
     from sensor_msgs.msg import JointState
@@ -41,9 +41,7 @@ def record_split_run(rec: BagRecorder, joint_names, stamps_ns, q, qd, qdd, split
     in_names = [names[k] for k in perm]
     N = len(stamps_ns)
     if error_pct is None:
-        c, f2 = np.abs(split.coriolis), np.abs(split.total)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            error_pct = np.where(f2 > 0, 100.0 * c / np.where(f2 > 0, f2, 1.0), np.where(c > 0, np.inf, 0.0))
+        error_pct = coriolis_error_pct(split)
     reference = state_source == topics.REFERENCE
     in_topic = topics.REFERENCE if reference else topics.JOINT_STATES
     rec.add_topic(in_topic, JointTrajectory if reference else JointState,
