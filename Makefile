@@ -5,7 +5,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.ledyn-installed
 NETNS  := scripts/netns-run
-DEMO_ARGS ?=            # options of ledyn_ros.demo (doc/demo.md), e.g. DEMO_ARGS='--arms stanford'
+DEMO_ARGS ?=            # options of ledyn_ros.experiments.demo (doc/demo.md), e.g. DEMO_ARGS='--arms stanford'
 
 .PHONY: venv test demo bench clean
 
@@ -21,7 +21,7 @@ test: $(STAMP)
 	$(NETNS) $(PY) -m pytest -q -p no:cacheprovider test
 
 demo: $(STAMP)
-	$(NETNS) $(PY) -m ledyn_ros.demo $(DEMO_ARGS)
+	$(NETNS) $(PY) -m ledyn_ros.experiments.demo $(DEMO_ARGS)
 
 bench: $(STAMP)
 	$(NETNS) $(PY) benchmarks/run_all.py

@@ -1,24 +1,15 @@
 """ament_python packaging for ledyn_ros (colcon build, or pip install)."""
+import runpy
 from glob import glob
+from pathlib import Path
 
 from setuptools import find_packages, setup
 
 PACKAGE = "ledyn_ros"
 
-# One table for every executable: ``ros2 run ledyn_ros <name>`` and the console script of the same name.
-EXECUTABLES = {
-    "inverse_dynamics": "ledyn_ros.ros.inverse_dynamics_node:main",
-    "sim_arm": "ledyn_ros.ros.sim_arm_node:main",
-    "trajectory_publisher": "ledyn_ros.ros.trajectory_publisher:main",
-    "paper_sweep": "ledyn_ros.ros.paper_sweep:main",
-    "closed_loop": "ledyn_ros.ros.closed_loop:main",
-    "recorder": "ledyn_ros.ros.recorder_node:main",
-    "replay": "ledyn_ros.ros.replay:main",
-    "ledyn_tables": "ledyn_ros.analysis.cli:main",
-    "ledyn_paper_tables": "ledyn_ros.analysis.paper_cli:main",
-    "ledyn_urdf": "ledyn_ros.dynamics.urdf_export:main",
-    "ledyn_demo": "ledyn_ros.demo:main",
-}
+# The one table of executables (``ros2 run ledyn_ros <name>`` and the console script of the same name),
+# read by path: the package is not importable before it is installed.
+EXECUTABLES = runpy.run_path(str(Path(__file__).resolve().parent / PACKAGE / "executables.py"))["EXECUTABLES"]
 
 setup(
     name=PACKAGE,

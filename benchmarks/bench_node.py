@@ -199,26 +199,40 @@ def cpu_seconds(pid: int) -> float:
 
 def one_run(executor_kind: str, rate: float, seconds: float, all_outputs: bool,
             node_env: dict | None = None, passthrough_raw: bool = False, staggered: bool = False) -> list[dict]:
+    """One round; every process it starts goes through the package's supervisor, stopped at the end."""
+    from ledyn_ros.experiments.supervisor import Supervisor
+
+    children = Supervisor(env=dict(os.environ, PYTHONUNBUFFERED="1"), cwd=ROOT)
+    try:
+        return _measure(children, f"/bench_{executor_kind}_{os.getpid()}", executor_kind, rate, seconds,
+                        all_outputs, node_env, passthrough_raw, staggered)
+    finally:
+        children.close()
+
+
+def _measure(children, ns, executor_kind, rate, seconds, all_outputs, node_env, passthrough_raw,
+             staggered) -> list[dict]:
     import rclpy
     from rclpy.experimental import EventsExecutor
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    ns = f"/bench_{executor_kind}_{os.getpid()}"
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    from ledyn_ros.experiments.supervisor import command
+
+    def role(name, *args):
+        return children.start(name, [sys.executable, str(HERE), "--role", name, "--ns", ns, *args],
+                              stdout=subprocess.PIPE, text=True).proc
+
     procs = {
-        "node": subprocess.Popen([sys.executable, "-m", "ledyn_ros.ros.inverse_dynamics_node", "--ros-args",
-                                  "-r", f"__ns:={ns}", "-p", f"executor:={executor_kind}",
-                                  "--log-level", "warn"], cwd=ROOT, env=dict(env, **(node_env or {}))),
-        "passthrough": subprocess.Popen([sys.executable, str(HERE), "--role", "passthrough", "--ns", ns,
-                                         "--executor-kind", executor_kind]
-                                        + (["--passthrough-raw"] if passthrough_raw else [])
-                                        + (["--pt-topic", PASSTHROUGH_INPUT] if staggered else []), cwd=ROOT, env=env,
-                                        stdout=subprocess.PIPE, text=True),
+        "node": children.start("node", command("inverse_dynamics", "--ros-args", "-r", f"__ns:={ns}",
+                                               "-p", f"executor:={executor_kind}", "--log-level", "warn"),
+                               stdout=None, env=node_env).proc,
+        "passthrough": role("passthrough", "--executor-kind", executor_kind,
+                            *(["--passthrough-raw"] if passthrough_raw else []),
+                            *(["--pt-topic", PASSTHROUGH_INPUT] if staggered else [])),
     }
     if all_outputs:
-        procs["counter"] = subprocess.Popen([sys.executable, str(HERE), "--role", "counter", "--ns", ns],
-                                            cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True)
+        procs["counter"] = role("counter")
     rclpy.init()
     sink = rclpy.create_node("bench_sink")
     # (receive time, stamp) in ns, in flat int arrays: no object the cyclic GC would walk
@@ -243,10 +257,8 @@ def one_run(executor_kind: str, rate: float, seconds: float, all_outputs: bool,
     while time.monotonic() < end and not all(
             sink.count_publishers(f"{ns}/{n}/total") for n in ("inverse_dynamics", "passthrough")):
         ex.spin_once(timeout_sec=0.05)
-    pub = subprocess.Popen([sys.executable, str(HERE), "--role", "pub", "--ns", ns, "--rate", str(rate),
-                            "--seconds", str(seconds), "--subscribers", "2"]
-                           + (["--input", "staggered"] if staggered else []), cwd=ROOT, env=env,
-                           stdout=subprocess.PIPE, text=True)
+    pub = role("pub", "--rate", str(rate), "--seconds", str(seconds), "--subscribers", "2",
+               *(["--input", "staggered"] if staggered else []))
     cpu0, cpu1 = None, {}
     gc.collect()
     gc.freeze()
@@ -269,8 +281,9 @@ def one_run(executor_kind: str, rate: float, seconds: float, all_outputs: bool,
     while time.monotonic() < t_end:
         ex.spin_once(timeout_sec=0.01)
     gc.enable()
-    for p in procs.values():
-        p.send_signal(signal.SIGINT)
+    for c in children.children:
+        if c.name != "pub":
+            children.send(c, signal.SIGINT)
     other, pass_received = {}, None
     for k, p in procs.items():
         if k == "counter":

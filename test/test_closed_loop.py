@@ -57,7 +57,7 @@ def test_figure_needs_both_feedforwards(tmp_path, rng):
 
 
 def test_cli_refuses_bad_arguments_without_starting_anything(tmp_path, capsys):
-    from ledyn_ros.ros.closed_loop import main
+    from ledyn_ros.experiments.closed_loop import main
     assert main(["--speeds", "-1", "--out", str(tmp_path)]) == 1
     assert "speeds" in capsys.readouterr().err
     assert not (tmp_path / "logs").exists()
@@ -67,7 +67,7 @@ def test_cli_refuses_bad_arguments_without_starting_anything(tmp_path, capsys):
 def test_closed_loop_with_the_node_shows_the_coriolis_part_matters(tmp_path):
     """A fast trajectory with a 1 kg payload: the arm fed the node's full feed-forward tracks clearly
     better than the one fed f1 (no Coriolis/centripetal part)."""
-    from ledyn_ros.ros.closed_loop import Config, run_experiment
+    from ledyn_ros.experiments.closed_loop import Config, run_experiment
     cfg = Config(model="puma560", speeds=(2.5,), payloads=(1.0,), seconds=3.0, ramp=0.6, settle=0.3,
                  real_time_factor=0.5)
     runs, paths = run_experiment(cfg, tmp_path, log=print)
@@ -88,7 +88,7 @@ def test_closed_loop_with_the_node_shows_the_coriolis_part_matters(tmp_path):
 
 def test_feedforward_age_finds_the_reference_the_applied_values_came_from():
     from ledyn_ros.dynamics import load_model, split_torques
-    from ledyn_ros.ros.closed_loop import feedforward_age
+    from ledyn_ros.experiments.closed_loop import feedforward_age
     from ledyn_ros.sim.trajectory import SinusoidTrajectory
     model = load_model("puma560")
     tr = SinusoidTrajectory(model, speed_scale=2.0, ramp_time=0.0)

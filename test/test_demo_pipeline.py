@@ -17,7 +17,7 @@ import psutil
 import pytest
 
 from ledyn_ros.analysis import paper
-from ledyn_ros.demo import read_table_csv
+from ledyn_ros.experiments.demo import read_table_csv
 
 pytestmark = pytest.mark.timeout(400)
 
@@ -26,7 +26,7 @@ ARM = "stanford"
 
 
 def demo_argv(tmp_path, *extra):
-    return [sys.executable, "-m", "ledyn_ros.demo", "--arms", ARM, "--speeds", ",".join(map(str, SPEEDS)),
+    return [sys.executable, "-m", "ledyn_ros.experiments.demo", "--arms", ARM, "--speeds", ",".join(map(str, SPEEDS)),
             "--out", str(tmp_path / "out"), "--bags", str(tmp_path / "bags"), *extra]
 
 
@@ -156,8 +156,8 @@ def test_interrupted_demo_leaves_no_process_behind(tmp_path, sig):
 def test_stop_reaches_a_grandchild_that_left_the_process_group(tmp_path):
     """A child that starts its own session below it (as closed_loop does) and is then killed:
     the grandchild is still found and stopped."""
-    from ledyn_ros.demo import Children
-    ch = Children(tmp_path / "logs")
+    from ledyn_ros.experiments.supervisor import Supervisor
+    ch = Supervisor(tmp_path / "logs")
     code = ("import subprocess, sys, time, signal\n"
             "signal.signal(signal.SIGINT, signal.SIG_IGN); signal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
             "p = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(300)'], start_new_session=True)\n"
@@ -180,7 +180,7 @@ def test_stop_reaches_a_grandchild_that_left_the_process_group(tmp_path):
     (["--loads", "-1"], "--loads"),
 ])
 def test_bad_demo_arguments_exit_2_before_starting_anything(tmp_path, args, match):
-    out = subprocess.run([sys.executable, "-m", "ledyn_ros.demo", *args, "--out", str(tmp_path / "o")],
+    out = subprocess.run([sys.executable, "-m", "ledyn_ros.experiments.demo", *args, "--out", str(tmp_path / "o")],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and match in out.stderr
     assert not (tmp_path / "o").exists()

@@ -9,7 +9,7 @@ import os
 import numpy as np
 import pytest
 
-from ledyn_ros.demo import Children, command
+from ledyn_ros.experiments.supervisor import Supervisor, command
 from ledyn_ros.dynamics import load_model, split_torques
 
 pytestmark = pytest.mark.timeout(240)
@@ -22,7 +22,7 @@ LOADS = (0.0, 2.0)
 def children(tmp_path):
     if os.environ.get("LEDYN_IN_NETNS") != "1":
         pytest.fail("ROS tests start rclpy: run them inside scripts/netns-run (make test)")
-    ch = Children(tmp_path / "logs")
+    ch = Supervisor(tmp_path / "logs")
     yield ch
     ch.stop_all()
     for c in ch.children:

@@ -1,4 +1,5 @@
-"""The ROS 2 layer: the only part of ledyn_ros that imports rclpy or message types.
+"""The ROS 2 layer: the executables' nodes (with ``ledyn_ros.experiments``, the drivers, the only
+parts of ledyn_ros that import rclpy or message types).
 
 - ``inverse_dynamics_node``: the node (``ros2 run ledyn_ros inverse_dynamics``): checked messages
   in, the core's one-state call (:class:`ledyn_ros.dynamics.OneState`), torques out.
@@ -9,6 +10,4 @@
   is ``ledyn_ros.bags``); ``recorder_node`` (``recorder``) records named topics; ``replay`` plays a
   bag's inputs back; ``synthetic_run``: a computed run recorded as the node would (tests, benchmarks).
 - ``sim_arm_node`` (``sim_arm``), ``trajectory_publisher``: the MuJoCo arm and its reference.
-- ``paper_sweep``: the report's operating points through a running node; ``closed_loop``: tracking
-  with and without the Coriolis/centripetal feed-forward.
 """

@@ -113,7 +113,7 @@ class PaperSweep:
         from sensor_msgs.msg import JointState
         from trajectory_msgs.msg import JointTrajectory
 
-        from . import qos
+        from ..ros import qos
 
         self.rclpy = rclpy
         self.model = model

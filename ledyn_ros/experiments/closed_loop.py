@@ -1,7 +1,7 @@
 """The closed-loop experiment: the sim arm on a fast trajectory with the node's feed-forward, with
 and without the Coriolis/centripetal part, at several speeds and payloads.
 
-    python -c "from ledyn_ros.ros.closed_loop import main; main()" --out bags/closed_loop [--quick]
+    closed_loop --out bags/closed_loop [--quick]
 
 Two pairs run at once, each a MuJoCo arm (``sim_arm``) and its own ``inverse_dynamics`` node
 (``state_source=reference``: exact feed-forward from the desired state): one node with
@@ -26,22 +26,19 @@ from __future__ import annotations
 import argparse
 import os
 import signal
-import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ledyn_ros.analysis.tracking import TrackingRun, table_text, write_outputs
-from ledyn_ros.dynamics import load_model, split_torques
-from ledyn_ros.sim.trajectory import SinusoidTrajectory
+from ..analysis.tracking import TrackingRun, table_text, write_outputs
+from ..dynamics import load_model, split_torques
+from ..sim.trajectory import SinusoidTrajectory
+from .supervisor import Supervisor, command
 
-SIM_MODULE = "ledyn_ros.ros.sim_arm_node"
-NODE_MODULE = "ledyn_ros.ros.inverse_dynamics_node"
 RUNS = {"all": ["inertial", "coriolis", "gravity"], "no_coriolis": ["inertial", "gravity"]}
-STOP_GRACE_S = (2.0, 2.0, 1.0)      # after SIGINT, after SIGTERM, after SIGKILL
 GAP_S = 0.03                        # a gap in a sim's stamps longer than this is a disturbance
 RETRIES = 2                         # a disturbed operating point is run again up to this often
 STALE_S = 0.025                     # feed-forward older than this (sim time) is stale ...
@@ -81,69 +78,6 @@ class Config:
         return cls(**base)
 
 
-# ------------------------------------------------------------------------------- child processes
-def child_argv(module: str, *args: str) -> list[str]:
-    return [sys.executable, "-c", f"import sys; from {module} import main; sys.exit(main())", *args]
-
-
-@dataclass
-class Child:
-    name: str
-    proc: subprocess.Popen
-    log_path: Path
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def tail(self, lines: int = 15) -> str:
-        try:
-            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
-        except OSError:
-            return ""
-
-
-@dataclass
-class Children:
-    """Processes this experiment started, each in its own process group, stopped by their ids."""
-    log_dir: Path
-    started: list = field(default_factory=list)
-
-    def start(self, name: str, argv: list[str]) -> Child:
-        self.log_dir.mkdir(parents=True, exist_ok=True)
-        log_path = self.log_dir / f"{name}.log"
-        fh = open(log_path, "w")
-        try:
-            proc = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    start_new_session=True)
-        finally:
-            fh.close()
-        child = Child(name, proc, log_path)
-        self.started.append(child)
-        return child
-
-    def stop_all(self) -> dict:
-        """SIGINT, then SIGTERM, then SIGKILL, each to the process groups we started; exit codes by name."""
-        pending = [c for c in self.started if c.alive()]
-        for sig, grace in zip((signal.SIGINT, signal.SIGTERM, signal.SIGKILL), STOP_GRACE_S):
-            for c in pending:
-                try:
-                    os.killpg(c.proc.pid, sig)
-                except (ProcessLookupError, PermissionError):
-                    pass
-            deadline = time.monotonic() + grace
-            while pending and time.monotonic() < deadline:
-                pending = [c for c in pending if c.alive()]
-                time.sleep(0.02)
-            if not pending:
-                break
-        for c in self.started:
-            try:
-                c.proc.wait(timeout=1.0)
-            except subprocess.TimeoutExpired:
-                pass
-        return {c.name: c.proc.returncode for c in self.started}
-
-
 # ----------------------------------------------------------------------------------- the driver
 class _Driver:
     """The experiment's own rclpy node: for each pair (sim + node), publishes the reference in step
@@ -164,9 +98,9 @@ class _Driver:
         from std_msgs.msg import Float64MultiArray
         from trajectory_msgs.msg import JointTrajectory
 
-        from . import qos
-        from .conversions import command_msg
-        from .trajectory_publisher import reference_msg
+        from ..ros import qos
+        from ..ros.conversions import command_msg
+        from ..ros.trajectory_publisher import reference_msg
 
         self.rclpy = rclpy
         self.owns_context = not rclpy.ok()
@@ -272,7 +206,7 @@ class _Driver:
 
 
 def _check_alive(children):
-    for c in children.started:
+    for c in children.children:
         if not c.alive():
             raise ExperimentError(f"{c.name} exited ({c.proc.returncode}):\n{c.tail()}")
 
@@ -336,23 +270,23 @@ def run_experiment(cfg: Config, out_dir, log=print) -> tuple[list, dict]:
     robot = load_model(cfg.model)
     out_dir = Path(out_dir)
     ns = f"/closed_loop_{os.getpid()}"
-    children = Children(out_dir / "logs")
+    children = Supervisor(out_dir / "logs")
     expect_nodes = cfg.feedforward == "node"
     driver = None
     runs, status = [], {}
     try:
         for run, terms in RUNS.items():
             pns = f"{ns}/{run}"
-            children.start(f"sim_{run}", child_argv(
-                SIM_MODULE, "--ros-args", "-r", f"__ns:={pns}", "-r", "__node:=sim",
+            children.start(f"sim_{run}", command(
+                "sim_arm", "--ros-args", "-r", f"__ns:={pns}", "-r", "__node:=sim",
                 "-r", f"effort_command:={pns}/id/effort_command",
                 "-p", f"model:={cfg.model}", "-p", f"publish_rate:={cfg.sim_publish_rate}",
                 "-p", f"timestep:={cfg.sim_timestep}", "-p", f"pd_bandwidth:={cfg.pd_bandwidth}",
                 "-p", "clock:=sim", "-p", f"real_time_factor:={cfg.real_time_factor}",
                 "-p", "feedforward_timeout:=0.1", "-p", "status_period:=1.0"))
             if expect_nodes:
-                children.start(f"id_{run}", child_argv(
-                    NODE_MODULE, "--ros-args", "-r", f"__ns:={pns}", "-r", "__node:=id",
+                children.start(f"id_{run}", command(
+                    "inverse_dynamics", "--ros-args", "-r", f"__ns:={pns}", "-r", "__node:=id",
                     "-p", f"model:={cfg.model}", "-p", "state_source:=reference",
                     "-p", "payload_model:=rigid_body", "-p", f"command_terms:=[{', '.join(terms)}]",
                     "-p", "diagnostics_period:=1.0"))
@@ -417,7 +351,7 @@ def run_experiment(cfg: Config, out_dir, log=print) -> tuple[list, dict]:
     finally:
         if driver is not None:
             driver.close()
-        codes = children.stop_all()
+        codes = children.close()
     paths = write_outputs(runs, out_dir)
     paths["sim_status"] = status
     paths["exit_codes"] = codes

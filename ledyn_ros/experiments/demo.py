@@ -6,8 +6,8 @@ recording a bag and a Rerun .rrd) and the sweep of the report's operating points
 the offline script turns the bags into Tables 2-4 beside the published ones, and the demo checks
 them against the core's own tables.
 
-    make demo                      # = scripts/netns-run .venv/bin/python -m ledyn_ros.demo
-    python -m ledyn_ros.demo --arms stanford --speeds 0.5,3.0 --out out/small
+    make demo                      # = scripts/netns-run .venv/bin/python -m ledyn_ros.experiments.demo
+    python -m ledyn_ros.experiments.demo --arms stanford --speeds 0.5,3.0 --out out/small
 
 Every child runs in its own process group; on exit, Ctrl-C or SIGTERM each group gets SIGINT,
 then SIGTERM, then SIGKILL, with timeouts, so nothing is left behind.
@@ -15,33 +15,23 @@ then SIGTERM, then SIGKILL, with timeouts, so nothing is left behind.
 from __future__ import annotations
 
 import argparse
-import atexit
 import csv
 import json
 import math
 import os
 import signal
-import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
-# Console scripts of setup.py that the demo starts (by module, so PATH does not matter).
-ENTRY = {
-    "inverse_dynamics": "ledyn_ros.ros.inverse_dynamics_node",
-    "sim_arm": "ledyn_ros.ros.sim_arm_node",
-    "trajectory_publisher": "ledyn_ros.ros.trajectory_publisher",
-    "paper_sweep": "ledyn_ros.ros.paper_sweep",
-    "ledyn_tables": "ledyn_ros.analysis.cli",
-    "closed_loop": "ledyn_ros.ros.closed_loop",
-}
+from .supervisor import ChildTimeout, Supervisor, command
+
 ARMS = ("stanford", "puma560")
-STOP_GRACE_S = (5.0, 3.0, 2.0)     # after SIGINT, after SIGTERM, after SIGKILL
 TIME_BUDGET_S = 165.0              # the whole demo stays under three minutes
 CLOSED_LOOP_MIN_S = 30.0
-NETNS_RUN = Path(__file__).resolve().parents[1] / "scripts" / "netns-run"
+NETNS_RUN = Path(__file__).resolve().parents[2] / "scripts" / "netns-run"
 
 
 class DemoError(RuntimeError):
@@ -49,153 +39,6 @@ class DemoError(RuntimeError):
 
 
 # ----------------------------------------------------------------------------------- processes
-
-def module_available(module: str) -> bool:
-    import importlib.util
-    try:
-        return importlib.util.find_spec(module) is not None
-    except (ImportError, ValueError):
-        return False
-
-
-def command(name: str, *args: str) -> list[str]:
-    """argv that runs the console script ``name`` with this interpreter."""
-    module = ENTRY[name]
-    code = f"import sys; from {module} import main; sys.exit(main())"
-    return [sys.executable, "-c", code, *args]
-
-
-@dataclass
-class Child:
-    name: str
-    proc: subprocess.Popen
-    log_path: Path
-
-    @property
-    def pid(self) -> int:
-        return self.proc.pid
-
-    def tail(self, lines: int = 15) -> str:
-        try:
-            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
-        except OSError:
-            return ""
-
-
-class Children:
-    """Child processes, each the leader of its own process group, stopped in reverse order."""
-
-    def __init__(self, log_dir: Path, env=None):
-        self.log_dir = Path(log_dir)
-        self.env = dict(os.environ if env is None else env)
-        self.children: list[Child] = []
-        self._stopped = False
-        atexit.register(self.stop_all)
-
-    def start(self, name: str, argv: list[str], log_name: str | None = None) -> Child:
-        self.log_dir.mkdir(parents=True, exist_ok=True)
-        log_path = self.log_dir / f"{log_name or name}.log"
-        log = open(log_path, "wb")
-        try:
-            proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    env=self.env, start_new_session=True)
-        finally:
-            log.close()
-        child = Child(name, proc, log_path)
-        self.children.append(child)
-        return child
-
-    def run(self, name: str, argv: list[str], timeout_s: float, log_name: str | None = None) -> Child:
-        """Start, wait up to ``timeout_s``; stopped (and DemoError) if it overruns."""
-        child = self.start(name, argv, log_name)
-        try:
-            child.proc.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            self.stop(child)
-            raise DemoError(f"{name} did not finish within {timeout_s:g} s; log {child.log_path}:\n"
-                            f"{child.tail()}") from None
-        return child
-
-    @staticmethod
-    def _signal_group(child: Child, sig) -> bool:
-        try:
-            os.killpg(child.pid, sig)       # the child leads its group (start_new_session)
-            return True
-        except ProcessLookupError:
-            return False
-        except PermissionError:
-            return False
-
-    @staticmethod
-    def _descendants(pid: int) -> dict:
-        """{pid: psutil.Process} of every process below ``pid`` (which may have started sessions of
-        its own, out of reach of its process group)."""
-        try:
-            import psutil
-            return {p.pid: p for p in psutil.Process(pid).children(recursive=True)}
-        except Exception:  # noqa: BLE001 - gone already, or psutil missing: the group still gets it
-            return {}
-
-    def stop(self, child: Child) -> int | None:
-        """SIGINT, then SIGTERM, then SIGKILL to the child's group (and to any descendant that left
-        it); returns the child's exit code."""
-        below = self._descendants(child.pid)
-        for sig, grace in zip((signal.SIGINT, signal.SIGTERM, signal.SIGKILL), STOP_GRACE_S):
-            if child.proc.poll() is not None and not self._group_alive(child):
-                break
-            below.update(self._descendants(child.pid))
-            self._signal_group(child, sig)
-            deadline = time.monotonic() + grace
-            while time.monotonic() < deadline:
-                if child.proc.poll() is not None and not self._group_alive(child):
-                    break
-                time.sleep(0.05)
-        try:
-            child.proc.wait(timeout=1.0)
-        except subprocess.TimeoutExpired:
-            pass
-        self._reap(below.values())
-        return child.proc.returncode
-
-    @staticmethod
-    def _reap(procs) -> None:
-        """SIGTERM, then SIGKILL, to descendants still alive once their parent is gone."""
-        try:
-            import psutil
-        except ImportError:
-            return
-        def running(p):
-            try:
-                return p.is_running() and p.status() != psutil.STATUS_ZOMBIE
-            except psutil.Error:
-                return False
-
-        left = [p for p in procs if running(p)]
-        for sig in (signal.SIGTERM, signal.SIGKILL):
-            if not left:
-                return
-            for p in left:
-                try:
-                    p.send_signal(sig)
-                except psutil.Error:
-                    pass
-            _, left = psutil.wait_procs(left, timeout=STOP_GRACE_S[2])
-
-    @staticmethod
-    def _group_alive(child: Child) -> bool:
-        try:
-            os.killpg(child.pid, 0)
-            return True
-        except (ProcessLookupError, PermissionError):
-            return False
-
-    def stop_all(self) -> None:
-        for child in reversed(self.children):
-            self.stop(child)
-
-    def pids(self) -> list[int]:
-        return [c.pid for c in self.children]
-
 
 def install_signal_handlers():
     """SIGTERM (and SIGHUP) behave like Ctrl-C: unwind, stopping every child on the way out."""
@@ -243,7 +86,7 @@ def _newest_bag(bag_dir: Path, before: set) -> Path | None:
     return max(found, key=lambda p: p.stat().st_mtime) if found else None
 
 
-def run_arm(children: Children, arm: str, out_dir: Path, bag_root: Path, speeds, loads,
+def run_arm(children: Supervisor, arm: str, out_dir: Path, bag_root: Path, speeds, loads,
             with_sim: bool, log=print, timeout_s: float = 60.0) -> ArmRun:
     """Sim arm + node + sweep for one arm; the node's bag and .rrd are closed when it returns."""
     t0 = time.monotonic()
@@ -335,7 +178,7 @@ def compare_rows(bag_rows, core_rows) -> float:
 def bag_paper_rows(bags) -> list[dict]:
     """Rows of Tables 2-4 from the bags, full precision, by the offline script's own analysis
     (its CSVs round to 6 digits; the check against the core is to 1e-9)."""
-    from .analysis.cli import analyse_bag
+    from ..analysis.cli import analyse_bag
     rows = []
     for bag in bags:
         _, run = analyse_bag(bag, progress=False)
@@ -344,20 +187,16 @@ def bag_paper_rows(bags) -> list[dict]:
 
 
 def run_demo(out_dir: Path, arms=ARMS, speeds=None, loads=None, bag_root: Path | None = None,
-             with_sim: bool | None = None, closed_loop: bool = True, log=print,
-             children: Children | None = None) -> DemoResult:
-    from .analysis import paper
+             with_sim: bool = True, closed_loop: bool = True, log=print,
+             children: Supervisor | None = None) -> DemoResult:
+    from ..analysis import paper
     speeds = tuple(paper.OPERATING_V if speeds is None else speeds)
     loads = tuple(sorted(set(paper.LOADS_BY_TABLE.values())) if loads is None else loads)
     t0 = time.monotonic()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     bag_root = Path(bag_root) if bag_root is not None else Path("bags") / out_dir.name
-    children = children or Children(out_dir / "logs")
-    if with_sim is None:
-        with_sim = module_available(ENTRY["sim_arm"])
-    if not with_sim:
-        log("demo: the sim arm (sim_arm) is not available; running the node and the sweep without it")
+    children = children or Supervisor(out_dir / "logs")
     result = DemoResult(out_dir)
     for arm in arms:
         log(f"demo: {arm}: sim arm{' ' if with_sim else ' (off) '}+ node + sweep of "
@@ -369,8 +208,6 @@ def run_demo(out_dir: Path, arms=ARMS, speeds=None, loads=None, bag_root: Path |
     # the offline script on the recorded bags: the tables beside the published ones, CSV/Markdown,
     # figures, and the recorded split as an offline .rrd (sent as columns)
     result.tables_dir = out_dir / "tables"
-    if not module_available(ENTRY["ledyn_tables"]):
-        raise DemoError("the offline script (ledyn_tables, ledyn_ros.analysis.cli) is not installed")
     result.tables_dir.mkdir(parents=True, exist_ok=True)
     tables = children.run("ledyn_tables", command(
         "ledyn_tables", *[str(r.bag) for r in result.runs], "--out", str(result.tables_dir),
@@ -400,17 +237,15 @@ def run_demo(out_dir: Path, arms=ARMS, speeds=None, loads=None, bag_root: Path |
     return result
 
 
-def run_closed_loop(children: Children, out_dir: Path, timeout_s: float, log=print) -> tuple[str, list]:
+def run_closed_loop(children: Supervisor, out_dir: Path, timeout_s: float, log=print) -> tuple[str, list]:
     """The closed-loop experiment (``closed_loop --quick``: two sim arms, two nodes, with and without
-    the Coriolis/centripetal feed-forward), when it is installed; stopped if it overruns."""
-    if not module_available(ENTRY["closed_loop"]):
-        return "not available (ledyn_ros.ros.closed_loop not installed)", []
+    the Coriolis/centripetal feed-forward); stopped if it overruns."""
     cl_dir = out_dir / "closed_loop"
     cl_dir.mkdir(parents=True, exist_ok=True)
     log(f"\ndemo: closed loop (quick), at most {timeout_s:.0f} s ...")
     try:
         child = children.run("closed_loop", command("closed_loop", "--quick", "--out", str(cl_dir)), timeout_s)
-    except DemoError as e:
+    except ChildTimeout as e:
         log(f"demo: closed loop stopped: {e}")
         return f"stopped after {timeout_s:.0f} s (the demo's time budget)", []
     text = child.log_path.read_text(errors="replace")
@@ -479,7 +314,7 @@ def ensure_netns(argv) -> None:
         return
     if not NETNS_RUN.is_file():
         raise DemoError("not inside scripts/netns-run and the script is not found; run `make demo`")
-    os.execv(str(NETNS_RUN), [str(NETNS_RUN), sys.executable, "-m", "ledyn_ros.demo", *argv])
+    os.execv(str(NETNS_RUN), [str(NETNS_RUN), sys.executable, "-m", "ledyn_ros.experiments.demo", *argv])
 
 
 def main(argv=None) -> int:
@@ -488,7 +323,7 @@ def main(argv=None) -> int:
         args = parse_args(argv)
     except SystemExit as e:
         return 2 if e.code else 0
-    from .dynamics import LedynError, load_model
+    from ..dynamics import LedynError, load_model
     for arm in args.arms:
         try:
             load_model(arm)
@@ -504,10 +339,10 @@ def main(argv=None) -> int:
     out_dir = Path(args.out) if args.out else Path("out") / f"demo_{stamp}"
     bag_root = Path(args.bags) if args.bags else Path("bags") / out_dir.name
     install_signal_handlers()
-    children = Children(out_dir / "logs")
+    children = Supervisor(out_dir / "logs")
     try:
         result = run_demo(out_dir, args.arms, args.speeds, args.loads, bag_root,
-                          with_sim=False if args.no_sim else None,
+                          with_sim=not args.no_sim,
                           closed_loop=not args.no_closed_loop, children=children)
         report(result)
         (out_dir / "demo.json").write_text(json.dumps({
@@ -520,7 +355,7 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("\ndemo: interrupted; stopping every process it started ...", file=sys.stderr)
         return 130
-    except DemoError as e:
+    except (DemoError, ChildTimeout) as e:
         print(f"demo: {e}", file=sys.stderr)
         return 1
     finally:
