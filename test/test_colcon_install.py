@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from ledyn_ros.dynamics import load_model
-from test_node_support import (ROOT, Client, NodeProcess, Stamps, check_outputs, init_rclpy, shutdown_rclpy,
+from node_support import (ROOT, Client, NodeProcess, Stamps, check_outputs, init_rclpy, shutdown_rclpy,
                                unique_ns)
 
 pytestmark = pytest.mark.timeout(600)

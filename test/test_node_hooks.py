@@ -11,7 +11,7 @@ from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 
 from ledyn_ros.dynamics import load_model, split_torques
-from test_node_support import (Client, NodeProcess, Stamps, check_outputs, init_rclpy, shutdown_rclpy,
+from node_support import (Client, NodeProcess, Stamps, check_outputs, init_rclpy, shutdown_rclpy,
                                unique_ns)
 
 pytestmark = pytest.mark.timeout(300)

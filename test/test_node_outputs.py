@@ -10,7 +10,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 
 from ledyn_ros.dynamics import load_model
-from test_node_support import (check_outputs, live_node)
+from node_support import (check_outputs, live_node)
 
 pytestmark = pytest.mark.timeout(240)
 

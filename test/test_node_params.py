@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from ledyn_ros.dynamics import load_model
-from test_node_support import (NODE_CMD, ROOT, Client, NodeProcess, Stamps, check_outputs, init_rclpy,
+from node_support import (NODE_CMD, ROOT, Client, NodeProcess, Stamps, check_outputs, init_rclpy,
                                shutdown_rclpy, unique_ns)
 
 pytestmark = pytest.mark.timeout(300)

@@ -13,7 +13,7 @@ from std_msgs.msg import String
 
 from ledyn_ros.dynamics import load_model
 from ledyn_ros.dynamics.urdf_export import hand_frame_name, to_urdf
-from test_node_support import (NODE_CMD, ROOT, Client, NodeProcess, Stamps, check_outputs, init_rclpy,
+from node_support import (NODE_CMD, ROOT, Client, NodeProcess, Stamps, check_outputs, init_rclpy,
                                shutdown_rclpy, unique_ns)
 
 pytestmark = pytest.mark.timeout(300)

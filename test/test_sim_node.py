@@ -3,14 +3,9 @@
 No timing is asserted except the clean exit: the achieved rate is read and reported, never checked.
 """
 import math
-import os
 import signal
-import subprocess
-import sys
-import tempfile
 import time
 import uuid
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,43 +20,20 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from ledyn_ros.dynamics import load_model, split_torques
+from ledyn_ros.experiments.supervisor import command
 from ledyn_ros.ros import qos
 from ledyn_ros.ros.trajectory_publisher import reference_msg
+from node_support import NodeProcess
 
 pytestmark = pytest.mark.timeout(300)
-ROOT = Path(__file__).resolve().parents[1]
 MODEL = load_model("puma560")
 NAMES = MODEL.joint_names
 START_TIMEOUT = 60.0
 
 
-def _cmd(module):
-    return [sys.executable, "-c", f"import sys; from {module} import main; sys.exit(main())"]
-
-
-class Proc:
-    def __init__(self, module, *ros_args, ns):
-        self.log_file = tempfile.NamedTemporaryFile(prefix="sim_test_", suffix=".log", delete=False)
-        self.proc = subprocess.Popen(_cmd(module) + ["--ros-args", "-r", f"__ns:={ns}", *ros_args],
-                                     stdout=self.log_file, stderr=subprocess.STDOUT, cwd=ROOT,
-                                     env=dict(os.environ, PYTHONUNBUFFERED="1"))
-
-    def log(self):
-        return Path(self.log_file.name).read_text(errors="replace")
-
-    def alive(self):
-        return self.proc.poll() is None
-
-    def stop(self, sig=signal.SIGINT, timeout=20.0):
-        t0 = time.monotonic()
-        if self.alive():
-            self.proc.send_signal(sig)
-        try:
-            rc = self.proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            rc = self.proc.wait()
-        return rc, time.monotonic() - t0
+def Proc(executable, *ros_args, ns):
+    """``executable`` (sim_arm, trajectory_publisher) in namespace ``ns``, as the node tests run theirs."""
+    return NodeProcess(*ros_args, ns=ns, cmd=command(executable))
 
 
 class Client:
@@ -118,7 +90,7 @@ def sim():
     if not rclpy.ok():
         rclpy.init()
     ns = "/s" + uuid.uuid4().hex[:10]
-    proc = Proc("ledyn_ros.ros.sim_arm_node", "-p", "model:=puma560", "-p", "publish_rate:=200.0",
+    proc = Proc("sim_arm", "-p", "model:=puma560", "-p", "publish_rate:=200.0",
                 "-p", "status_period:=0.25", "-p", "feedforward_timeout:=60.0", "-p", "warn_period:=0.0",
                 ns=ns)
     client = Client(ns)
@@ -229,7 +201,7 @@ def test_reference_is_followed(sim):
 
 def _start_and_wait(*args, ns=None):
     ns = ns or "/s" + uuid.uuid4().hex[:10]
-    proc = Proc("ledyn_ros.ros.sim_arm_node", "-p", "model:=planar2", "-p", "publish_rate:=100.0", *args, ns=ns)
+    proc = Proc("sim_arm", "-p", "model:=planar2", "-p", "publish_rate:=100.0", *args, ns=ns)
     return proc, ns
 
 
@@ -289,7 +261,7 @@ def test_trajectory_publisher_and_speed_change():
     if not rclpy.ok():
         rclpy.init()
     ns = "/s" + uuid.uuid4().hex[:10]
-    proc = Proc("ledyn_ros.ros.trajectory_publisher", "-p", "model:=stanford", "-p", "rate:=50.0",
+    proc = Proc("trajectory_publisher", "-p", "model:=stanford", "-p", "rate:=50.0",
                 "-p", "ramp_time:=0.0", "-p", "speed_scale:=2.0", ns=ns)
     node = rclpy.create_node("traj_test_" + uuid.uuid4().hex[:6], namespace=ns)
     ex = SingleThreadedExecutor()

@@ -1,16 +1,16 @@
 """Helpers of the node tests (no tests here): the node as a child process, and a test-side client.
 
-The node runs as its own process (``python -m ledyn_ros.ros.inverse_dynamics_node``) under a
-unique namespace, so tests never hear each other. Everything runs inside scripts/netns-run, which
-the child processes inherit. Waiting is always polling for a condition, with a generous timeout.
+The node runs as its own process (``inverse_dynamics``, started by the package's supervisor,
+``ledyn_ros.experiments.supervisor``) under a unique namespace, so tests never hear each other.
+Everything runs inside scripts/netns-run, which the child processes inherit. Waiting is always polling for a condition, with a generous timeout.
 """
 from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import signal
 import subprocess
-import sys
 import tempfile
 import time
 import uuid
@@ -30,11 +30,12 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from ledyn_ros.analysis.paper import coriolis_error_pct
 from ledyn_ros.dynamics import split_torques
+from ledyn_ros.experiments.supervisor import Supervisor, command
 from ledyn_ros.ros import qos
 from ledyn_ros.ros.conversions import float_array, stamp_ns, time_msg
 
 ROOT = Path(__file__).resolve().parents[1]
-NODE_CMD = [sys.executable, "-m", "ledyn_ros.ros.inverse_dynamics_node"]
+NODE_CMD = command("inverse_dynamics")
 JS_OUTPUTS = ("total", "inertial", "coriolis", "gravity", "coriolis_error")
 OUTPUTS = JS_OUTPUTS + ("effort_command",)
 TOL = 1e-9
@@ -47,44 +48,43 @@ def unique_ns() -> str:
 
 
 class NodeProcess:
-    """The node as a child process; its stdout and stderr (the ROS log) go to a file."""
+    """The node (or another executable: ``cmd``) as a child process of the package's supervisor;
+    its stdout and stderr (the ROS log) go to a file."""
 
     def __init__(self, *ros_args: str, ns: str | None, cmd=None, env=None, cwd=ROOT):
         """``ns``: the namespace the node is started in (None: the root namespace)."""
         self.ns = ns
-        self._log = tempfile.NamedTemporaryFile(prefix="inverse_dynamics_", suffix=".log", delete=False)
+        self._log_dir = tempfile.mkdtemp(prefix="ledyn_test_")
         remap = ["-r", f"__ns:={ns}"] if ns else []
         args = list(cmd or NODE_CMD) + ["--ros-args", *remap, *ros_args]
-        full_env = dict(os.environ, PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="0")
-        full_env.update(env or {})
-        self.proc = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT, cwd=cwd, env=full_env)
+        self._supervisor = Supervisor(self._log_dir, env=dict(os.environ, PYTHONUNBUFFERED="1",
+                                                              RCUTILS_LOGGING_BUFFERED_STREAM="0"), cwd=cwd)
+        self.child = self._supervisor.start("process", args, env=env)
+        self.proc = self.child.proc
 
     def log(self) -> str:
-        return Path(self._log.name).read_text(errors="replace")
+        return self.child.log()
 
     def alive(self) -> bool:
-        return self.proc.poll() is None
+        return self.child.alive()
 
     def stop(self, sig=signal.SIGINT, timeout: float = 20.0) -> tuple[int, float]:
         """Send ``sig`` and wait; returns (exit status, seconds from the signal to the exit)."""
         if self.proc.poll() is not None:
             return self.proc.returncode, 0.0
         t0 = time.monotonic()
-        self.proc.send_signal(sig)
+        self._supervisor.send(self.child, sig)
         try:
             rc = self.proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-            raise AssertionError(f"node did not stop within {timeout} s of {sig!r}:\n{self.log()}")
+            self._supervisor.stop(self.child)
+            raise AssertionError(f"process did not stop within {timeout} s of {sig!r}:\n{self.log()}")
         return rc, time.monotonic() - t0
 
     def close(self):
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
-        self._log.close()
-        os.unlink(self._log.name)
+        """Stopped (SIGINT, SIGTERM, SIGKILL) if still running; its log removed."""
+        self._supervisor.close()
+        shutil.rmtree(self._log_dir, ignore_errors=True)
 
 
 class Client:
