@@ -185,6 +185,27 @@ def test_divergence_is_reported_and_reset_recovers():
     assert np.all(np.isfinite(q)) and np.all(np.isfinite(qd))
 
 
+def test_the_sims_clock_never_goes_back_across_a_divergence_and_reset():
+    """MuJoCo's own reset on a blow-up sets its clock to 0; the arm's time (the stamps' source) goes
+    on instead: one step further at the failing step, then on from there."""
+    arm = SimArm(build_sim_model("puma560"))                       # stable, derived gains
+    arm.set_reference([], np.full(6, 0.5))
+    dt = arm.sim.mj.opt.timestep
+    arm.step(300)
+    t_ok = arm.time
+    assert t_ok == pytest.approx(300 * dt, abs=1e-12)
+    arm.kp, arm.kd = np.full(6, 1e9), np.full(6, 1e7)             # far too stiff for 1 ms
+    with pytest.raises(FloatingPointError):
+        arm.step(200)
+    assert arm.time > t_ok
+    t_fail = arm.time
+    arm.reset(np.zeros(6))
+    assert arm.time == t_fail
+    arm.kp, arm.kd = np.full(6, 1.0), np.full(6, 0.1)
+    arm.step(5)
+    assert arm.time == pytest.approx(t_fail + 5 * dt, abs=1e-12)
+
+
 def test_trajectory_with_duration_fades_out_to_rest_at_home():
     tr = SinusoidTrajectory(load_model("puma560"), speed_scale=2.0, ramp_time=0.5, duration=3.0)
     for t in (3.0, 3.5, 10.0):

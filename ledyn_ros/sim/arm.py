@@ -181,15 +181,19 @@ class SimArm:
             tau = self.control()
             d.qfrc_applied[:] = 0.0
             d.qfrc_applied[sm.dof_adr] = tau
+            t_next = d.time + sm.mj.opt.timestep
             mujoco.mj_step(sm.mj, d)
             self.applied = tau
-            # MuJoCo resets the state itself when it blows up; say so instead of carrying on
+            # MuJoCo resets the state itself when it blows up, its clock to 0 with it; say so instead
+            # of carrying on, with the clock where the step took it (the sim's time never goes back)
             if int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number) != bad or not (
                     np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+                d.time = t_next
                 raise FloatingPointError("the simulation diverged; lower the gains or the timestep")
 
     def reset(self, q0, qd0=None) -> None:
-        """Put the arm at (q0, qd0), reference held there, no feed-forward, MuJoCo warnings cleared."""
+        """Put the arm at (q0, qd0), reference held there, no feed-forward, MuJoCo warnings cleared;
+        the sim's clock goes on from where it is."""
         q0 = _finite("q0", q0, self.n)
         qd0 = np.zeros(self.n) if qd0 is None else _finite("qd0", qd0, self.n)
         t = self.time
