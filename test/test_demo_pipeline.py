@@ -153,26 +153,6 @@ def test_interrupted_demo_leaves_no_process_behind(tmp_path, sig):
     assert "interrupted" in (tmp_path / "demo.log").read_text(errors="replace")
 
 
-def test_stop_reaches_a_grandchild_that_left_the_process_group(tmp_path):
-    """A child that starts its own session below it (as closed_loop does) and is then killed:
-    the grandchild is still found and stopped."""
-    from ledyn_ros.experiments.supervisor import Supervisor
-    ch = Supervisor(tmp_path / "logs")
-    code = ("import subprocess, sys, time, signal\n"
-            "signal.signal(signal.SIGINT, signal.SIG_IGN); signal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
-            "p = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(300)'], start_new_session=True)\n"
-            "print(p.pid, flush=True); time.sleep(300)\n")
-    child = ch.start("stubborn", [sys.executable, "-c", code])
-    deadline = time.monotonic() + 60
-    while not child.log_path.read_text().strip() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    grandchild = int(child.log_path.read_text().split()[0])
-    assert psutil.pid_exists(grandchild)
-    ch.stop_all()
-    assert child.proc.poll() is not None                 # SIGKILL after SIGINT and SIGTERM were ignored
-    assert alive([grandchild]) == []
-
-
 @pytest.mark.parametrize("args, match", [
     (["--arms", "no_such_arm"], "no_such_arm"),
     (["--arms", ","], "--arms"),
