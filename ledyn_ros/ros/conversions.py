@@ -31,7 +31,8 @@ class Reason(str, Enum):
     NON_FINITE = "non_finite"                # NaN or inf in a value the node uses
     STAMP_BACKWARDS = "stamp_backwards"
     STAMP_REPEATED = "stamp_repeated"        # joint_states: same stamp twice, no acceleration from it
-    STAMP_RANGE = "stamp_range"              # reference: stamp + time_from_start is no ROS time (int32 s)
+    STAMP_RANGE = "stamp_range"              # no ROS time: nanosec >= 1e9, or stamp + time_from_start past int32 s
+    STAMP_FUTURE = "stamp_future"            # further ahead of the node's clock than stamp_future_limit
     NO_MODEL = "no_model"                    # waiting for robot_description
     PAYLOAD_FRAME = "payload_frame"
     PAYLOAD_MASS = "payload_mass"
@@ -39,7 +40,8 @@ class Reason(str, Enum):
     PAYLOAD_INERTIA = "payload_inertia"
     PAYLOAD_MODEL = "payload_model"          # the payload model cannot take it (eq. 18, massless hand)
     BAD_MODEL = "bad_model"                  # a robot_description that does not load
-    MALFORMED = "malformed"                  # bytes on joint_states that are no JointState CDR
+    MALFORMED = "malformed"                  # bytes that are no message of the topic's type
+    UNAUTHORIZED = "unauthorized"            # payload/robot_description from a node not allowed to send it
 
 
 class Rejected(ValueError):
@@ -55,6 +57,14 @@ class Rejected(ValueError):
 def stamp_ns(t) -> int:
     """builtin_interfaces/Time -> integer nanoseconds."""
     return int(t.sec) * 1_000_000_000 + int(t.nanosec)
+
+
+def checked_ns(sec: int, nanosec: int, field: str) -> int:
+    """``sec``/``nanosec`` of a Time or Duration as nanoseconds; raises Rejected (stamp_range) for a
+    nanosec of 10⁹ or more, which would otherwise be read as extra seconds."""
+    if not 0 <= nanosec < 1_000_000_000:
+        raise Rejected(Reason.STAMP_RANGE, f"{field}.nanosec = {nanosec} is not below 10^9")
+    return sec * 1_000_000_000 + nanosec
 
 
 def time_msg(ns: int) -> Time:
@@ -152,7 +162,8 @@ def trajectory_arrays(msg, matcher: JointMatcher) -> tuple[np.ndarray, np.ndarra
     q = _pick(p.positions, idx, n, "points[0].positions", Reason.EMPTY_POSITION)
     qd = _pick(p.velocities, idx, n, "points[0].velocities", Reason.EMPTY_VELOCITY)
     qdd = _pick(p.accelerations, idx, n, "points[0].accelerations", Reason.EMPTY_ACCELERATION)
-    return np.array(q), np.array(qd), np.array(qdd), duration_ns(p.time_from_start)
+    d = p.time_from_start
+    return np.array(q), np.array(qd), np.array(qdd), checked_ns(d.sec, d.nanosec, "points[0].time_from_start")
 
 
 # ---- payload --------------------------------------------------------------------------------
@@ -220,9 +231,12 @@ def command_msg(values, label: str = "joints") -> Float64MultiArray:
 class AccelerationEstimator:
     """q̈ from joint_states: velocities differenced over stamps, with an optional first-order low-pass.
 
-    ``update(t_ns, qd)`` returns ``(qdd, estimated)``, qdd a list of floats (qd: any sequence of
-    floats; plain floats because for six joints they are cheaper than numpy). The first sample, and the first after a gap
-    longer than ``max_dt`` seconds (0: no limit) or a ``reset()``, has no previous velocity: it gives
+    ``estimate(t_ns, qd)`` returns ``(qdd, estimated, pending)`` without changing the estimator;
+    ``commit(pending)`` makes that sample the previous one, so a sample rejected after its estimate
+    (torques that overflow) never enters it. ``update`` is both at once. qdd is a list of floats
+    (qd: any sequence of floats; plain floats because for six joints they are cheaper than numpy).
+    The first sample, and the first after a gap longer than ``max_dt`` seconds (0: no limit), a
+    ``reset()`` or an estimate asked with ``restart=True``, has no previous velocity: it gives
     q̈ = 0 with ``estimated = False``. The low-pass (``cutoff_hz`` > 0) is
     y_k = y_{k-1} + α (x_k - y_{k-1}), α = dt / (dt + 1/(2π f_c)), started at the first difference.
     Stamps must increase (the node rejects those that do not before calling this).
@@ -239,21 +253,70 @@ class AccelerationEstimator:
         self._qd = None
         self._y = None
 
-    def update(self, t_ns: int, qd) -> tuple[list, bool]:
+    def estimate(self, t_ns: int, qd, restart: bool = False) -> tuple[list, bool, tuple]:
         qd = qd.tolist() if hasattr(qd, "tolist") else list(qd)
-        prev_t, prev_qd = self._t, self._qd
-        self._t, self._qd = t_ns, qd
+        prev_t, prev_qd = (None, None) if restart else (self._t, self._qd)
         if prev_t is None:
-            self._y = None
-            return [0.0] * self.n, False
+            return [0.0] * self.n, False, (t_ns, qd, None)
         dt = (t_ns - prev_t) * 1e-9
         if dt <= 0.0 or (self.max_dt > 0.0 and dt > self.max_dt):
-            self._y = None
-            return [0.0] * self.n, False
+            return [0.0] * self.n, False, (t_ns, qd, None)
         raw = [(a - b) / dt for a, b in zip(qd, prev_qd)]
         if self.cutoff_hz <= 0.0 or self._y is None:
-            self._y = raw
+            y = raw
         else:
             alpha = dt / (dt + 1.0 / (2.0 * math.pi * self.cutoff_hz))
-            self._y = [y + alpha * (x - y) for x, y in zip(raw, self._y)]
-        return self._y, True
+            y = [y + alpha * (x - y) for x, y in zip(raw, self._y)]
+        return y, True, (t_ns, qd, y)
+
+    def commit(self, pending: tuple):
+        self._t, self._qd, self._y = pending
+
+    def update(self, t_ns: int, qd) -> tuple[list, bool]:
+        qdd, estimated, pending = self.estimate(t_ns, qd)
+        self.commit(pending)
+        return qdd, estimated
+
+
+class StampOrder:
+    """The order check of one input, which recovers from a clock that went back.
+
+    ``check(t_ns, allow_repeat)`` raises Rejected for a stamp before the last accepted one
+    (stamp_backwards) or equal to it (stamp_repeated, unless ``allow_repeat``), and returns True
+    when the stamp means the clock was reset: a step back of ``reset_step_ns`` or more (0: never),
+    or the ``reset_after``-th backwards stamp in a row, each later than the one before (0: never).
+    Such a stamp is accepted as the first of a new timeline. ``accept(t_ns)`` records a stamp once
+    its sample has been answered: nothing rejected moves the order check.
+    """
+
+    def __init__(self, reset_step_ns: int = 0, reset_after: int = 0):
+        self.reset_step_ns = int(reset_step_ns)
+        self.reset_after = int(reset_after)
+        self.reset()
+
+    def reset(self):
+        self.last = None
+        self._run = 0              # consecutive backwards stamps, each later than the one before
+        self._run_last = None
+
+    def check(self, t_ns: int, allow_repeat: bool) -> bool:
+        last = self.last
+        if last is None or t_ns > last:
+            return False
+        if t_ns == last:
+            if allow_repeat:
+                return False
+            raise Rejected(Reason.STAMP_REPEATED, f"stamp {t_ns} ns repeats the last one")
+        if self.reset_step_ns > 0 and last - t_ns >= self.reset_step_ns:
+            return True
+        self._run = self._run + 1 if self._run_last is not None and t_ns > self._run_last else 1
+        self._run_last = t_ns
+        if self.reset_after > 0 and self._run >= self.reset_after:
+            return True
+        raise Rejected(Reason.STAMP_BACKWARDS, f"stamp {t_ns} ns is before the last {last} ns "
+                                               f"({self._run} in a row)")
+
+    def accept(self, t_ns: int):
+        self.last = t_ns
+        self._run = 0
+        self._run_last = None

@@ -20,7 +20,10 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import InertiaStamped
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockChange, ClockType, JumpThreshold
+from rclpy.duration import Duration
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
@@ -29,17 +32,60 @@ from ledyn_ros.bags import topics
 from ledyn_ros.dynamics import LedynError, OneState, PayloadError, TorqueSplit, load_model
 from ledyn_ros.dynamics.metric import coriolis_error_list
 from ledyn_ros.dynamics.urdf_export import hand_frame_name
+from ledyn_ros.dynamics.urdf_model import model_from_urdf
 
 from . import qos
 from .params import FROM_DESCRIPTION, INVERSE_DYNAMICS
 from .runtime import StartupError, StopFlag, make_executor, run_node
 from .cdr import CommandWriter, EffortStateWriter, JointStateReader
-from .conversions import (AccelerationEstimator, JointMatcher, Reason, Rejected, joint_state_lists,
-                          payload_arrays, payload_reason, stamp_ns, trajectory_arrays)
+from .conversions import (AccelerationEstimator, JointMatcher, Reason, Rejected, StampOrder, checked_ns,
+                          joint_state_lists, payload_arrays, payload_reason, stamp_ns, trajectory_arrays)
 
 NODE_NAME = "inverse_dynamics"
 PARTS = topics.PARTS
 PARAMS = INVERSE_DYNAMICS
+DESCRIPTION_MAX_BYTES = 10 * 1024 * 1024      # a robot_description above this is refused unread
+ERROR_MAX_CHARS = 500                         # error text put in diagnostics, logs and replies
+DRAIN_QUIET_S = 0.1                           # shutdown: the input queue is drained until this long
+DRAIN_MAX_S = 0.5                             # without a message, for at most this long (a sender
+                                              # that never stops: the stop stays within a second)
+
+
+def bounded(text: str, limit: int = ERROR_MAX_CHARS) -> str:
+    """``text`` cut to ``limit`` characters (saying how much was cut): an error message built from
+    hostile input never becomes a huge diagnostics string."""
+    text = str(text)
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit]}... [{len(text) - limit} more characters]"
+
+
+def description_model(text):
+    """The model of a robot_description: URDF text only, never a model name or a file path (which
+    ``load_model`` would take), at most DESCRIPTION_MAX_BYTES. Raises LedynError; the message never
+    quotes the text beyond what the URDF parser reports, and is bounded."""
+    from ledyn_ros.dynamics import ModelError
+    if not isinstance(text, str):
+        raise ModelError(f"must be a string, got {type(text).__name__}", source="robot_description")
+    size = len(text.encode("utf-8", errors="surrogatepass"))
+    if size > DESCRIPTION_MAX_BYTES:
+        raise ModelError(f"{size} bytes is more than the {DESCRIPTION_MAX_BYTES} accepted",
+                         source="robot_description")
+    if not text.lstrip().startswith("<"):
+        raise ModelError("is not URDF text (an XML document starting with '<'); model names and file "
+                         "paths are not accepted here", source="robot_description")
+    try:
+        return model_from_urdf(text.encode("utf-8", errors="replace"))
+    except LedynError as exc:
+        raise ModelError(bounded(str(exc))) from None
+
+
+def node_matches(allowed, fqn: str) -> bool:
+    """Whether the node ``fqn`` (fully qualified: /ns/name) is in ``allowed``: entries starting with
+    '/' are fully qualified names, the others match the node's name in any namespace."""
+    name = fqn.rsplit("/", 1)[-1]
+    return any(a == fqn if a.startswith("/") else a == name for a in allowed)
+
 
 
 # ---- the arm the node computes for: swapped as a whole, never mutated --------------------------
@@ -100,6 +146,7 @@ class Stats:
         self.received = {"joint_states": 0, "reference": 0, "payload": 0, "robot_description": 0}
         self.computed = 0
         self.not_estimated = 0
+        self.clock_resets = 0
         self.period_start = time.monotonic()
         self.period_inputs = 0
         self.period_computed = 0
@@ -127,7 +174,9 @@ class InverseDynamicsNode(Node):
         self._writers = None                   # CDR templates of the outputs, for the current joint names
         self._js_reader = JointStateReader()   # joint_states arrive as CDR bytes (raw subscription)
         self._sim_time = False
-        self._last_stamp = {"joint_states": None, "reference": None}
+        self._order = {}                       # StampOrder per state input
+        self._model_from = ""                  # the node(s) the current model / payload came from
+        self._payload_from = ""
         self._recorder = None
         self._recorder_status = "off"
         self._sink = None
@@ -142,24 +191,33 @@ class InverseDynamicsNode(Node):
         self._joint_names = list(cfg["joint_names"])
         self._model_param = cfg["model"]
         self._accel = AccelerationEstimator(0, cfg["acceleration_cutoff_hz"], cfg["acceleration_max_dt"])
+        self._future_limit_ns = int(cfg["stamp_future_limit"] * 1e9)
+        self._order = {src: StampOrder(int(cfg["clock_reset_step"] * 1e9), cfg["clock_reset_after"])
+                       for src in topics.STATE_SOURCES}
+        self._allowed = {"payload": list(cfg["payload_publishers"]),
+                         FROM_DESCRIPTION: list(cfg["robot_description_publishers"])}
+        # a simulated clock that jumps back (a sim reset) restarts the order checks and the estimate
+        self._jump_handle = self.get_clock().create_jump_callback(
+            JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1), on_clock_change=True),
+            post_callback=self._on_time_jump)
 
         # the model: by name/path now, or from robot_description (parameter now, or topic later)
         self._description_sub = None
         if self._model_param == FROM_DESCRIPTION:
             if cfg["robot_description"]:
                 try:
-                    self._set_model(load_model(cfg["robot_description"]), "robot_description parameter")
-                except (LedynError, ImportError, OSError) as exc:
+                    self._set_model(description_model(cfg["robot_description"]), "robot_description parameter")
+                except (LedynError, ImportError) as exc:
                     raise StartupError(f"parameter 'robot_description': {exc}") from None
             else:
                 self._description_sub = self.create_subscription(
-                    String, FROM_DESCRIPTION, self._on_robot_description, qos.ROBOT_DESCRIPTION)
+                    String, FROM_DESCRIPTION, self._on_robot_description, qos.ROBOT_DESCRIPTION, raw=True)
                 self.get_logger().info("waiting for a URDF on the robot_description topic")
         else:
             try:
                 bare = load_model(self._model_param)
             except (LedynError, ImportError, OSError) as exc:
-                raise StartupError(f"parameter 'model': {exc}") from None
+                raise StartupError(f"parameter 'model': {bounded(str(exc))}") from None
             self._set_model(bare, self._model_param)
 
         # outputs (~/total first: it is published first, the latency that matters)
@@ -174,14 +232,21 @@ class InverseDynamicsNode(Node):
         self._js_qos = qos.joint_states(cfg["joint_states_depth"])
         self._sub_js = self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_states,
                                                 self._js_qos, raw=True)
+        # reference and payload as bytes too, deserialised here: garbage is counted (malformed)
         self._sub_ref = self.create_subscription(JointTrajectory, topics.REFERENCE, self._on_reference,
-                                                 qos.REFERENCE)
+                                                 qos.REFERENCE, raw=True)
         self._sub_payload = self.create_subscription(InertiaStamped, topics.PAYLOAD, self._on_payload,
-                                                     qos.PAYLOAD)
+                                                     qos.PAYLOAD, raw=True)
+        for topic, allowed in self._allowed.items():
+            if not allowed and (topic == "payload" or self._model_param == FROM_DESCRIPTION):
+                self.get_logger().warning(f"any node may publish on {topic} (no DDS security here): set "
+                                          f"{topic}_publishers to the nodes allowed")
 
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
-        self._diag_timer = self.create_timer(cfg["diagnostics_period"], self._publish_diagnostics)
+        # on the steady clock: a simulated clock that pauses or goes back never stops the diagnostics
+        self._diag_timer = self.create_timer(cfg["diagnostics_period"], self._publish_diagnostics,
+                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
 
         if cfg["record"]:
             self._start_recorder(cfg["bag_dir"])
@@ -210,11 +275,12 @@ class InverseDynamicsNode(Node):
                                                       f"current payload: {r.detail}")
             if p.name == "robot_description" and p.value and self._model_param == FROM_DESCRIPTION:
                 try:
-                    bare = load_model(p.value)
+                    bare = description_model(p.value)
                     Arm.of(bare, self._joint_names)
-                except (LedynError, ImportError, OSError, StartupError) as exc:
-                    self._model_failed(f"robot_description parameter: {exc}")
-                    return SetParametersResult(successful=False, reason=f"robot_description: {exc}")
+                except (LedynError, ImportError, StartupError) as exc:
+                    detail = bounded(str(exc))
+                    self._model_failed(f"robot_description parameter: {detail}")
+                    return SetParametersResult(successful=False, reason=f"robot_description: {detail}")
                 self._staged_model = bare
         return SetParametersResult(successful=True)
 
@@ -222,7 +288,7 @@ class InverseDynamicsNode(Node):
         for p in params:
             if p.name == "state_source" and p.value != self._state_source:
                 self._state_source = p.value
-                self._accel.reset()
+                self._restart_timeline()
             elif p.name == "payload_model":
                 self._payload_model = p.value
                 if self._arm is not None:
@@ -235,6 +301,14 @@ class InverseDynamicsNode(Node):
                 self._accel.max_dt = float(p.value)
             elif p.name == "warn_period":
                 self._warn_period = float(p.value)
+            elif p.name == "stamp_future_limit":
+                self._future_limit_ns = int(p.value * 1e9)
+            elif p.name == "clock_reset_step":
+                for order in self._order.values():
+                    order.reset_step_ns = int(p.value * 1e9)
+            elif p.name == "clock_reset_after":
+                for order in self._order.values():
+                    order.reset_after = int(p.value)
             elif p.name == "robot_description" and self._staged_model is not None:
                 self._set_model(self._staged_model, "robot_description parameter")
                 self._staged_model = None
@@ -254,45 +328,99 @@ class InverseDynamicsNode(Node):
             arm = arm.with_payload(None, self._payload_model)
         self._accel = AccelerationEstimator(bare.n, self._accel.cutoff_hz, self._accel.max_dt)
         self._arm = arm
+        self._model_from = origin
         self._model_error = ""
         self.get_logger().info(f"model '{bare.name}' ({bare.n} joints: {', '.join(arm.names)}) from {origin}; "
                                f"payload frame {arm.frames[0]} or {arm.frames[1]}")
 
     def _model_failed(self, message: str):
-        self._model_error = message
+        self._model_error = bounded(message)
         self._stats.rejected[Reason.BAD_MODEL.value] += 1
-        self.get_logger().error(f"model not loaded, keeping the previous one: {message}")
+        self.get_logger().error(f"model not loaded, keeping the previous one: {self._model_error}")
 
-    def _on_robot_description(self, msg: String):
+    @staticmethod
+    def _deserialize(data: bytes, msg_type):
+        """A message of ``msg_type`` from a raw subscription's bytes; raises Rejected (malformed) for
+        bytes that are none. Such bytes are never recorded."""
+        try:
+            return deserialize_message(data, msg_type)
+        except Exception as exc:  # noqa: BLE001 - whatever the C layer raises for bad bytes
+            raise Rejected(Reason.MALFORMED, f"{len(data)} bytes that are no {msg_type.__name__}: "
+                                             f"{bounded(str(exc), 200)}") from None
+
+    def _publishers_of(self, topic: str, sub) -> str:
+        """The publishers on ``topic`` (fully qualified node names, comma separated); raises Rejected
+        (unauthorized) when one of them is not allowed to send it. rclpy hands no publisher identity
+        with a message, so a sample is taken only while every publisher matched is allowed. A
+        publisher whose data outruns its discovery is waited for a moment."""
+        allowed = self._allowed[topic]
+        deadline = time.monotonic() + 0.5
+        while True:
+            infos = self.get_publishers_info_by_topic(sub.topic_name)
+            fqns = sorted({(i.node_namespace.rstrip("/") + "/" + i.node_name) for i in infos})
+            if fqns or not allowed or time.monotonic() > deadline:
+                break
+            time.sleep(0.02)
+        if not allowed:
+            return ",".join(fqns) or "(unknown)"
+        bad = [f for f in fqns if not node_matches(allowed, f)]
+        if bad or not fqns:
+            raise Rejected(Reason.UNAUTHORIZED, f"{topic} from {', '.join(bad) or 'an unknown publisher'}, "
+                                                f"not in {topic}_publishers {allowed}")
+        return ",".join(fqns)
+
+    def _on_robot_description(self, data: bytes):
         t_rx = self._now_ns()
         self._stats.received["robot_description"] += 1
+        if len(data) > DESCRIPTION_MAX_BYTES + 64:      # not even decoded (nor recorded)
+            self._model_failed(f"robot_description topic: {len(data)} bytes is more than the "
+                               f"{DESCRIPTION_MAX_BYTES} accepted")
+            return
+        try:
+            msg = self._deserialize(data, String)
+        except Rejected as r:
+            self._reject(r, FROM_DESCRIPTION)
+            return
         self._record(self._description_sub, msg, t_rx, t_rx)
         if self.get_parameter("robot_description").value:
             return                                   # the parameter, when set, wins over the topic
         try:
-            bare = load_model(msg.data)
-            self._set_model(bare, "robot_description topic")
-        except (LedynError, ImportError, OSError, StartupError) as exc:
+            sender = self._publishers_of(FROM_DESCRIPTION, self._description_sub)
+        except Rejected as r:
+            self._reject(r, FROM_DESCRIPTION)
+            return
+        try:
+            bare = description_model(msg.data)
+            self._set_model(bare, f"robot_description topic (from {sender})")
+        except (LedynError, ImportError, StartupError) as exc:
             self._model_failed(f"robot_description topic: {exc}")
 
-    def _on_payload(self, msg: InertiaStamped):
+    def _on_payload(self, data: bytes):
         t_rx = self._now_ns()
         self._stats.received["payload"] += 1
-        self._record(self._sub_payload, msg, t_rx, stamp_ns(msg.header.stamp))
+        try:
+            msg = self._deserialize(data, InertiaStamped)
+        except Rejected as r:
+            self._reject(r, "payload")
+            return
+        self._record(self._sub_payload, msg, t_rx, max(stamp_ns(msg.header.stamp), 0))
         arm = self._arm
         try:
+            sender = self._publishers_of("payload", self._sub_payload)
             frames = arm.frames if arm is not None else (msg.header.frame_id,)
             mass, com, inertia = payload_arrays(msg, frames)
             payload = (mass, com, inertia, msg.header.frame_id)
             if arm is None:                          # checked again against the model when it arrives
                 self._pending_payload = payload
+                self._payload_from = sender
                 return
             self._arm = arm.with_payload(payload, self._payload_model)
         except Rejected as r:
             self._reject(r, "payload")
             return
+        self._payload_from = sender
         self.get_logger().info(f"payload {mass} kg at {com.tolist()} in {msg.header.frame_id} "
-                               f"({self._payload_model})")
+                               f"({self._payload_model}) from {sender}")
 
     # ---- states -------------------------------------------------------------------------------
     def _counts(self, source: str) -> bool:
@@ -304,12 +432,42 @@ class InverseDynamicsNode(Node):
         self._stats.period_inputs += 1
         return True
 
-    def _check_order(self, source: str, t: int, allow_repeat: bool):
-        last = self._last_stamp[source]
-        if last is not None and t < last:
-            raise Rejected(Reason.STAMP_BACKWARDS, f"stamp {t} ns is before the last {last} ns")
-        if last is not None and t == last and not allow_repeat:
-            raise Rejected(Reason.STAMP_REPEATED, f"stamp {t} ns repeats the last one")
+    def _check_time(self, source: str, t: int, allow_repeat: bool) -> bool:
+        """Raises Rejected for a stamp too far ahead of the node's clock or out of order; True when
+        the stamp starts a new timeline (a clock reset, see StampOrder)."""
+        limit = self._future_limit_ns
+        if limit > 0:
+            now = self._now_ns()
+            if now > 0 and t - now > limit:
+                raise Rejected(Reason.STAMP_FUTURE, f"stamp {t} ns is {(t - now) * 1e-9:.3g} s ahead of the "
+                                                    f"node's clock (stamp_future_limit {limit * 1e-9:g} s)")
+        return self._order[source].check(t, allow_repeat)
+
+    def _accepted(self, source: str, t: int, reset: bool):
+        """An answered sample moves the order check; a clock reset is counted and said."""
+        if reset:
+            last = self._order[source].last
+            self._clock_reset(f"{source} stamps went back from {last} to {t} ns")
+        self._order[source].accept(t)
+
+    def _clock_reset(self, why: str):
+        self._stats.clock_resets += 1
+        self.get_logger().warning(f"clock reset ({why}): order check and acceleration estimate restarted "
+                                  f"[{self._stats.clock_resets} so far]")
+
+    def _restart_timeline(self):
+        for order in self._order.values():
+            order.reset()
+        self._accel.reset()
+
+    def _on_time_jump(self, jump):
+        """rclpy's time-jump callback: the node's (simulated) clock went back, or sim time was switched
+        on or off. Every input's stamps start a new timeline."""
+        if jump.clock_change == ClockChange.ROS_TIME_NO_CHANGE and jump.delta.nanoseconds >= 0:
+            return
+        self._restart_timeline()
+        self._clock_reset(f"the node's clock jumped by {jump.delta.nanoseconds * 1e-9:.6g} s"
+                          if jump.delta.nanoseconds < 0 else "the node's time source changed")
 
     def _model_or_reject(self) -> Arm:
         arm = self._arm
@@ -326,59 +484,69 @@ class InverseDynamicsNode(Node):
             if self._counts("joint_states"):
                 self._reject(r, "joint_states")
             return
-        stamp = msg.stamp_ns
         if self._recorder is not None:
-            self._record(self._sub_js, data if msg.size == len(data) else data[:msg.size], t_rx, stamp)
+            self._record(self._sub_js, data if msg.size == len(data) else data[:msg.size], t_rx,
+                         max(msg.stamp_ns, 0))
         if not self._counts("joint_states"):
             return
         try:
+            stamp = checked_ns(msg.sec, msg.nanosec, "header.stamp")
             arm = self._model_or_reject()
             q, qd = joint_state_lists(msg, arm.matcher)
             t = stamp or t_rx                         # receive time when the stamp is zero
-            self._check_order("joint_states", t, allow_repeat=False)   # no acceleration from a repeat
-            qdd, estimated = self._accel.update(t, qd)
+            reset = self._check_time("joint_states", t, allow_repeat=False)   # no acceleration from a repeat
+            qdd, estimated, pending = self._accel.estimate(t, qd, restart=reset)
         except Rejected as r:
             self._reject(r, "joint_states")
             return
-        self._last_stamp["joint_states"] = t
+        if not self._compute(arm, t, q, qd, qdd, t0):
+            return                                    # rejected: neither the estimate nor the order moves
+        self._accel.commit(pending)
+        self._accepted("joint_states", t, reset)
         if not estimated:
             self._stats.not_estimated += 1
-        self._compute(arm, t, q, qd, qdd, t0)
 
-    def _on_reference(self, msg: JointTrajectory):
+    def _on_reference(self, data: bytes):
         t0 = time.perf_counter()
         t_rx = self._now_ns()
-        stamp = stamp_ns(msg.header.stamp)
-        self._record(self._sub_ref, msg, t_rx, stamp)
+        try:
+            msg = self._deserialize(data, JointTrajectory)
+        except Rejected as r:
+            if self._counts("reference"):
+                self._reject(r, "reference")
+            return
+        self._record(self._sub_ref, msg, t_rx, max(stamp_ns(msg.header.stamp), 0))
         if not self._counts("reference"):
             return
         try:
+            stamp = checked_ns(msg.header.stamp.sec, msg.header.stamp.nanosec, "header.stamp")
             arm = self._model_or_reject()
             q, qd, qdd, from_start = trajectory_arrays(msg, arm.matcher)
             t = (stamp or t_rx) + from_start         # the time the first point describes
             if not -2**31 <= t // 1_000_000_000 < 2**31:
                 raise Rejected(Reason.STAMP_RANGE, f"header stamp + time_from_start = {t} ns is out of "
                                                    "the range of a ROS time (int32 seconds)")
-            self._check_order("reference", t, allow_repeat=True)
+            reset = self._check_time("reference", t, allow_repeat=True)
         except Rejected as r:
             self._reject(r, "reference")
             return
-        self._last_stamp["reference"] = t
-        self._compute(arm, t, q.tolist(), qd.tolist(), qdd.tolist(), t0)
+        if self._compute(arm, t, q.tolist(), qd.tolist(), qdd.tolist(), t0):
+            self._accepted("reference", t, reset)
 
-    def _compute(self, arm: Arm, t_ns: int, q: list, qd: list, qdd: list, t0: float):
-        """q, qd (checked finite) and qdd as float lists, in model order."""
+    def _compute(self, arm: Arm, t_ns: int, q: list, qd: list, qdd: list, t0: float) -> bool:
+        """q, qd (checked finite) and qdd as float lists, in model order. False: rejected (counted),
+        nothing published."""
         if not all(map(math.isfinite, qdd)):         # q̈ of an absurd velocity step overflows
             self._reject(Rejected(Reason.NON_FINITE, "acceleration estimate overflows to inf"),
                          self._state_source)
-            return
+            return False
         dyn = arm.dynamics
         # ~/total first, from the plain RNEA pass (60 % of the split's work): the latency that
         # matters. The parts follow from the split pass; their sum equals it to rounding.
         total = dyn.total(q, qd, qdd)
         if not all(map(math.isfinite, total)):       # e.g. overflow at absurd speeds: publish no NaN
             self._reject(Rejected(Reason.NON_FINITE, "torques overflow to inf/NaN"), self._state_source)
-            return
+            return False
         sec, nanosec = divmod(t_ns, 1_000_000_000)
         w = self._writers
         if w is None or w[0] is not arm.names:
@@ -391,7 +559,7 @@ class InverseDynamicsNode(Node):
         if not all(map(math.isfinite, sum(parts, ()))):   # cannot happen with a finite total; never publish it
             self._reject(Rejected(Reason.NON_FINITE, "torque parts overflow to inf/NaN"), self._state_source)
             self._record_outputs(out, t_ns)
-            return
+            return False
         for part in PARTS:
             self._send(self._pub[part], state_w.render, (sec, nanosec, getattr(parts, part)), out)
         terms = self._terms
@@ -421,6 +589,7 @@ class InverseDynamicsNode(Node):
                 self._sink_status = f"error: {exc}"
                 self.get_logger().error(f"rerun sink failed, streaming stopped: {exc}")
                 self._close_sink()
+        return True
 
     def _record_outputs(self, out, t_ns: int):
         if out:
@@ -457,6 +626,10 @@ class InverseDynamicsNode(Node):
             self.get_logger().warning(f"rejected {topic} message ({r.reason.value}): {r.detail} "
                                       f"[{st.rejected[r.reason.value]} so far]")
 
+    def received_total(self) -> int:
+        """Messages taken on every input so far (garbage included)."""
+        return sum(self._stats.received.values()) + self._stats.rejected[Reason.MALFORMED.value]
+
     def diagnostic_status(self) -> DiagnosticStatus:
         st = self._stats
         span = max(time.monotonic() - st.period_start, 1e-9)
@@ -470,10 +643,11 @@ class InverseDynamicsNode(Node):
               ("compute_time_max_us", f"{1e6 * st.period_time_max:.1f}" if st.period_computed else "n/a"),
               ("computed_total", str(st.computed)),
               ("acceleration_not_estimated", str(st.not_estimated)),
+              ("clock_reset", str(st.clock_resets)),
               ("rejected_total", str(sum(st.rejected.values())))]
         kv += [(f"rejected.{k}", str(v)) for k, v in st.rejected.items()]
         kv += [(f"received.{k}", str(v)) for k, v in st.received.items()]
-        kv.append(("payload_model", self._payload_model))
+        kv += [("model_from", self._model_from or "(none)"), ("payload_model", self._payload_model)]
         if arm is not None and arm.payload is not None and arm.payload[0] > 0:
             mass, com, inertia, frame = arm.payload
             kv += [("payload_mass_kg", repr(mass)), ("payload_com_m", " ".join(repr(float(c)) for c in com)),
@@ -482,6 +656,7 @@ class InverseDynamicsNode(Node):
                    ("payload_frame", frame)]
         else:
             kv += [("payload_mass_kg", "0.0"), ("payload_frame", "")]
+        kv.append(("payload_from", self._payload_from or "(none)"))
         kv += [("command_terms", ",".join(self._terms)), ("kernels", arm.dynamics.status if arm else "(no model)"),
                ("recorder", self._recorder_status),
                ("rerun", self._sink_status)]
@@ -588,11 +763,22 @@ class InverseDynamicsNode(Node):
         self._close_sink()
 
 
-def spin_until_stopped(node: Node, executor, stop: StopFlag) -> None:
-    """spin_once in a loop: EventsExecutor.spin() did not dispatch here (rclpy 7.1.6), spin_once does."""
+def spin_until_stopped(node: "InverseDynamicsNode", executor, stop: StopFlag) -> None:
+    """spin_once in a loop: EventsExecutor.spin() did not dispatch here (rclpy 7.1.6), spin_once does.
+    After the signal, the messages already received are still answered and recorded: spinning goes
+    on until no input arrived for DRAIN_QUIET_S (at most DRAIN_MAX_S, for a sender that never stops)."""
     executor.add_node(node)
     while not stop.stopped and rclpy.ok():
         executor.spin_once(timeout_sec=0.1)
+    received = node.received_total()
+    start = quiet_since = time.monotonic()
+    while rclpy.ok():
+        now = time.monotonic()
+        if now - quiet_since >= DRAIN_QUIET_S or now - start >= DRAIN_MAX_S:
+            break
+        executor.spin_once(timeout_sec=0.01)
+        if node.received_total() != received:
+            received, quiet_since = node.received_total(), time.monotonic()
 
 
 def _spin(node: "InverseDynamicsNode", stop: StopFlag) -> None:

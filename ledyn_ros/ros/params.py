@@ -231,6 +231,14 @@ def _distinct(what: str, at_least_one: bool):
     return check
 
 
+def _node_names(what: str):
+    def check(value):
+        if any(not v or v.endswith("/") for v in value):
+            return f"{what}: an empty node name in {list(value)}"
+        return None
+    return check
+
+
 def _rerun_target(value) -> str | None:
     if value and not (value in ("spawn", "connect") or value.startswith("connect:") or value.startswith("save:")):
         return f"rerun must be '', 'spawn', 'connect', 'connect:<url>' or 'save:<path.rrd>', got {value!r}"
@@ -255,8 +263,9 @@ INVERSE_DYNAMICS = Spec("inverse_dynamics", (
     replace(MODEL, description="Robot model: a name from config/ (puma560, stanford, planar2), a YAML or "
             "URDF path, or 'robot_description' to take a URDF from the robot_description parameter or topic.",
             brief="model name, YAML/URDF path, or `robot_description`"),
-    Param("robot_description", "", "URDF text used when model is 'robot_description'; empty: wait for the "
-          "robot_description topic (std_msgs/String, transient-local). Settable at run time.",
+    Param("robot_description", "", "URDF text used when model is 'robot_description' (at most 10 MB; a "
+          "model name or a path is refused); empty: wait for the robot_description topic (std_msgs/String, "
+          "transient-local). Settable at run time.",
           brief="URDF text (else the `robot_description` topic)"),
     Param("joint_names", STRINGS, "Names of the model's joints in incoming and outgoing messages, in model "
           "order; empty: the model's own names. Messages are matched by name in any order; extra joints are "
@@ -291,6 +300,23 @@ INVERSE_DYNAMICS = Spec("inverse_dynamics", (
     Param("bag_dir", "bags", "Folder of the bags written when record is true (a new, timestamped folder "
           "inverse_dynamics_<time> in it).", read_only=True, brief="where `record` puts its bags"),
     RERUN,
+    Param("stamp_future_limit", 60.0, "A state stamped more than this (s) ahead of the node's clock is "
+          "rejected (stamp_future); 0 = no limit. Not checked while a simulated clock reads zero.",
+          range=(0.0, 1e6), brief="a state stamped further ahead of the node's clock (s) is rejected; 0: off"),
+    Param("clock_reset_step", 1.0, "A stamp at least this much (s) before the last accepted one of its "
+          "input is a clock reset: the order check and the acceleration estimate restart from it "
+          "(counted as clock_reset); smaller steps back are rejected (stamp_backwards). 0 = never.",
+          range=(0.0, 1e6), brief="a step back in stamps this large (s) is a clock reset; 0: never"),
+    Param("clock_reset_after", 10, "This many stamp_backwards rejections in a row (each stamp later than "
+          "the one before) also restart the order check from the last of them (clock_reset); 0 = never.",
+          range=(0, 1000000), brief="so many `stamp_backwards` in a row are a clock reset; 0: never"),
+    Param("payload_publishers", STRINGS, "Nodes allowed to publish on payload (names, or "
+          "/namespace/name); empty: any node (with a warning at start). A payload is taken only while "
+          "every publisher on the topic is allowed, else refused (unauthorized).", read_only=True,
+          check=_node_names("payload_publishers"), brief="nodes allowed to publish `payload`; empty: any"),
+    Param("robot_description_publishers", STRINGS, "Nodes allowed to publish on robot_description, as "
+          "payload_publishers.", read_only=True, check=_node_names("robot_description_publishers"),
+          brief="nodes allowed to publish `robot_description`; empty: any"),
 ))
 
 # ---- sim_arm ------------------------------------------------------------------------------------
