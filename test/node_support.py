@@ -276,6 +276,12 @@ class Client:
         self.node.destroy_node()
 
 
+def stamp_origin() -> int:
+    """Where a test's stamps start: an hour before now, so that the 2 s steps of ``Stamps.fresh``
+    never run past the node's stamp_future_limit (60 s ahead of its clock)."""
+    return time.time_ns() - 3600 * 1_000_000_000
+
+
 class Stamps:
     """Increasing stamps; ``fresh()`` leaves a gap longer than acceleration_max_dt (a new estimate)."""
 
@@ -308,6 +314,13 @@ def check_outputs(outs: dict, model, q, qd, qdd, names, terms=("inertial", "cori
         assert list(m.name) == list(names), (name, list(m.name))
         assert len(m.position) == 0 and len(m.velocity) == 0
         got = np.asarray(m.effort)
+        if name == "coriolis_error":
+            # |C/F|·100 of the parts the node published (each held to the core at TOL): against the
+            # core's own ratio, a total near zero would turn rounding (1e-16) into 1e-9 differences
+            own = coriolis_error_pct(coriolis=np.asarray(outs["coriolis"].effort),
+                                     total=np.asarray(outs["total"].effort))
+            np.testing.assert_allclose(got, own, rtol=1e-13, atol=0, err_msg=name)
+            continue
         assert np.all(np.isfinite(got)), (name, got)
         np.testing.assert_allclose(got, exp[name], rtol=0, atol=TOL, err_msg=name)
     cmd = outs["effort_command"]

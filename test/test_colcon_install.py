@@ -15,7 +15,7 @@ import pytest
 
 from ledyn_ros.dynamics import load_model
 from node_support import (ROOT, Client, NodeProcess, Stamps, check_outputs, init_rclpy, shutdown_rclpy,
-                               unique_ns)
+                               stamp_origin, unique_ns)
 
 pytestmark = pytest.mark.timeout(600)
 
@@ -69,7 +69,7 @@ def test_ament_index_finds_the_installed_executable_and_it_answers(workspace, mo
     try:
         client.wait_connected(proc)
         model = load_model("stanford")
-        stamps = Stamps(time.time_ns())
+        stamps = Stamps(stamp_origin())
         client.warm_up(lambda t: client.publish_js(model.joint_names, np.zeros(6), np.zeros(6), t), stamps)
         q, qd = rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6)
         t = stamps.fresh()

@@ -10,7 +10,7 @@ import pytest
 from rclpy.serialization import serialize_message
 
 from ledyn_ros.dynamics import load_model
-from node_support import (check_outputs, live_node)
+from node_support import (check_outputs, live_node, stamp_origin)
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -21,7 +21,7 @@ GOOD_INERTIA = np.diag([2e-3, 3e-3, 4e-3])
 
 @pytest.fixture(scope="module")
 def live():
-    with live_node(NAMES, time.time_ns()) as running:
+    with live_node(NAMES, stamp_origin()) as running:
         yield running
 
 

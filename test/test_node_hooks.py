@@ -12,7 +12,7 @@ from rosbags.highlevel import AnyReader
 
 from ledyn_ros.dynamics import load_model, split_torques
 from node_support import (Client, NodeProcess, Stamps, check_outputs, init_rclpy, shutdown_rclpy,
-                               unique_ns)
+                               stamp_origin, unique_ns)
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -36,7 +36,7 @@ def test_record_and_rerun_save(ros, tmp_path, rng):
     client = Client(ns)
     try:
         client.wait_connected(proc)
-        stamps = Stamps(time.time_ns())
+        stamps = Stamps(stamp_origin())
         client.warm_up(lambda t: client.publish_js(NAMES, np.zeros(6), np.zeros(6), t), stamps)
         client.publish_payload(0.5, (0.0, 0.0, 0.02), np.eye(3) * 1e-4, "link_6")
         client.wait_diag(lambda v: float(v["payload_mass_kg"]) == 0.5)
@@ -117,7 +117,7 @@ def test_unwritable_bag_dir_and_absent_viewer_do_not_stop_the_node(ros, tmp_path
     client = Client(ns)
     try:
         client.wait_connected(proc)
-        stamps = Stamps(time.time_ns())
+        stamps = Stamps(stamp_origin())
         client.warm_up(lambda t: client.publish_js(NAMES, np.zeros(6), np.zeros(6), t), stamps)
         q, qd = rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6)
         t = stamps.fresh()

@@ -10,7 +10,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 
 from ledyn_ros.dynamics import load_model
-from node_support import (check_outputs, live_node)
+from node_support import (check_outputs, live_node, stamp_origin)
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -67,7 +67,7 @@ def test_a_burst_of_samples_is_answered_in_full(rng):
     """40 states sent back to back (a sender catching up after a stall): the joint_states reader
     keeps joint_states_depth = 50, so none is dropped while the node works through them. (A node
     of its own: the burst overflows a test client's output readers, which keep 10 per topic.)"""
-    with live_node(NAMES, time.time_ns()) as (proc, client, stamps):
+    with live_node(NAMES, stamp_origin()) as (proc, client, stamps):
         before = client.wait_diag(lambda v: True)
         n = 40
         for _ in range(n):

@@ -11,7 +11,7 @@ import pytest
 
 from ledyn_ros.dynamics import load_model
 from node_support import (NODE_CMD, ROOT, Client, NodeProcess, Stamps, check_outputs, init_rclpy,
-                               shutdown_rclpy, unique_ns)
+                               shutdown_rclpy, stamp_origin, unique_ns)
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -44,7 +44,7 @@ def test_params_file_reference_input(ros, tmp_path, rng):
     try:
         client.wait_connected(proc)
         z = np.zeros(6)
-        stamps = Stamps(time.time_ns())
+        stamps = Stamps(stamp_origin())
         client.warm_up(lambda t: client.publish_ref(RENAMED, z, z, z, t), stamps)
         values = client.wait_diag(lambda v: True)
         assert (values["model"], values["state_source"], values["payload_model"], values["command_terms"]) == \
@@ -80,7 +80,7 @@ def test_shipped_params_file_loads(ros, rng):
     try:
         client.wait_connected(proc)
         model = load_model("puma560")
-        stamps = Stamps(time.time_ns())
+        stamps = Stamps(stamp_origin())
         client.warm_up(lambda t: client.publish_js(model.joint_names, np.zeros(6), np.zeros(6), t), stamps)
         # joint_names defaults to [], so the explicit list shows the file was read
         got = client.get_parameters("joint_names", "model", "state_source", "executor")
@@ -132,7 +132,7 @@ def test_signal_stops_the_node_cleanly_while_it_computes(ros, sig, executor, rng
     try:
         client.wait_connected(proc)
         names = load_model("puma560").joint_names
-        stamps = Stamps(time.time_ns())
+        stamps = Stamps(stamp_origin())
         client.warm_up(lambda t: client.publish_js(names, np.zeros(6), np.zeros(6), t), stamps)
         n0 = len(client.got["total"])
         for _ in range(30):                          # traffic flowing when the signal comes

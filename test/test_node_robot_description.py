@@ -14,7 +14,7 @@ from std_msgs.msg import String
 from ledyn_ros.dynamics import load_model
 from ledyn_ros.dynamics.urdf_export import hand_frame_name, to_urdf
 from node_support import (NODE_CMD, ROOT, Client, NodeProcess, Stamps, check_outputs, init_rclpy,
-                               shutdown_rclpy, unique_ns)
+                               shutdown_rclpy, stamp_origin, unique_ns)
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -51,7 +51,7 @@ def test_model_from_the_robot_description_topic(ros, rng):
     ns = unique_ns()
     proc = NodeProcess("-p", "model:=robot_description", "-p", "diagnostics_period:=0.2", ns=ns)
     client = Client(ns)
-    stamps = Stamps(time.time_ns())
+    stamps = Stamps(stamp_origin())
     try:
         client.wait_connected(proc, inputs=("js", "payload", "description"))
         # no model yet: ERROR in diagnostics, states rejected as no_model, nothing published
@@ -110,7 +110,7 @@ def test_model_from_the_robot_description_parameter(ros, rng, tmp_path):
                       + textwrap.indent(STANFORD_URDF, " " * 6) + "\n")
     proc = NodeProcess("--params-file", str(params), ns=ns)
     client = Client(ns)
-    stamps = Stamps(time.time_ns())
+    stamps = Stamps(stamp_origin())
     try:
         client.wait_connected(proc)
         answer_matches(client, stamps, load_model(STANFORD_URDF), rng)
