@@ -20,8 +20,21 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+
+  <!-- Python: setup.py RUNTIME_DEPENDENCIES (the same list, with these rosdep keys; -pip keys install
+       from PyPI). rosdep has no key for mcap, pyarrow, rerun-sdk and zstandard: they come with
+       `pip install` of this package (install_requires) or requirements.lock. -->
+  <exec_depend>python3-lxml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-mujoco-pip</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-psutil</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-yourdfpy-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -11,6 +11,28 @@ PACKAGE = "ledyn_ros"
 # read by path: the package is not importable before it is installed.
 EXECUTABLES = runpy.run_path(str(Path(__file__).resolve().parent / PACKAGE / "executables.py"))["EXECUTABLES"]
 
+# Every third-party Python distribution the package imports at run time (test/test_dependencies.py
+# checks the imports against this table) -> its rosdep key, declared in package.xml as <exec_depend>;
+# None: rosdep has no key for it (pip only: `pip install` of this package, or requirements.lock).
+# The ROS packages (rclpy, the message packages, ament_index_python) are package.xml's alone: they
+# come from a ROS install or, in the venv, from the ros-jazzy-* wheels of requirements.lock.
+RUNTIME_DEPENDENCIES = {
+    "lxml": "python3-lxml",                  # URDF parsing
+    "matplotlib": "python3-matplotlib",      # figures
+    "mcap": None,                            # bag files
+    "mujoco": "python3-mujoco-pip",          # the sim arm
+    "numba": "python3-numba",                # one-state kernels in machine code (without it: Python)
+    "numpy": "python3-numpy",
+    "psutil": "python3-psutil",              # the demo's process supervision
+    "pyarrow": None,                         # reading .rrd recordings back
+    "pyyaml": "python3-yaml",                # models, metadata.yaml
+    "rerun-sdk": None,                       # Rerun plots
+    "rosbags": "python3-rosbags-pip",        # bag read-back, message definitions
+    "tqdm": "python3-tqdm",                  # progress of ledyn_tables
+    "yourdfpy": "python3-yourdfpy-pip",      # URDF models
+    "zstandard": None,                       # bag chunk compression
+}
+
 setup(
     name=PACKAGE,
     version="0.1.0",
@@ -21,9 +43,7 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml"))),
     ],
-    install_requires=["setuptools", "numpy", "pyyaml"],
-    # optional: one-state kernels in machine code (ledyn_ros/dynamics/jit.py); without it, Python
-    extras_require={"jit": ["numba"]},
+    install_requires=["setuptools", *RUNTIME_DEPENDENCIES],
     zip_safe=False,
     maintainer="ledyn_ros developers",
     maintainer_email="ledyn@example.com",
