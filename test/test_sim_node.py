@@ -120,9 +120,12 @@ def test_joint_states_and_diagnostics(sim):
 
 
 def _steady_error(client, settle=1.5):
-    """Wait for the tracking error to settle; returns the last q_ref - q."""
-    client.spin_until(lambda: False, settle)
-    assert client.spin_until(lambda: len(client.err) > 5)
+    """Wait ``settle`` seconds of simulated time for the tracking error to settle (the sim publishes one
+    sample per step, so that is a count of samples; a loaded machine runs the sim slower than the wall
+    clock); returns the last q_ref - q and the drift over the last five samples."""
+    assert client.spin_until(lambda: len(client.err) > 5 and "publish_rate_target_hz" in client.diag)
+    want = len(client.err) + int(settle * float(client.diag["publish_rate_target_hz"]))
+    assert client.spin_until(lambda: len(client.err) >= want, timeout=120.0)
     tail = [np.array(m.position) for m in client.err[-5:]]
     return tail[-1], max(np.abs(a - b).max() for a, b in zip(tail, tail[1:]))
 
