@@ -128,3 +128,64 @@ def test_compiled_kernels_are_called_past_numba_type_dispatch():
             fast(*([None] * len(kern.input_names)))  # no floats
     not_compiled = object()
     assert jit.direct(not_compiled) is not_compiled  # nothing to bypass: returned as it is
+
+
+@pytest.mark.parametrize("name", ["puma560", "stanford+body"])
+def test_compiled_batch_equals_the_one_state_kernels_bit_for_bit(name, rng, monkeypatch):
+    """The batch in machine code (jit.batch_wanted: LEDYN_JIT=always here) on two threads, inputs
+    of any layout, against OneState state by state: every bit of every part."""
+    monkeypatch.setenv("LEDYN_JIT", "always")
+    monkeypatch.setenv("LEDYN_THREADS", "2")
+    model = MODELS[name]
+    one = OneState(model)
+    one.compile()
+    N = 2500                                          # two ranges of states, one per thread
+    row = random_args(model, rng, N)
+    q, qd, qdd = (np.ascontiguousarray(x) for x in np.split(row, 3, axis=1))
+    qd = np.asfortranarray(qd)                        # not C order: copied for the kernel, same numbers
+    split = split_torques(model, q, qd, qdd)
+    total = inverse_dynamics(model, q, qd, qdd)
+    k = kernels(model)
+    assert k.split.batch_jit_status.startswith("compiled by numba")
+    assert k.total.batch_jit_status.startswith("compiled by numba")
+    for i in range(N):
+        parts = one.split(q[i].tolist(), qd[i].tolist(), qdd[i].tolist())
+        for field in ("inertial", "coriolis", "gravity", "total"):
+            assert getattr(parts, field) == tuple(getattr(split, field)[i].tolist()), (i, field)
+        assert one.total(q[i].tolist(), qd[i].tolist(), qdd[i].tolist()) == tuple(total[i].tolist())
+
+
+def test_batch_ranges_cover_every_state_once(monkeypatch):
+    monkeypatch.setenv("LEDYN_THREADS", "3")
+    seen = []
+    jit.run_split(lambda lo, hi: seen.append((lo, hi)), 10_000)
+    assert len(seen) == 3
+    assert sorted(i for lo, hi in seen for i in range(lo, hi)) == list(range(10_000))
+    seen.clear()
+    jit.run_split(lambda lo, hi: seen.append((lo, hi)), 100)     # too few to share: one range
+    assert seen == [(0, 100)]
+
+
+def test_which_batches_are_compiled(monkeypatch):
+    monkeypatch.setenv("LEDYN_JIT", "auto")
+    assert not jit.batch_wanted(jit.AUTO_BATCH - 1) and jit.batch_wanted(jit.AUTO_BATCH)
+    monkeypatch.setenv("LEDYN_JIT", "off")
+    assert not jit.batch_wanted(10 ** 9)
+    monkeypatch.setenv("LEDYN_JIT", "always")
+    assert jit.batch_wanted(1)
+
+
+def test_without_numba_the_batch_stays_numpy(monkeypatch, rng):
+    monkeypatch.setitem(sys.modules, "numba", None)
+    model = MODELS["planar2+paper"]
+    kern = _trace_total(model)
+    assert kern.batch_compiled(3, model.n) is None and kern.batch_jit_status == "numba not installed"
+    monkeypatch.setenv("LEDYN_JIT", "always")         # wanted, cannot be had: numpy, same numbers to rounding
+    import ledyn_ros.dynamics.newton_euler as ne
+    monkeypatch.setitem(ne._KERNELS, ("total", ne._fingerprint(model)), kern)
+    fresh = load_model("planar2").with_payload(0.5, payload_model="paper")     # looks its kernels up anew
+    row = random_args(fresh, rng, 50)
+    q, qd, qdd = np.split(row, 3, axis=1)
+    got = inverse_dynamics(fresh, q, qd, qdd)
+    want = [OneState(fresh).total(*(x[i].tolist() for x in (q, qd, qdd))) for i in range(50)]
+    np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-12)

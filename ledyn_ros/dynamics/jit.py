@@ -15,7 +15,15 @@ Compiling costs ~1 s per kernel, so it is done only where it pays:
 Compiled kernels are cached on disk (``$LEDYN_CACHE_DIR``, default ``~/.cache/ledyn_ros``; numba's
 own cache beside the generated source), so a later process loads one in milliseconds. Without numba,
 with an unwritable cache (then compiled in memory only) or on any compile error, the Python kernel
-stays in use and ``status`` says why. The batch path stays numpy (already vectorised).
+stays in use and ``status`` says why.
+
+A batch (N states) goes to a batch kernel in machine code -- the same straight-line code in a loop
+over a range of states, compiled without the GIL and run by one thread per core on disjoint ranges,
+writing straight into the outputs (no scratch memory), bit for bit the one-state kernels -- when
+``LEDYN_JIT=always``, or for ``auto`` when N >= ``AUTO_BATCH`` (a first compile of a few seconds
+pays there; it is cached like the others). Smaller batches, ``off`` and no numba: numpy, chunked
+(the same operations on arrays; equal to the one-state kernels to rounding, not to the bit, since
+numpy's sin and cos are not libm's).
 """
 from __future__ import annotations
 
@@ -25,9 +33,40 @@ import math
 import os
 import sys
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 AUTO_AFTER = 200
+AUTO_BATCH = 100_000   # states: a batch this large is worth its first compile (then it is cached)
+
+
+def threads() -> int:
+    """Threads for a compiled batch: ``$LEDYN_THREADS``, else one per core this process may use."""
+    try:
+        return max(1, int(os.environ["LEDYN_THREADS"]))
+    except (KeyError, ValueError):
+        return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+
+
+def run_split(fn, n_states: int) -> None:
+    """``fn(lo, hi)`` over 0..n_states in one contiguous range per thread (``fn`` releases the GIL),
+    the last range in the calling thread."""
+    k = min(threads(), max(1, n_states // 1024))
+    bounds = [n_states * i // k for i in range(k + 1)]
+    if k == 1:
+        fn(0, n_states)
+        return
+    with ThreadPoolExecutor(k - 1) as pool:
+        futures = [pool.submit(fn, bounds[i], bounds[i + 1]) for i in range(k - 1)]
+        fn(bounds[k - 1], bounds[k])
+        for f in futures:
+            f.result()
+
+
+def batch_wanted(n_states: int) -> bool:
+    """Whether a batch of ``n_states`` goes to the compiled batch kernel."""
+    m = mode()
+    return m == "always" or (m == "auto" and n_states >= AUTO_BATCH)
 
 
 def mode() -> str:
@@ -49,13 +88,16 @@ def cache_dir() -> Path | None:
     return d
 
 
-def compile_source(name: str, source: str, n_args: int):
+def compile_source(name: str, source: str, n_args: int, warm: tuple | None = None):
     """``(function, status)``: the kernel ``name`` (``n_args`` float arguments) defined by
-    ``source``, compiled by numba, or ``(None, reason)`` when that cannot be done."""
+    ``source``, compiled by numba, or ``(None, reason)`` when that cannot be done. ``warm``: the
+    arguments of the first call (which compiles, or loads from the cache) for a batch kernel --
+    arrays and a range of states, compiled to run without the GIL -- instead of ``n_args`` floats."""
     try:
         import numba
     except ImportError:
         return None, "numba not installed"
+    batch = warm is not None
     header = "from math import sin, cos\n\n\n"
     digest = hashlib.sha256(f"{numba.__version__} {sys.version}\n{source}".encode()).hexdigest()[:20]
     modname = f"ledyn_kernel_{digest}"
@@ -74,13 +116,13 @@ def compile_source(name: str, source: str, n_args: int):
                 mod = importlib.util.module_from_spec(spec)
                 sys.modules[modname] = mod
                 spec.loader.exec_module(mod)
-            fn, where = numba.njit(cache=True)(getattr(mod, name)), f"cached in {d}"
+            fn, where = numba.njit(cache=True, nogil=batch)(getattr(mod, name)), f"cached in {d}"
         else:
             ns = {"sin": math.sin, "cos": math.cos}
             exec(compile(source, f"<ledyn jit {name}>", "exec"), ns)
-            fn, where = numba.njit(ns[name]), "not cached (no writable cache folder)"
-        fn(*([0.0] * n_args))                          # numba compiles (or loads) on the first call
-        return direct(fn), f"compiled by numba {numba.__version__}, {where}"
+            fn, where = numba.njit(nogil=batch)(ns[name]), "not cached (no writable cache folder)"
+        fn(*(warm if batch else [0.0] * n_args))       # numba compiles (or loads) on the first call
+        return (fn if batch else direct(fn)), f"compiled by numba {numba.__version__}, {where}"
     except Exception as exc:  # noqa: BLE001 - any failure leaves the Python kernel in use
         return None, f"numba could not compile it: {type(exc).__name__}: {exc}"
 

@@ -21,7 +21,8 @@ its master's coordinate and adds multiplier·τ to the master's force, so the ou
 coordinates' (eq. 2 in those coordinates).
 
 The algorithm is run once per arm on symbols (``symbolic.py``), which folds the arm's structural
-zeros and ones away; the result is cached straight-line code evaluated on floats or numpy arrays.
+zeros and ones away; the result is cached straight-line code evaluated on floats (one state,
+``one_state.py``), in machine code over a batch, or on numpy arrays (``jit.py`` says which).
 The last link's ten inertial parameters stay symbolic, so a payload change needs no recompiling.
 """
 from __future__ import annotations
@@ -364,30 +365,36 @@ CHUNK = 8192   # states per array pass: temporaries stay in cache (measured best
 
 
 def _batch(kern: Kernel, pay: tuple, q, qd, qdd, out) -> None:
-    """The kernel's outputs for N states (q, qd, qdd of shape (N, n)) into ``out[output, state]``,
-    evaluated on numpy columns CHUNK states at a time."""
-    N = q.shape[0]
+    """The kernel's outputs for N states (q, qd, qdd of shape (N, n)) into ``out`` (groups, N, size):
+    by the compiled batch (``jit.py``: numba, every core, bit for bit the one-state kernels) when
+    ``jit.batch_wanted(N)``, else on numpy columns CHUNK states at a time."""
+    N, n = q.shape
+    fn = kern.batch_compiled(3, n) if jit.batch_wanted(N) else None
+    if fn is not None:
+        args = (*(np.ascontiguousarray(x) for x in (q, qd, qdd)), np.asarray(pay, dtype=float), out)
+        jit.run_split(lambda lo, hi: fn(*args, lo, hi), N)
+        return
+    size = out.shape[2]
     for lo in range(0, N, CHUNK):
         hi = min(N, lo + CHUNK)
         cols = np.concatenate((q[lo:hi], qd[lo:hi], qdd[lo:hi]), axis=1).T.copy()
         res = kern.array(*cols, *pay)
         for k, v in enumerate(res if kern.groups == 1 else [v for part in res for v in part]):
-            out[k, lo:hi] = v
+            out[k // size, lo:hi, k % size] = v
 
 
 def ne_split(model, q, qd, qdd) -> tuple:
     """(inertial, coriolis, gravity, total), each (N, n), for a batch q, qd, qdd of shape (N, n)
     (checked by the caller); one state at a time: :class:`~ledyn_ros.dynamics.one_state.OneState`."""
     k = kernels(model)
-    n, N = model.n, q.shape[0]
-    res = np.empty((4, n, N))
-    _batch(k.split, k.payload, q, qd, qdd, res.reshape(4 * n, N))
-    return res[0].T, res[1].T, res[2].T, res[3].T
+    res = np.empty((4, q.shape[0], model.n))
+    _batch(k.split, k.payload, q, qd, qdd, res)
+    return res[0], res[1], res[2], res[3]
 
 
 def ne_total(model, q, qd, qdd) -> np.ndarray:
     """The total F of eq. (2) by the plain RNEA, (N, n), for a batch of shape (N, n)."""
     k = kernels(model)
-    res = np.empty((q.shape[0], model.n))
-    _batch(k.total, k.payload, q, qd, qdd, res.T)
-    return res
+    res = np.empty((1, q.shape[0], model.n))
+    _batch(k.total, k.payload, q, qd, qdd, res)
+    return res[0]

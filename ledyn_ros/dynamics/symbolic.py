@@ -164,8 +164,14 @@ class Kernel:
         self.name = name
         self.input_names = list(graph.inputs)
         self.groups = groups
-        self.source, self.n_ops = _emit(graph, [graph.value(o) for o in outputs], self.input_names, name,
-                                        groups)
+        self._lines, self._results, self.n_ops = _emit(graph, [graph.value(o) for o in outputs])
+        size = len(self._results) // groups
+        ret = ", ".join(self._results) if groups == 1 else ", ".join(
+            "(" + ", ".join(self._results[g * size:(g + 1) * size]) + ",)" for g in range(groups))
+        self.source = (f"def {name}({', '.join(self.input_names)}):\n" + "\n".join(self._lines)
+                       + f"\n    return ({ret},)\n")
+        self.batch_jit_status = "not compiled"
+        self._batch = None
         code = compile(self.source, f"<ledyn symbolic {name}>", "exec")
         ns_scalar = {"sin": math.sin, "cos": math.cos}
         ns_array = {"sin": np.sin, "cos": np.cos}
@@ -202,10 +208,42 @@ class Kernel:
             self.one = self._compiled
             return self._compiled
 
+    def batch_compiled(self, arrays: int, width: int):
+        """The machine-code batch of :meth:`batch_source` (compiled now if need be, cached like the
+        one-state kernel), or None if it cannot be had (``batch_jit_status`` says why)."""
+        with self._lock:
+            if self._batch is None:
+                size = len(self._results) // self.groups
+                warm = (*(np.zeros((1, width)) for _ in range(arrays)),
+                        np.zeros(len(self.input_names) - arrays * width), np.zeros((self.groups, 1, size)), 0, 1)
+                fn, self.batch_jit_status = jit.compile_source(f"batch_{self.name}",
+                                                               self.batch_source(arrays, width), 0, warm=warm)
+                self._batch = fn if fn is not None else False
+            return self._batch or None
 
-def _emit(graph: Graph, outputs, input_names, name, groups: int = 1, max_depth: int = 12):
-    """Python source for the outputs: dead nodes dropped, single-use nodes inlined into their user
-    (fewer loads and stores per operation), registers reused once a value is dead."""
+    def batch_source(self, arrays: int, width: int) -> str:
+        """Source of ``batch_<name>(a0, ..., c, out, lo, hi)``: this kernel's straight-line code for
+        the states lo <= s < hi of a batch, input k·width + j read from a_k[s, j] (``arrays``
+        arrays of shape (N, width)), the inputs after those from the vector c, output g·size + j
+        written to out[g, s, j] (out of shape (groups, N, size)). Compiled without the GIL, so
+        threads run it on disjoint ranges of states on every core."""
+        n_state = arrays * width
+        size = len(self._results) // self.groups
+        arr = [f"a{k}" for k in range(arrays)]
+        lines = [f"def batch_{self.name}({', '.join(arr)}, c, out, lo, hi):"]
+        lines += [f"    {nm} = c[{i}]" for i, nm in enumerate(self.input_names[n_state:])]
+        lines.append("    for s in range(lo, hi):")
+        lines += [f"        {nm} = {arr[i // width]}[s, {i % width}]"
+                  for i, nm in enumerate(self.input_names[:n_state])]
+        lines += ["    " + line for line in self._lines]
+        lines += [f"        out[{k // size}, s, {k % size}] = {expr}" for k, expr in enumerate(self._results)]
+        return "\n".join(lines) + "\n"
+
+
+def _emit(graph: Graph, outputs, max_depth: int = 12):
+    """The body's lines (4 spaces in), each output's expression, the operation count: dead nodes
+    dropped, single-use nodes inlined into their user (fewer loads and stores per operation),
+    registers reused once a value is dead."""
     nodes = graph.nodes
 
     def args_of(i):
@@ -289,10 +327,4 @@ def _emit(graph: Graph, outputs, input_names, name, groups: int = 1, max_depth: 
             n_regs += 1
         lines.append(f"    {reg} = {expr}")
         text[i] = reg
-    ret = ", ".join(text[o.i] for o in outputs)
-    if groups > 1:
-        size = len(outputs) // groups
-        ret = ", ".join("(" + ", ".join(text[o.i] for o in outputs[g * size:(g + 1) * size]) + ",)"
-                        for g in range(groups))
-    src = f"def {name}({', '.join(input_names)}):\n" + "\n".join(lines) + f"\n    return ({ret},)\n"
-    return src, n_ops
+    return lines, [text[o.i] for o in outputs], n_ops
