@@ -1,6 +1,6 @@
 """Speed of the dynamics core, as ratios against Pinocchio measured in the same process.
 
-    .venv/bin/python benchmarks/bench_core.py [--quick]
+    .venv/bin/python benchmarks/bench_core.py [--quick] [--arms puma560,panda,...]
 
 1. One state, all three parts (inertial, Coriolis/centripetal, gravity) and the total, against
    Pinocchio's three-way split from Python (rnea, nonLinearEffects, computeGeneralizedGravity):
@@ -69,7 +69,7 @@ def single_state(arm, blocks, calls, total_only=False, python_kernels=False):
     and the kernel alone (the compiled function on a prepared argument tuple), each block of each
     alternating with a block of Pinocchio's. ``python_kernels``: the kernels evaluated by CPython
     (as with LEDYN_JIT=off or without numba) instead of numba's machine code."""
-    model = load_model(arm)
+    model = arm_model(arm)
     one = OneState(model)
     status = one.compile()
     k = kernels(model)
@@ -239,7 +239,9 @@ def compile_cost(arm, cache):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")
+    ap.add_argument("--arms", help="comma-separated arms instead of all (report arms, panda, chain<n>)")
     args = ap.parse_args()
+    chosen = args.arms.split(",") if args.arms else None
     blocks, calls, N, loop_n, rounds = (5, 500, 20_000, 2_000, 3) if args.quick else (15, 2_000, 1_000_000, 20_000, 3)
     res = {"python": platform.python_version(), "numpy": np.__version__, "pinocchio": pin.__version__,
            "single": [], "batch": []}
@@ -249,7 +251,7 @@ def main():
         print(f"One state, {title} (µs, and ratio to Pinocchio: medians of alternating blocks)")
         print(f"{'arm':10s} {'kernels':8s} {'pin':>6s} {'array call':>16s} {'OneState':>16s} {'kernel':>16s} "
               f"{'OneState-kernel':>16s}")
-        for arm in ("puma560", "stanford"):
+        for arm in chosen or ("puma560", "stanford"):
             for python_kernels in (False, True):
                 r = single_state(arm, blocks, calls, total_only=total_only, python_kernels=python_kernels)
                 res[key].append(r)
@@ -260,7 +262,7 @@ def main():
           "loop over Pinocchio's three calls (µs per state, medians of alternating rounds)")
     print(f"{'arm':9s} {'n':>3s} {'ops':>5s} {'ours':>7s} {'numpy':>7s} {'pin loop':>9s} {'speedup':>8s} "
           f"{'numpy':>7s} {'ns/op/thr':>9s} {'scratch MB':>10s} {'numpy MB':>9s} {'compile s':>9s}")
-    for arm in ("puma560", "stanford", "panda", "chain20"):
+    for arm in chosen or ("puma560", "stanford", "panda", "chain20"):
         r = batch(arm, N, loop_n, rounds)
         res["batch"].append(r)
         print(f"{arm:9s} {r['n']:3d} {r['split_ops']:5d} {r['ours_us_per_state']:7.3f} {r['numpy_us_per_state']:7.3f} "
@@ -271,7 +273,7 @@ def main():
           "(wall clock; CPU of the process)")
     res["compile"] = []
     with tempfile.TemporaryDirectory() as cache:
-        for arm in ("puma560", "panda"):
+        for arm in chosen or ("puma560", "panda"):
             r = compile_cost(arm, Path(cache))
             res["compile"].append(r)
             print(f"{arm:9s} fresh {r['fresh_cache_s']:6.2f} s (CPU {r['fresh_cache_cpu_s']:5.2f} s)   "
