@@ -189,3 +189,44 @@ def test_without_numba_the_batch_stays_numpy(monkeypatch, rng):
     got = inverse_dynamics(fresh, q, qd, qdd)
     want = [OneState(fresh).total(*(x[i].tolist() for x in (q, qd, qdd))) for i in range(50)]
     np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-12)
+
+
+def planted_cache(tmp_path, source):
+    """A cache folder with a module planted under the name the kernel ``source`` is cached by; the
+    module leaves a marker file when it is imported."""
+    d = tmp_path / "cache" / "kernels"
+    d.mkdir(parents=True)
+    marker = tmp_path / "planted_module_ran"
+    (d / f"{jit.kernel_module_name(source)}.py").write_text(
+        f"open({str(marker)!r}, 'w').close()\n\ndef {_trace_total(MODELS['planar2+paper']).name}(*a):\n"
+        "    return (0.0,) * 2\n")
+    return d, marker
+
+
+def test_a_planted_cache_module_is_never_imported(monkeypatch, tmp_path):
+    model = MODELS["planar2+paper"]
+    kern = _trace_total(model)
+    d, marker = planted_cache(tmp_path, kern.source)
+    monkeypatch.setenv("LEDYN_CACHE_DIR", str(d.parent))
+    fast, status = jit.compile_source(kern.name, kern.source, len(kern.input_names))
+    assert not marker.exists(), "the planted module was imported"
+    assert "cache refused" in status and "not the source generated" in status, status
+    args = [0.3] * (3 * model.n) + list(payload_vector(model))
+    assert fast(*args) == kern.scalar(*args)                   # compiled in memory from the real source
+
+
+@pytest.mark.parametrize("where", ["folder", "parent", "file"])
+def test_a_cache_others_may_write_is_refused(monkeypatch, tmp_path, where):
+    model = MODELS["planar2+paper"]
+    kern = _trace_total(model)
+    base = tmp_path / "cache"
+    monkeypatch.setenv("LEDYN_CACHE_DIR", str(base))
+    fast, status = jit.compile_source(kern.name, kern.source, len(kern.input_names))
+    assert status.startswith("compiled by numba") and "cached in" in status, status
+    target = {"folder": base / "kernels", "parent": base,
+              "file": base / "kernels" / f"{jit.kernel_module_name(kern.source)}.py"}[where]
+    target.chmod(target.stat().st_mode | 0o002)
+    fast, status = jit.compile_source(kern.name, kern.source, len(kern.input_names))
+    assert "cache refused" in status and "writable by group or others" in status, status
+    args = [0.3] * (3 * model.n) + list(payload_vector(model))
+    assert fast(*args) == kern.scalar(*args)

@@ -24,6 +24,12 @@ writing straight into the outputs (no scratch memory), bit for bit the one-state
 pays there; it is cached like the others). Smaller batches, ``off`` and no numba: numpy, chunked
 (the same operations on arrays; equal to the one-state kernels to rounding, not to the bit, since
 numpy's sin and cos are not libm's).
+
+Importing a cached module runs it, and numba's cache index is a pickle, so the cache is trusted
+only when it is this user's alone: the folder, its parent and numba's ``__pycache__`` must be owned
+by the current user and writable by nobody else, and a cached source must be a file of that user,
+not writable by others, holding exactly the source generated now. Otherwise the kernel is compiled
+in memory (``status`` says what was refused) and nothing from the folder is imported.
 """
 from __future__ import annotations
 
@@ -31,6 +37,7 @@ import hashlib
 import importlib.util
 import math
 import os
+import stat
 import sys
 import tempfile
 from concurrent.futures import ThreadPoolExecutor
@@ -76,16 +83,48 @@ def mode() -> str:
 
 def cache_dir() -> Path | None:
     """A writable folder for generated kernel sources (and numba's cache beside them), or None."""
+    d, _ = trusted_cache_dir()
+    return d
+
+
+def _untrusted(path: Path, want_dir: bool) -> str | None:
+    """Why ``path`` may not be trusted (None: it is this user's alone)."""
+    st = os.lstat(path)
+    kind = stat.S_ISDIR(st.st_mode) if want_dir else stat.S_ISREG(st.st_mode)
+    if not kind:
+        return f"{path} is not a {'folder' if want_dir else 'regular file'}"
+    if st.st_uid != os.getuid():
+        return f"{path} belongs to uid {st.st_uid}, not to this user ({os.getuid()})"
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        return f"{path} is writable by group or others (mode {stat.S_IMODE(st.st_mode):o})"
+    return None
+
+
+def trusted_cache_dir() -> tuple[Path | None, str]:
+    """(the kernel cache folder, "") or (None, why it is not used): it must be writable and, with its
+    parent and numba's ``__pycache__`` in it, owned by this user and writable by nobody else."""
     base = os.environ.get("LEDYN_CACHE_DIR") or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "ledyn_ros")
     d = Path(base) / "kernels"
     try:
-        d.mkdir(parents=True, exist_ok=True)
+        d.mkdir(mode=0o700, parents=True, exist_ok=True)
         if not os.access(d, os.W_OK):
-            return None
-    except OSError:
-        return None
-    return d
+            return None, "no writable cache folder"
+        for path in (d.parent, d, d / "__pycache__"):
+            if path.name == "__pycache__" and not os.path.lexists(path):
+                continue
+            why = _untrusted(path, want_dir=True)
+            if why:
+                return None, f"cache refused: {why}"
+    except OSError as exc:
+        return None, f"no writable cache folder ({exc.strerror or exc})"
+    return d, ""
+
+
+def kernel_module_name(source: str) -> str:
+    """The cached module's name of a kernel source: a hash of numba's and Python's versions and the source."""
+    import numba
+    return "ledyn_kernel_" + hashlib.sha256(f"{numba.__version__} {sys.version}\n{source}".encode()).hexdigest()[:20]
 
 
 def compile_source(name: str, source: str, n_args: int, warm: tuple | None = None):
@@ -99,17 +138,23 @@ def compile_source(name: str, source: str, n_args: int, warm: tuple | None = Non
         return None, "numba not installed"
     batch = warm is not None
     header = "from math import sin, cos\n\n\n"
-    digest = hashlib.sha256(f"{numba.__version__} {sys.version}\n{source}".encode()).hexdigest()[:20]
-    modname = f"ledyn_kernel_{digest}"
+    text = (header + source).encode()
+    modname = kernel_module_name(source)
     try:
-        d = cache_dir()
+        d, why = trusted_cache_dir()
         if d is not None:
             path = d / f"{modname}.py"
-            if not path.exists():                      # written whole or not at all (parallel processes)
+            if not os.path.lexists(path):              # written whole or not at all (parallel processes)
                 fd, tmp = tempfile.mkstemp(dir=d, suffix=".tmp")
-                with os.fdopen(fd, "w") as f:
-                    f.write(header + source)
+                with os.fdopen(fd, "wb") as f:
+                    f.write(text)
                 os.replace(tmp, path)
+            why = _untrusted(path, want_dir=False)
+            if why is None and hashlib.sha256(path.read_bytes()).digest() != hashlib.sha256(text).digest():
+                why = f"{path} is not the source generated for this kernel"
+            if why:
+                d, why = None, f"cache refused: {why}"
+        if d is not None:
             mod = sys.modules.get(modname)
             if mod is None:                            # registered: numba's cache finds it by name
                 spec = importlib.util.spec_from_file_location(modname, path)
@@ -120,7 +165,7 @@ def compile_source(name: str, source: str, n_args: int, warm: tuple | None = Non
         else:
             ns = {"sin": math.sin, "cos": math.cos}
             exec(compile(source, f"<ledyn jit {name}>", "exec"), ns)
-            fn, where = numba.njit(nogil=batch)(ns[name]), "not cached (no writable cache folder)"
+            fn, where = numba.njit(nogil=batch)(ns[name]), f"not cached ({why})"
         fn(*(warm if batch else [0.0] * n_args))       # numba compiles (or loads) on the first call
         return (fn if batch else direct(fn)), f"compiled by numba {numba.__version__}, {where}"
     except Exception as exc:  # noqa: BLE001 - any failure leaves the Python kernel in use
