@@ -2,9 +2,10 @@
 """Offline analysis speed: ``ledyn_tables`` on a synthetic 1 kHz bag of the node, against a bare
 loop over the ``mcap`` reader on the same bag, in the same run.
 
-    scripts/netns-run .venv/bin/python benchmarks/bench_tables.py [--minutes 60] [--bag-dir /tmp/ledyn_bench]
+    scripts/netns-run .venv/bin/python benchmarks/bench_tables.py [--minutes 60] [--bag-dir DIR]
 
-The bag (generated once, reused) is what the node records at 1 kHz: per sample a ``joint_states``
+The bag is generated in a temporary folder of its own (removed afterwards), or in ``--bag-dir``,
+where a bag this benchmark generated before is reused. It is what the node records at 1 kHz: per sample a ``joint_states``
 input, five JointState outputs (inertial, coriolis, gravity, total, coriolis_error) and the effort
 command -- 7 messages per sample, 25.2 M messages per hour -- plus a payload change every 10
 minutes (0, 1, 2 kg), moving the PUMA 560 along sinusoids whose speed sweeps 0-3 rad/s.
@@ -22,6 +23,7 @@ import json
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -112,14 +114,21 @@ def child(mode: str, bag: str) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--minutes", type=float, default=60.0, help="length of the synthetic bag (default 60)")
-    ap.add_argument("--bag-dir", default="/tmp/ledyn_bench")
+    ap.add_argument("--bag-dir", help="keep the bag here and reuse it next time (default: a temporary "
+                    "folder of this run's own)")
     ap.add_argument("--child", nargs=2, metavar=("MODE", "BAG"), help=argparse.SUPPRESS)
     ap.add_argument("--modes", default="raw,decode,analysis")
     a = ap.parse_args()
     if a.child:
         child(*a.child)
         return 0
-    bag_dir = Path(a.bag_dir)
+    if a.bag_dir is None:
+        with tempfile.TemporaryDirectory(prefix="ledyn_bench_") as tmp:
+            return run(a, Path(tmp))
+    return run(a, Path(a.bag_dir))
+
+
+def run(a, bag_dir: Path) -> int:
     existing = sorted(p for p in bag_dir.glob(f"bench_{a.minutes:g}min_*") if (p / "metadata.yaml").is_file())
     if existing:
         bag = existing[-1]

@@ -88,6 +88,8 @@ def main(argv=None) -> int:
                     help="what is printed on the terminal")
     ap.add_argument("--out", metavar="DIR", help="also write tables.md, CSVs and PNG figures here")
     ap.add_argument("--no-figures", action="store_true", help="with --out: no PNGs")
+    ap.add_argument("--force", action="store_true", help="with --out: write into a folder that is not empty "
+                    "(files of the same name are replaced)")
     ap.add_argument("--tolerance", type=float, default=5.0, help="error limit in %% (default 5)")
     ap.add_argument("--limit-stat", choices=("median", "p95", "max"), default="p95",
                     help="bin statistic held under the tolerance for the speed limit (default p95)")
@@ -103,6 +105,10 @@ def main(argv=None) -> int:
     fmt = args.format
     tfmt = "markdown" if fmt == "markdown" else "text"
     out = Path(args.out) if args.out else None
+    if out is not None and not args.force and out.exists() and (not out.is_dir() or any(out.iterdir())):
+        print(f"ledyn_tables: --out {out}: exists and is not an empty folder; nothing written "
+              "(--force writes into it, replacing files of the same name)", file=sys.stderr)
+        return 2
     written: list[Path] = []
     md: list[str] = []
     all_paper, all_paper_re = [], []

@@ -239,6 +239,14 @@ def _node_names(what: str):
     return check
 
 
+def _plain_name(what: str):
+    def check(value):
+        if not value or "/" in value or "\\" in value or value in (".", "..") or "\0" in value:
+            return f"{what} must be a plain name (no path separators, not '.' or '..'), got {value!r}"
+        return None
+    return check
+
+
 def _rerun_target(value) -> str | None:
     if value and not (value in ("spawn", "connect") or value.startswith("connect:") or value.startswith("save:")):
         return f"rerun must be '', 'spawn', 'connect', 'connect:<url>' or 'save:<path.rrd>', got {value!r}"
@@ -386,7 +394,8 @@ TRAJECTORY_PUBLISHER = Spec("trajectory_publisher", (
 RECORDER = Spec("recorder", (
     Param("topics", STRINGS, "Topics to record (added to those given on the command line).", read_only=True),
     Param("bag_dir", "bags", "Folder the new bag folder is created in (--bag-dir).", read_only=True),
-    Param("prefix", "ledyn", "Bag name prefix (--prefix).", read_only=True),
+    Param("prefix", "ledyn", "Bag name prefix (--prefix): a plain name, no path separators.", read_only=True,
+          check=_plain_name("prefix")),
     Param("chunk_size", 256 * 1024, "Close a chunk after this many bytes (--chunk-size).",
           range=(1024, 2**31 - 1), read_only=True),
     Param("chunk_seconds", 0.5, "Close a chunk after this many seconds: bounds the loss on SIGKILL "
