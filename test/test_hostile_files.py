@@ -48,3 +48,82 @@ def test_the_table_benchmark_uses_a_folder_of_its_own(tmp_path):
     line = next(x for x in out.stdout.splitlines() if x.startswith("bag: "))
     assert line.startswith(f"bag: {tmp_path}/ledyn_bench_"), line
     assert not [p for p in tmp_path.iterdir() if p.name.startswith("ledyn_bench_")]   # removed afterwards
+
+
+# ---- YAML model files -------------------------------------------------------------------------------
+PUMA_YAML = (ROOT / "config" / "puma560.yaml").read_text()
+
+
+def alias_bomb() -> str:
+    lines = ['a0: &a0 ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
+    for i in range(1, 10):
+        lines.append(f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 9) + "]")
+    return "\n".join(lines) + "\nname: *a9\n"
+
+
+def model_text(old: str, new: str) -> str:
+    assert old in PUMA_YAML, old
+    return PUMA_YAML.replace(old, new, 1)
+
+
+HOSTILE_YAML = {
+    "latin1": (b"name: puma\xe9560\n", "not UTF-8: byte 0xe9", None),
+    "deep": (("[" * 5000 + "]" * 5000).encode(), "nested more than", None),
+    "alias_bomb": (alias_bomb().encode(), "aliases are not accepted", None),
+    "joint_name_list": (model_text("name: joint_1", "name: [joint_1, x]").encode(),
+                        "must be a non-empty string", "field 'name'"),
+    "model_name_mapping": (model_text("name: puma560", "name: {a: 1}").encode(), "must be a non-empty string",
+                           "field 'name'"),
+    "duplicate_key": (model_text("name: puma560", "name: puma560\nname: other").encode(), "appears twice", None),
+}
+
+
+def limits_case(limits: str) -> bytes:
+    return model_text("  - name: joint_1\n", f"  - name: joint_1\n    limits: {limits}\n").encode()
+
+
+def test_yaml_model_files_that_used_to_escape_the_model_error(tmp_path):
+    import time
+    import tracemalloc
+    from ledyn_ros.dynamics import ModelError, load_model
+    cases = dict(HOSTILE_YAML)
+    cases["limits_order"] = (limits_case("{lower: 2.0, upper: -2.0}"), "lower 2 is above upper -2",
+                             "field 'limits.lower'")
+    cases["limits_velocity"] = (limits_case("{velocity: -1.0}"), "must be >= 0", "field 'limits.velocity'")
+    for case, (data, message, where) in cases.items():
+        path = tmp_path / f"{case}.yaml"
+        path.write_bytes(data)
+        t0 = time.monotonic()
+        try:
+            load_model(str(path))
+        except ModelError as exc:
+            text = str(exc)
+        else:
+            raise AssertionError(f"{case}: loaded")
+        assert time.monotonic() - t0 < 3.0, case
+        tracemalloc.start()                              # (slows the parser: timed above, measured here)
+        try:
+            load_model(str(path))
+        except ModelError:
+            pass
+        finally:
+            peak = tracemalloc.get_traced_memory()[1]
+            tracemalloc.stop()
+        assert peak < 50e6, (case, peak)
+        assert text.startswith(str(path)) and message in text, (case, text)
+        assert where is None or where in text, (case, text)
+        assert len(text) < 600, (case, len(text))
+    for special in ("/dev/zero",):
+        try:
+            load_model(special)
+        except ModelError as exc:
+            assert "not a regular file" in str(exc) or "unknown model" in str(exc), str(exc)
+
+
+def test_the_node_exits_2_naming_a_hostile_model_file(tmp_path):
+    path = tmp_path / "bomb.yaml"
+    path.write_text(alias_bomb())
+    out = subprocess.run([sys.executable, "-m", "ledyn_ros.ros.inverse_dynamics_node", "--ros-args", "-p",
+                          f"model:={path}"], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert out.returncode == 2, out.stdout + out.stderr
+    assert f"parameter 'model': {path}" in out.stderr and "aliases are not accepted" in out.stderr, out.stderr
