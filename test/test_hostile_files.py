@@ -127,3 +127,46 @@ def test_the_node_exits_2_naming_a_hostile_model_file(tmp_path):
                           f"model:={path}"], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert out.returncode == 2, out.stdout + out.stderr
     assert f"parameter 'model': {path}" in out.stderr and "aliases are not accepted" in out.stderr, out.stderr
+
+
+# ---- bags -------------------------------------------------------------------------------------------
+def bomb_bag(path, declared: int, real: int):
+    """An MCAP whose one zstd chunk holds ``real`` zero bytes compressed and declares ``declared``."""
+    import zstandard
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import Chunk, Header
+    from ledyn_ros.bags.reader import MCAP_MAGIC
+    comp = zstandard.ZstdCompressor(level=3).compressobj()
+    block = bytes(2**20)
+    data = b"".join(comp.compress(block) for _ in range(real // 2**20)) + comp.flush()
+    b = RecordBuilder()
+    Header(profile="ros2", library="test").write(b)
+    Chunk(compression="zstd", data=data, message_end_time=0, message_start_time=0, uncompressed_crc=0,
+          uncompressed_size=declared).write(b)
+    path.write_bytes(MCAP_MAGIC + b.end())
+    return len(data)
+
+
+def test_a_decompression_bomb_is_refused_unread(tmp_path):
+    import json
+    import time
+    path = tmp_path / "bomb.mcap"
+    size = bomb_bag(path, 2**30, 2**30)
+    assert size < 100_000                                        # ~33 kB declaring 1 GiB
+    code = ("import json, resource, sys; from ledyn_ros.bags.reader import BagStream; "
+            "s = BagStream(sys.argv[1]); n = sum(1 for _ in s.messages()); "
+            "print(json.dumps({'n': n, 'bad': s.report.bad_chunks, 'skipped': s.report.skipped, "
+            "'rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))")
+    t0 = time.monotonic()
+    out = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=120,
+                         cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    assert time.monotonic() - t0 < 30
+    assert r["bad"] == 1 and "more than the" in r["skipped"][0] and "not decompressed" in r["skipped"][0], r
+    assert r["rss_mb"] < 400, r                                  # the 1 GiB was never allocated
+    # ledyn_tables says so and goes on
+    out = subprocess.run([sys.executable, "-m", "ledyn_ros.analysis.cli", str(path), "--no-progress"],
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert out.returncode == 1 and "more than the 67108864 accepted; not decompressed" in out.stderr, \
+        out.stdout + out.stderr

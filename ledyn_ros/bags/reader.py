@@ -26,6 +26,19 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 RECORD_LIMIT = 512 * 2**20     # a record longer than this is damage, not data
+CHUNK_LIMIT = 64 * 2**20       # a chunk that declares more uncompressed bytes is refused unread
+                               # (writers here use 0.25-1 MB; rosbag2's default is 768 kB)
+
+
+def chunk_refused(chunk: Chunk) -> str | None:
+    """Why ``chunk`` is not decompressed (None: it may be): a declared uncompressed size above
+    CHUNK_LIMIT. zstd is then held to the declared size by the decompressor itself, so a 33 kB
+    chunk declaring 1 GiB costs nothing; an lz4 frame is bounded only by lz4's own ratio (at most
+    ~255 bytes out per byte in)."""
+    if chunk.uncompressed_size > CHUNK_LIMIT:
+        return (f"declares {chunk.uncompressed_size} bytes uncompressed, more than the {CHUNK_LIMIT} "
+                "accepted; not decompressed")
+    return None
 
 
 class BagError(Exception):
@@ -64,7 +77,8 @@ class ReadReport:
             return s + " (complete)"
         s += f"; read {self.bytes_read} of {self.size_bytes} bytes ({pct:.1f} %)"
         if self.bad_chunks:
-            s += f"; {self.bad_chunks} damaged chunk(s) skipped"
+            s += f"; {self.bad_chunks} damaged chunk(s) skipped (first: {self.skipped[0]})" if self.skipped \
+                else f"; {self.bad_chunks} damaged chunk(s) skipped"
         if self.error:
             s += f"; stopped: {self.error}"
         return s
@@ -137,6 +151,11 @@ class BagStream:
                     break
                 if isinstance(record, Chunk):
                     rep.chunks += 1
+                    why = chunk_refused(record)
+                    if why:
+                        rep.bad_chunks += 1
+                        rep.skipped.append(f"chunk {rep.chunks} at {record.message_start_time} ns: {why}")
+                        continue
                     try:
                         inner = breakup_chunk(record, validate_crc=True)
                     except Exception as exc:  # noqa: BLE001 - damaged: skip it, keep going
