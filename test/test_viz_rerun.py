@@ -25,6 +25,48 @@ def puma():
     return load_model("puma560")
 
 
+def static_values(path, column):
+    """{entity path: last static value of ``column``} in an .rrd's recording."""
+    from rerun.chunk import RrdReader
+    out = {}
+    for c in RrdReader(str(path)).stream():
+        b = c.to_record_batch()
+        if c.is_static and column in b.schema.names:
+            out[c.entity_path] = b.column(column).to_pylist()[-1]
+    return out
+
+
+def rgba(value):
+    """(r, g, b, a) of a Rerun colour as stored (one packed 0xRRGGBBAA, in a list)."""
+    v = value[0] if isinstance(value, list) else value
+    return ((v >> 24) & 255, (v >> 16) & 255, (v >> 8) & 255, v & 255)
+
+
+def view_properties(path):
+    """{view name: {component: last value}} of every view in an .rrd's blueprints, with the
+    properties stored under the view (axis range, visible time ranges, contents)."""
+    from rerun.chunk import RrdReader
+    reader = RrdReader(str(path))
+    by_id: dict[str, dict] = {}
+    for store in reader.blueprints():
+        for c in reader.stream(store=store):
+            if not c.entity_path.startswith("/view/"):
+                continue
+            view = c.entity_path.split("/")[2]
+            b = c.to_record_batch()
+            for col in b.schema.names:
+                if ":" not in col:           # the index columns
+                    continue
+                vals = [x for x in b.column(col).to_pylist() if x is not None]
+                if vals:
+                    by_id.setdefault(view, {})[col] = vals[-1]
+    return {v["ViewBlueprint:display_name"][0]: v for v in by_id.values() if "ViewBlueprint:display_name" in v}
+
+
+def blueprint_contents(path):
+    return {name: v.get("ViewContents:query") for name, v in view_properties(path).items()}
+
+
 def sweep_states(model, N):
     v = np.linspace(0.5, 3.0, N)[:, None] * np.ones(model.n)
     return np.full((N, model.n), 0.4), v, v
@@ -46,8 +88,10 @@ def test_live_samples_read_back_with_their_stamps_and_values(tmp_path, puma):
 
     data = read_scalars(path)
     expected = {f"/torque/{j}/{p}" for j in puma.joint_names for p in rerun_sink.PARTS}
-    expected |= {f"/error/{j}" for j in puma.joint_names}
-    assert set(data) == expected
+    expected |= {f"/error/{j}" for j in puma.joint_names} | {f"/error_rms/{j}" for j in puma.joint_names}
+    assert set(data) == expected | {"/tolerance"}
+    t_tol, v_tol = data["/tolerance"]            # the 5 % line spans what was logged
+    assert t_tol.min() == stamps[0] and t_tol.max() == stamps[-1] and np.all(v_tol == 5.0)
     for i, j in enumerate(puma.joint_names):
         for part in rerun_sink.PARTS:
             t, v = data[f"/torque/{j}/{part}"]
@@ -56,6 +100,14 @@ def test_live_samples_read_back_with_their_stamps_and_values(tmp_path, puma):
         t, v = data[f"/error/{j}"]
         np.testing.assert_array_equal(t, stamps)
         np.testing.assert_allclose(v, [error_pct(s)[i] for s in splits], rtol=1e-12)
+    # the windowed ratio: 100·sqrt(Σ C²)/sqrt(Σ F²) over the samples of the last second (all 37
+    # are within 0.26 s), recomputed here sample by sample
+    for i, j in enumerate(puma.joint_names):
+        t, v = data[f"/error_rms/{j}"]
+        np.testing.assert_array_equal(t, stamps)
+        want = [100 * np.sqrt(sum(s.coriolis[i] ** 2 for s in splits[:k + 1]))
+                / np.sqrt(sum(s.total[i] ** 2 for s in splits[:k + 1])) for k in range(37)]
+        np.testing.assert_allclose(v, want, rtol=1e-9)
     # total is the sum of the parts, as logged
     j = puma.joint_names[1]
     tot = data[f"/torque/{j}/total"][1]
@@ -77,6 +129,18 @@ def test_styling_is_static_and_a_blueprint_is_stored(tmp_path, puma):
             assert e["rows"] == 1 and "Scalars:scalars" in e["components"]
         assert "SeriesLines:names" in ents[f"/error/{j}"]["components"]
     assert has_blueprint(path)
+    colors = static_values(path, "SeriesLines:colors")
+    names = static_values(path, "SeriesLines:names")
+    # the total reads on the viewer's dark background (13, 13, 13): light, not (40, 40, 40)
+    j0 = puma.joint_names[0]
+    assert min(rgba(colors[f"/torque/{j0}/total"])[:3]) >= 200
+    # each joint's error has a colour of its own, the same on both error plots
+    errs = [rgba(colors[f"/error/{j}"]) for j in puma.joint_names]
+    assert len(set(errs)) == 6
+    assert errs == [rgba(colors[f"/error_rms/{j}"]) for j in puma.joint_names]
+    # units in the legend: N·m for the PUMA's revolute joints
+    assert names[f"/torque/{j0}/coriolis"] == ["coriolis, N·m"]
+    assert names["/tolerance"] == ["5 % tolerance"]
 
 
 def test_batch_is_sent_as_columns_and_reads_back(tmp_path, puma):
@@ -170,6 +234,8 @@ def test_infinite_error_becomes_a_gap(tmp_path):
     ("", "target"), ("viewer", "target"), ("save:", "path"), ("save:out/x.txt", ".rrd"),
     ("connect:http://127.0.0.1:9876/proxy", "scheme"), ("connect:rerun+http://10.1.2.3:9876/proxy", "loopback"),
     ("connect:rerun+http://example.com/proxy", "loopback"), ("connect:rerun+http://127.0.0.1:99999/proxy", "port"),
+    ("connect:0", "port"), ("connect:70000", "port"), ("connect:rerun+http://127.0.0.1:9876/other", "/proxy"),
+    ("connect:rerun://10.1.2.3:9876/proxy", "loopback"), ("connect:localhost", "scheme"),
 ])
 def test_bad_targets(target, match):
     with pytest.raises(RerunSinkError, match=match):
@@ -181,11 +247,26 @@ def test_target_forms():
     assert parse_target("connect") == ("connect", rerun_sink.DEFAULT_URL)
     assert parse_target("connect:rerun+http://[::1]:9000/proxy") == ("connect", "rerun+http://[::1]:9000/proxy")
     assert parse_target("save:a/b.rrd") == ("save", "a/b.rrd")
+    # a bare port or host:port, as the viewer's own --connect takes; a URL without its /proxy path
+    assert parse_target("connect:9877") == ("connect", "rerun+http://127.0.0.1:9877/proxy")
+    assert parse_target("connect:localhost:9000") == ("connect", "rerun+http://localhost:9000/proxy")
+    assert parse_target("connect:[::1]:9000") == ("connect", "rerun+http://[::1]:9000/proxy")
+    assert parse_target("connect:rerun+http://127.0.0.1:9000") == ("connect", "rerun+http://127.0.0.1:9000/proxy")
+
+
+def test_a_tls_url_to_loopback_is_rewritten_and_said_so():
+    # rerun:// is gRPC over TLS; nothing on this machine serves it, so nothing would ever arrive
+    url, note = rerun_sink.connect_url("rerun://127.0.0.1:9877/proxy")
+    assert url == "rerun+http://127.0.0.1:9877/proxy"
+    assert "TLS" in note and url in note
+    assert rerun_sink.connect_url("rerun+http://127.0.0.1:9877/proxy")[1] is None
 
 
 def test_remote_connect_needs_an_explicit_opt_in(monkeypatch):
     monkeypatch.setenv(rerun_sink.ALLOW_REMOTE_ENV, "1")
     assert parse_target("connect:rerun+http://10.1.2.3:9876/proxy")[0] == "connect"
+    # a remote rerun:// may really be TLS: kept
+    assert rerun_sink.connect_url("rerun://10.1.2.3:443/proxy") == ("rerun://10.1.2.3:443/proxy", None)
 
 
 def test_spawn_headless_fails_fast_and_clearly(monkeypatch):
@@ -395,10 +476,53 @@ def test_blueprint_lays_out_one_plot_per_joint(tmp_path, puma):
         sink.log_joint_state(T0, np.full(6, 0.4), np.zeros(6), prefix="state")
     views = blueprint_views(path)
     for j in puma.joint_names:
-        assert ("TimeSeries", f"torque/{j}", f"{j} force parts") in views
-        assert ("TimeSeries", f"state/{j}", f"state {j}") in views
+        assert ("TimeSeries", f"torque/{j}", f"{j}: force parts, N·m") in views
+        assert ("TimeSeries", f"state/{j}", f"{j}: q, rad; q̇, rad/s") in views
     assert any(c == "TimeSeries" and o == "error" for c, o, _ in views)
+    assert any(c == "TimeSeries" and o == "error_rms" and "RMS(C)/RMS(F)" in n for c, o, n in views)
     assert any(c == "3D" and o == "arm" for c, o, _ in views)
+    # tab names: no "state state"
+    assert rerun_sink.blueprint_tab_names(puma.joint_names, ["state"], with_pose=True) == [
+        "force parts", "Coriolis error", "joint state", "arm in 3D"]
+
+
+def test_units_follow_the_joint_type_and_the_sim_effort_has_its_own_plot(tmp_path):
+    from ledyn_ros.viz import blueprint_views
+    m = load_model("stanford")                     # joint 3 is prismatic: N, m, m/s
+    path = tmp_path / "units.rrd"
+    with RerunSink(f"save:{path}", m.joint_names, model=m) as sink:
+        sink.log_split(T0, split_torques(m, *[np.full(6, 0.4)] * 3))
+        sink.log_joint_state(T0, np.full(6, 0.4), np.zeros(6), effort=np.ones(6), prefix="sim")
+    views = blueprint_views(path)
+    j3, j2 = m.joint_names[2], m.joint_names[1]
+    assert ("TimeSeries", f"torque/{j3}", f"{j3}: force parts, N") in views
+    assert ("TimeSeries", f"torque/{j2}", f"{j2}: force parts, N·m") in views
+    assert ("TimeSeries", f"sim/{j3}", f"{j3}: q, m; q̇, m/s") in views
+    # effort (hundreds of N·m) on a plot of its own, not on the axis of q and q̇
+    assert ("TimeSeries", f"sim/{j2}", f"{j2}: effort, N·m") in views
+    contents = blueprint_contents(path)
+    assert contents[f"{j2}: effort, N·m"] == ["+ $origin/effort"]
+    assert contents[f"{j2}: q, rad; q̇, rad/s"] == ["+ $origin/q", "+ $origin/qd"]
+    names = static_values(path, "SeriesLines:names")
+    assert names[f"/sim/{j3}/qd"] == [f"{j3} q̇, m/s"]
+
+
+def test_error_plots_have_a_fixed_range_and_live_plots_a_window(tmp_path, puma):
+    path = tmp_path / "range.rrd"
+    with RerunSink(f"save:{path}", puma.joint_names) as sink:
+        sink.log_split(T0, split_torques(puma, *[np.full(6, 0.4)] * 3))
+    props = view_properties(path)
+    err = props["Coriolis/centripetal error |C/F|·100 per sample, % (report §4.2; 5 % line)"]
+    assert err["ScalarAxis:range"] == [[0.0, 100.0]]
+    assert not any("VisibleTimeRanges:ranges" in v for v in props.values())   # a file: all of it
+    live = tmp_path / "live_window.rrd"
+    with RerunSink(f"save:{live}", puma.joint_names, window_s=10.0) as sink:   # what a live sink uses
+        sink.log_split(T0, split_torques(puma, *[np.full(6, 0.4)] * 3))
+    ranges = [v["VisibleTimeRanges:ranges"] for v in view_properties(live).values() if "VisibleTimeRanges:ranges" in v]
+    assert len(ranges) == 8                      # six force plots, two error plots
+    r = ranges[0][0]
+    assert r == {"timeline": "stamp", "range": {"start": -10_000_000_000, "end": 0}}   # cursor-relative
+    assert rerun_sink.LIVE_WINDOW_S == 10.0
 
 
 def test_a_joint_state_only_sink_gets_no_torque_tabs_once_it_logs(tmp_path):
@@ -408,7 +532,7 @@ def test_a_joint_state_only_sink_gets_no_torque_tabs_once_it_logs(tmp_path):
     with RerunSink(f"save:{path}", m.joint_names) as sink:
         sink.log_joint_state(T0, [0.1, 0.2], [0.0, 0.0])
     reader_views = blueprint_views(path)           # every blueprint sent, the last active
-    assert ("TimeSeries", f"sim/{m.joint_names[0]}", f"sim {m.joint_names[0]}") in reader_views
+    assert ("TimeSeries", f"sim/{m.joint_names[0]}", f"{m.joint_names[0]}: q, rad; q̇, rad/s") in reader_views
     assert sink._blueprint_split is False
 
 
@@ -423,10 +547,214 @@ def test_display_problems_are_named(env, match):
 
 def test_a_viewer_that_does_not_come_up_is_an_error_not_a_hang(tmp_path, monkeypatch):
     fake = tmp_path / "rerun"
-    fake.write_text("#!/bin/sh\nexit 1\n")
+    log = tmp_path / "ran"
+    fake.write_text(f"#!/bin/sh\necho \"$*\" >> {log}\nexit 1\n")
     fake.chmod(0o755)
     monkeypatch.setattr(rerun_sink, "display_problem", lambda environ=None: None)
-    monkeypatch.setattr(rerun_sink, "_viewer_executable", lambda: str(fake))
+    monkeypatch.setattr(rerun_sink, "viewer_executable", lambda: str(fake))
     monkeypatch.setattr(rerun_sink, "SPAWN_PORT", _free_port())
-    with pytest.raises(RerunSinkError, match="does not listen"):
+    with pytest.raises(RerunSinkError, match="spawn"):
         RerunSink("spawn", ["a"])
+    assert log.exists()                         # the executable was run (and failed)
+
+
+# ---- real viewer processes: the rerun executable of the rerun-sdk wheel -----------------------
+
+def _real_viewer():
+    exe = rerun_sink.viewer_executable()
+    assert exe, "rerun-sdk ships its viewer binary (rerun_cli/rerun)"
+    return exe
+
+
+def _wait_listening(port, timeout_s=60.0):
+    deadline = time.monotonic() + timeout_s
+    while rerun_sink._listening(f"rerun+http://127.0.0.1:{port}/proxy", 0.2) is not None:
+        assert time.monotonic() < deadline, f"nothing listens on {port}"
+        time.sleep(0.1)
+
+
+def _wait_rows(path, entity, n, timeout_s=60.0):
+    """Until ``path`` (written by a running viewer) holds ``n`` rows of ``entity``: a viewer
+    stopped right after the sender's flush was acknowledged may not have written them yet."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            if len(read_scalars(path).get(entity, ((),))[0]) >= n:
+                return
+        except (OSError, ValueError, RuntimeError):
+            pass                                    # not a readable file yet
+        assert time.monotonic() < deadline, f"{path} never got {n} rows of {entity}"
+        time.sleep(0.2)
+
+
+class SavingViewer:
+    """``rerun --save FILE --port P``: the real viewer executable, receiving over gRPC like a
+    viewer and writing what it got to a file (no window needed), stopped with SIGINT."""
+
+    def __init__(self, path, port):
+        self.path = path
+        self.proc = subprocess.Popen([_real_viewer(), "--save", str(path), "--port", str(port)],
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        _wait_listening(port)
+
+    def stop(self):
+        import signal
+        self.proc.send_signal(signal.SIGINT)
+        try:
+            self.proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def test_spawn_starts_the_viewer_executable_and_streams_to_it(tmp_path, monkeypatch):
+    """spawn runs the wheel's viewer binary with the sink's port and connects this recording to it.
+    No window can open here, so the executable is started through a shim that records its command
+    line and then execs the real binary with the same arguments plus --save (the viewer's own
+    headless mode: it serves gRPC as a viewer does and writes what it receives)."""
+    import psutil
+    real = _real_viewer()
+    out, argv = tmp_path / "spawned.rrd", tmp_path / "argv"
+    shim = tmp_path / "rerun"
+    shim.write_text(f'#!/bin/sh\necho "$$ $*" >> {argv}\nexec {real} "$@" --save {out}\n')
+    shim.chmod(0o755)
+    port = _free_port()
+    monkeypatch.setattr(rerun_sink, "display_problem", lambda environ=None: None)  # no window here
+    monkeypatch.setattr(rerun_sink, "viewer_executable", lambda: str(shim))
+    monkeypatch.setattr(rerun_sink, "SPAWN_PORT", port)
+    m = load_model("planar2")
+    s = split_torques(m, [0.1, 0.2], [1.0, 1.0], [1.0, 1.0])
+    sink = RerunSink("spawn", m.joint_names, recording_name="spawned")
+    viewer = None
+    try:
+        lines = [ln.split(" ", 1) for ln in argv.read_text().splitlines()]
+        started = [(int(pid), args) for pid, args in lines if f"--port={port}" in args]
+        assert len(started) == 1, lines
+        viewer = psutil.Process(started[0][0])
+        assert os.path.samefile(viewer.exe(), real)            # the real binary, running
+        for i in range(5):
+            sink.log_split(T0 + i * 10_000_000, s)
+        sink.close()
+        assert sink.close_error is None
+        _wait_rows(out, f"/torque/{m.joint_names[0]}/total", 5)
+    finally:
+        sink.close()
+        if viewer is not None:
+            import signal
+            viewer.send_signal(signal.SIGINT)
+            viewer.wait(timeout=30)
+    t, v = read_scalars(out)[f"/torque/{m.joint_names[0]}/total"]
+    assert list(t) == [T0 + i * 10_000_000 for i in range(5)] and v[0] == pytest.approx(s.total[0])
+
+
+def test_a_lost_viewer_is_reported_and_a_new_one_gets_styling_blueprint_and_data(tmp_path, monkeypatch):
+    monkeypatch.setattr(rerun_sink, "HEALTH_PERIOD_S", 0.2)
+    monkeypatch.setattr(rerun_sink, "RECONNECT_PERIOD_S", 0.2)
+    m = load_model("planar2")
+    s = split_torques(m, [0.1, 0.2], [1.0, 1.0], [1.0, 1.0])
+    port = _free_port()
+    first = SavingViewer(tmp_path / "first.rrd", port)
+    sink = None
+    second = None
+    try:
+        sink = RerunSink(f"connect:{port}", m.joint_names, recording_name="planar2 test run")
+        assert sink.status == f"streaming to rerun+http://127.0.0.1:{port}/proxy"
+        i = 0
+
+        def log_until(cond, timeout_s=60.0):
+            nonlocal i
+            deadline = time.monotonic() + timeout_s
+            while not cond():
+                assert time.monotonic() < deadline, sink.status
+                sink.log_split(T0 + i * 10_000_000, s)
+                i += 1
+                time.sleep(0.01)
+        log_until(lambda: i >= 20)
+        _wait_rows(first.path, f"/torque/{m.joint_names[0]}/total", 20)
+        first.stop()                                           # the viewer goes away
+        log_until(lambda: sink.lost)
+        assert sink.status.startswith(f"lost: no viewer at rerun+http://127.0.0.1:{port}/proxy")
+        log_until(lambda: sink.counts["dropped"] > 0)
+        assert "dropped" in sink.status
+        second = SavingViewer(tmp_path / "second.rrd", port)    # a new viewer at the same place
+        log_until(lambda: not sink.lost)
+        assert sink.counts["reconnects"] == 1 and "1 reconnect(s)" in sink.status
+        resumed = i
+        log_until(lambda: i >= resumed + 20)
+        sink.close()
+        _wait_rows(second.path, f"/torque/{m.joint_names[0]}/total", 20)
+    finally:
+        if sink is not None:
+            sink.close()
+        first.stop()
+        if second is not None:
+            second.stop()
+    got = read_scalars(tmp_path / "second.rrd")
+    t = got[f"/torque/{m.joint_names[0]}/total"][0]
+    assert len(t) >= 20 and set(T0 + k * 10_000_000 for k in range(resumed, resumed + 20)) <= set(t)
+    ents = read_entities(tmp_path / "second.rrd")
+    assert ents[f"/torque/{m.joint_names[0]}/total"]["static"]       # styling re-sent
+    assert "SeriesLines:colors" in ents["/tolerance"]["components"]
+    assert has_blueprint(tmp_path / "second.rrd")                    # and the layout
+    assert "/__properties" in ents                                   # and the recording's name
+    assert len(read_scalars(tmp_path / "first.rrd")[f"/torque/{m.joint_names[0]}/total"][0]) >= 20
+
+
+def test_decimation_logs_at_most_max_rate_hz_of_stamp_time(tmp_path, puma):
+    path = tmp_path / "dec.rrd"
+    s = split_torques(puma, *[np.full(6, 0.4)] * 3)
+    with RerunSink(f"save:{path}", puma.joint_names, max_rate_hz=100.0) as sink:
+        kept = [sink.log_split(T0 + k * 1_000_000, s) for k in range(1000)]      # 1 s at 1 kHz
+        # a stamp going backwards (a restarted source) is kept, and decimation restarts from it
+        assert sink.log_split(T0 - 5_000_000, s) and not sink.log_split(T0 - 4_000_000, s)
+        assert sink.counts["decimated"] == 900 + 1
+    assert sum(kept) == 100 and kept[0] and kept[10] and not any(kept[1:10])
+    t = read_scalars(path)[f"/torque/{puma.joint_names[0]}/total"][0]
+    assert len(t) == 101 and np.all(np.diff(np.sort(t))[1:] >= 10_000_000)
+    with pytest.raises(RerunSinkError, match="max_rate_hz"):
+        RerunSink(f"save:{tmp_path / 'x.rrd'}", puma.joint_names, max_rate_hz=-1.0)
+
+
+def test_log_sample_is_checked_in_the_sender_and_a_bad_one_is_counted(tmp_path, puma):
+    path = tmp_path / "sample.rrd"
+    q, qd = np.full(6, 0.3), np.full(6, -0.2)
+    s = split_torques(puma, q, qd, np.zeros(6))
+    err = list(error_pct(s))
+    with RerunSink(f"save:{path}", puma.joint_names, model=puma) as sink:
+        assert sink.log_sample(T0, list(s.inertial), list(s.coriolis), list(s.gravity), list(s.total), err,
+                               list(q), list(qd))
+        sink.log_sample(T0 + 1, [np.nan] * 6, list(s.coriolis), list(s.gravity), list(s.total), err, q, qd)
+        sink.log_sample(T0 + 2, list(s.inertial), list(s.coriolis), list(s.gravity), list(s.total), err,
+                        [0.0] * 5, qd)
+        sink.log_sample(T0 + 3, list(s.inertial), list(s.coriolis), list(s.gravity), list(s.total), err, q, qd)
+        sink.flush()
+        assert sink.counts["rejected"] == 2 and "q" in sink.last_rejection
+        assert "2 rejected" in sink.status
+    data = read_scalars(path)
+    j = puma.joint_names[4]
+    assert list(data[f"/torque/{j}/coriolis"][0]) == [T0, T0 + 3]
+    assert data[f"/torque/{j}/coriolis"][1][0] == s.coriolis[4]
+    assert list(data[f"/state/{j}/q"][1]) == [0.3, 0.3]
+    np.testing.assert_allclose(data[f"/error/{j}"][1], [err[4]] * 2)
+
+
+def test_markers_draw_each_sample_as_a_point_too(tmp_path):
+    m = load_model("planar2")
+    path = tmp_path / "markers.rrd"
+    with RerunSink(f"save:{path}", m.joint_names, markers=True) as sink:
+        sink.log_split(T0, split_torques(m, [0.1, 0.2], [1.0, 1.0], [1.0, 1.0]))
+    ents = read_entities(path)
+    comps = ents[f"/torque/{m.joint_names[0]}/total"]["components"]
+    assert {"SeriesLines:colors", "SeriesPoints:colors", "SeriesPoints:markers"} <= comps
+
+
+def test_two_sinks_with_one_recording_id_write_one_recording(tmp_path):
+    m = load_model("planar2")
+    a, b = tmp_path / "node.rrd", tmp_path / "sim.rrd"
+    with RerunSink(f"save:{a}", m.joint_names, recording_id="shared-run-1", recording_name="node") as node, \
+            RerunSink(f"save:{b}", m.joint_names, recording_id="shared-run-1") as sim:
+        node.log_split(T0, split_torques(m, [0.1, 0.2], [1.0, 1.0], [1.0, 1.0]))
+        sim.log_joint_state(T0, [0.1, 0.2], [1.0, 1.0])
+    from rerun.chunk import RrdReader
+    ids = {st.recording_id for f in (a, b) for st in RrdReader(str(f)).recordings()}
+    assert ids == {"shared-run-1"}

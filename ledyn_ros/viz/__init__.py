@@ -5,7 +5,7 @@ stays cheap for a node that runs without plots.
 """
 from __future__ import annotations
 
-_EXPORTS = ("RerunSink", "RerunSinkError", "parse_target", "make_blueprint", "read_scalars",
+_EXPORTS = ("RerunSink", "RerunSinkError", "parse_target", "connect_url", "make_blueprint", "read_scalars",
             "read_entities", "has_blueprint", "blueprint_views")
 
 __all__ = list(_EXPORTS)

@@ -1,29 +1,41 @@
 """Live plots of the split joint forces in Rerun (rerun-sdk 0.41, pinned): the one module that
 imports rerun, so an API change between Rerun releases touches nothing else.
 
-    sink = RerunSink("save:out/run.rrd", model.joint_names, model=model)
+    sink = RerunSink("save:out/run.rrd", model.joint_names, model=model, max_rate_hz=100)
     sink.log_split(stamp_ns, split, error_pct)       # split: .inertial .coriolis .gravity .total
     sink.log_joint_state(stamp_ns, q, qd, effort)    # and the arm's pose in 3D when model is given
+    sink.log_sample(stamp_ns, inertial, coriolis, gravity, total, error_pct, q, qd)  # a node's fast path
     sink.log_batch(stamps_ns, split_batch, error_pct_batch)   # offline data, sent as columns
+    sink.status, sink.counts                        # for diagnostics
     sink.close()
 
 Entity tree (one timeline, ``stamp``, the ROS message stamps):
     torque/<joint>/{inertial,coriolis,gravity,total}   the three parts of eq. (2) and their sum
-    error/<joint>                                      |(f2 − f1)/f2|·100 of §4.2, %
+    error/<joint>                                      |(f2 − f1)/f2|·100 of §4.2, %, per sample
+    error_rms/<joint>                                  100·RMS(f2 − f1)/RMS(f2) over the last rms_window_s
+    tolerance                                          the 5 % line drawn on both error plots
     <prefix>/<joint>/{q,qd,effort}                     a joint state (prefix "sim" by default)
     arm/<link>                                         link frames H_l = A_1…A_l (report §2)
     arm/skeleton                                       a line through the joint origins
-Styling is logged once as static; samples are buffered and sent as columns (``send_columns``) by
-a background thread every FLUSH_PERIOD_S (or at FLUSH_ROWS samples), so a 1 kHz node pays a few
-microseconds per sample in its own thread, not one rerun call per joint and part.
+
+The caller's thread only checks and queues: ``log_sample`` (what the node uses) appends its lists
+to a queue and nothing else; a background thread validates, decimates nothing further, computes the
+windowed RMS, buffers, and sends columns (``send_columns``) every FLUSH_PERIOD_S (or at FLUSH_ROWS
+samples). ``max_rate_hz`` decimates by stamp before anything is queued. A live sink (spawn,
+connect) checks its viewer every HEALTH_PERIOD_S: a viewer that went away is reported in
+``status`` ("lost: ...", samples dropped and counted), and when one listens at the URL again the
+sink reconnects and re-sends its recording name, static styling and blueprint.
 """
 from __future__ import annotations
 
+import collections
 import ipaddress
 import os
+import re
 import socket
 import sys
 import threading
+import time
 import uuid
 from pathlib import Path
 from urllib.parse import urlsplit
@@ -51,21 +63,35 @@ import rerun as rr  # noqa: E402  (after the environment is made safe)
 import rerun.blueprint as rrb  # noqa: E402
 
 RERUN_VERSION = "0.41.0"
-DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"
-SPAWN_PORT = 9876
+DEFAULT_PORT = 9876
+DEFAULT_URL = f"rerun+http://127.0.0.1:{DEFAULT_PORT}/proxy"
+SPAWN_PORT = DEFAULT_PORT
 URL_SCHEMES = ("rerun", "rerun+http", "rerun+https")
 ALLOW_REMOTE_ENV = "LEDYN_RERUN_ALLOW_REMOTE"   # "1": allow a connect:<url> to a non-loopback host
 TIMELINE = "stamp"
 PARTS = ("inertial", "coriolis", "gravity", "total")
-PART_COLORS = {"inertial": (31, 119, 180), "coriolis": (214, 39, 40), "gravity": (44, 160, 44),
-               "total": (40, 40, 40)}
+# on the viewer's dark background (13, 13, 13): the total light, the parts in three clear hues
+PART_COLORS = {"inertial": (80, 160, 255), "coriolis": (255, 90, 80), "gravity": (90, 200, 90),
+               "total": (235, 235, 235)}
+PART_WIDTHS = {"inertial": 1.5, "coriolis": 1.5, "gravity": 1.5, "total": 2.5}
 STATE_FIELDS = ("q", "qd", "effort")
-STATE_COLORS = {"q": (31, 119, 180), "qd": (255, 127, 14), "effort": (148, 103, 189)}
-ERROR_COLOR = (214, 39, 40)
-FLUSH_PERIOD_S = 0.1           # s between two sends of the buffered samples (live plots lag this much)
-FLUSH_ROWS = 500               # or sooner, when this many samples are waiting
-CLOSE_TIMEOUT_S = 2.0         # close() waits this long for a viewer to take what is left
-POSE_PERIOD_S = 1.0 / 30.0     # the 3D pose is logged at most this often in stamp time
+STATE_COLORS = {"q": (80, 160, 255), "qd": (255, 160, 40), "effort": (190, 130, 255)}
+# one colour per joint on the error plots (cycled past ten joints)
+JOINT_COLORS = ((80, 160, 255), (255, 160, 40), (90, 200, 90), (255, 90, 80), (190, 130, 255),
+                (200, 140, 100), (255, 130, 210), (170, 170, 170), (220, 220, 60), (60, 220, 230))
+TOLERANCE_PCT = 5.0             # the report's tolerance on the Coriolis error (the tables' limit speeds)
+TOLERANCE_COLOR = (200, 200, 200)
+ERROR_RANGE = (0.0, 100.0)      # % shown on the error plots (|C/F| spikes to 1e5 % at F's zero crossings)
+RMS_WINDOW_S = 1.0              # window of the RMS(C)/RMS(F) ratio, s of stamp time
+LIVE_WINDOW_S = 10.0            # a live viewer shows the last this many seconds (files: everything)
+FLUSH_PERIOD_S = 0.1            # s between two sends of the buffered samples (live plots lag this much)
+FLUSH_ROWS = 500                # or sooner, when this many samples are waiting
+CLOSE_TIMEOUT_S = 2.0           # close() waits this long for a viewer to take what is left
+POSE_PERIOD_S = 1.0 / 30.0      # the 3D pose is logged at most this often in stamp time
+HEALTH_PERIOD_S = 1.0           # a live sink asks its viewer to acknowledge what it got this often
+HEALTH_TIMEOUT_S = 2.0          # ... and counts it lost when that fails or takes longer
+RECONNECT_PERIOD_S = 1.0        # a lost viewer's URL is probed this often
+QUEUE_LIMIT = 100_000           # samples waiting for the sender beyond this are dropped (counted)
 
 
 class RerunSinkError(LedynError):
@@ -87,30 +113,68 @@ def _is_loopback(host: str) -> bool:
         return False
 
 
+_TARGET_FORMS = "'spawn', 'connect', 'connect:<port>', 'connect:<url>' or 'save:<path.rrd>'"
+_HOST_PORT = re.compile(r"(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):(\d+)")
+
+
+def _port(text: str, url: str) -> int:
+    port = int(text)
+    if not 0 < port < 65536:
+        raise RerunSinkError(f"bad port in {url!r}", field="target")
+    return port
+
+
+def connect_url(rest: str) -> tuple[str, str | None]:
+    """The viewer URL of ``connect:<rest>`` and a note when it was rewritten. Like the viewer's own
+    ``--connect``: empty is the default URL, a bare port is ``rerun+http://127.0.0.1:<port>/proxy``;
+    also ``host:port``, and a URL whose path is ``/proxy`` (or none). ``rerun://`` is gRPC over TLS
+    (what ``rerun+https://`` means): a viewer on loopback never serves TLS, so there it becomes
+    ``rerun+http://`` and the note says so; a remote ``rerun://`` stays as it is."""
+    rest = rest.strip()
+    if not rest:
+        return DEFAULT_URL, None
+    if rest.isdigit():
+        return f"rerun+http://127.0.0.1:{_port(rest, rest)}/proxy", None
+    m = _HOST_PORT.fullmatch(rest)
+    if m:
+        url = f"rerun+http://{m.group(1)}:{_port(m.group(2), rest)}/proxy"
+    else:
+        url = rest
+    parts = urlsplit(url)
+    if parts.scheme not in URL_SCHEMES or not parts.hostname:
+        raise RerunSinkError(f"URL must look like {DEFAULT_URL} (scheme one of {URL_SCHEMES}) or be a "
+                             f"port, got {rest!r}", field="target")
+    try:
+        parts.port  # noqa: B018  (raises on a bad port)
+    except ValueError:
+        raise RerunSinkError(f"bad port in {rest!r}", field="target") from None
+    if parts.path not in ("", "/", "/proxy") or parts.query or parts.fragment:
+        raise RerunSinkError(f"the URL's path must be /proxy, got {rest!r}", field="target")
+    note = None
+    scheme = parts.scheme
+    if scheme == "rerun" and _is_loopback(parts.hostname):
+        scheme = "rerun+http"
+        note = (f"{rest!r}: rerun:// is gRPC over TLS, which a viewer on this machine does not serve; "
+                f"using rerun+http://{parts.netloc}/proxy")
+    url = f"{scheme}://{parts.netloc}/proxy"
+    if not _is_loopback(parts.hostname) and os.environ.get(ALLOW_REMOTE_ENV) != "1":
+        raise RerunSinkError(f"host {parts.hostname!r} is not loopback; only 127.0.0.1/::1/"
+                             f"localhost are allowed unless {ALLOW_REMOTE_ENV}=1", field="target")
+    return url, note
+
+
 def parse_target(target: str) -> tuple[str, str | None]:
     """("spawn", None), ("connect", url) or ("save", path) from a target string; RerunSinkError
-    if it is none of ``spawn``, ``connect``, ``connect:<url>``, ``save:<path.rrd>``."""
+    if it is none of ``spawn``, ``connect``, ``connect:<port>``, ``connect:<url>``, ``save:<path.rrd>``
+    (``connect_url`` says which URLs, and which are rewritten)."""
     if not isinstance(target, str) or not target.strip():
-        raise RerunSinkError("must be 'spawn', 'connect', 'connect:<url>' or 'save:<path.rrd>', "
-                             f"got {target!r}", field="target")
+        raise RerunSinkError(f"must be {_TARGET_FORMS}, got {target!r}", field="target")
     target = target.strip()
     kind, _, rest = target.partition(":")
     if kind == "spawn" and not rest:
         return "spawn", None
     if kind == "connect":
-        url = rest.strip() or DEFAULT_URL
-        parts = urlsplit(url)
-        if parts.scheme not in URL_SCHEMES or not parts.hostname:
-            raise RerunSinkError(f"URL must look like {DEFAULT_URL} (scheme one of {URL_SCHEMES}), "
-                                 f"got {url!r}", field="target")
-        try:
-            parts.port  # noqa: B018  (raises on a bad port)
-        except ValueError:
-            raise RerunSinkError(f"bad port in {url!r}", field="target") from None
-        if not _is_loopback(parts.hostname) and os.environ.get(ALLOW_REMOTE_ENV) != "1":
-            raise RerunSinkError(f"host {parts.hostname!r} is not loopback; only 127.0.0.1/::1/"
-                                 f"localhost are allowed unless {ALLOW_REMOTE_ENV}=1", field="target")
-        return "connect", url
+        return "connect", connect_url(rest)[0]
     if kind == "save":
         path = rest.strip()
         if not path:
@@ -118,21 +182,28 @@ def parse_target(target: str) -> tuple[str, str | None]:
         if not path.endswith(".rrd"):
             raise RerunSinkError(f"the recording file must end in .rrd, got {path!r}", field="target")
         return "save", path
-    raise RerunSinkError("must be 'spawn', 'connect', 'connect:<url>' or 'save:<path.rrd>', "
-                         f"got {target!r}", field="target")
+    raise RerunSinkError(f"must be {_TARGET_FORMS}, got {target!r}", field="target")
+
+
+def _listening(url: str, timeout_s: float) -> OSError | None:
+    """None when something accepts TCP connections at ``url``'s host and port, else the error."""
+    parts = urlsplit(url)
+    port = parts.port or (443 if parts.scheme in ("rerun", "rerun+https") else DEFAULT_PORT)
+    try:
+        with socket.create_connection((parts.hostname, port), timeout=timeout_s):
+            return None
+    except OSError as e:
+        return e
 
 
 def _probe_viewer(url: str, timeout_s: float = 1.0) -> None:
     """Fail now, clearly, when nothing listens at ``url`` (else Rerun retries in the background
     and a later close() waits seconds for a viewer that never comes)."""
-    parts = urlsplit(url)
-    port = parts.port or (443 if parts.scheme == "rerun+https" else 9876)
-    try:
-        with socket.create_connection((parts.hostname, port), timeout=timeout_s):
-            pass
-    except OSError as e:
+    e = _listening(url, timeout_s)
+    if e is not None:
         raise RerunSinkError(f"no Rerun viewer listens at {url} ({e.strerror or e}); start one "
-                             f"(`rerun`) or use 'save:<path.rrd>'", field="target") from None
+                             f"(`rerun`, or `rerun --serve-grpc` for one that viewers join and "
+                             f"leave) or use 'save:<path.rrd>'", field="target")
 
 
 def display_problem(environ=os.environ) -> str | None:
@@ -157,7 +228,7 @@ def display_problem(environ=os.environ) -> str | None:
     return None
 
 
-def _viewer_executable() -> str | None:
+def viewer_executable() -> str | None:
     """The viewer binary shipped in the rerun-sdk wheel (so spawning works without PATH)."""
     try:
         import rerun_cli
@@ -171,23 +242,68 @@ def _entity_part(name: str) -> str:
     return rr.escape_entity_path_part(name)
 
 
+def _units(prismatic) -> list[dict[str, str]]:
+    """Per joint: the units of its force, position and velocity (N, m, m/s for a prismatic joint)."""
+    return [{"force": "N", "q": "m", "qd": "m/s"} if p else {"force": "N·m", "q": "rad", "qd": "rad/s"}
+            for p in prismatic]
+
+
+def _prefix_title(prefix: str) -> str:
+    return "joint state" if prefix == "state" else f"{prefix} joint state"
+
+
 # ----------------------------------------------------------------------------------- blueprint
 
-def make_blueprint(joint_names, state_prefixes=(), with_pose: bool = False,
-                   with_split: bool = True) -> rrb.Blueprint:
-    """One plot per joint of its four force parts, one plot of every joint's error, the joint
-    states (one plot per joint and prefix) and, with a model, the arm in 3D; as tabs."""
+def make_blueprint(joint_names, state_prefixes=(), with_pose: bool = False, with_split: bool = True, *,
+                   prismatic=None, effort_prefixes=(), window_s: float | None = None,
+                   rms_window_s: float = RMS_WINDOW_S, active_tab: int | None = None) -> rrb.Blueprint:
+    """Tabs: the force parts (one plot per joint, in its units), the Coriolis error (per sample and
+    windowed RMS, fixed 0–100 % with the tolerance line), a tab per joint-state prefix (q and q̇ on
+    one plot, the effort of prefixes in ``effort_prefixes`` on its own), and with a model the arm in
+    3D. ``window_s``: the plots show the last this many seconds (live); None: everything."""
+    units = _units(prismatic if prismatic is not None else [False] * len(joint_names))
     joints = [_entity_part(j) for j in joint_names]
-    torque = rrb.Grid(*[rrb.TimeSeriesView(origin=f"torque/{j}", name=f"{name} force parts")
-                        for j, name in zip(joints, joint_names)], name="torques")
-    error = rrb.TimeSeriesView(origin="error", name="Coriolis/centripetal error % (§4.2)")
-    tabs = [torque, error] if with_split else []
+    window = None
+    if window_s:
+        window = rrb.VisibleTimeRange(TIMELINE, start=rrb.TimeRangeBoundary.cursor_relative(seconds=-window_s),
+                                      end=rrb.TimeRangeBoundary.cursor_relative())
+
+    def plot(**kw):
+        return rrb.TimeSeriesView(time_ranges=window, **kw)
+
+    def error_plot(origin, name):
+        return plot(origin=origin, contents=["+ $origin/**", "+ /tolerance"], name=name,
+                    axis_y=rrb.ScalarAxis(range=ERROR_RANGE, zoom_lock=False))
+    tabs = []
+    if with_split:
+        tabs.append(rrb.Grid(*[plot(origin=f"torque/{j}", name=f"{name}: force parts, {u['force']}")
+                               for j, name, u in zip(joints, joint_names, units)], name="force parts"))
+        tabs.append(rrb.Vertical(
+            error_plot("error", f"Coriolis/centripetal error |C/F|·100 per sample, % (report §4.2; "
+                                f"{TOLERANCE_PCT:g} % line)"),
+            error_plot("error_rms", f"windowed error 100·RMS(C)/RMS(F) over {rms_window_s:g} s, %"),
+            name="Coriolis error"))
     for prefix in state_prefixes:
-        tabs.append(rrb.Grid(*[rrb.TimeSeriesView(origin=f"{prefix}/{j}", name=f"{prefix} {name}")
-                               for j, name in zip(joints, joint_names)], name=f"{prefix} state"))
+        cells = []
+        for j, name, u in zip(joints, joint_names, units):
+            motion = plot(origin=f"{prefix}/{j}", contents=["+ $origin/q", "+ $origin/qd"],
+                          name=f"{name}: q, {u['q']}; q̇, {u['qd']}")
+            if prefix in effort_prefixes:
+                cells.append(rrb.Vertical(motion, plot(origin=f"{prefix}/{j}", contents=["+ $origin/effort"],
+                                                       name=f"{name}: effort, {u['force']}")))
+            else:
+                cells.append(motion)
+        tabs.append(rrb.Grid(*cells, name=_prefix_title(prefix)))
     if with_pose:
-        tabs.append(rrb.Spatial3DView(origin="arm", name="arm pose"))
-    return rrb.Blueprint(rrb.Tabs(*tabs), collapse_panels=True)
+        tabs.append(rrb.Spatial3DView(origin="arm", name="arm in 3D"))
+    return rrb.Blueprint(rrb.Tabs(*tabs, active_tab=active_tab), collapse_panels=True)
+
+
+def blueprint_tab_names(joint_names, state_prefixes=(), with_pose: bool = False, with_split: bool = True):
+    """The tab names of ``make_blueprint``, in order (for a screenshot of each)."""
+    names = ["force parts", "Coriolis error"] if with_split else []
+    names += [_prefix_title(p) for p in state_prefixes]
+    return names + (["arm in 3D"] if with_pose else [])
 
 
 # ----------------------------------------------------------------------------------- validation
@@ -223,14 +339,30 @@ def _split_parts(split, n: int, batch: int | None, field: str) -> dict[str, np.n
     return out
 
 
-def _errors(error_pct, n: int, batch: int | None, field: str) -> np.ndarray | None:
+def _errors(error_pct, n: int, batch: int | None, field: str) -> np.ndarray:
     if error_pct is None:
-        return None
+        return np.full((n,) if batch is None else (batch, n), np.nan)
     e = _vector(error_pct, n, field, finite=False, batch=batch)
     if np.any(np.isnan(e)) or np.any(e < 0):
         raise RerunSinkError("must be ≥ 0 (NaN is not an error value)", field=field)
     # +inf (f2 = 0 with a Coriolis part) has no place on a plot: leave a gap there
     return np.where(np.isfinite(e), e, np.nan)
+
+
+def _prefix(prefix) -> str:
+    if not isinstance(prefix, str) or not prefix or prefix.strip("/") in ("torque", "error", "error_rms",
+                                                                          "tolerance", "arm"):
+        raise RerunSinkError(f"must be a non-empty name other than torque/error/error_rms/tolerance/arm, "
+                             f"got {prefix!r}", field="prefix")
+    return "/".join(_entity_part(p) for p in prefix.strip("/").split("/") if p)
+
+
+class _Parts:
+    """The four parts of one sample, as ``_split_parts`` reads them."""
+    __slots__ = PARTS
+
+    def __init__(self, inertial, coriolis, gravity, total):
+        self.inertial, self.coriolis, self.gravity, self.total = inertial, coriolis, gravity, total
 
 
 # ----------------------------------------------------------------------------------- the sink
@@ -254,18 +386,58 @@ class _Columns:
         return stamps, values
 
 
+class _WindowedRms:
+    """100·RMS(C)/RMS(F) per joint over the samples of the last ``window_ns`` of stamp time, kept
+    across batches (a stamp going backwards starts the window again)."""
+
+    def __init__(self, window_ns: int, n: int):
+        self.window_ns = window_ns
+        self.t = np.zeros(0, dtype=np.int64)
+        self.c2 = np.zeros((0, n))
+        self.f2 = np.zeros((0, n))
+
+    def __call__(self, stamps: np.ndarray, coriolis: np.ndarray, total: np.ndarray) -> np.ndarray:
+        if self.t.size and stamps.size and stamps[0] < self.t[-1]:
+            self.t, self.c2, self.f2 = self.t[:0], self.c2[:0], self.f2[:0]
+        t = np.concatenate([self.t, stamps])
+        c2 = np.concatenate([self.c2, coriolis ** 2])
+        f2 = np.concatenate([self.f2, total ** 2])
+        if np.any(np.diff(t) < 0):          # not in stamp order within the batch: sort it for the window
+            order = np.argsort(t, kind="stable")
+            t, c2, f2 = t[order], c2[order], f2[order]
+        zero = np.zeros((1, c2.shape[1]))
+        C = np.concatenate([zero, np.cumsum(c2, axis=0)])
+        F = np.concatenate([zero, np.cumsum(f2, axis=0)])
+        first = np.searchsorted(t, stamps - self.window_ns, side="right")
+        last = np.searchsorted(t, stamps, side="right")
+        sc, sf = np.maximum(C[last] - C[first], 0.0), np.maximum(F[last] - F[first], 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = 100.0 * np.sqrt(sc / sf)
+        keep = t > t[-1] - self.window_ns if t.size else slice(0, 0)
+        self.t, self.c2, self.f2 = t[keep], c2[keep], f2[keep]
+        return np.where(np.isfinite(ratio), ratio, np.nan)
+
+
 class RerunSink:
     """Stream the split joint forces (and joint states, and the pose) of one arm to Rerun.
 
-    target: "spawn" (start a viewer; needs a display), "connect" (a viewer at the default URL on
-    127.0.0.1), "connect:<url>" (loopback only unless LEDYN_RERUN_ALLOW_REMOTE=1) or
-    "save:<path.rrd>". model (optional, a RobotModel with these joints) adds the 3D pose.
-    Not thread-safe: call from one thread (the node's executor thread).
+    target: "spawn" (start the viewer shipped with rerun-sdk; needs a display), "connect" (a viewer
+    at the default URL on 127.0.0.1), "connect:<port>", "connect:<url>" (loopback only unless
+    LEDYN_RERUN_ALLOW_REMOTE=1) or "save:<path.rrd>". model (optional, a RobotModel with these
+    joints) adds the 3D pose and the units; ``prismatic`` gives the units without a model.
+    recording_name names the recording in the viewer; recording_id (any string) makes two sinks,
+    e.g. the sim's and the node's, write one recording. max_rate_hz > 0 logs at most that many
+    samples per second of stamp time (per stream); window_s: the plots show the last this many
+    seconds (default: LIVE_WINDOW_S live, everything in a file); markers: draw each sample as a
+    point too (sparse data such as a sweep). One caller thread at a time.
     """
 
     def __init__(self, target: str, joint_names, app_id: str = "ledyn_ros",
-                 recording_name: str | None = None, *, model=None):
+                 recording_name: str | None = None, *, model=None, recording_id: str | None = None,
+                 max_rate_hz: float = 0.0, window_s: float | None = None, markers: bool = False,
+                 prismatic=None, rms_window_s: float = RMS_WINDOW_S, show_prefixes=()):
         self.kind, self.where = parse_target(target)
+        self.note = connect_url(target.strip().partition(":")[2])[1] if self.kind == "connect" else None
         names = list(joint_names) if isinstance(joint_names, (list, tuple)) else None
         if not names or not all(isinstance(j, str) and j for j in names):
             raise RerunSinkError(f"must be a non-empty list of names, got {joint_names!r}",
@@ -274,46 +446,86 @@ class RerunSink:
             raise RerunSinkError(f"has duplicates: {names}", field="joint_names")
         if not isinstance(app_id, str) or not app_id:
             raise RerunSinkError(f"must be a non-empty string, got {app_id!r}", field="app_id")
-        if recording_name is not None and not isinstance(recording_name, str):
-            raise RerunSinkError(f"must be a string or None, got {recording_name!r}",
-                                 field="recording_name")
+        for fld, value in (("recording_name", recording_name), ("recording_id", recording_id)):
+            if value is not None and not (isinstance(value, str) and value.strip()):
+                raise RerunSinkError(f"must be a non-empty string or None, got {value!r}", field=fld)
         if model is not None and not (hasattr(model, "joint_names") and hasattr(model, "links")):
             raise RerunSinkError(f"must be a RobotModel (load_model), got {type(model).__name__}",
                                  field="model")
         if model is not None and list(model.joint_names) != names:
             raise RerunSinkError(f"model joints {list(model.joint_names)} differ from {names}",
                                  field="model")
+        for fld, value in (("max_rate_hz", max_rate_hz), ("rms_window_s", rms_window_s),
+                           ("window_s", 0.0 if window_s is None else window_s)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) \
+                    or value < 0 or (fld == "rms_window_s" and value == 0):
+                raise RerunSinkError(f"must be a finite number ≥ 0{' (> 0)' if fld == 'rms_window_s' else ''}, "
+                                     f"got {value!r}", field=fld)
+        if prismatic is None:
+            prismatic = list(model.prismatic) if model is not None else [False] * len(names)
+        prismatic = [bool(p) for p in prismatic]
+        if len(prismatic) != len(names):
+            raise RerunSinkError(f"needs one flag per joint ({len(names)}), got {len(prismatic)}",
+                                 field="prismatic")
         self.joint_names = names
         self.n = len(names)
         self.model = model
+        self.prismatic = prismatic
+        self.live = self.kind != "save"
+        self.window_s = (LIVE_WINDOW_S if self.live else None) if window_s is None else (window_s or None)
+        self.rms_window_s = float(rms_window_s)
+        self.markers = bool(markers)
+        self.app_id = app_id
+        self.recording_id = recording_id or str(uuid.uuid4())
+        self.recording_name = recording_name or f"{app_id} {time.strftime('%Y-%m-%d %H:%M:%S')}"
+        self._period_ns = int(round(1e9 / max_rate_hz)) if max_rate_hz else 0
+        self._last_kept: dict[str, int] = {}
         self._joints = [_entity_part(j) for j in names]
         self._links = [_entity_part(l.name) for l in model.links] if model is not None else []
-        self._state_prefixes: list[str] = []
+        self._shown = [_prefix(p) for p in show_prefixes]     # tabs laid out before their data comes
+        self._state_prefixes: list[str] = list(self._shown)
+        self._effort_prefixes: set[str] = set(self._shown)
+        self._queue: collections.deque = collections.deque()
         self._split_buf = _Columns()
         self._state_bufs: dict[str, _Columns] = {}
         self._pose_buf = _Columns()
+        self._rms = _WindowedRms(int(self.rms_window_s * 1e9), self.n)
         self._last_pose_ns: int | None = None
-        self.error: str | None = None          # set when the background sender failed
+        # caller-side counts (its thread only) and sender-side counts (the sender's only)
+        self.counts = {"queued": 0, "decimated": 0, "overflow": 0, "rejected": 0, "dropped": 0, "reconnects": 0}
+        self.last_rejection: str | None = None
+        self.error: str | None = None          # set when the background sender failed for good
+        self.close_error: str | None = None
+        self._lost_since: float | None = None   # monotonic time the viewer went away
+        self._lost_reason: str | None = None
+        self._next_health = self._next_reconnect = 0.0
+        self._closed = False
         self._split_seen = False
         self._blueprint_split = True
-        self._closed = False
-        self.close_error: str | None = None
         self.path = Path(self.where) if self.kind == "save" else None
+        self.url = self.where if self.kind == "connect" else (
+            f"rerun+http://127.0.0.1:{SPAWN_PORT}/proxy" if self.kind == "spawn" else None)
 
-        self.rec = rr.RecordingStream(app_id, recording_id=uuid.uuid4(), send_properties=True)
+        self.rec = rr.RecordingStream(app_id, recording_id=self.recording_id, send_properties=True)
         # Only the message stamps are time here: no wall-clock or tick timelines.
         self.rec.set_log_time_enabled(False)
         self.rec.set_log_tick_enabled(False)
         self._open_sink()
-        if recording_name:
-            self.rec.send_recording_name(recording_name)
-        self._log_static()
-        self._send_blueprint()
+        self._send_setup()
         self._start_sender()
 
     # ---- setup
+    def _blueprint(self, active_tab: int | None = None) -> rrb.Blueprint:
+        # no force-part tabs for a sink that logs joint states of its own and never a split (the sim)
+        split = self._split_seen or all(p in self._shown for p in self._state_prefixes)
+        self._blueprint_split = split
+        return make_blueprint(self.joint_names, self._state_prefixes, with_pose=self.model is not None,
+                              with_split=split, prismatic=self.prismatic,
+                              effort_prefixes=self._effort_prefixes, window_s=self.window_s,
+                              rms_window_s=self.rms_window_s, active_tab=active_tab)
+
     def _open_sink(self):
-        blueprint = make_blueprint(self.joint_names, with_pose=self.model is not None)
+        blueprint = self._blueprint()
         if self.kind == "save":
             try:
                 self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -325,49 +537,66 @@ class RerunSink:
             except (OSError, RuntimeError) as e:
                 raise RerunSinkError(f"cannot write {self.path}: {e}", field="target") from None
         elif self.kind == "connect":
-            _probe_viewer(self.where)
+            _probe_viewer(self.url)
             try:
-                self.rec.connect_grpc(self.where, default_blueprint=blueprint)
+                self.rec.connect_grpc(self.url, default_blueprint=blueprint)
             except (RuntimeError, ValueError) as e:
-                raise RerunSinkError(f"cannot connect to {self.where}: {e}", field="target") from None
+                raise RerunSinkError(f"cannot connect to {self.url}: {e}", field="target") from None
         else:
             problem = display_problem()
             if problem:
                 raise RerunSinkError(f"'spawn' needs a display: {problem}. Use 'save:<path.rrd>' and "
                                      "open the file later, or 'connect' to a viewer started elsewhere.",
                                      field="target")
-            exe = _viewer_executable()
+            exe = viewer_executable()
+            self.url = f"rerun+http://127.0.0.1:{SPAWN_PORT}/proxy"
             try:
-                rr.spawn(port=SPAWN_PORT, connect=False, executable_path=exe, hide_welcome_screen=True)
+                # with this recording: rerun's own default (the global recording) is disabled here
+                rr.spawn(port=SPAWN_PORT, connect=False, executable_path=exe, hide_welcome_screen=True,
+                         recording=self.rec)
             except (RuntimeError, OSError) as e:
-                raise RerunSinkError(f"cannot spawn the viewer: {e}", field="target") from None
-            url = f"rerun+http://127.0.0.1:{SPAWN_PORT}/proxy"
-            try:
-                _probe_viewer(url)
-            except RerunSinkError:
-                raise RerunSinkError(f"the spawned viewer does not listen at {url} (it could not "
-                                     "open a window?); use 'save:<path.rrd>'", field="target") from None
-            self.rec.connect_grpc(url, default_blueprint=blueprint)
+                raise RerunSinkError(f"cannot spawn the viewer {exe or 'rerun'}: {e}", field="target") from None
+            deadline = time.monotonic() + 10.0
+            while _listening(self.url, 0.5) is not None:
+                if time.monotonic() > deadline:
+                    raise RerunSinkError(f"the spawned viewer ({exe or 'rerun'}) does not listen at "
+                                         f"{self.url} (it could not open a window?); use "
+                                         "'save:<path.rrd>'", field="target")
+                time.sleep(0.1)
+            self.rec.connect_grpc(self.url, default_blueprint=blueprint)
+
+    def _send_setup(self):
+        """What a viewer needs before any sample: the recording's name, the styling, the layout.
+        Sent at start and again to a viewer the sink reconnects to."""
+        self.rec.send_recording_name(self.recording_name)
+        self._log_static()
+        for prefix in self._state_prefixes:
+            self._log_state_static(prefix)
+        self._send_blueprint()
 
     def _send_blueprint(self):
         """The layout of what has been logged (before anything: the force parts and the pose);
         a sink that only ever logs joint states (the sim arm) gets no empty torque tabs."""
-        split = self._split_seen or not self._state_prefixes
-        self._blueprint_split = split
-        self.rec.send_blueprint(make_blueprint(self.joint_names, self._state_prefixes,
-                                               with_pose=self.model is not None, with_split=split),
-                                make_active=True, make_default=True)
+        self.rec.send_blueprint(self._blueprint(), make_active=True, make_default=True)
+
+    def _series(self, path: str, color, name: str, width: float = 1.5):
+        self.rec.log(path, rr.SeriesLines(colors=[color], names=[name], widths=[width]), static=True)
+        if self.markers:
+            self.rec.log(path, rr.SeriesPoints(colors=[color], names=[name], markers=["circle"],
+                                               marker_sizes=[2.0 * width]), static=True)
 
     def _log_static(self):
-        log = self.rec.log
-        for j, name in zip(self._joints, self.joint_names):
+        units = _units(self.prismatic)
+        for k, (j, name, u) in enumerate(zip(self._joints, self.joint_names, units)):
             for part in PARTS:
-                log(f"torque/{j}/{part}", rr.SeriesLines(colors=[PART_COLORS[part]], names=[part],
-                                                         widths=[2.0 if part == "total" else 1.5]),
-                    static=True)
-            log(f"error/{j}", rr.SeriesLines(colors=[ERROR_COLOR], names=[f"{name} error %"]),
-                static=True)
+                self._series(f"torque/{j}/{part}", PART_COLORS[part], f"{part}, {u['force']}", PART_WIDTHS[part])
+            color = JOINT_COLORS[k % len(JOINT_COLORS)]
+            self._series(f"error/{j}", color, f"{name} error, %")
+            self._series(f"error_rms/{j}", color, f"{name} RMS error, %")
+        self.rec.log("tolerance", rr.SeriesLines(colors=[TOLERANCE_COLOR], names=[f"{TOLERANCE_PCT:g} % tolerance"],
+                                                 widths=[1.0]), static=True)
         if self.model is not None:
+            log = self.rec.log
             log("arm", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
             log("arm/base", rr.Points3D([[0.0, 0.0, 0.0]], radii=[0.03], colors=[(90, 90, 90)]),
                 static=True)
@@ -375,72 +604,77 @@ class RerunSink:
                 log(f"arm/{link}", rr.TransformAxes3D(0.08), static=True)
 
     def _log_state_static(self, prefix: str):
-        for j, name in zip(self._joints, self.joint_names):
+        for j, name, u in zip(self._joints, self.joint_names, _units(self.prismatic)):
             for fld in STATE_FIELDS:
-                self.rec.log(f"{prefix}/{j}/{fld}",
-                             rr.SeriesLines(colors=[STATE_COLORS[fld]], names=[f"{name} {fld}"]),
-                             static=True)
+                unit = u["force" if fld == "effort" else fld]
+                label = {"q": "q", "qd": "q̇", "effort": "effort"}[fld]
+                self._series(f"{prefix}/{j}/{fld}", STATE_COLORS[fld], f"{name} {label}, {unit}")
 
-    # ---- logging
+    # ---- logging (the caller's thread: checks, decimation, a queue append)
     def _check_open(self):
         if self._closed:
             raise RerunSinkError("is closed")
         if self.error is not None:
             raise RerunSinkError(f"streaming failed: {self.error}")
 
-    def _note_split(self):
-        if not self._split_seen:
-            self._split_seen = True
-            if not self._blueprint_split:
-                self._send_blueprint()
+    def _keep(self, stream: str, t: int) -> bool:
+        """Decimation by stamp: False when ``stream`` kept a sample less than 1/max_rate_hz ago."""
+        if not self._period_ns:
+            return True
+        last = self._last_kept.get(stream)
+        if last is not None and last <= t < last + self._period_ns:
+            self.counts["decimated"] += 1
+            return False
+        self._last_kept[stream] = t
+        return True
 
-    def _pending(self) -> int:
-        return len(self._split_buf.stamps) + sum(len(b.stamps) for b in self._state_bufs.values())
+    def _enqueue(self, item) -> None:
+        if len(self._queue) >= QUEUE_LIMIT:
+            self.counts["overflow"] += 1      # the sender is stuck: never grow without bound
+            return
+        self._queue.append(item)
+        self.counts["queued"] += 1
+        if len(self._queue) >= FLUSH_ROWS:
+            self._wake.set()
 
-    def log_split(self, stamp_ns: int, split, error_pct=None) -> None:
-        """One computed sample: the four parts per joint (and the §4.2 error, when given)."""
+    def log_split(self, stamp_ns: int, split, error_pct=None) -> bool:
+        """One computed sample: the four parts per joint (and the §4.2 error, when given). Checked
+        here (RerunSinkError naming the field); False when decimated."""
         self._check_open()
         t = _stamp(stamp_ns, "stamp_ns")
         parts = _split_parts(split, self.n, None, "split")
         err = _errors(error_pct, self.n, None, "error_pct")
-        if err is None:
-            err = np.full(self.n, np.nan)
-        self._note_split()
-        with self._lock:
-            self._split_buf.add(t, error=err, **parts)
-            full = self._pending() >= FLUSH_ROWS
-        if full:
-            self._wake.set()
+        if not self._keep("", t):
+            return False
+        self._enqueue(("split", t, parts, err))
+        return True
 
-    def log_joint_state(self, stamp_ns: int, q, qd, effort=None, prefix: str = "sim") -> None:
+    def log_joint_state(self, stamp_ns: int, q, qd, effort=None, prefix: str = "sim") -> bool:
         """A joint state under ``<prefix>/<joint>/{q,qd,effort}``; with a model also the pose."""
         self._check_open()
         t = _stamp(stamp_ns, "stamp_ns")
-        if not isinstance(prefix, str) or not prefix or prefix.strip("/") in ("torque", "error", "arm"):
-            raise RerunSinkError(f"must be a non-empty name other than torque/error/arm, got {prefix!r}",
-                                 field="prefix")
-        prefix = "/".join(_entity_part(p) for p in prefix.strip("/").split("/") if p)
+        prefix = _prefix(prefix)
         q = _vector(q, self.n, "q")
         qd = _vector(qd, self.n, "qd")
-        eff = np.full(self.n, np.nan) if effort is None else _vector(effort, self.n, "effort")
-        if prefix not in self._state_bufs:
-            self._log_state_static(prefix)
-            self._state_prefixes.append(prefix)
-            self._send_blueprint()
-            with self._lock:
-                self._state_bufs[prefix] = _Columns()
-        with self._lock:
-            self._state_bufs[prefix].add(t, q=q, qd=qd, effort=eff)
-            if self.model is not None and (self._last_pose_ns is None or t < self._last_pose_ns
-                                           or t - self._last_pose_ns >= POSE_PERIOD_S * 1e9):
-                self._last_pose_ns = t
-                self._pose_buf.add(t, q=q)
-            full = self._pending() >= FLUSH_ROWS
-        if full:
-            self._wake.set()
+        eff = None if effort is None else _vector(effort, self.n, "effort")
+        if not self._keep(prefix, t):
+            return False
+        self._enqueue(("state", t, prefix, q, qd, eff))
+        return True
+
+    def log_sample(self, stamp_ns: int, inertial, coriolis, gravity, total, error_pct, q, qd,
+                   prefix: str = "state") -> bool:
+        """A node's sample in one call, as plain sequences: the split (and its error) and the state
+        it belongs to. Costs the caller a decimation check and a queue append; the sender thread
+        checks it (a bad sample is counted in counts["rejected"], last_rejection says why)."""
+        self._check_open()
+        if not self._keep("", stamp_ns):
+            return False
+        self._enqueue(("sample", stamp_ns, inertial, coriolis, gravity, total, error_pct, q, qd, prefix))
+        return True
 
     def log_batch(self, stamps_ns, split_batch, error_pct_batch=None) -> None:
-        """Offline data: N samples at once (split parts (N, n)), sent as columns."""
+        """Offline data: N samples at once (split parts (N, n)), sent as columns (not decimated)."""
         self._check_open()
         try:
             stamps = np.asarray(stamps_ns)
@@ -454,15 +688,13 @@ class RerunSink:
         N = stamps.size
         parts = _split_parts(split_batch, self.n, N, "split_batch")
         err = _errors(error_pct_batch, self.n, N, "error_pct_batch")
-        self._note_split()
         self.flush()
         with self._send_lock:
-            self._send_split(stamps.astype(np.int64), parts, err)
+            self._note_split()
+            self._send_split(stamps.astype(np.int64), parts, None if error_pct_batch is None else err)
 
-    # ---- sending: a background thread sends what is buffered every FLUSH_PERIOD_S (rerun's
-    # calls release the GIL, so a 1 kHz caller is not held up by them; measured, see doc/demo.md)
+    # ---- the sender thread: checks queued samples, buffers them, sends columns, minds the viewer
     def _start_sender(self):
-        self._lock = threading.Lock()          # the buffers
         self._send_lock = threading.Lock()     # one sender at a time, so chunks keep their order
         self._wake = threading.Event()
         self._stop = threading.Event()
@@ -475,22 +707,137 @@ class RerunSink:
             self._wake.clear()
             try:
                 self.flush()
+                if self.live:
+                    self._mind_viewer()
             except Exception as e:  # noqa: BLE001 - reported to the caller on its next call
                 self.error = f"{type(e).__name__}: {e}"
                 return
+
+    @property
+    def lost(self) -> bool:
+        """True while a live sink's viewer is gone (samples are dropped until it reconnects)."""
+        return self._lost_since is not None
+
+    @property
+    def status(self) -> str:
+        """One line for diagnostics: where it streams, or why it does not."""
+        if self.error is not None:
+            return f"error: {self.error}"
+        if self._closed:
+            return "closed"
+        c = self.counts
+        tail = f"; {c['decimated']} decimated" if c["decimated"] else ""
+        tail += f", {c['overflow']} over the queue limit" if c["overflow"] else ""
+        tail += f", {c['rejected']} rejected ({self.last_rejection})" if c["rejected"] else ""
+        if self._lost_since is not None:
+            return (f"lost: no viewer at {self.url} for {time.monotonic() - self._lost_since:.0f} s "
+                    f"({self._lost_reason}); reconnecting, {c['dropped']} samples dropped{tail}")
+        if self.kind == "save":
+            return f"saving to {self.path}{tail}"
+        return f"streaming to {self.url}" + (f", {c['reconnects']} reconnect(s)" if c["reconnects"] else "") + tail
+
+    def _mind_viewer(self):
+        now = time.monotonic()
+        if self._lost_since is None:
+            if now < self._next_health:
+                return
+            self._next_health = now + HEALTH_PERIOD_S
+            try:
+                self.rec.flush(timeout_sec=HEALTH_TIMEOUT_S)
+            except RuntimeError as e:
+                self._lost_since, self._lost_reason = now, str(e).split(", uri:")[0]
+                self._next_reconnect = now
+            return
+        if now < self._next_reconnect:
+            return
+        self._next_reconnect = now + RECONNECT_PERIOD_S
+        if _listening(self.url, 0.2) is not None:
+            return
+        self.rec.connect_grpc(self.url, default_blueprint=self._blueprint())
+        self._send_setup()
+        self._lost_since = self._lost_reason = None
+        self.counts["reconnects"] += 1
+        self._next_health = now + HEALTH_PERIOD_S
+
+    def _note_split(self):
+        if not self._split_seen:
+            self._split_seen = True
+            if not self._blueprint_split:
+                self._send_blueprint()
+
+    def _new_prefix(self, prefix: str, with_effort: bool):
+        if prefix not in self._state_bufs:
+            self._state_bufs[prefix] = _Columns()
+            if prefix not in self._state_prefixes:
+                self._log_state_static(prefix)
+                self._state_prefixes.append(prefix)
+            if with_effort and prefix not in self._effort_prefixes:
+                self._effort_prefixes.add(prefix)
+            self._send_blueprint()
+
+    def _take_state(self, t: int, prefix: str, q, qd, eff):
+        self._new_prefix(prefix, eff is not None)
+        self._state_bufs[prefix].add(t, q=q, qd=qd, effort=np.full(self.n, np.nan) if eff is None else eff)
+        if self.model is not None and (self._last_pose_ns is None or t < self._last_pose_ns
+                                       or t - self._last_pose_ns >= POSE_PERIOD_S * 1e9):
+            self._last_pose_ns = t
+            self._pose_buf.add(t, q=q)
+
+    def _take(self, item):
+        kind = item[0]
+        if kind == "split":
+            _, t, parts, err = item
+            self._note_split()
+            self._split_buf.add(t, error=err, **parts)
+        elif kind == "state":
+            self._take_state(*item[1:])
+        else:
+            _, t, inertial, coriolis, gravity, total, error_pct, q, qd, prefix = item
+            try:
+                t = _stamp(t, "stamp_ns")
+                parts = _split_parts(_Parts(inertial, coriolis, gravity, total), self.n, None, "split")
+                err = _errors(error_pct, self.n, None, "error_pct")
+                q, qd, prefix = _vector(q, self.n, "q"), _vector(qd, self.n, "qd"), _prefix(prefix)
+            except RerunSinkError as e:
+                self.counts["rejected"] += 1
+                self.last_rejection = str(e)
+                return
+            self._note_split()
+            self._split_buf.add(t, error=err, **parts)
+            self._take_state(t, prefix, q, qd, None)
+
+    def flush(self) -> None:
+        """Check and send every queued sample now (the background thread does this on its own)."""
+        with self._send_lock:
+            queue = self._queue
+            while queue:
+                self._take(queue.popleft())
+            split = self._split_buf.take() if self._split_buf.stamps else None
+            states = {p: b.take() for p, b in self._state_bufs.items() if b.stamps}
+            pose = self._pose_buf.take() if self._pose_buf.stamps else None
+            if self._lost_since is not None:      # nobody to send to: count, keep the RMS window going
+                if split is not None:
+                    self.counts["dropped"] += len(split[0])
+                    self._rms(split[0], split[1]["coriolis"], split[1]["total"])
+                return
+            self._send_buffered(split, states, pose)
 
     def _time(self, stamps):
         return [rr.TimeColumn(TIMELINE, timestamp=np.asarray(stamps, dtype="datetime64[ns]"))]
 
     def _send_split(self, stamps, parts, err):
         idx = self._time(stamps)
+        rms = self._rms(stamps, parts["coriolis"], parts["total"])
         for i, j in enumerate(self._joints):
             for part in PARTS:
                 self.rec.send_columns(f"torque/{j}/{part}", indexes=idx,
                                       columns=rr.Scalars.columns(scalars=parts[part][:, i]))
             if err is not None:
-                self.rec.send_columns(f"error/{j}", indexes=idx,
-                                      columns=rr.Scalars.columns(scalars=err[:, i]))
+                self.rec.send_columns(f"error/{j}", indexes=idx, columns=rr.Scalars.columns(scalars=err[:, i]))
+            self.rec.send_columns(f"error_rms/{j}", indexes=idx, columns=rr.Scalars.columns(scalars=rms[:, i]))
+        ends = np.array([stamps.min(), stamps.max()])
+        self.rec.send_columns("tolerance", indexes=self._time(ends),
+                              columns=rr.Scalars.columns(scalars=np.full(2, TOLERANCE_PCT)))
 
     def _send_pose(self, stamps, q):
         from ..dynamics import link_transforms
@@ -502,17 +849,8 @@ class RerunSink:
         origins = np.concatenate([np.zeros((len(stamps), 1, 3)), H[:, :, :3, 3]], axis=1)
         for t, pts in zip(stamps, origins):   # a strip per sample (few: the pose is throttled)
             self.rec.set_time(TIMELINE, timestamp=np.datetime64(int(t), "ns"))
-            self.rec.log("arm/skeleton", rr.LineStrips3D([pts], radii=[0.01], colors=[(70, 70, 200)]))
+            self.rec.log("arm/skeleton", rr.LineStrips3D([pts], radii=[0.01], colors=[(120, 120, 255)]))
         self.rec.reset_time()
-
-    def flush(self) -> None:
-        """Send every buffered sample now (the background thread does this on its own)."""
-        with self._send_lock:
-            with self._lock:
-                split = self._split_buf.take() if self._split_buf.stamps else None
-                states = {p: b.take() for p, b in self._state_bufs.items() if b.stamps}
-                pose = self._pose_buf.take() if self._pose_buf.stamps else None
-            self._send_buffered(split, states, pose)
 
     def _send_buffered(self, split, states, pose) -> None:
         if split is not None:
@@ -533,7 +871,7 @@ class RerunSink:
             self._send_pose(stamps, v["q"])
 
     def close(self) -> None:
-        """Send what is buffered, finish the file (or the connection). Idempotent."""
+        """Send what is queued, finish the file (or the connection). Idempotent; never raises."""
         if self._closed:
             return
         self._closed = True
@@ -630,5 +968,6 @@ def blueprint_views(path) -> set[tuple[str, str, str]]:
     return {(v["class"], v.get("origin", ""), v.get("name", "")) for v in views.values() if v.get("class")}
 
 
-__all__ = ["RerunSink", "RerunSinkError", "parse_target", "make_blueprint", "read_scalars",
-           "read_entities", "has_blueprint", "blueprint_views", "disable_telemetry", "PARTS", "TIMELINE", "DEFAULT_URL"]
+__all__ = ["RerunSink", "RerunSinkError", "parse_target", "connect_url", "make_blueprint", "blueprint_tab_names",
+           "read_scalars", "read_entities", "has_blueprint", "blueprint_views", "disable_telemetry",
+           "viewer_executable", "PARTS", "TIMELINE", "DEFAULT_URL", "TOLERANCE_PCT"]
