@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 
@@ -50,7 +51,7 @@ def test_record_and_rerun_save(ros, tmp_path, rng):
             sent.append((t, q, qd))
         values = client.wait_diag(lambda v: True)
         assert values["recorder"].startswith("recording to"), values["recorder"]
-        assert values["rerun"] == f"save:{rrd}"
+        assert values["rerun"] == f"saving to {rrd}"
         rc, _ = proc.stop(signal.SIGTERM)
         assert rc == 0, proc.log()
     finally:
@@ -132,3 +133,60 @@ def test_unwritable_bag_dir_and_absent_viewer_do_not_stop_the_node(ros, tmp_path
     finally:
         client.close()
         proc.close()
+
+
+def test_a_lost_viewer_shows_in_diagnostics_and_a_new_one_is_streamed_to(ros, tmp_path, rng):
+    """rerun:=connect:<port> to a real viewer process (the rerun executable, saving what it gets);
+    the viewer stops: /diagnostics says lost, WARN; a new one starts on the port: the node
+    reconnects by itself and the new viewer gets styling, layout and samples."""
+    import socket
+
+    from test_viz_rerun import SavingViewer, _wait_rows
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    first = SavingViewer(tmp_path / "first.rrd", port)
+    second = None
+    ns = unique_ns()
+    proc = NodeProcess("-p", f"rerun:=connect:{port}", "-p", "diagnostics_period:=0.2", ns=ns)
+    client = Client(ns)
+    try:
+        client.wait_connected(proc)
+        stamps = Stamps(time.time_ns())
+        client.warm_up(lambda t: client.publish_js(NAMES, np.zeros(6), np.zeros(6), t), stamps)
+
+        def feed_until(pred, timeout_s=120.0):
+            # samples at ~20 Hz while waiting for diagnostics that satisfy pred
+            deadline = time.monotonic() + timeout_s
+            while True:
+                client.publish_js(NAMES, rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6), stamps.fresh())
+                client.spin_until(lambda: False, 0.05)
+                if client.diagnostics and pred(client.diag_values()):
+                    return dict(client.diag_values(), _level=client.diagnostics[-1].level)
+                assert time.monotonic() < deadline, client.diag_values()
+        values = feed_until(lambda v: v["rerun"].startswith("streaming to"))
+        assert values["rerun"] == f"streaming to rerun+http://127.0.0.1:{port}/proxy"
+        first.stop()
+        values = feed_until(lambda v: v["rerun"].startswith("lost"))
+        assert f"no viewer at rerun+http://127.0.0.1:{port}/proxy" in values["rerun"]
+        assert values["_level"] == DiagnosticStatus.WARN and "dropped" in values["rerun"]
+        second = SavingViewer(tmp_path / "second.rrd", port)
+        values = feed_until(lambda v: "1 reconnect(s)" in v["rerun"])
+        t_after = stamps.fresh()
+        client.publish_js(NAMES, np.zeros(6), np.zeros(6), t_after)
+        client.wait_outputs(t_after)
+        rc, _ = proc.stop(signal.SIGINT)
+        assert rc == 0, proc.log()
+        _wait_rows(second.path, f"/torque/{NAMES[0]}/total", 1)
+    finally:
+        client.close()
+        proc.close()
+        first.stop()
+        if second is not None:
+            second.stop()
+    from ledyn_ros.viz.rerun_sink import read_entities, read_scalars
+    t = read_scalars(second.path)[f"/torque/{NAMES[0]}/total"][0]
+    assert t_after in set(t)
+    ents = read_entities(second.path)
+    assert ents[f"/torque/{NAMES[0]}/total"]["static"] and "/__properties" in ents

@@ -15,7 +15,6 @@ import sys
 import time
 from dataclasses import dataclass, replace
 
-import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import InertiaStamped
@@ -29,7 +28,7 @@ from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
 
 from ledyn_ros.bags import topics
-from ledyn_ros.dynamics import LedynError, OneState, PayloadError, TorqueSplit, load_model
+from ledyn_ros.dynamics import LedynError, OneState, PayloadError, load_model
 from ledyn_ros.dynamics.metric import coriolis_error_list
 from ledyn_ros.dynamics.urdf_export import hand_frame_name
 from ledyn_ros.dynamics.urdf_model import model_from_urdf
@@ -250,6 +249,7 @@ class InverseDynamicsNode(Node):
 
         if cfg["record"]:
             self._start_recorder(cfg["bag_dir"])
+        self._cfg_rerun_rate, self._cfg_rerun_id = cfg["rerun_max_rate"], cfg["rerun_recording_id"].strip()
         if cfg["rerun"]:
             self._start_rerun(cfg["rerun"])
         arm = self._arm
@@ -581,14 +581,12 @@ class InverseDynamicsNode(Node):
         self._record_outputs(out, t_ns)
         if self._sink is not None:
             try:
-                split = TorqueSplit(np.array(inertial), np.array(coriolis), np.array(gravity), np.array(total))
-                self._sink.log_split(t_ns, split, np.array(error_pct))
-                # the state the torques belong to, and with it the arm's pose in 3D (throttled)
-                self._sink.log_joint_state(t_ns, q, qd, prefix="state")
+                # a decimation check and a queue append: the sink's thread does the rest, with the
+                # state the torques belong to (and with it the arm's pose in 3D, throttled)
+                self._sink.log_sample(t_ns, inertial, coriolis, gravity, total, error_pct, q, qd)
             except Exception as exc:  # noqa: BLE001 - a viewer problem must not stop the torques
-                self._sink_status = f"error: {exc}"
                 self.get_logger().error(f"rerun sink failed, streaming stopped: {exc}")
-                self._close_sink()
+                self._close_sink(f"error: {exc}")
         return True
 
     def _record_outputs(self, out, t_ns: int):
@@ -659,12 +657,14 @@ class InverseDynamicsNode(Node):
         kv.append(("payload_from", self._payload_from or "(none)"))
         kv += [("command_terms", ",".join(self._terms)), ("kernels", arm.dynamics.status if arm else "(no model)"),
                ("recorder", self._recorder_status),
-               ("rerun", self._sink_status)]
+               ("rerun", self._sink.status if self._sink is not None else self._sink_status)]
 
         if arm is None:
             level, message = DiagnosticStatus.ERROR, "no model: " + (self._model_error or "waiting for robot_description")
         elif self._recorder_status.startswith("error") or self._model_error:
             level, message = DiagnosticStatus.WARN, self._model_error or f"recorder {self._recorder_status}"
+        elif self._sink is not None and self._sink.lost:
+            level, message = DiagnosticStatus.WARN, "rerun viewer lost (reconnecting)"
         elif st.period_rejected:
             level, message = DiagnosticStatus.WARN, f"{st.period_rejected} message(s) rejected"
         elif st.period_inputs == 0:
@@ -737,16 +737,28 @@ class InverseDynamicsNode(Node):
                 raise RuntimeError("no model yet; rerun needs the joint names at start-up")
             # the 3D pose needs the model's own joint names
             model = arm.bare if arm.names == list(arm.bare.joint_names) else None
-            self._sink = RerunSink(target, arm.names, app_id="ledyn_ros", model=model)
+            shared = self._cfg_rerun_id
+            self._sink = RerunSink(
+                target, arm.names, app_id="ledyn_ros", model=model, prismatic=list(arm.bare.prismatic),
+                recording_name=f"{arm.bare.name} {self.get_fully_qualified_name()} "
+                               f"{time.strftime('%Y-%m-%d %H:%M:%S')}",
+                recording_id=shared or None, max_rate_hz=self._cfg_rerun_rate,
+                # reference points are sparse (a sweep): draw each as a marker too
+                markers=self._state_source == "reference",
+                show_prefixes=("sim",) if shared else ())
         except Exception as exc:  # noqa: BLE001 - ImportError or a viewer that is not there
             self._sink_status = f"error: {exc}"
             self.get_logger().error(f"rerun requested ({target}) but not available: {exc}")
             return
+        if self._sink.note:
+            self.get_logger().warning(f"rerun: {self._sink.note}")
         self._sink_status = target
+        self.get_logger().info(f"rerun: {self._sink.status}")
 
-    def _close_sink(self):
+    def _close_sink(self, status: str | None = None):
         sink, self._sink = self._sink, None
         if sink is not None:
+            self._sink_status = status or sink.status
             try:
                 sink.close()
             except Exception as exc:  # noqa: BLE001

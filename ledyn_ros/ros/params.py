@@ -249,7 +249,8 @@ def _plain_name(what: str):
 
 def _rerun_target(value) -> str | None:
     if value and not (value in ("spawn", "connect") or value.startswith("connect:") or value.startswith("save:")):
-        return f"rerun must be '', 'spawn', 'connect', 'connect:<url>' or 'save:<path.rrd>', got {value!r}"
+        return (f"rerun must be '', 'spawn', 'connect', 'connect:<port>', 'connect:<url>' or 'save:<path.rrd>', "
+                f"got {value!r}")
     return None
 
 
@@ -261,9 +262,16 @@ WARN_PERIOD = Param("warn_period", 5.0, "Least time between two warnings of the 
 EXECUTOR = Param("executor", "events", "Executor the node spins with: rclpy's EventsExecutor (faster) or the "
                  "SingleThreadedExecutor.", choices=EXECUTORS, read_only=True,
                  brief="`events` or `single_threaded`")
-RERUN = Param("rerun", "", "Stream to Rerun: '' (off), 'spawn', 'connect', 'connect:<url>' or "
-              "'save:<path.rrd>'.", read_only=True, check=_rerun_target,
-              brief="`spawn`, `connect[:url]` or `save:<file.rrd>`: live plots")
+RERUN = Param("rerun", "", "Stream to Rerun: '' (off), 'spawn', 'connect', 'connect:<port>', 'connect:<url>' "
+              "or 'save:<path.rrd>'.", read_only=True, check=_rerun_target,
+              brief="`spawn`, `connect[:port or url]` or `save:<file.rrd>`: live plots")
+RERUN_MAX_RATE = Param("rerun_max_rate", 0.0, "Log at most this many samples per second (of stamp time) to "
+                       "Rerun; 0 = every sample. At 1 kHz, 100 keeps the plots and cuts the sink's cost "
+                       "(doc/demo.md).", range=(0.0, 100000.0), read_only=True,
+                       brief="log at most this many samples/s to Rerun (0: all)")
+RERUN_RECORDING_ID = Param("rerun_recording_id", "", "Rerun recording id: the node and the sim arm given the "
+                           "same one write one recording (overlaid in one viewer); empty = a new one per run.",
+                           read_only=True, brief="one Rerun recording for node and sim (empty: a new one)")
 INF = math.inf
 
 # ---- inverse_dynamics ---------------------------------------------------------------------------
@@ -308,6 +316,8 @@ INVERSE_DYNAMICS = Spec("inverse_dynamics", (
     Param("bag_dir", "bags", "Folder of the bags written when record is true (a new, timestamped folder "
           "inverse_dynamics_<time> in it).", read_only=True, brief="where `record` puts its bags"),
     RERUN,
+    RERUN_MAX_RATE,
+    RERUN_RECORDING_ID,
     Param("stamp_future_limit", 60.0, "A state stamped more than this (s) ahead of the node's clock is "
           "rejected (stamp_future); 0 = no limit. Not checked while a simulated clock reads zero.",
           range=(0.0, 1e6), brief="a state stamped further ahead of the node's clock (s) is rejected; 0: off"),
@@ -368,7 +378,10 @@ SIM_ARM = Spec("sim_arm", tuple(replace(p, read_only=True) for p in (
     replace(EXECUTOR, description="Executor: rclpy's EventsExecutor (spun with spin_once) or the "
             "SingleThreadedExecutor."),
     replace(RERUN, description="Stream q, q̇ and the applied effort (under sim/<joint>/…) and the 3D pose to "
-            "Rerun: '' (off), 'spawn', 'connect', 'connect:<url>' or 'save:<path.rrd>'."),
+            "Rerun: '' (off), 'spawn', 'connect', 'connect:<port>', 'connect:<url>' or 'save:<path.rrd>'."),
+    replace(RERUN_MAX_RATE, description="Log at most this many joint states per second (of stamp time) to "
+            "Rerun; 0 = every one."),
+    RERUN_RECORDING_ID,
 )))
 
 # ---- trajectory_publisher -----------------------------------------------------------------------

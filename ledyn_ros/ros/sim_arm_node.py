@@ -139,7 +139,11 @@ class SimArmNode(Node):
         if p["rerun"]:
             try:
                 from ledyn_ros.viz.rerun_sink import RerunSink
-                self.sink = RerunSink(p["rerun"], self.names, app_id="ledyn_sim_arm", model=robot)
+                self.sink = RerunSink(p["rerun"], self.names, app_id="ledyn_ros", model=robot,
+                                      recording_name=f"{robot.name} {self.get_fully_qualified_name()} "
+                                                     f"{time.strftime('%Y-%m-%d %H:%M:%S')}",
+                                      recording_id=p["rerun_recording_id"].strip() or None,
+                                      max_rate_hz=p["rerun_max_rate"])
             except Exception as exc:  # noqa: BLE001 - ImportError, a bad target, no viewer
                 self.get_logger().error(f"rerun '{p['rerun']}' not available, running without it: {exc}")
         self.get_logger().info(
