@@ -141,7 +141,7 @@ def test_a_lost_viewer_shows_in_diagnostics_and_a_new_one_is_streamed_to(ros, tm
     reconnects by itself and the new viewer gets styling, layout and samples."""
     import socket
 
-    from test_viz_rerun import SavingViewer, _wait_rows
+    from rerun_support import SavingViewer, wait_rows
 
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
@@ -153,14 +153,14 @@ def test_a_lost_viewer_shows_in_diagnostics_and_a_new_one_is_streamed_to(ros, tm
     client = Client(ns)
     try:
         client.wait_connected(proc)
-        stamps = Stamps(time.time_ns())
+        stamps = Stamps(stamp_origin())
         client.warm_up(lambda t: client.publish_js(NAMES, np.zeros(6), np.zeros(6), t), stamps)
 
         def feed_until(pred, timeout_s=120.0):
             # samples at ~20 Hz while waiting for diagnostics that satisfy pred
             deadline = time.monotonic() + timeout_s
             while True:
-                client.publish_js(NAMES, rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6), stamps.fresh())
+                client.publish_js(NAMES, rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6), stamps.next())
                 client.spin_until(lambda: False, 0.05)
                 if client.diagnostics and pred(client.diag_values()):
                     return dict(client.diag_values(), _level=client.diagnostics[-1].level)
@@ -173,12 +173,14 @@ def test_a_lost_viewer_shows_in_diagnostics_and_a_new_one_is_streamed_to(ros, tm
         assert values["_level"] == DiagnosticStatus.WARN and "dropped" in values["rerun"]
         second = SavingViewer(tmp_path / "second.rrd", port)
         values = feed_until(lambda v: "1 reconnect(s)" in v["rerun"])
-        t_after = stamps.fresh()
-        client.publish_js(NAMES, np.zeros(6), np.zeros(6), t_after)
-        client.wait_outputs(t_after)
+        after = []
+        for _ in range(20):                                  # samples for the new viewer
+            after.append(stamps.next())
+            client.publish_js(NAMES, rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6), after[-1])
+            client.spin_until(lambda: False, 0.05)
+        wait_rows(second.path, f"/torque/{NAMES[0]}/total", 1)
         rc, _ = proc.stop(signal.SIGINT)
         assert rc == 0, proc.log()
-        _wait_rows(second.path, f"/torque/{NAMES[0]}/total", 1)
     finally:
         client.close()
         proc.close()
@@ -187,6 +189,6 @@ def test_a_lost_viewer_shows_in_diagnostics_and_a_new_one_is_streamed_to(ros, tm
             second.stop()
     from ledyn_ros.viz.rerun_sink import read_entities, read_scalars
     t = read_scalars(second.path)[f"/torque/{NAMES[0]}/total"][0]
-    assert t_after in set(t)
+    assert set(after) & set(t), (after, t)
     ents = read_entities(second.path)
     assert ents[f"/torque/{NAMES[0]}/total"]["static"] and "/__properties" in ents

@@ -14,6 +14,7 @@ import pytest
 from ledyn_ros.dynamics import link_transforms, load_model, split_torques
 from ledyn_ros.viz import RerunSink, RerunSinkError, has_blueprint, parse_target, read_entities, read_scalars
 from ledyn_ros.viz import rerun_sink
+from rerun_support import SavingViewer, real_viewer, wait_rows
 
 pytestmark = pytest.mark.timeout(120)   # a sink that hangs (spawn, connect) fails here
 
@@ -560,60 +561,13 @@ def test_a_viewer_that_does_not_come_up_is_an_error_not_a_hang(tmp_path, monkeyp
 
 # ---- real viewer processes: the rerun executable of the rerun-sdk wheel -----------------------
 
-def _real_viewer():
-    exe = rerun_sink.viewer_executable()
-    assert exe, "rerun-sdk ships its viewer binary (rerun_cli/rerun)"
-    return exe
-
-
-def _wait_listening(port, timeout_s=60.0):
-    deadline = time.monotonic() + timeout_s
-    while rerun_sink._listening(f"rerun+http://127.0.0.1:{port}/proxy", 0.2) is not None:
-        assert time.monotonic() < deadline, f"nothing listens on {port}"
-        time.sleep(0.1)
-
-
-def _wait_rows(path, entity, n, timeout_s=60.0):
-    """Until ``path`` (written by a running viewer) holds ``n`` rows of ``entity``: a viewer
-    stopped right after the sender's flush was acknowledged may not have written them yet."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            if len(read_scalars(path).get(entity, ((),))[0]) >= n:
-                return
-        except (OSError, ValueError, RuntimeError):
-            pass                                    # not a readable file yet
-        assert time.monotonic() < deadline, f"{path} never got {n} rows of {entity}"
-        time.sleep(0.2)
-
-
-class SavingViewer:
-    """``rerun --save FILE --port P``: the real viewer executable, receiving over gRPC like a
-    viewer and writing what it got to a file (no window needed), stopped with SIGINT."""
-
-    def __init__(self, path, port):
-        self.path = path
-        self.proc = subprocess.Popen([_real_viewer(), "--save", str(path), "--port", str(port)],
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        _wait_listening(port)
-
-    def stop(self):
-        import signal
-        self.proc.send_signal(signal.SIGINT)
-        try:
-            self.proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-
-
 def test_spawn_starts_the_viewer_executable_and_streams_to_it(tmp_path, monkeypatch):
     """spawn runs the wheel's viewer binary with the sink's port and connects this recording to it.
     No window can open here, so the executable is started through a shim that records its command
     line and then execs the real binary with the same arguments plus --save (the viewer's own
     headless mode: it serves gRPC as a viewer does and writes what it receives)."""
     import psutil
-    real = _real_viewer()
+    real = real_viewer()
     out, argv = tmp_path / "spawned.rrd", tmp_path / "argv"
     shim = tmp_path / "rerun"
     shim.write_text(f'#!/bin/sh\necho "$$ $*" >> {argv}\nexec {real} "$@" --save {out}\n')
@@ -636,7 +590,7 @@ def test_spawn_starts_the_viewer_executable_and_streams_to_it(tmp_path, monkeypa
             sink.log_split(T0 + i * 10_000_000, s)
         sink.close()
         assert sink.close_error is None
-        _wait_rows(out, f"/torque/{m.joint_names[0]}/total", 5)
+        wait_rows(out, f"/torque/{m.joint_names[0]}/total", 5)
     finally:
         sink.close()
         if viewer is not None:
@@ -670,7 +624,7 @@ def test_a_lost_viewer_is_reported_and_a_new_one_gets_styling_blueprint_and_data
                 i += 1
                 time.sleep(0.01)
         log_until(lambda: i >= 20)
-        _wait_rows(first.path, f"/torque/{m.joint_names[0]}/total", 20)
+        wait_rows(first.path, f"/torque/{m.joint_names[0]}/total", 20)
         first.stop()                                           # the viewer goes away
         log_until(lambda: sink.lost)
         assert sink.status.startswith(f"lost: no viewer at rerun+http://127.0.0.1:{port}/proxy")
@@ -682,7 +636,7 @@ def test_a_lost_viewer_is_reported_and_a_new_one_gets_styling_blueprint_and_data
         resumed = i
         log_until(lambda: i >= resumed + 20)
         sink.close()
-        _wait_rows(second.path, f"/torque/{m.joint_names[0]}/total", 20)
+        wait_rows(second.path, f"/torque/{m.joint_names[0]}/total", 20)
     finally:
         if sink is not None:
             sink.close()
