@@ -308,3 +308,62 @@ def test_locked_refuses_what_cannot_be_held():
         load(text, tip=tip, locked={"panda_finger_joint2": 0.01})
     with pytest.raises(ModelError, match=r"joint 'panda_finger_joint1'.*must be finite"):
         load(text, tip=tip, locked={"panda_finger_joint1": float("inf")})
+
+
+def test_payload_on_any_link_of_a_tree():
+    """PR2's whole tree with a payload in the left gripper's tool frame (not its last link):
+    against Pinocchio with the payload fixed there."""
+    text = description(TREES["pr2"])
+    m = load(text)
+    assert "l_gripper_tool_frame" in m.payload_frames and "r_gripper_tool_frame" in m.payload_frames
+    I = np.diag([0.002, 0.003, 0.004])
+    loaded = m.with_payload(2.0, com=(0.05, 0.0, 0.01), inertia=I, frame="l_gripper_tool_frame")
+    assert loaded.payload_index != len(loaded.links) - 1
+    q, qd, qdd = states(m.n, 4, seed=5)
+    ref = pin_parts(payload_on(text, "l_gripper_tool_frame", 2.0, (0.05, 0.0, 0.01), I), m.joint_names, q, qd, qdd,
+                    mimic=mimic_of(m))
+    for p in PARTS:
+        assert rel_err(getattr(split_torques(loaded, q, qd, qdd), p), ref[p]) < 1e-9, p
+    assert rel_err(split_torques(m, q, qd, qdd).total, ref["total"]) > 1e-4
+    # another payload on the same link shares the kernel; the bare model's differs (last link symbolic)
+    from ledyn_ros.dynamics.newton_euler import kernels
+    again = m.with_payload(0.5, frame="l_gripper_palm_link")
+    assert kernels(again).split is kernels(loaded).split
+    assert kernels(m).split is not kernels(loaded).split
+
+
+def test_held_chain_on_the_tree_equals_the_folded_chain():
+    """The node's way to follow held joints that move: the tree's kernel with the chain's state
+    and the held joints at their positions (zero velocity) equals the chain folded there."""
+    from ledyn_ros.dynamics.held import HeldChain
+    text = description(CHAINS["pr2_right_arm"][0])
+    tree = load(text)
+    q, qd, qdd = states(8, 3, seed=21)
+    for held in ({}, {"l_shoulder_lift_joint": 0.8, "head_pan_joint": -0.4, "r_gripper_l_finger_joint": 0.3}):
+        chain = load(text, tip="r_gripper_palm_link", locked=held)
+        arm = HeldChain(load(text, tip="r_gripper_palm_link"), tree)
+        assert set(arm.held_names) == set(tree.joint_names) - set(chain.joint_names)
+        arm.hold(list(held.items()) + [("no_such_joint", 1.0), ("l_elbow_flex_joint", float("nan"))])
+        assert all(arm.held()[j] == v for j, v in held.items())
+        for k in range(3):
+            ref = split_torques(chain, q[k], qd[k], qdd[k])
+            parts = arm.split(q[k].tolist(), qd[k].tolist(), qdd[k].tolist())
+            for p in PARTS:
+                assert rel_err(np.array(getattr(parts, p)), getattr(ref, p)) < 1e-9, p
+            assert rel_err(np.array(arm.total(q[k].tolist(), qd[k].tolist(), qdd[k].tolist())), ref.total) < 1e-9
+
+
+def test_paper_payload_on_a_held_chain():
+    """The node's eq. 18 on a chain that holds joints: the same load as a rigid body on the tree."""
+    from ledyn_ros.dynamics.held import HeldChain, paper_payload_as_rigid
+    text = description(CHAINS["panda"][0])
+    chain, tree = load(text, tip="panda_hand_tcp"), load(text)
+    paper = chain.with_payload(2.0, payload_model="paper")
+    com, I = paper_payload_as_rigid(chain, 2.0)
+    np.testing.assert_allclose(chain.with_payload(2.0, com=com, inertia=I).links[-1].J, paper.links[-1].J,
+                               rtol=0, atol=1e-14)
+    arm = HeldChain(paper, tree.with_payload(2.0, com=com, inertia=I, frame="panda_hand_tcp"))
+    q, qd, qdd = states(7, 3, seed=4)
+    for k in range(3):
+        ref = split_torques(paper, q[k], qd[k], qdd[k]).total
+        assert rel_err(np.array(arm.total(q[k].tolist(), qd[k].tolist(), qdd[k].tolist())), ref) < 1e-9

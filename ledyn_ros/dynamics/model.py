@@ -23,6 +23,7 @@ PAYLOAD_MODELS = ("rigid_body", "paper")   # how a payload joins the last link (
 
 # Relative tolerance of the physical checks on an inertia tensor (symmetry, PSD, triangle inequality).
 INERTIA_RTOL = 1e-9
+GYRATION_FLOOR = 1e-3     # m: the least radius of gyration the tolerance above is taken of
 
 
 def _frozen(a) -> np.ndarray:
@@ -64,7 +65,9 @@ def check_inertial(mass, com, inertia, fail, slack: float = 0.0):
         fail("inertia", f"must be 3x3, got shape {I.shape}")
     if not np.all(np.isfinite(I)):
         fail("inertia", "must be finite")
-    scale = max(float(np.abs(I).max()), 1e-300)
+    # rounding slack relative to the tensor, and never less than that of a body of this mass with
+    # a 1 mm radius of gyration (a point mass written as -5e-20, as real descriptions have)
+    scale = max(float(np.abs(I).max()), m * GYRATION_FLOOR ** 2, 1e-300)
     if np.abs(I - I.T).max() > INERTIA_RTOL * scale:
         fail("inertia", f"must be symmetric, got {I.tolist()}")
     lam = np.linalg.eigvalsh(0.5 * (I + I.T))
@@ -168,8 +171,8 @@ class RobotModel:
     convention: str = "general"
     payload: Payload | None = None
     bare_links: tuple | None = field(default=None, repr=False)   # the links without payload
-    # frames a payload may be given in: name -> 4x4 pose in the last link's frame (None: that
-    # frame alone, under the last link's name); see with_payload
+    # frames a payload may be given in: name -> (index of the link it is fixed to, 4x4 pose in that
+    # link's frame); None: the last link's frame alone, under its name. See with_payload
     frames: dict | None = field(default=None, repr=False)
     warnings: tuple = field(default=(), repr=False)              # what loading let through, worded
     # moving joints of the description held rigid in the model (folded into a body): name -> position
@@ -180,6 +183,7 @@ class RobotModel:
     # per joint None, or (master, multiplier, offset) for a mimic joint: q = multiplier·q_master +
     # offset (master: the index of a joint that mimics none), likewise q̇, q̈ without the offset
     mimic: tuple | None = None
+    payload_link: int | None = None    # the link carrying the payload (None: the last one)
 
     def __post_init__(self):
         if len(self.joints) != len(self.links):
@@ -253,16 +257,23 @@ class RobotModel:
         """Names of the frames ``with_payload(frame=)`` accepts, the last link frame first."""
         return tuple(self.frames) if self.frames else (self.links[-1].name,)
 
-    def frame_pose(self, frame: str | None) -> np.ndarray:
-        """Pose (4x4) of payload frame ``frame`` in the last link's frame; raises PayloadError
-        listing the accepted frames for any other."""
+    @property
+    def payload_index(self) -> int:
+        """The index of the link that carries the payload (the one ``with_payload`` changes)."""
+        return len(self.links) - 1 if self.payload_link is None else self.payload_link
+
+    def frame_pose(self, frame: str | None) -> tuple:
+        """(index of the link, pose 4x4 in that link's frame) of payload frame ``frame`` (None:
+        the last link's frame); raises PayloadError listing the accepted frames for any other."""
+        last = len(self.links) - 1
         if frame is None or (not self.frames and frame == self.links[-1].name):
-            return np.eye(4)
+            return last, np.eye(4)
         if not self.frames or frame not in self.frames:
             raise PayloadError(f"'{frame}' is not a frame rigidly attached to the last moving link "
                                f"'{self.links[-1].name}'; accepted: {', '.join(self.payload_frames)}",
                                field="frame")
-        return np.asarray(self.frames[frame], dtype=float)
+        k, T = self.frames[frame]
+        return int(k), np.asarray(T, dtype=float)
 
     @property
     def total_mass(self) -> float:
@@ -286,9 +297,9 @@ class RobotModel:
         payload_model="rigid_body": a body with its COM ``com`` and inertia about that COM
             ``inertia`` (3x3, default zero: a point mass), given in ``frame`` (default: the last
             link's frame; else one of ``payload_frames``, e.g. a URDF tool frame fixed to the last
-            moving link: COM and inertia are moved into the last link's frame, c' = R c + p,
-            I' = R I Rᵀ), joined to the last link by the parallel-axis theorem. Pseudo-inertias
-            add: J_n' = J_n + J_load.
+            moving link, or on a tree a frame fixed to any link: COM and inertia are moved into
+            that link's frame, c' = R c + p, I' = R I Rᵀ), joined to it by the parallel-axis
+            theorem. Pseudo-inertias add: J_n' = J_n + J_load.
         payload_model="paper": the report's eq. 18, J_n' = (m_n + m_load)/m_n · J_n — the load
             takes the last link's COM and radii of gyration; ``com`` and ``inertia`` must be left
             at defaults.
@@ -301,9 +312,9 @@ class RobotModel:
         def fail(fld, msg):
             raise PayloadError(msg, field=fld)
 
-        T = self.frame_pose(frame)
+        k, T = self.frame_pose(frame)
         m, c, I = check_inertial(mass, com, inertia, fail)
-        last = self.bare_links[-1]
+        last = self.bare_links[k]
         if m == 0.0 and payload_model == "rigid_body" and not np.any(I):
             return self.without_payload()
         if payload_model == "paper":
@@ -319,11 +330,12 @@ class RobotModel:
         mn, cn, In = inertial_from_pseudo(J)
         loaded = Link(last.name, mn, _frozen(cn), _frozen(0.5 * (In + In.T)))
         payload = Payload(m, _frozen(c), _frozen(I), payload_model, frame) if m > 0 else None
-        return dataclasses.replace(self, links=self.bare_links[:-1] + (loaded,), payload=payload,
-                                   bare_links=self.bare_links)
+        links = self.bare_links[:k] + (loaded,) + self.bare_links[k + 1:]
+        return dataclasses.replace(self, links=links, payload=payload, bare_links=self.bare_links,
+                                   payload_link=None if k == len(links) - 1 else k)
 
     def without_payload(self) -> "RobotModel":
-        return dataclasses.replace(self, links=self.bare_links, payload=None)
+        return dataclasses.replace(self, links=self.bare_links, payload=None, payload_link=None)
 
     def carrying(self, payload_model: str, mass: float, com=(0.0, 0.0, 0.0), inertia=None,
                  frame: str | None = None) -> "RobotModel":

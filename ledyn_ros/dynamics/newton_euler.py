@@ -23,7 +23,8 @@ coordinates' (eq. 2 in those coordinates).
 The algorithm is run once per arm on symbols (``symbolic.py``), which folds the arm's structural
 zeros and ones away; the result is cached straight-line code evaluated on floats (one state,
 ``one_state.py``), in machine code over a batch, or on numpy arrays (``jit.py`` says which).
-The last link's ten inertial parameters stay symbolic, so a payload change needs no recompiling.
+The payload link's ten inertial parameters (the last link's, unless the payload is given in a
+frame fixed to another link of a tree) stay symbolic, so a payload change needs no recompiling.
 """
 from __future__ import annotations
 
@@ -127,9 +128,10 @@ ZERO6 = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
 
 
 def payload_vector(model) -> tuple:
-    """The last link's parameters in kernel argument order: m, hx, hy, hz, Ixx, Iyy, Izz, Ixy, Ixz, Iyz
+    """The payload link's parameters in kernel argument order: m, hx, hy, hz, Ixx, Iyy, Izz, Ixy, Ixz, Iyz
     (mass, first moment and inertia about the origin of the last joint's frame)."""
-    m, h, I = _link_in_joint_frame(model.joints[-1], model.links[-1])
+    k = model.payload_index
+    m, h, I = _link_in_joint_frame(model.joints[k], model.links[k])
     return (m, h[0], h[1], h[2], I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2])
 
 
@@ -185,7 +187,7 @@ def _link_in_joint_frame(joint, link):
 
 
 def _symbols(model):
-    """The kernel's inputs (q, qd, qdd of the n coordinates, the last link's ten parameters, in
+    """The kernel's inputs (q, qd, qdd of the n coordinates, the payload link's ten parameters, in
     this order) on a new graph, as q, qd, qdd of every joint (a mimic joint's are its master's,
     scaled and offset), and every link's spatial inertia in its joint's frame (constants, the
     last symbolic)."""
@@ -208,11 +210,11 @@ def _symbols(model):
         q, qd, qdd = qs, qds, qdds
     pay = [g.input(nm) for nm in ("m", "hx", "hy", "hz", "ixx", "iyy", "izz", "ixy", "ixz", "iyz")]
     inertias = []
-    for joint, link in zip(model.joints[:-1], model.links[:-1]):
+    for joint, link in zip(model.joints, model.links):
         m, h, Ib = _link_in_joint_frame(joint, link)
         inertias.append((m, _const_vec(h), _const_mat(Ib)))
-    m, hx, hy, hz, ixx, iyy, izz, ixy, ixz, iyz = pay
-    inertias.append((m, (hx, hy, hz), ((ixx, ixy, ixz), (ixy, iyy, iyz), (ixz, iyz, izz))))
+    m, hx, hy, hz, ixx, iyy, izz, ixy, ixz, iyz = pay        # the payload link's: symbolic
+    inertias[model.payload_index] = (m, (hx, hy, hz), ((ixx, ixy, ixz), (ixy, iyy, iyz), (ixz, iyz, izz)))
     return g, q, qd, qdd, inertias
 
 
@@ -326,7 +328,11 @@ def _fingerprint(model) -> str:
         h.update(j.type.encode())
         for a in (j.pre, j.axis, j.post, [j.offset]):
             h.update(np.asarray(a, dtype=float).tobytes())
-    for link in model.links[:-1]:
+    if model.payload_link is not None:
+        h.update(f"payload link {model.payload_link}".encode())
+    for k, link in enumerate(model.links):
+        if k == model.payload_index:
+            continue
         for a in ([link.mass], link.com, link.inertia):
             h.update(np.asarray(a, dtype=float).tobytes())
     return h.hexdigest()

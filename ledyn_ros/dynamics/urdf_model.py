@@ -10,8 +10,8 @@ children in document order (parents first, ``model.parents``), each link in its 
 joints (on a tree or a chain) follow their master, q = multiplier·q_master + offset (likewise q̇,
 q̈), their force folded onto the master's; they are bodies but no coordinates (``model.joint_names``
 are the coordinates). A floating or planar joint is refused: a fixed base is assumed. The rest of
-this docstring is about chains; a tree takes the same rules wherever they apply (a tree's payload
-frames are those fixed to its last link in model order).
+this docstring is about chains; a tree takes the same rules wherever they apply (a payload may be
+given in a frame fixed to any of its links: ``with_payload(frame=)``).
 
 How a URDF chain becomes a :class:`~ledyn_ros.dynamics.model.RobotModel` (see also doc/urdf.md):
 
@@ -443,7 +443,7 @@ def _below(root, children, joints) -> list:
     return out
 
 
-def _mimic_table(joints, w):
+def _mimic_table(joints, yjoints, w):
     """Per model joint None or (master index, multiplier, offset), a master that mimics none
     (a mimic of a mimic composes: q = a·(b·q_m + c) + d)."""
     index = {jd["name"]: i for i, jd in enumerate(joints)}
@@ -452,6 +452,8 @@ def _mimic_table(joints, w):
         mim, mult, off, seen = jd["mimic"], 1.0, 0.0, {jd["name"]}
         while mim is not None:
             master = mim.joint
+            if master not in yjoints or yjoints[master].type not in MOVING_TYPES:
+                w.joint(jd["name"], f"mimics '{master}', which is no moving joint of the robot", "mimic")
             if master not in index:
                 w.joint(jd["name"], f"mimics joint '{master}', which is not a joint of the model: choose "
                                     "root and tip so that both are on the chain, or neither", "mimic")
@@ -636,7 +638,8 @@ def model_from_urdf(source, root=None, tip=None, name=None, gravity=(0.0, 0.0, -
                    field=fld)
     root = _default_root(link_names, parent_joint, w) if root is None else root
     tip = _default_tip(root, children, parent_joint, yjoints, w) if tip is None else tip
-    if tip is None:                              # the whole tree below root
+    tree = tip is None
+    if tree:                                     # the whole tree below root
         coords = set(_below(root, children, yjoints)) - {jn for jn, j in yjoints.items() if j.type == "fixed"}
     else:
         path = _path(root, tip, parent_joint, yjoints, w)
@@ -646,16 +649,20 @@ def model_from_urdf(source, root=None, tip=None, name=None, gravity=(0.0, 0.0, -
     if not joints:
         w.fail(f"no revolute, continuous or prismatic joint between root '{root}' and tip '{tip}'",
                field="tip")
-    mimic = _mimic_table(joints, w)
+    mimic = _mimic_table(joints, yjoints, w)
     if tip is None:
-        tip = yjoints[joints[-1]["name"]].child  # a tree's payload frames: those of its last link
+        tip = yjoints[joints[-1]["name"]].child  # a tree's default payload frame: its last link
 
     # the last link is expressed in the tip's frame: post = pose of the tip in that link's frame
     T = frames[-1][tip]
     T_inv = inverse(T)
     bodies[-1] = [(n, T_inv @ Tp, m, I, prob) for n, Tp, m, I, prob in bodies[-1]]
-    tip_frames = {tip: np.eye(4)}
-    tip_frames.update((n, T_inv @ Tf) for n, Tf in frames[-1].items() if n != tip)
+    last = len(joints) - 1
+    tip_frames = {tip: (last, np.eye(4))}
+    tip_frames.update((n, (last, T_inv @ Tf)) for n, Tf in frames[-1].items() if n != tip)
+    if tree:                                     # a payload may go in a frame fixed to any link
+        for k in range(last):
+            tip_frames.update((n, (k, Tf)) for n, Tf in frames[k].items())
     notes = []
     if folded:
         notes.append("moving joints off the chain held rigid and folded into the body they hang from: "
@@ -674,5 +681,5 @@ def model_from_urdf(source, root=None, tip=None, name=None, gravity=(0.0, 0.0, -
         warnings.warn(f"{src}: {note}", ModelWarning, stacklevel=2)
     return RobotModel(str(name) if name is not None else robot.name, tuple(model_joints),
                       tuple(model_links), _ro(g), source=src, convention="urdf",
-                      frames={n: _ro(Tf) for n, Tf in tip_frames.items()}, warnings=tuple(notes),
+                      frames={n: (k, _ro(Tf)) for n, (k, Tf) in tip_frames.items()}, warnings=tuple(notes),
                       locked={jn: q for jn, q, _ in folded}, parents=tuple(parents), mimic=mimic)

@@ -122,6 +122,28 @@ class JointMatcher:
         return np.array([pos[nm] for nm in self.joint_names], dtype=np.intp)
 
 
+class PresentMatcher:
+    """Where those of ``joint_names`` that a message carries sit in its name list (any may be
+    absent: the joints a chain holds off it); cached per name list like :class:`JointMatcher`."""
+    CACHE_SIZE = 32
+
+    def __init__(self, joint_names):
+        self.joint_names = tuple(joint_names)
+        self._wanted = frozenset(self.joint_names)
+        self._cache: dict[tuple, tuple] = {}
+
+    def pairs(self, names) -> tuple:
+        """((name, index in ``names``), ...) of the joints present."""
+        key = tuple(names)
+        hit = self._cache.get(key)
+        if hit is None:
+            hit = tuple((nm, i) for i, nm in enumerate(key) if nm in self._wanted)
+            if len(self._cache) >= self.CACHE_SIZE:
+                self._cache.clear()
+            self._cache[key] = hit
+        return hit
+
+
 def _pick(values, idx: tuple, n_names: int, field: str, empty_reason: Reason) -> list:
     """The entries ``idx`` of one array field as floats, checked for length and finiteness.
     Plain floats, not numpy: for six joints a list comprehension is several times cheaper."""

@@ -13,6 +13,7 @@ import gc
 import math
 import sys
 import time
+import warnings
 from dataclasses import dataclass, replace
 
 import rclpy
@@ -29,6 +30,9 @@ from trajectory_msgs.msg import JointTrajectory
 
 from ledyn_ros.bags import topics
 from ledyn_ros.dynamics import LedynError, OneState, PayloadError, load_model
+from ledyn_ros.dynamics.errors import ModelWarning
+from ledyn_ros.dynamics.held import HeldChain, paper_payload_as_rigid
+from ledyn_ros.dynamics.loader import urdf_text
 from ledyn_ros.dynamics.metric import coriolis_error_list
 from ledyn_ros.dynamics.urdf_export import hand_frame_name
 from ledyn_ros.dynamics.urdf_model import model_from_urdf
@@ -37,10 +41,13 @@ from . import qos
 from .params import FROM_DESCRIPTION, INVERSE_DYNAMICS
 from .runtime import StartupError, StopFlag, make_executor, run_node
 from .cdr import CommandWriter, EffortStateWriter, JointStateReader
-from .conversions import (AccelerationEstimator, JointMatcher, Reason, Rejected, StampOrder, checked_ns,
+from .conversions import (AccelerationEstimator, JointMatcher, PresentMatcher, Reason, Rejected, StampOrder,
+                          checked_ns,
                           joint_state_lists, payload_arrays, payload_reason, stamp_ns, trajectory_arrays)
 
 NODE_NAME = "inverse_dynamics"
+URDF_DEFAULTS = {"root": None, "tip": None, "gravity": (0.0, 0.0, -9.81), "inertia_tolerance": 0.0}
+URDF_PARAMS = {"root": "root_link", "tip": "tip_link", "gravity": "gravity", "inertia_tolerance": "inertia_tolerance"}
 PARTS = topics.PARTS
 PARAMS = INVERSE_DYNAMICS
 DESCRIPTION_MAX_BYTES = 10 * 1024 * 1024      # a robot_description above this is refused unread
@@ -59,10 +66,11 @@ def bounded(text: str, limit: int = ERROR_MAX_CHARS) -> str:
     return f"{text[:limit]}... [{len(text) - limit} more characters]"
 
 
-def description_model(text):
+def description_model(text, **urdf_options):
     """The model of a robot_description: URDF text only, never a model name or a file path (which
-    ``load_model`` would take), at most DESCRIPTION_MAX_BYTES. Raises LedynError; the message never
-    quotes the text beyond what the URDF parser reports, and is bounded."""
+    ``load_model`` would take), at most DESCRIPTION_MAX_BYTES, loaded with ``urdf_options``
+    (``model_from_urdf``'s root, tip, gravity, inertia_tolerance). Raises LedynError; the message
+    never quotes the text beyond what the URDF parser reports, and is bounded."""
     from ledyn_ros.dynamics import ModelError
     if not isinstance(text, str):
         raise ModelError(f"must be a string, got {type(text).__name__}", source="robot_description")
@@ -70,11 +78,11 @@ def description_model(text):
     if size > DESCRIPTION_MAX_BYTES:
         raise ModelError(f"{size} bytes is more than the {DESCRIPTION_MAX_BYTES} accepted",
                          source="robot_description")
-    if not text.lstrip().startswith("<"):
+    if urdf_text(text) is None:                  # '<' first, after blanks and a byte-order mark
         raise ModelError("is not URDF text (an XML document starting with '<'); model names and file "
                          "paths are not accepted here", source="robot_description")
     try:
-        return model_from_urdf(text.encode("utf-8", errors="replace"))
+        return model_from_urdf(text.encode("utf-8", errors="replace"), **urdf_options)
     except LedynError as exc:
         raise ModelError(bounded(str(exc))) from None
 
@@ -97,10 +105,12 @@ class Arm:
     frames: tuple                  # frame_ids a payload may be given in
     payload: tuple | None = None   # (mass, com, inertia, frame_id) of the last good payload message
     payload_model: str = "rigid_body"
-    dynamics: OneState | None = None   # the one-state call for ``model``, compiled (see _primed)
+    dynamics: object = None        # the one-state call for ``model``, compiled (see _primed)
+    whole: object = None           # a chain with held joints: the tree it is computed on (HeldChain)
+    held: PresentMatcher | None = None   # those held joints, in joint_states
 
     @classmethod
-    def of(cls, bare, joint_names):
+    def of(cls, bare, joint_names, whole=None):
         names = list(joint_names) if joint_names else list(bare.joint_names)
         if len(names) != bare.n:
             raise StartupError(f"parameter 'joint_names': {len(names)} names for the {bare.n} joints of "
@@ -108,33 +118,49 @@ class Arm:
         # a URDF model names the frames fixed to its last moving link; a YAML model's last link
         # frame also goes by the name of the hand frame of its URDF export
         frames = bare.payload_frames if bare.frames else (bare.links[-1].name, hand_frame_name(bare))
-        return cls(bare, bare, names, JointMatcher(names), frames)
+        held = None
+        if whole is not None:
+            held = PresentMatcher([nm for nm in whole.joint_names if nm not in set(bare.joint_names)])
+        return cls(bare, bare, names, JointMatcher(names), frames, whole=whole, held=held)
 
     def with_payload(self, payload, payload_model: str) -> "Arm":
         """The same arm carrying ``payload`` (mass, com, inertia, frame) or none; raises Rejected.
         The model's kernels are compiled and its caches filled here, not on the next sample."""
         if payload is None:
-            return replace(self, **_primed(self.bare), payload=None, payload_model=payload_model)
+            return replace(self, **self._primed(self.bare, self.whole), payload=None,
+                           payload_model=payload_model)
         mass, com, inertia, frame = payload
         if frame not in self.frames:
             raise Rejected(Reason.PAYLOAD_FRAME, f"frame_id '{frame}' is not a frame fixed to the last "
                                                  f"moving link; accepted: {', '.join(self.frames)}")
         frame_arg = frame if self.bare.frames else None
+        whole = self.whole
         try:
             model = self.bare.carrying(payload_model, mass, com=com, inertia=inertia, frame=frame_arg)
+            if whole is not None and mass > 0:
+                if payload_model == "paper":   # eq. 18 as the rigid body it adds, in the tip frame
+                    c, I = paper_payload_as_rigid(self.bare, mass)
+                    whole = whole.carrying("rigid_body", mass, com=c, inertia=I, frame=self.frames[0])
+                else:
+                    whole = whole.carrying("rigid_body", mass, com=com, inertia=inertia, frame=frame)
         except PayloadError as exc:
             raise Rejected(payload_reason(exc), str(exc)) from None
-        return replace(self, **_primed(model), payload=payload, payload_model=payload_model)
+        return replace(self, **self._primed(model, whole), payload=payload, payload_model=payload_model)
 
-
-def _primed(model) -> dict:
-    """The Arm fields for ``model``: the model and its one-state call, its kernels traced and
-    compiled to machine code now (numba, ``dynamics/jit.py``; ~2 s the first time, then loaded from
-    the disk cache), not on a sample, where even the ~25 ms of tracing alone would drop the samples
-    queued meanwhile."""
-    dynamics = OneState(model)
-    dynamics.compile()
-    return {"model": model, "dynamics": dynamics}
+    def _primed(self, model, whole) -> dict:
+        """The Arm fields for ``model``: the model and its one-state call (on ``whole``, the tree
+        with the same payload, when the chain holds joints that may move; they keep their held
+        positions), its kernels traced and compiled to machine code now (numba,
+        ``dynamics/jit.py``; ~2 s the first time, then loaded from the disk cache), not on a
+        sample, where even the ~25 ms of tracing alone would drop the samples queued meanwhile."""
+        if whole is None:
+            dynamics = OneState(model)
+        else:
+            dynamics = HeldChain(model, whole)
+            if isinstance(self.dynamics, HeldChain):
+                dynamics.hold(self.dynamics.held().items())
+        dynamics.compile()
+        return {"model": model, "dynamics": dynamics}
 
 
 class Stats:
@@ -189,6 +215,9 @@ class InverseDynamicsNode(Node):
         self._warn_period = cfg["warn_period"]
         self._joint_names = list(cfg["joint_names"])
         self._model_param = cfg["model"]
+        self._urdf_options = {"root": cfg["root_link"] or None, "tip": cfg["tip_link"] or None,
+                              "gravity": tuple(cfg["gravity"] or URDF_DEFAULTS["gravity"]),
+                              "inertia_tolerance": cfg["inertia_tolerance"]}
         self._accel = AccelerationEstimator(0, cfg["acceleration_cutoff_hz"], cfg["acceleration_max_dt"])
         self._future_limit_ns = int(cfg["stamp_future_limit"] * 1e9)
         self._order = {src: StampOrder(int(cfg["clock_reset_step"] * 1e9), cfg["clock_reset_after"])
@@ -205,7 +234,8 @@ class InverseDynamicsNode(Node):
         if self._model_param == FROM_DESCRIPTION:
             if cfg["robot_description"]:
                 try:
-                    self._set_model(description_model(cfg["robot_description"]), "robot_description parameter")
+                    self._set_model(self._load(cfg["robot_description"], description=True),
+                                    "robot_description parameter")
                 except (LedynError, ImportError) as exc:
                     raise StartupError(f"parameter 'robot_description': {exc}") from None
             else:
@@ -214,7 +244,7 @@ class InverseDynamicsNode(Node):
                 self.get_logger().info("waiting for a URDF on the robot_description topic")
         else:
             try:
-                bare = load_model(self._model_param)
+                bare = self._load(self._model_param)
             except (LedynError, ImportError, OSError) as exc:
                 raise StartupError(f"parameter 'model': {bounded(str(exc))}") from None
             self._set_model(bare, self._model_param)
@@ -275,8 +305,8 @@ class InverseDynamicsNode(Node):
                                                       f"current payload: {r.detail}")
             if p.name == "robot_description" and p.value and self._model_param == FROM_DESCRIPTION:
                 try:
-                    bare = description_model(p.value)
-                    Arm.of(bare, self._joint_names)
+                    bare = self._load(p.value, description=True)
+                    Arm.of(bare[0], self._joint_names, bare[1])
                 except (LedynError, ImportError, StartupError) as exc:
                     detail = bounded(str(exc))
                     self._model_failed(f"robot_description parameter: {detail}")
@@ -315,9 +345,40 @@ class InverseDynamicsNode(Node):
             self.get_logger().info(f"parameter {p.name} set to {p.value!r}")
 
     # ---- model and payload --------------------------------------------------------------------
-    def _set_model(self, bare, origin: str):
-        """Take ``bare`` as the model (raises StartupError on joint_names that do not fit it)."""
-        arm = Arm.of(bare, self._joint_names)
+    def _load(self, source, description: bool = False) -> tuple:
+        """(model, tree or None) from the ``model`` parameter (a name or a path) or, with
+        ``description``, a robot_description (``description_model``), with the URDF options of the
+        parameters; the tree when the chain ``tip_link`` picks holds joints (see HeldChain)."""
+        opts = self._urdf_options
+        if description:
+            def load(**kw):
+                return description_model(source, **kw)
+        elif str(source).endswith((".urdf", ".xml")) or urdf_text(source) is not None:
+            def load(**kw):
+                return load_model(source, **kw)
+        else:
+            set_ = [URDF_PARAMS[k] for k, v in opts.items() if v != URDF_DEFAULTS[k]]
+            if set_:
+                raise StartupError(f"parameter(s) {', '.join(set_)} apply to URDF models only, and "
+                                   f"'{str(source)[:60]}' is none")
+            return load_model(source), None
+        with warnings.catch_warnings():            # logged below, not printed
+            warnings.simplefilter("ignore", ModelWarning)
+            model = load(**opts)
+            whole = None
+            if model.locked and opts["tip"] is not None:
+                whole = load(**dict(opts, tip=None))
+                if whole.serial or any(nm not in whole.joint_names for nm in model.joint_names):
+                    whole = None     # the tree did not branch after all: nothing held moves
+        for note in model.warnings:
+            self.get_logger().warning(f"model '{model.name}': {bounded(note)}")
+        return model, whole
+
+    def _set_model(self, loaded, origin: str):
+        """Take ``loaded`` (model, tree or None) as the model (raises StartupError on joint_names
+        that do not fit it)."""
+        bare, whole = loaded
+        arm = Arm.of(bare, self._joint_names, whole)
         payload = self._arm.payload if self._arm is not None else None
         if self._pending_payload is not None:
             payload, self._pending_payload = self._pending_payload, None
@@ -330,8 +391,9 @@ class InverseDynamicsNode(Node):
         self._arm = arm
         self._model_from = origin
         self._model_error = ""
+        held = f"; held off the chain: {', '.join(arm.held.joint_names)}" if arm.held is not None else ""
         self.get_logger().info(f"model '{bare.name}' ({bare.n} joints: {', '.join(arm.names)}) from {origin}; "
-                               f"payload frame {arm.frames[0]} or {arm.frames[1]}")
+                               f"payload frames {', '.join(arm.frames)}{held}")
 
     def _model_failed(self, message: str):
         self._model_error = bounded(message)
@@ -390,7 +452,7 @@ class InverseDynamicsNode(Node):
             self._reject(r, FROM_DESCRIPTION)
             return
         try:
-            bare = description_model(msg.data)
+            bare = self._load(msg.data, description=True)
             self._set_model(bare, f"robot_description topic (from {sender})")
         except (LedynError, ImportError, StartupError) as exc:
             self._model_failed(f"robot_description topic: {exc}")
@@ -493,6 +555,9 @@ class InverseDynamicsNode(Node):
             stamp = checked_ns(msg.sec, msg.nanosec, "header.stamp")
             arm = self._model_or_reject()
             q, qd = joint_state_lists(msg, arm.matcher)
+            if arm.held is not None:                  # joints off the chain: their latest position
+                pos = msg.position
+                arm.dynamics.hold([(nm, pos[i]) for nm, i in arm.held.pairs(msg.name)])
             t = stamp or t_rx                         # receive time when the stamp is zero
             reset = self._check_time("joint_states", t, allow_repeat=False)   # no acceleration from a repeat
             qdd, estimated, pending = self._accel.estimate(t, qd, restart=reset)

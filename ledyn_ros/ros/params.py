@@ -283,6 +283,19 @@ INVERSE_DYNAMICS = Spec("inverse_dynamics", (
           "model name or a path is refused); empty: wait for the robot_description topic (std_msgs/String, "
           "transient-local). Settable at run time.",
           brief="URDF text (else the `robot_description` topic)"),
+    Param("root_link", "", "URDF models: the link the robot is fixed to (a fixed base is assumed); empty: the "
+          "URDF's root link.", read_only=True, brief="URDF: the link the robot is fixed to; empty: the URDF's root"),
+    Param("tip_link", "", "URDF models: the last link of the chain to compute for (root_link to tip_link); "
+          "moving joints off it are held rigid at their latest measured joint_states position (else 0). "
+          "Empty: the whole tree below root_link.", read_only=True,
+          brief="URDF: the chain root_link → tip_link (the controlled arm); empty: the whole tree"),
+    Param("gravity", NUMBERS, "URDF models: gravity in the root link's frame, 3 numbers, m/s²; unset: 0 0 -9.81.",
+          read_only=True, check=lambda v: None if v is None or len(v) == 3 else
+          f"gravity must be 3 numbers (x y z, m/s²), got {len(v)}",
+          brief="URDF: gravity in the root link's frame, m/s² (unset: 0 0 -9.81)"),
+    Param("inertia_tolerance", 0.0, "URDF models: relative slack on the triangle inequality of each body's "
+          "inertia (real descriptions slightly off); a body admitted by it is logged.", range=(0.0, 0.5),
+          read_only=True, brief="URDF: slack on the inertia triangle inequality"),
     Param("joint_names", STRINGS, "Names of the model's joints in incoming and outgoing messages, in model "
           "order; empty: the model's own names. Messages are matched by name in any order; extra joints are "
           "ignored.", read_only=True, check=_distinct("joint_names", at_least_one=False),
