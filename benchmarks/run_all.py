@@ -5,7 +5,7 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-BENCHES = [["bench_core.py"], ["bench_node.py", "--seconds", "10", "--rounds", "5"], ["bench_tables.py"]]
+BENCHES = [["bench_core.py"], ["bench_node.py", "--seconds", "10", "--rounds", "5"], ["bench_tables.py"], ["bench_trees.py"]]
 
 
 def main() -> int:

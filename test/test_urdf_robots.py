@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import re
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -367,3 +368,50 @@ def test_paper_payload_on_a_held_chain():
     for k in range(3):
         ref = split_torques(paper, q[k], qd[k], qdd[k]).total
         assert rel_err(np.array(arm.total(q[k].tolist(), qd[k].tolist(), qdd[k].tolist())), ref) < 1e-9
+
+
+# ---- the robot tables of README.md and doc/urdf.md -------------------------------------------------
+
+ROOT = Path(__file__).resolve().parents[1]
+_ROW = re.compile(r"^\| `([^`]+)` \|\s*([^|]*?)\s*\| (.*) \|$")
+
+
+def robot_rows():
+    rows = []
+    for doc in ("README.md", "doc/urdf.md"):
+        text = (ROOT / doc).read_text()
+        blocks = re.findall(r"<!-- robots:.*?-->\n(.*?)<!-- end robots -->", text, flags=re.S)
+        assert blocks, f"{doc} has no robot table"
+        for block in blocks:
+            rows += [(doc,) + _ROW.match(line).groups() for line in block.splitlines()
+                     if line.startswith("| `")]
+    return rows
+
+
+def test_robot_tables_are_what_loading_gives():
+    """Each row of the tables, loaded as it says: the kind, the joints, the tip, the held joints,
+    or the refusal; each model that loads against Pinocchio (mimic projected, held joints locked)."""
+    rows = robot_rows()
+    assert len(rows) >= 20
+    for doc, rel, opts, result in rows:
+        kw = eval(f"dict({opts.strip().strip('`')})")
+        text = description(rel)
+        where = f"{doc}: {rel} {opts}"
+        if result.startswith("refused: "):
+            with pytest.raises(ModelError, match=result[len("refused: "):]):
+                load(text, **kw)
+            continue
+        m = load(text, **kw)
+        mo = re.match(r"(chain|tree), (\d+) joints(?: to `([^`]+)`)?(?: \((\d+) (?:with|held))?", result)
+        assert mo, where
+        kind, n, tip, extra = mo.groups()
+        assert (m.parents is not None) == (kind == "tree") and m.n == int(n), where
+        if tip:
+            assert m.payload_frames[0] == tip, where
+        if extra and kind == "tree":
+            assert len(m.joints) == int(extra), where
+        if extra and kind == "chain":
+            assert len(m.locked) == int(extra), where
+        q, qd, qdd = states(m.n, 2, seed=1)
+        ref = pin_parts(text, m.joint_names, q, qd, qdd, held=m.locked, mimic=mimic_of(m))
+        assert rel_err(split_torques(m, q, qd, qdd).total, ref["total"]) < 1e-9, where
