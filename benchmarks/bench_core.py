@@ -242,7 +242,9 @@ def main():
     ap.add_argument("--arms", help="comma-separated arms instead of all (report arms, panda, chain<n>)")
     args = ap.parse_args()
     chosen = args.arms.split(",") if args.arms else None
-    blocks, calls, N, loop_n, rounds = (5, 500, 20_000, 2_000, 3) if args.quick else (15, 2_000, 1_000_000, 20_000, 3)
+    # one-state blocks of ~0.2-2 ms, each shorter than a time slice: on a loaded machine a preemption
+    # spoils a few blocks (the median ignores them), not the long block of the slower side
+    blocks, calls, N, loop_n, rounds = (21, 200, 20_000, 2_000, 3) if args.quick else (101, 200, 1_000_000, 20_000, 3)
     res = {"python": platform.python_version(), "numpy": np.__version__, "pinocchio": pin.__version__,
            "single": [], "batch": []}
     res["single_total"] = []
