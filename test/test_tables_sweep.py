@@ -234,7 +234,7 @@ def test_a_file_that_is_not_a_bag_is_a_clear_error(tmp_path, capsys):
     empty_dir = tmp_path / "empty"
     empty_dir.mkdir()
     assert cli.main([str(empty_dir), "--no-progress"]) == 1
-    assert "without an .mcap file" in capsys.readouterr().err
+    assert "without an .mcap or .db3 file" in capsys.readouterr().err
     assert cli.main([str(tmp_path / "missing"), "--no-progress"]) == 1
     assert "no such file" in capsys.readouterr().err
 

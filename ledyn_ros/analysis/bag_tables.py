@@ -228,9 +228,9 @@ class Recompute:
     velocities over stamps (no filter; the first state has none and is left out).
     """
 
-    def __init__(self, model_name: str, payload_model: str = "paper", method: str = "ne"):
+    def __init__(self, model_name: str, payload_model: str = "paper", method: str = "ne", model=None):
         from ..dynamics import load_model
-        self.base = load_model(model_name)
+        self.base = model if model is not None else load_model(model_name)
         self.model_name, self.payload_model, self.method = model_name, payload_model, method
         self._models: dict = {}
         self.samples = 0

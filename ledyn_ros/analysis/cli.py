@@ -1,89 +1,138 @@
 """``ledyn_tables BAG [BAG...]``: the report's error tables from recorded runs, without ROS.
 
-For each bag (a rosbag2 folder or an .mcap file): the error of neglecting Coriolis/centripetal
-forces per joint, computed from the recorded inertial/coriolis/gravity outputs,
+For each bag (a rosbag2 folder, an .mcap or .db3 file, or a ROS 1 .bag): the error of neglecting
+Coriolis/centripetal forces per joint, computed from the recorded inertial/coriolis/gravity outputs,
 - at the report's operating points (q_i = 0.4, q̇_i = q̈_i = v, loads 0/1/2 kg): Tables 2-4 in the
   report's layout beside the published values (bags of different arms are combined);
 - for any other run: binned by speed (and load), median / p95 / max per bin;
 - the largest speed with the error under ``--tolerance`` (default 5 %), per joint and load.
-``--model M [--payload-model paper|rigid_body]`` also recomputes the split from the recorded
-states with that model and shows it beside what was recorded.
+``--model M [--root L --tip L] [--payload-model paper|rigid_body]`` also computes the split with
+that model from the recorded states: beside the recorded split (recomputation), and from the
+``sensor_msgs/JointState`` topics alone (any recorder's bag; q̈ estimated non-causally,
+``--qdd-method``), with, where efforts are recorded, measured minus computed total per joint.
 
 Output: terminal text (or ``--format markdown|csv``); with ``--out DIR`` also tables.md, CSVs and
 PNG figures; ``--rrd FILE`` a Rerun recording of the recorded split (needs rerun-sdk).
-Exit status: 0 when every bag gave something, 1 when a bag could not be read at all (not an MCAP
-bag, or no whole chunk in it), 2 on bad arguments. A truncated or damaged bag is read as far as
-it can be, and the report says how much that was.
+Exit status: 0 when every bag gave something, 1 when a bag could not be read at all (not a bag,
+or nothing whole in it), 2 on bad arguments. A truncated or damaged bag is read as far as it can
+be, and the report says how much that was.
 """
 from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..dynamics import LedynError
-from . import paper
-from ..bags.reader import BagError, BagStream
-from ..bags.topics import DECODED, topic_kind
+from ..bags.reader import BagError
+from ..bags.sources import open_bag
+from ..bags.topics import DECODED, OUTPUT_KINDS, PAYLOAD, topic_kind
+from ..dynamics import PAYLOAD_MODELS, LedynError, load_model
+from . import acceleration, paper
 from .bag_tables import (Recompute, RunAnalysis, format_binned, format_limits, paper_limits,
                          paper_table, rows_csv, speed_limits)
+from .states import StatesAnalysis, format_effort
 
 PROGRESS_MIN_BYTES = 8 * 2**20
+JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
 
 
 def analyse_bag(path, bin_width=0.25, recompute: Recompute | None = None, sink=None,
-                progress: bool | None = None) -> tuple[BagStream, RunAnalysis]:
-    """One streaming pass over one bag. Raises BagError for a file that is not a bag."""
+                progress: bool | None = None, states: StatesAnalysis | None = None,
+                joint_states_topics=None):
+    """One streaming pass over one bag: (stream, RunAnalysis); ``states`` (a StatesAnalysis) is fed
+    the ``sensor_msgs/JointState`` topics (``joint_states_topics``, default every one that is not
+    an output of the node) and the payload. Raises BagError for a file that is not a bag."""
     bar = None
 
     def tick(pos):
         if bar is not None:
             bar.update(pos - bar.n)
 
-    stream = BagStream(path, progress=tick)
+    stream = open_bag(path, progress=tick)
     if progress is not False and stream.report.size_bytes >= PROGRESS_MIN_BYTES:
         from tqdm import tqdm
         bar = tqdm(total=stream.report.size_bytes, unit="B", unit_scale=True, desc=Path(path).name,
                    disable=None if progress is None else not progress, leave=False, file=sys.stderr)
     run = RunAnalysis(bin_width=bin_width, recompute=recompute, sink=sink)
-    kinds: dict[str, str | None] = {}
+    wanted = {t.strip("/") for t in joint_states_topics} if joint_states_topics else None
+    routes: dict[str, tuple] = {}
     meta_seen = False
     try:
         for m in stream.messages():
             if not meta_seen and "ledyn_ros" in stream.metadata:
                 run.set_metadata(stream.metadata["ledyn_ros"])
                 meta_seen = True
-            kind = kinds.get(m.topic, False)
-            if kind is False:
-                kind = kinds[m.topic] = (topic_kind(m.topic) if topic_kind(m.topic) in DECODED else None)
-            if kind is None:
+            route = routes.get(m.topic)
+            if route is None:
+                route = routes[m.topic] = _route(m, states, wanted)
+            kind, to_states = route
+            if kind is None and not to_states:
                 continue
             try:
                 msg = stream.decode(m)
             except Exception:  # noqa: BLE001 - an undecodable message is counted, not fatal
                 run.rejected_names += 1
+                if states is not None and to_states:
+                    states.rejected["malformed"] += 1
                 continue
-            run.feed(kind, msg)
+            if kind is not None:
+                run.feed(kind, msg)
+            if to_states:
+                states.feed_payload(msg) if kind == PAYLOAD else states.feed_state(m.topic, msg)
         if "ledyn_ros" in stream.metadata:
             run.set_metadata(stream.metadata["ledyn_ros"])
         run.finish()
+        if states is not None:
+            states.finish()
     finally:
         if bar is not None:
             bar.close()
     return stream, run
 
 
-def _write(path: Path, text: str, written: list) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(text, encoding="utf-8")
-    written.append(path)
+def _route(m, states, wanted) -> tuple:
+    """(kind for the RunAnalysis or None, whether the states analysis takes it) of a topic."""
+    kind = topic_kind(m.topic)
+    kind = kind if kind in DECODED else None
+    if states is None:
+        return kind, False
+    if kind == PAYLOAD:
+        return kind, True
+    if m.type_name != JOINT_STATE_TYPE:
+        return kind, False
+    if wanted is not None:
+        return kind, m.topic.strip("/") in wanted
+    return kind, topic_kind(m.topic) not in OUTPUT_KINDS
 
 
-def main(argv=None) -> int:
+# ----------------------------------------------------------------------------------------------
+# Arguments
+# ----------------------------------------------------------------------------------------------
+
+def parse_payload(text: str) -> tuple:
+    """``KG``, ``KG,X,Y,Z`` or ``KG,X,Y,Z,IXX,IXY,IXZ,IYY,IYZ,IZZ`` -> (mass, com, inertia 9)."""
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not numbers: {text!r}") from None
+    if len(v) not in (1, 4, 10):
+        raise argparse.ArgumentTypeError(f"KG, KG,X,Y,Z or KG,X,Y,Z,IXX,IXY,IXZ,IYY,IYZ,IZZ; got {len(v)} numbers")
+    com = tuple(v[1:4]) if len(v) >= 4 else (0.0, 0.0, 0.0)
+    if len(v) == 10:
+        ixx, ixy, ixz, iyy, iyz, izz = v[4:]
+        inertia = (ixx, ixy, ixz, ixy, iyy, iyz, ixz, iyz, izz)
+    else:
+        inertia = (0.0,) * 9
+    return v[0], com, inertia
+
+
+def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="ledyn_tables", description=__doc__.split("\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
                                  epilog=__doc__.split("\n", 2)[2])
-    ap.add_argument("bags", nargs="+", metavar="BAG", help="rosbag2 MCAP folder or .mcap file")
+    ap.add_argument("bags", nargs="+", metavar="BAG",
+                    help="rosbag2 folder (MCAP or SQLite3), .mcap or .db3 file, or ROS 1 .bag")
     ap.add_argument("--format", choices=("text", "markdown", "csv"), default="text",
                     help="what is printed on the terminal")
     ap.add_argument("--out", metavar="DIR", help="also write tables.md, CSVs and PNG figures here")
@@ -94,147 +143,255 @@ def main(argv=None) -> int:
     ap.add_argument("--limit-stat", choices=("median", "p95", "max"), default="p95",
                     help="bin statistic held under the tolerance for the speed limit (default p95)")
     ap.add_argument("--bin-width", type=float, default=0.25, help="speed bin width, rad/s (default 0.25)")
-    ap.add_argument("--model", help="recompute the split with this model (name or path)")
-    ap.add_argument("--payload-model", choices=("paper", "rigid_body"), default="paper",
-                    help="payload model of the recomputation (default paper: eq. 18)")
+    ap.add_argument("--model", help="compute the split with this model (name, YAML or URDF path)")
+    ap.add_argument("--root", help="with a URDF --model: the chain's root link")
+    ap.add_argument("--tip", help="with a URDF --model: the chain's tip link")
+    ap.add_argument("--payload-model", choices=PAYLOAD_MODELS, default="paper",
+                    help="payload model of the computed split (default paper: eq. 18)")
+    ap.add_argument("--payload", type=parse_payload, metavar="KG[,X,Y,Z[,IXX,IXY,IXZ,IYY,IYZ,IZZ]]",
+                    help="the payload of the states analysis (default: the recorded payload topic, else none)")
+    ap.add_argument("--joint-states-topic", action="append", metavar="TOPIC",
+                    help="JointState topic(s) of the states analysis (default: every one but the node's outputs)")
+    ap.add_argument("--qdd-method", choices=acceleration.METHODS, default="central",
+                    help="q̈ of the states analysis (default central: non-causal, second order)")
+    ap.add_argument("--qdd-window", type=int, help="samples of the savgol fit (odd, >= 5; default 11)")
+    ap.add_argument("--max-gap", type=float, default=0.5,
+                    help="a longer gap (s) between states restarts the q̈ estimate (default 0.5)")
     ap.add_argument("--rrd", metavar="FILE", help="also save the recorded split as a Rerun .rrd")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def check_args(ap, args) -> None:
+    """Argument errors argparse cannot see (exit 2 with the message)."""
     if not args.tolerance > 0 or not args.bin_width > 0:
         ap.error("--tolerance and --bin-width must be > 0")
-    fmt = args.format
-    tfmt = "markdown" if fmt == "markdown" else "text"
+    if not args.max_gap > 0:
+        ap.error("--max-gap must be > 0")
+    try:
+        acceleration.window_of(args.qdd_method, args.qdd_window)
+    except ValueError as exc:
+        ap.error(f"--qdd-window: {exc}")
+    needs_model = [f"--{k.replace('_', '-')}" for k in ("root", "tip", "payload", "joint_states_topic")
+                   if getattr(args, k)]
+    if needs_model and not args.model:
+        ap.error(f"{', '.join(needs_model)} need --model")
+    if (args.root or args.tip) and not str(args.model).lower().endswith((".urdf", ".xml")):
+        ap.error("--root/--tip choose a chain in a URDF; --model is not a .urdf file")
+
+
+def load_given_model(args):
+    """The --model (with --root/--tip); raises LedynError/OSError."""
+    options = {k: getattr(args, k) for k in ("root", "tip") if getattr(args, k)}
+    return load_model(args.model, **options)
+
+
+# ----------------------------------------------------------------------------------------------
+# Output
+# ----------------------------------------------------------------------------------------------
+
+@dataclass
+class Output:
+    """Everything the run prints and writes, gathered over the bags."""
+    fmt: str
+    out: Path | None
+    figures: bool
+    written: list = field(default_factory=list)
+    md: list = field(default_factory=list)
+    csv_parts: list = field(default_factory=list)
+    paper: list = field(default_factory=list)
+    paper_re: list = field(default_factory=list)
+
+    @property
+    def tfmt(self) -> str:
+        return "markdown" if self.fmt == "markdown" else "text"
+
+    def write(self, name: str, text: str) -> None:
+        if self.out is None:
+            return
+        path = self.out / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text, encoding="utf-8")
+        self.written.append(path)
+
+    def csv(self, label: str, text: str) -> None:
+        if self.fmt == "csv":
+            self.csv_parts.append(f"# {label}\n" + text)
+
+
+def rerun_sink(args, k: int):
+    """A factory of the RerunSink for bag number k (``--rrd``), or None."""
+    if not args.rrd:
+        return None
+    rrd = Path(args.rrd)
+    if len(args.bags) > 1:
+        rrd = rrd.with_name(f"{rrd.stem}_{k}{rrd.suffix or '.rrd'}")
+
+    def sink(names, rrd=rrd):
+        from ..viz.rerun_sink import RerunSink      # optional, imported only when asked
+        rrd.parent.mkdir(parents=True, exist_ok=True)
+        return RerunSink(f"save:{rrd}", names)
+    return sink
+
+
+def bag_head(bag, stream, run) -> list[str]:
+    rep = stream.report
+    head = [f"== {bag} ==", rep.summary(),
+            f"model {run.model or '?'}, state source {run.state_source or '?'}, payload model "
+            f"{run.payload_model or '?'}; {run.samples} samples"
+            + (f", {run.incomplete} incomplete" if run.incomplete else "")
+            + (f", {run.unmatched} without a recorded state" if run.unmatched else "")
+            + (f"; loads seen {', '.join(f'{x:g}' for x in run.payloads_seen)} kg" if run.payloads_seen else "")]
+    if run.max_recorded_error_diff:
+        head.append(f"recorded coriolis_error vs. recomputed from the parts: max |diff| "
+                    f"{run.max_recorded_error_diff:.3g} %")
+    if run.sink_error:
+        head.append(f"rerun: {run.sink_error}")
+    return head
+
+
+def binned_sections(args, o: Output, binned, n: int, what: str, stem: str, name: str, bag) -> list[str]:
+    """The binned error table and its speed limits; CSVs and figures."""
+    brow = binned.rows()
+    lim = speed_limits(brow, n, args.tolerance, args.limit_stat)
+    sections = [format_binned(brow, n, o.tfmt, f"Error (%) by speed, {what} ({name})"),
+                format_limits(lim, o.tfmt, f"Largest speed with the {args.limit_stat} error under "
+                                           f"{args.tolerance:g} %, {what} ({name})")]
+    o.write(f"binned{stem}_{name}.csv", rows_csv(brow))
+    o.write(f"limits{stem}_{name}.csv", rows_csv(lim))
+    if o.out and o.figures:
+        from .figures import plot_binned
+        o.written.extend(plot_binned(brow, n, o.out / "figures", label=f"{name}{stem}", tolerance=args.tolerance))
+    o.csv(f"binned{stem.replace('_', ' ')}: {bag}", rows_csv(brow))
+    return sections
+
+
+def recompute_sections(args, o: Output, run, recompute, n: int, name: str) -> list[str]:
+    diffs = ", ".join(f"{k} {v.max():.3g}" for k, v in recompute.max_diff.items())
+    sections = [f"Recomputed with model {args.model}, payload model {args.payload_model}: "
+                f"{recompute.samples} samples ({recompute.skipped} without a full state); "
+                f"max |recorded - recomputed| (N or N·m): {diffs}\n"]
+    re_rows = run.paper_rows(recomputed=True)
+    for r in re_rows:
+        r["arm"] = args.model
+    o.paper_re.extend(re_rows)
+    if run.binned_re and run.binned_re.samples and not run.is_paper_run():
+        brow = run.binned_re.rows()
+        sections.append(format_binned(brow, n, o.tfmt, f"Error (%) by speed, recomputed with {args.model} ({name})"))
+        o.write(f"binned_recomputed_{name}.csv", rows_csv(brow))
+    return sections
+
+
+def states_sections(args, o: Output, states: StatesAnalysis, name: str, bag) -> list[str]:
+    what = f"computed with {args.model} from the recorded joint states"
+    sections = [f"Computed with model {args.model} from the recorded joint states: {states.summary()}"
+                + (f"; loads seen {', '.join(f'{x:g}' for x in states.payloads_seen)} kg"
+                   if states.payloads_seen else "") + "\n"]
+    if not states.samples:
+        return sections
+    n = states.n
+    sections += binned_sections(args, o, states.binned, n, what, "_states", name, bag)
+    if states.effort.samples:
+        rows = states.effort.rows()
+        sections.append(format_effort(rows, n, o.tfmt, f"Measured effort minus the computed total, "
+                                                       f"{args.model} ({name})"))
+        o.write(f"effort_{name}.csv", rows_csv(rows))
+        o.csv(f"effort: {bag}", rows_csv(rows))
+    return sections
+
+
+def analyse_one(args, o: Output, k: int, bag) -> bool:
+    """Analyse one bag and print/collect its sections; False when it could not be read."""
+    recompute = Recompute(args.model, args.payload_model, model=args.loaded_model) if args.model else None
+    states = None
+    if args.model:
+        states = StatesAnalysis(args.loaded_model, args.payload_model, payload=args.payload,
+                                method=args.qdd_method, window=args.qdd_window, max_gap=args.max_gap,
+                                bin_width=args.bin_width)
+    try:
+        stream, run = analyse_bag(bag, args.bin_width, recompute, rerun_sink(args, k),
+                                  progress=False if args.no_progress else None, states=states,
+                                  joint_states_topics=args.joint_states_topic)
+    except BagError as exc:
+        print(f"ledyn_tables: {exc}", file=sys.stderr)
+        return False
+    except LedynError as exc:
+        print(f"ledyn_tables: {bag}: {exc}", file=sys.stderr)
+        return False
+    rep = stream.report
+    if rep.messages == 0:
+        print(f"ledyn_tables: {rep.summary()}: nothing could be read", file=sys.stderr)
+        return False
+    if not rep.complete or rep.bad_chunks:
+        print(f"ledyn_tables: warning: {rep.summary()}", file=sys.stderr)
+    name = Path(bag).name
+    head = bag_head(bag, stream, run)
+    sections = []
+    n = run.n or 0
+    if run.samples == 0:
+        sections.append("no samples: the bag has no inertial/coriolis/gravity outputs to analyse"
+                        + ("" if args.model else " (--model M computes them from its joint states)") + "\n")
+    o.paper.extend(run.paper_rows())
+    if run.binned and not run.is_paper_run():
+        sections += binned_sections(args, o, run.binned, n, "recorded split", "", name, bag)
+    if recompute is not None and run.samples:
+        sections += recompute_sections(args, o, run, recompute, n, name)
+    if states is not None and (states.accepted or states.rejected or not run.samples):
+        sections += states_sections(args, o, states, name, bag)
+    o.md.append("\n\n".join(["### " + head[0].strip("= "), "\n\n".join(head[1:]), *sections]))
+    if o.fmt != "csv":
+        print("\n".join(head) + "\n\n" + "\n".join(sections))
+    return True
+
+
+def paper_sections(args, o: Output) -> None:
+    """Tables 2-4 over all bags (recorded, and recomputed with --model)."""
+    for rows, label, stem in ((o.paper, "recorded", "paper_tables"),
+                              (o.paper_re, f"recomputed with {args.model}", "paper_tables_recomputed")):
+        if not rows:
+            continue
+        n = max((int(k[1:]) for r in rows for k in r if k.startswith("E") and k[1:].isdigit()), default=6)
+        lim = paper_limits(rows, n, args.tolerance)
+        if o.fmt == "csv":
+            o.csv(stem, paper.rows_to_csv(rows))
+        else:
+            print(f"== Tables 2-4 from the bags ({label}) ==\n" + paper_table(rows, o.tfmt) + "\n"
+                  + format_limits(lim, o.tfmt, f"Largest operating speed with the error under "
+                                               f"{args.tolerance:g} % ({label})"))
+        o.md.append(f"### Tables 2-4 from the bags ({label})\n\n" + paper_table(rows, "markdown") + "\n"
+                    + format_limits(lim, "markdown", "Largest operating speed under the tolerance"))
+        o.write(f"{stem}.csv", paper.rows_to_csv(rows))
+        o.write(f"{stem}_limits.csv", rows_csv(lim))
+        if o.out and o.figures and stem == "paper_tables":
+            known = [r for r in rows if r["arm"] in paper.ARMS and r.get("table") is not None]
+            if known:
+                o.written.extend(paper.plot_figures(known, o.out / "figures"))
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    check_args(ap, args)
+    args.loaded_model = None
+    if args.model:
+        try:
+            args.loaded_model = load_given_model(args)
+        except (LedynError, OSError) as exc:
+            print(f"ledyn_tables: --model {args.model}: {exc}", file=sys.stderr)
+            return 2
     out = Path(args.out) if args.out else None
     if out is not None and not args.force and out.exists() and (not out.is_dir() or any(out.iterdir())):
         print(f"ledyn_tables: --out {out}: exists and is not an empty folder; nothing written "
               "(--force writes into it, replacing files of the same name)", file=sys.stderr)
         return 2
-    written: list[Path] = []
-    md: list[str] = []
-    all_paper, all_paper_re = [], []
-    failures = 0
-    csv_parts: list[str] = []
-
-    for k, bag in enumerate(args.bags):
-        recompute = None
-        if args.model:
-            try:
-                recompute = Recompute(args.model, args.payload_model)
-            except (LedynError, OSError) as exc:
-                print(f"ledyn_tables: --model {args.model}: {exc}", file=sys.stderr)
-                return 2
-        sink = None
-        if args.rrd:
-            rrd = Path(args.rrd)
-            if len(args.bags) > 1:
-                rrd = rrd.with_name(f"{rrd.stem}_{k}{rrd.suffix or '.rrd'}")
-
-            def sink(names, rrd=rrd):
-                from ..viz.rerun_sink import RerunSink      # optional, imported only when asked
-                rrd.parent.mkdir(parents=True, exist_ok=True)
-                return RerunSink(f"save:{rrd}", names)
-        try:
-            stream, run = analyse_bag(bag, args.bin_width, recompute, sink,
-                                      progress=False if args.no_progress else None)
-        except BagError as exc:
-            print(f"ledyn_tables: {exc}", file=sys.stderr)
-            failures += 1
-            continue
-        except LedynError as exc:
-            print(f"ledyn_tables: {bag}: {exc}", file=sys.stderr)
-            failures += 1
-            continue
-        rep = stream.report
-        if rep.messages == 0:
-            print(f"ledyn_tables: {rep.summary()}: nothing could be read", file=sys.stderr)
-            failures += 1
-            continue
-        if not rep.complete or rep.bad_chunks:
-            print(f"ledyn_tables: warning: {rep.summary()}", file=sys.stderr)
-        name = Path(bag).name
-        head = [f"== {bag} ==", rep.summary(),
-                f"model {run.model or '?'}, state source {run.state_source or '?'}, payload model "
-                f"{run.payload_model or '?'}; {run.samples} samples"
-                + (f", {run.incomplete} incomplete" if run.incomplete else "")
-                + (f", {run.unmatched} without a recorded state" if run.unmatched else "")
-                + (f"; loads seen {', '.join(f'{x:g}' for x in run.payloads_seen)} kg" if run.payloads_seen else "")]
-        if run.max_recorded_error_diff:
-            head.append(f"recorded coriolis_error vs. recomputed from the parts: max |diff| "
-                        f"{run.max_recorded_error_diff:.3g} %")
-        if run.sink_error:
-            head.append(f"rerun: {run.sink_error}")
-        sections = []
-        n = run.n or 0
-        if run.samples == 0:
-            sections.append("no samples: the bag has no inertial/coriolis/gravity outputs to analyse\n")
-        paper_rows = run.paper_rows()
-        if paper_rows:
-            all_paper.extend(paper_rows)
-        if run.binned and not run.is_paper_run():
-            brow = run.binned.rows()
-            sections.append(format_binned(brow, n, tfmt, f"Error (%) by speed, recorded split ({name})"))
-            lim = speed_limits(brow, n, args.tolerance, args.limit_stat)
-            sections.append(format_limits(lim, tfmt, f"Largest speed with the {args.limit_stat} error "
-                                                     f"under {args.tolerance:g} % ({name})"))
-            if out:
-                _write(out / f"binned_{name}.csv", rows_csv(brow), written)
-                _write(out / f"limits_{name}.csv", rows_csv(lim), written)
-                if not args.no_figures:
-                    from .figures import plot_binned
-                    written.extend(plot_binned(brow, n, out / "figures", label=name, tolerance=args.tolerance))
-            if fmt == "csv":
-                csv_parts.append(f"# binned: {bag}\n" + rows_csv(brow))
-        if recompute is not None:
-            diffs = ", ".join(f"{k} {v.max():.3g}" for k, v in recompute.max_diff.items())
-            sections.append(f"Recomputed with model {args.model}, payload model {args.payload_model}: "
-                            f"{recompute.samples} samples ({recompute.skipped} without a full state); "
-                            f"max |recorded - recomputed| (N or N·m): {diffs}\n")
-            re_rows = run.paper_rows(recomputed=True)
-            if re_rows:
-                for r in re_rows:
-                    r["arm"] = args.model
-                all_paper_re.extend(re_rows)
-            if run.binned_re and run.binned_re.samples and not run.is_paper_run():
-                brow = run.binned_re.rows()
-                sections.append(format_binned(brow, n, tfmt, f"Error (%) by speed, recomputed with {args.model} ({name})"))
-                if out:
-                    _write(out / f"binned_recomputed_{name}.csv", rows_csv(brow), written)
-        text = "\n".join(head) + "\n\n" + "\n".join(sections)
-        md.append("\n\n".join(["### " + head[0].strip("= "), "\n\n".join(head[1:]), *sections]))
-        if fmt != "csv":
-            print(text)
-
-    def paper_block(rows, label):
-        n = max((int(k[1:]) for r in rows for k in r if k.startswith("E") and k[1:].isdigit()), default=6)
-        txt = paper_table(rows, tfmt)
-        lim = paper_limits(rows, n, args.tolerance)
-        txt += "\n" + format_limits(lim, tfmt, f"Largest operating speed with the error under "
-                                               f"{args.tolerance:g} % ({label})")
-        return txt, lim
-
-    for rows, label, stem in ((all_paper, "recorded", "paper_tables"),
-                              (all_paper_re, f"recomputed with {args.model}", "paper_tables_recomputed")):
-        if not rows:
-            continue
-        txt, lim = paper_block(rows, label)
-        if fmt == "csv":
-            csv_parts.append(f"# {stem}\n" + paper.rows_to_csv(rows))
-        else:
-            print(f"== Tables 2-4 from the bags ({label}) ==\n" + txt)
-        md.append(f"### Tables 2-4 from the bags ({label})\n\n" + paper_table(rows, "markdown") + "\n"
-                  + format_limits(lim, "markdown", "Largest operating speed under the tolerance"))
-        if out:
-            _write(out / f"{stem}.csv", paper.rows_to_csv(rows), written)
-            _write(out / f"{stem}_limits.csv", rows_csv(lim), written)
-            if not args.no_figures and stem == "paper_tables":
-                known = [r for r in rows if r["arm"] in paper.ARMS and r.get("table") is not None]
-                if known:
-                    written.extend(paper.plot_figures(known, out / "figures"))
-    if fmt == "csv":
-        sys.stdout.write("\n".join(csv_parts))
-    if out and md:
-        _write(out / "tables.md", "\n\n".join(md) + "\n", written)
-    for p in written:
+    o = Output(args.format, out, not args.no_figures)
+    failures = sum(not analyse_one(args, o, k, bag) for k, bag in enumerate(args.bags))
+    paper_sections(args, o)
+    if o.fmt == "csv":
+        sys.stdout.write("\n".join(o.csv_parts))
+    if o.md:
+        o.write("tables.md", "\n\n".join(o.md) + "\n")
+    for p in o.written:
         print(f"wrote {p}", file=sys.stderr)
     return 1 if failures else 0
 

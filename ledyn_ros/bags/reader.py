@@ -84,19 +84,24 @@ class ReadReport:
         return s
 
 
+def rosbag2_info(folder: Path) -> dict:
+    """The ``rosbag2_bagfile_information`` of a bag folder's metadata.yaml; {} when there is none
+    or it cannot be read (the folder's files are then looked at instead)."""
+    meta = Path(folder) / "metadata.yaml"
+    try:
+        info = (yaml.safe_load(meta.read_text()) or {}).get("rosbag2_bagfile_information", {})
+        return info if isinstance(info, dict) else {}
+    except (yaml.YAMLError, OSError, AttributeError):
+        return {}
+
+
 def resolve_mcap(path) -> Path:
     """The .mcap file of a bag folder (via metadata.yaml, else the only/first *.mcap) or a file."""
     p = Path(path)
     if p.is_dir():
-        meta = p / "metadata.yaml"
-        if meta.is_file():
-            try:
-                info = (yaml.safe_load(meta.read_text()) or {}).get("rosbag2_bagfile_information", {})
-                for rel in info.get("relative_file_paths") or []:
-                    if (p / rel).is_file() and str(rel).endswith(".mcap"):
-                        return p / rel
-            except (yaml.YAMLError, OSError, AttributeError):
-                pass
+        for rel in rosbag2_info(p).get("relative_file_paths") or []:
+            if (p / str(rel)).is_file() and str(rel).endswith(".mcap"):
+                return p / str(rel)
         files = sorted(p.glob("*.mcap"))
         if not files:
             raise BagError(f"{p}: a folder without an .mcap file is not an MCAP bag")

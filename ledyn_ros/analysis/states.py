@@ -1,0 +1,324 @@
+"""The split computed from recorded ``sensor_msgs/JointState`` messages, whatever recorded them.
+
+A bag that ``ros2 bag record /joint_states`` left on a robot holds positions, usually velocities,
+sometimes efforts, and no split. ``StatesAnalysis`` takes those messages in file order (one
+stream per topic, joints matched to the model by name), estimates q̈ non-causally
+(``acceleration``), computes the split with the model and the payload in effect, and accumulates,
+with fixed memory:
+
+- the report's error of neglecting the Coriolis/centripetal part, binned by speed and load
+  (``bag_tables.BinnedErrors``, the same tables as for a bag of the node);
+- where ``effort`` is recorded, measured minus computed total per joint (``EffortErrors``):
+  count, mean, RMS, p95 and max of the difference, by speed bin and over the whole run — the
+  model's error on this robot.
+
+Messages are checked as the node checks them: names that do not cover the model's joints,
+duplicated names, arrays of another length, NaN/inf, a stamp not after the last one of its topic
+(out of order or repeated) — each is left out and counted by the node's reason. A gap longer than
+``max_gap`` seconds ends a stretch: the estimate restarts after it.
+"""
+from __future__ import annotations
+
+import math
+from collections import Counter
+
+import numpy as np
+
+from ..bags.stamps import NS_PER_S, stamp_ns
+from ..dynamics import split_torques
+from ..dynamics.metric import coriolis_error_pct
+from . import acceleration
+from .bag_tables import HIST_BINS, BinnedErrors, _f, _hist_index, _hist_quantile, _table
+
+BLOCK = 4096
+NO_PAYLOAD = (0.0, (0.0, 0.0, 0.0), (0.0,) * 9)
+
+
+def payload_of(msg) -> tuple:
+    """(mass, com, inertia as 9 floats) of a geometry_msgs/InertiaStamped."""
+    i = msg.inertia
+    return (float(i.m), (float(i.com.x), float(i.com.y), float(i.com.z)),
+            (float(i.ixx), float(i.ixy), float(i.ixz), float(i.ixy), float(i.iyy), float(i.iyz),
+             float(i.ixz), float(i.iyz), float(i.izz)))
+
+
+class EffortErrors:
+    """Measured minus computed joint force per joint, by speed bin and over all; fixed memory."""
+
+    def __init__(self, n: int, bin_width: float):
+        self.n, self.bin_width = n, float(bin_width)
+        self.bins: dict[int, list] = {}      # bin -> [count (n,), sum, sumsq, hist (n, H), max |d|, smin, smax]
+        self.total = None
+
+    @staticmethod
+    def _new(n):
+        return [np.zeros(n, np.int64), np.zeros(n), np.zeros(n), np.zeros((n, HIST_BINS + 2), np.int64),
+                np.zeros(n), math.inf, -math.inf]
+
+    def add(self, speed: np.ndarray, diff: np.ndarray) -> None:
+        """``diff`` (N, n), NaN where a joint's effort was not recorded."""
+        keep = np.isfinite(speed) & np.any(np.isfinite(diff), axis=1)
+        speed, diff = speed[keep], diff[keep]
+        if not len(speed):
+            return
+        if self.total is None:
+            self.total = self._new(self.n)
+        b = np.floor(speed / self.bin_width).astype(np.int64)
+        for key in np.unique(b):
+            m = b == key
+            acc = self.bins.get(int(key))
+            if acc is None:
+                acc = self.bins[int(key)] = self._new(self.n)
+            for a in (acc, self.total):
+                self._accumulate(a, speed[m], diff[m])
+
+    def _accumulate(self, a, s, d) -> None:
+        ok = np.isfinite(d)
+        z = np.where(ok, d, 0.0)
+        a[0] += ok.sum(axis=0)
+        a[1] += z.sum(axis=0)
+        a[2] += (z * z).sum(axis=0)
+        idx = np.where(ok, _hist_index(np.abs(z)), -1)
+        for j in range(self.n):
+            col = idx[:, j]
+            a[3][j] += np.bincount(col[col >= 0], minlength=HIST_BINS + 2)
+        np.maximum(a[4], np.abs(z).max(axis=0), out=a[4])
+        a[5], a[6] = min(a[5], float(s.min())), max(a[6], float(s.max()))
+
+    def _row(self, a, lo, hi) -> dict:
+        row = {"speed_lo": lo, "speed_hi": hi, "speed_min": a[5], "speed_max": a[6]}
+        for j in range(self.n):
+            c = int(a[0][j])
+            row[f"count{j + 1}"] = c
+            row[f"mean{j + 1}"] = float(a[1][j] / c) if c else None
+            row[f"rms{j + 1}"] = float(math.sqrt(a[2][j] / c)) if c else None
+            row[f"p95_{j + 1}"] = _hist_quantile(a[3][j], c, float(a[4][j]), 0.95) if c else None
+            row[f"max{j + 1}"] = float(a[4][j]) if c else None
+        return row
+
+    def rows(self) -> list[dict]:
+        """One row per speed bin, then the whole run (speed_lo/hi None)."""
+        out = [self._row(a, k * self.bin_width, (k + 1) * self.bin_width) for k, a in sorted(self.bins.items())]
+        if self.total is not None:
+            out.append(self._row(self.total, None, None))
+        return out
+
+    @property
+    def samples(self) -> int:
+        return int(self.total[0].max()) if self.total is not None else 0
+
+
+class _Stream:
+    """The accepted states of one topic not yet estimated (a few windows at most)."""
+
+    def __init__(self):
+        self.t: list[int] = []
+        self.q: list = []
+        self.qd: list = []
+        self.effort: list = []
+        self.payload: list = []
+        self.last: int | None = None
+        self.velocity: bool | None = None     # decided by the first accepted message
+
+    def clear(self) -> None:
+        for name in ("t", "q", "qd", "effort", "payload"):
+            setattr(self, name, [])
+
+    def keep_last(self, k: int) -> None:
+        for name in ("t", "q", "qd", "effort", "payload"):
+            lst = getattr(self, name)
+            setattr(self, name, lst[len(lst) - k:] if k else [])
+
+
+class StatesAnalysis:
+    """Feed JointState messages (``feed_state``) and payloads (``feed_payload``) in file order,
+    then ``finish()``; see the module doc."""
+
+    def __init__(self, model, payload_model: str = "rigid_body", payload=None, method: str = "central",
+                 window: int | None = None, max_gap: float = 0.5, bin_width: float = 0.25):
+        self.model = model
+        self.n = model.n
+        self.names = list(model.joint_names)
+        self.payload_model = payload_model
+        self.method = method
+        self.window = acceleration.window_of(method, window)
+        self._before = acceleration.lookbehind(method, window)
+        self._after = acceleration.lookahead(method, window)
+        if not max_gap > 0:
+            raise ValueError("max_gap must be > 0")
+        self.max_gap_ns = int(max_gap * NS_PER_S)
+        self.fixed_payload = payload is not None
+        self.payload = tuple(payload) if payload is not None else NO_PAYLOAD
+        self.payloads_seen: list[float] = [self.payload[0]] if self.fixed_payload else []
+        self.binned = BinnedErrors(self.n, bin_width)
+        self.effort = EffortErrors(self.n, bin_width)
+        self.rejected: Counter = Counter()
+        self.per_topic: Counter = Counter()
+        self.accepted = 0
+        self.samples = 0
+        self.gaps = 0
+        self.velocity_estimated = False
+        self._streams: dict[str, _Stream] = {}
+        self._index: dict[tuple, np.ndarray | str] = {}
+        self._models: dict = {}
+
+    # -- input --------------------------------------------------------------------------------
+    def feed_payload(self, msg) -> None:
+        if self.fixed_payload:
+            return
+        p = payload_of(msg)
+        if not all(map(math.isfinite, (p[0], *p[1], *p[2]))) or p[0] < 0:
+            self.rejected["payload_non_finite" if p[0] >= 0 else "payload_mass"] += 1
+            return
+        self.payload = p
+        if not self.payloads_seen or self.payloads_seen[-1] != p[0]:
+            self.payloads_seen.append(p[0])
+
+    def _order(self, names) -> np.ndarray | str:
+        key = tuple(names)
+        hit = self._index.get(key)
+        if hit is None:
+            pos: dict = {}
+            hit = None
+            for i, nm in enumerate(key):
+                if nm in pos:
+                    hit = "duplicate_joint"
+                    break
+                pos[nm] = i
+            if hit is None:
+                missing = [nm for nm in self.names if nm not in pos]
+                hit = "missing_joint" if missing else np.array([pos[nm] for nm in self.names], np.int64)
+            self._index[key] = hit
+        return hit
+
+    def feed_state(self, topic: str, msg) -> None:
+        idx = self._order(msg.name)
+        if isinstance(idx, str):
+            self.rejected[idx] += 1
+            return
+        k = len(msg.name)
+        pos = np.asarray(msg.position, dtype=float)
+        vel = np.asarray(msg.velocity, dtype=float)
+        eff = np.asarray(msg.effort, dtype=float)
+        if len(pos) == 0:
+            self.rejected["empty_position"] += 1
+            return
+        if len(pos) != k or len(vel) not in (0, k) or len(eff) not in (0, k):
+            self.rejected["length_mismatch"] += 1
+            return
+        s = self._streams.get(topic)
+        if s is None:
+            s = self._streams[topic] = _Stream()
+        if s.velocity is None:
+            s.velocity = len(vel) > 0
+            self.velocity_estimated |= not s.velocity
+        if s.velocity and len(vel) == 0:
+            self.rejected["empty_velocity"] += 1
+            return
+        q = pos[idx]
+        qd = vel[idx] if s.velocity else None
+        if not np.all(np.isfinite(q)) or (qd is not None and not np.all(np.isfinite(qd))):
+            self.rejected["non_finite"] += 1
+            return
+        t = stamp_ns(msg.header.stamp)
+        if s.last is not None:
+            if t == s.last:
+                self.rejected["stamp_repeated"] += 1
+                return
+            if t < s.last:
+                self.rejected["stamp_backwards"] += 1
+                return
+            if t - s.last > self.max_gap_ns:
+                self.gaps += 1
+                self._process(s, final=True)
+        s.last = t
+        s.t.append(t)
+        s.q.append(q)
+        s.qd.append(qd)
+        s.effort.append(eff[idx] if len(eff) else None)
+        s.payload.append(self.payload)
+        self.accepted += 1
+        self.per_topic[topic] += 1
+        if len(s.t) >= BLOCK + self._before + self._after:
+            self._process(s, final=False)
+
+    def finish(self) -> None:
+        for s in self._streams.values():
+            self._process(s, final=True)
+
+    @property
+    def edge(self) -> int:
+        """Accepted states that had no centred window (the ends of each stretch)."""
+        return self.accepted - self.samples - sum(len(s.t) for s in self._streams.values())
+
+    # -- computing ----------------------------------------------------------------------------
+    def model_for(self, payload):
+        m = self._models.get(payload)
+        if m is None:
+            mass, com, inertia = payload
+            m = self._models[payload] = self.model.carrying(
+                self.payload_model, mass, com=com, inertia=np.array(inertia).reshape(3, 3))
+        return m
+
+    def _process(self, s: _Stream, final: bool) -> None:
+        before, after = self._before, self._after
+        N = len(s.t)
+        if N >= before + after + 1:
+            t = np.array(s.t, dtype=np.int64)
+            q = np.array(s.q)
+            qd_in = np.array(s.qd) if s.velocity else None
+            qd, qdd = acceleration.estimate(t, q, qd_in, self.method, self.window)
+            rows = slice(before, N - after)
+            self._compute(q[rows], qd, qdd, s.effort[rows], s.payload[rows])
+        if final:
+            s.clear()
+        else:
+            s.keep_last(before + after)
+
+    def _compute(self, q, qd, qdd, efforts, payloads) -> None:
+        N = len(q)
+        parts = np.full((N, 3, self.n), np.nan)
+        for key in set(payloads):
+            rows = np.fromiter((p == key for p in payloads), dtype=bool, count=N)
+            sp = split_torques(self.model_for(key), q[rows], qd[rows], qdd[rows])
+            parts[rows, 0], parts[rows, 1], parts[rows, 2] = sp.inertial, sp.coriolis, sp.gravity
+        total = parts.sum(axis=1)
+        ok = np.all(np.isfinite(total), axis=1)
+        if not ok.all():
+            self.rejected["non_finite_result"] += int((~ok).sum())
+        loads = np.fromiter((p[0] for p in payloads), dtype=float, count=N)
+        speed = np.max(np.abs(qd), axis=1)
+        err = coriolis_error_pct(coriolis=parts[:, 1], total=total)
+        self.binned.add(loads[ok], speed[ok], err[ok])
+        if any(e is not None for e in efforts):
+            measured = np.array([e if e is not None else np.full(self.n, np.nan) for e in efforts])
+            self.effort.add(speed[ok], (measured - total)[ok])
+        self.samples += N
+
+    # -- text -----------------------------------------------------------------------------------
+    def summary(self) -> str:
+        how = (f"q̈ {self.method}" + (f" (window {self.window})" if self.method == "savgol" else "")
+               + (" of q̇" if not self.velocity_estimated else ", q̇ and q̈ from q (no velocity recorded)"))
+        s = (f"{self.samples} samples from {', '.join(f'{t} ({c})' for t, c in self.per_topic.items()) or 'no topic'}"
+             f"; {how}; payload model {self.payload_model}")
+        if self.edge:
+            s += f"; {self.edge} at the ends of stretches without a centred window"
+        if self.gaps:
+            s += f"; {self.gaps} gap(s) longer than {self.max_gap_ns / NS_PER_S:g} s"
+        if self.rejected:
+            s += "; left out: " + ", ".join(f"{k} {v}" for k, v in sorted(self.rejected.items()))
+        return s
+
+
+def format_effort(rows, n: int, fmt: str = "text", title: str = "") -> str:
+    """Measured minus computed total per joint: RMS / p95 of |diff| / mean, one line per speed bin
+    and one for the whole run."""
+    header = ["speed rad/s", "samples"] + [f"joint {j} rms/p95/mean" for j in range(1, n + 1)]
+    body = []
+    for r in rows:
+        speed = "all" if r["speed_lo"] is None else f"{r['speed_lo']:.3g}-{r['speed_hi']:.3g}"
+        count = max(r[f"count{j}"] for j in range(1, n + 1))
+        body.append([speed, str(count)] + [f"{_f(r[f'rms{j}'])}/{_f(r[f'p95_{j}'])}/{_f(r[f'mean{j}'])}"
+                                           for j in range(1, n + 1)])
+    head = (f"**{title}**\n\n" if fmt == "markdown" else f"{title}\n") if title else ""
+    return head + _table(header, body, fmt) + "(N or N·m; measured effort minus the computed total)\n"

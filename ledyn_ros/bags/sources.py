@@ -1,0 +1,115 @@
+"""Any bag, one interface: rosbag2 MCAP, rosbag2 SQLite3 (``.db3``) and ROS 1 (``.bag``).
+
+    stream = open_bag(path)        # a folder, an .mcap, a .db3 or a .bag file
+    for m in stream.messages():    # RawMessage, in the storage's order
+        msg = stream.decode(m)     # a rosbags message object
+    stream.report                  # ReadReport: messages, bytes, whether the end was reached, why not
+
+MCAP goes through ``reader.BagStream`` (it reads an unfinished or damaged file up to its last
+whole chunk). SQLite3 and ROS 1 bags go through rosbags' own readers (``rosbags.highlevel.AnyReader``:
+time order, one message at a time from the storage, so memory stays bounded); their message types
+come from the definitions stored in the bag, else from rosbags' ROS 2 Jazzy / ROS 1 Noetic types.
+A storage that fails part-way ends the read with the reason in ``report.error``; what was read
+before stays.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Iterable, Iterator
+
+from .reader import BagError, BagStream, RawMessage, ReadReport, rosbag2_info
+
+ROS1_MAGIC = b"#ROSBAG V2.0"
+SQLITE_MAGIC = b"SQLite format 3\x00"
+
+
+def storage_of(path) -> str:
+    """'mcap', 'sqlite3' or 'ros1' for a bag folder or file; raises BagError when it is none."""
+    p = Path(path)
+    if p.is_dir():
+        ident = str(rosbag2_info(p).get("storage_identifier", "")).lower()
+        if ident in ("mcap", "sqlite3"):
+            return ident
+        if any(p.glob("*.mcap")):
+            return "mcap"
+        if any(p.glob("*.db3")):
+            return "sqlite3"
+        raise BagError(f"{p}: a folder without an .mcap or .db3 file is not a rosbag2 bag")
+    if not p.exists():
+        raise BagError(f"{p}: no such file or folder")
+    try:
+        with open(p, "rb") as f:
+            head = f.read(16)
+    except OSError as exc:
+        raise BagError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    if head.startswith(ROS1_MAGIC):
+        return "ros1"
+    if head.startswith(SQLITE_MAGIC):
+        return "sqlite3"
+    return "mcap"          # BagStream checks the magic and names what it found instead
+
+
+def open_bag(path, progress=None):
+    """A stream over the bag at ``path`` (see the module doc); raises BagError."""
+    storage = storage_of(path)
+    if storage == "mcap":
+        return BagStream(path, progress=progress)
+    return RosbagsStream(path, storage)
+
+
+class RosbagsStream:
+    """One pass over a SQLite3 rosbag2 bag or a ROS 1 bag through rosbags, like ``BagStream``."""
+
+    def __init__(self, path, storage: str):
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import Stores, get_typestore
+        self.path = Path(path)
+        self.storage = storage
+        self.report = ReadReport(self.path)
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.report.size_bytes = _size(self.path)
+        default = get_typestore(Stores.ROS1_NOETIC if storage == "ros1" else Stores.ROS2_JAZZY)
+        try:
+            self._reader = AnyReader([self.path], default_typestore=default)
+            self._reader.open()
+        except Exception as exc:  # noqa: BLE001 - rosbags raises several kinds; all mean "unreadable"
+            raise BagError(f"{self.path}: not a readable {storage} bag: {type(exc).__name__}: {exc}") from None
+        self.connections = {c.id: c for c in self._reader.connections}
+
+    def topics(self) -> dict[str, str]:
+        return {c.topic: c.msgtype for c in self.connections.values()}
+
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
+        wanted = set(topics) if topics is not None else None
+        rep = self.report
+        conns = [c for c in self.connections.values() if wanted is None or c.topic in wanted]
+        try:
+            if conns:
+                for conn, t, data in self._reader.messages(connections=conns):
+                    rep.messages += 1
+                    rep.per_topic[conn.topic] = rep.per_topic.get(conn.topic, 0) + 1
+                    rep.first_ns = t if rep.first_ns is None else min(rep.first_ns, t)
+                    rep.last_ns = t if rep.last_ns is None else max(rep.last_ns, t)
+                    yield RawMessage(conn.topic, conn.msgtype, t, t, data, conn.id)
+            rep.complete = True
+            rep.bytes_read = rep.size_bytes
+        except Exception as exc:  # noqa: BLE001 - a damaged storage ends the read, never a crash
+            rep.error = f"{type(exc).__name__}: {exc}"
+        finally:
+            self._close()
+
+    def decode(self, m: RawMessage):
+        return self._reader.deserialize(m.data, m.type_name)
+
+    def _close(self) -> None:
+        try:
+            self._reader.close()
+        except Exception:  # noqa: BLE001 - closing after a failure must not hide the failure
+            pass
+
+
+def _size(path: Path) -> int:
+    if path.is_dir():
+        return sum(f.stat().st_size for f in path.iterdir() if f.is_file())
+    return os.path.getsize(path)
