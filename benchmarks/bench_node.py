@@ -34,6 +34,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve()
 ROOT = HERE.parents[1]
 sys.path.insert(0, str(ROOT))
+from ledyn_ros.bags.stamps import NS_PER_S  # noqa: E402 - after the path it comes from
 RESULTS = ROOT / "benchmarks" / "results" / "node.json"
 JOINTS = [f"joint_{i}" for i in range(1, 7)]
 STAMP = struct.Struct("<iI")
@@ -245,7 +246,7 @@ def _measure(children, ns, executor_kind, rate, seconds, all_outputs, node_env, 
             rx.append(time.time_ns())
             # raw CDR: the stamp is the message's first field, after the 4-byte encapsulation header
             sec, nanosec = STAMP.unpack_from(data, 4)
-            st.append(sec * 1_000_000_000 + nanosec)
+            st.append(sec * NS_PER_S + nanosec)
         return record
     # a deep reader history: a stall of this measuring process must not count as a loss
     deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000, reliability=ReliabilityPolicy.RELIABLE)

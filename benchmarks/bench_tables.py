@@ -34,6 +34,7 @@ BLOCK = 20_000
 def generate(bag_dir: Path, minutes: float) -> Path:
     import numpy as np
 
+    from ledyn_ros.bags.stamps import NS_PER_S
     from ledyn_ros.dynamics import load_model, split_torques
     from ledyn_ros.ros.recording import BagRecorder
     from ledyn_ros.ros.synthetic_run import record_split_run
@@ -71,7 +72,7 @@ def generate(bag_dir: Path, minutes: float) -> Path:
                 for name in arrs:
                     arrs[name][sel] = getattr(s, name)
             split = type(s)(**arrs)
-        stamps = 1_000_000_000_000 + k * (1_000_000_000 // RATE_HZ)
+        stamps = 1000 * NS_PER_S + k * (NS_PER_S // RATE_HZ)
         record_split_run(rec, model.joint_names, stamps, q, qd, qdd, split, loads=loads,
                          state_source="joint_states", log_delay_ns=50_000)
         if rec.error:
@@ -158,17 +159,11 @@ def run(a, bag_dir: Path) -> int:
             print(f"analysis / raw read (no decoding): {res['analysis']['seconds'] / res['raw']['seconds']:.2f}x")
         out = Path(__file__).resolve().parent / "results" / (
             "tables.json" if a.minutes == 60 else f"tables_{a.minutes:g}min.json")
-        prev = {}
-        if out.is_file():
-            try:
-                prev = json.loads(out.read_text()).get("runs", {})
-            except ValueError:
-                prev = {}
-        prev.update(res)        # modes not run this time keep their last figures
+        # this invocation's figures only: ratios hold between measurements of one run
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps({"bag": str(bag), "minutes": a.minutes, "rate_hz": RATE_HZ,
                                    "messages_per_sample": 7, "size_mb": size / 1e6,
-                                   "ratio_analysis_to_decode": ratio, "runs": prev}, indent=2) + "\n")
+                                   "ratio_analysis_to_decode": ratio, "runs": res}, indent=2) + "\n")
         print(f"results: {out}")
         if a.minutes < 60:
             f = 60.0 / a.minutes

@@ -26,13 +26,12 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
-from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+from trajectory_msgs.msg import JointTrajectory
 
-from ledyn_ros.analysis.paper import coriolis_error_pct
-from ledyn_ros.dynamics import split_torques
+from ledyn_ros.dynamics import coriolis_error_pct, split_torques
 from ledyn_ros.experiments.supervisor import Supervisor, command
 from ledyn_ros.ros import qos
-from ledyn_ros.ros.conversions import float_array, stamp_ns, time_msg
+from ledyn_ros.ros.conversions import float_array, payload_msg, reference_msg, stamp_ns, time_msg
 
 ROOT = Path(__file__).resolve().parents[1]
 NODE_CMD = command("inverse_dynamics")
@@ -249,25 +248,14 @@ class Client:
         return m
 
     def publish_ref(self, names, q, qd, qdd, t_ns: int, from_start_ns: int = 0, points: bool = True):
-        m = JointTrajectory()
-        m.header.stamp = time_msg(t_ns)
-        m.joint_names = list(names)
-        if points:
-            p = JointTrajectoryPoint()
-            p.positions, p.velocities, p.accelerations = float_array(q), float_array(qd), float_array(qdd)
-            p.time_from_start.sec, p.time_from_start.nanosec = divmod(from_start_ns, 1_000_000_000)
-            m.points = [p]
+        m = reference_msg(names, q, qd, qdd, t_ns, from_start_ns)
+        if not points:
+            m.points = []
         self.pub_ref.publish(m)
         return m
 
     def publish_payload(self, mass, com=(0.0, 0.0, 0.0), inertia=None, frame="link_6"):
-        I = np.zeros((3, 3)) if inertia is None else np.asarray(inertia, dtype=float)
-        m = InertiaStamped()
-        m.header.frame_id = frame
-        m.inertia.m = float(mass)
-        m.inertia.com.x, m.inertia.com.y, m.inertia.com.z = (float(c) for c in com)
-        m.inertia.ixx, m.inertia.ixy, m.inertia.ixz = float(I[0, 0]), float(I[0, 1]), float(I[0, 2])
-        m.inertia.iyy, m.inertia.iyz, m.inertia.izz = float(I[1, 1]), float(I[1, 2]), float(I[2, 2])
+        m = payload_msg(mass, com, inertia, frame_id=frame)
         self.pub_payload.publish(m)
         return m
 

@@ -10,6 +10,8 @@ from rosbags.rosbag1 import Writer as Writer1
 from rosbags.rosbag2 import StoragePlugin, Writer as Writer2
 from rosbags.typesys import Stores, get_typestore
 
+from ledyn_ros.bags.stamps import sec_nanosec
+
 STORAGES = ("mcap", "sqlite3", "ros1")
 ROS2 = get_typestore(Stores.ROS2_JAZZY)
 ROS1 = get_typestore(Stores.ROS1_NOETIC)
@@ -17,7 +19,7 @@ ROS1 = get_typestore(Stores.ROS1_NOETIC)
 
 def joint_state(store, stamp_ns: int, names, q=None, qd=None, effort=None, frame_id: str = ""):
     T = store.types
-    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    sec, nanosec = sec_nanosec(stamp_ns)
     empty = np.zeros(0)
     # ROS 1's Header has a seq; ROS 2's has not
     header = (T["std_msgs/msg/Header"](seq=0, stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec),
@@ -34,7 +36,7 @@ def joint_state(store, stamp_ns: int, names, q=None, qd=None, effort=None, frame
 
 def inertia_stamped(store, stamp_ns: int, mass: float, frame_id: str, com=(0.0, 0.0, 0.0)):
     T = store.types
-    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    sec, nanosec = sec_nanosec(stamp_ns)
     kw = dict(stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec), frame_id=frame_id)
     if store is ROS1:
         kw["seq"] = 0

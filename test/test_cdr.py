@@ -12,7 +12,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from ledyn_ros.ros.cdr import CommandWriter, EffortStateWriter, JointStateReader
-from ledyn_ros.ros.conversions import Reason, Rejected, command_msg, effort_msg, float_array, time_msg
+from ledyn_ros.ros.conversions import Reason, Rejected, command_msg, effort_msg, float_array, stamp_ns, time_msg
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
 NAME_SETS = [
@@ -105,7 +105,7 @@ def random_joint_state(rng, names=None):
 
 def assert_view_is(view, m):
     assert (view.sec, view.nanosec) == (m.header.stamp.sec, m.header.stamp.nanosec)
-    assert view.stamp_ns == m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+    assert view.stamp_ns == stamp_ns(m.header.stamp)
     assert view.name == tuple(m.name)
     for field in ("position", "velocity", "effort"):
         got = getattr(view, field)

@@ -23,3 +23,10 @@ def test_the_bag_format_imports_no_ros():
     assert_not_imported("import ledyn_ros.bags, ledyn_ros.bags.definitions as d; "
                         "d.message_definition('sensor_msgs/msg/JointState')",
                         ("rclpy", "sensor_msgs", "builtin_interfaces", "ledyn_ros.analysis", "ledyn_ros.ros"))
+
+
+def test_the_ros_layer_does_not_import_the_analysis():
+    """``ros/`` and ``analysis/`` share the bag format through ``ledyn_ros.bags``; neither imports the other."""
+    assert_not_imported("import importlib, pkgutil, ledyn_ros.ros as r; "
+                        "[importlib.import_module('ledyn_ros.ros.' + m.name) for m in pkgutil.iter_modules(r.__path__)]",
+                        ("ledyn_ros.analysis",))

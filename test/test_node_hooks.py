@@ -11,6 +11,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 
+from ledyn_ros.bags.stamps import stamp_ns
 from ledyn_ros.dynamics import load_model, split_torques
 from node_support import (Client, NodeProcess, Stamps, check_outputs, init_rclpy, shutdown_rclpy,
                                stamp_origin, unique_ns)
@@ -75,9 +76,9 @@ def test_record_and_rerun_save(ros, tmp_path, rng):
         for conn, log_time, raw in reader.messages():
             m = reader.deserialize(raw, conn.msgtype)
             if conn.topic == f"{ns}/inverse_dynamics/total":
-                totals[m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec] = np.asarray(m.effort)
+                totals[stamp_ns(m.header.stamp)] = np.asarray(m.effort)
             elif conn.topic == f"{ns}/joint_states":
-                inputs[m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec] = (m.name, m.position,
+                inputs[stamp_ns(m.header.stamp)] = (m.name, m.position,
                                                                                         m.velocity)
     for t, q, qd in sent:
         np.testing.assert_allclose(totals[t], split_torques(loaded, q, qd, np.zeros(6)).total, rtol=0, atol=1e-9)

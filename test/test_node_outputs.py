@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 
+from ledyn_ros.bags.stamps import stamp_ns
 from ledyn_ros.dynamics import load_model
 from node_support import (check_outputs, live_node, stamp_origin)
 
@@ -109,7 +110,7 @@ def test_zero_stamp_uses_receive_time(live, rng):
     client.publish_js(NAMES, q, qd, 0)
     assert client.spin_until(lambda: len(client.got["total"]) > n_total)
     msg = client.got["total"][-1]
-    t = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+    t = stamp_ns(msg.header.stamp)
     assert before <= t <= time.time_ns()
     # an hour after the last stamp: a new estimate, zero acceleration
     check_outputs(client.wait_outputs(t), MODEL, q, qd, np.zeros(6), NAMES)

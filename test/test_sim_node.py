@@ -22,7 +22,7 @@ from trajectory_msgs.msg import JointTrajectory
 from ledyn_ros.dynamics import load_model, split_torques
 from ledyn_ros.experiments.supervisor import command
 from ledyn_ros.ros import qos
-from ledyn_ros.ros.trajectory_publisher import reference_msg
+from ledyn_ros.ros.conversions import reference_msg
 from node_support import NodeProcess
 
 pytestmark = pytest.mark.timeout(300)

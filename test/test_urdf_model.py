@@ -1,4 +1,4 @@
-"""URDF models (issue 6): round trip of the exported arms, a non-DH arm against Pinocchio, refusals.
+"""URDF models: round trip of the exported arms, a non-DH arm against Pinocchio, refusals.
 
 Plain pytest, no ROS. Pinocchio (``pin``) loads the same URDF strings through urdfdom, independently
 of yourdfpy and of this package's kinematics and dynamics.

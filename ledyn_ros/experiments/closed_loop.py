@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from ..analysis.tracking import TrackingRun, table_text, write_outputs
+from ..bags.stamps import stamp_ns
 from ..dynamics import load_model, split_torques
 from ..sim.trajectory import SinusoidTrajectory
 from .supervisor import Supervisor, command
@@ -99,8 +100,7 @@ class _Driver:
         from trajectory_msgs.msg import JointTrajectory
 
         from ..ros import qos
-        from ..ros.conversions import command_msg
-        from ..ros.trajectory_publisher import reference_msg
+        from ..ros.conversions import command_msg, payload_msg, reference_msg
 
         self.rclpy = rclpy
         self.owns_context = not rclpy.ok()
@@ -112,11 +112,10 @@ class _Driver:
         self.robot = robot
         self.robot_loaded = robot
         self.lead_ns = int(lead_ns)
-        self.reference_msg, self.command_msg = reference_msg, command_msg
+        self.reference_msg, self.command_msg, self.payload_msg = reference_msg, command_msg, payload_msg
         self.node = Node("closed_loop_driver", namespace=ns)
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
-        self.InertiaStamped = InertiaStamped
         self.home = SinusoidTrajectory(robot).home
         self.pub_ref, self.pub_payload, self.pub_ff = {}, {}, {}
         self.samples = {run: [] for run in RUNS}          # (stamp_ns, error (n,), ff (n,))
@@ -142,7 +141,7 @@ class _Driver:
 
     def _on_error(self, run, msg):
         st = msg.header.stamp
-        ns = st.sec * 1_000_000_000 + st.nanosec
+        ns = stamp_ns(st)
         self.samples[run].append((ns, np.array(msg.position), np.array(msg.effort)))
         self.sim_now[run] = ns
         t_ns = ns + self.lead_ns
@@ -173,13 +172,7 @@ class _Driver:
         return False
 
     def publish_payload(self, mass, com, inertia, frame: str):
-        msg = self.InertiaStamped()
-        msg.header.frame_id = frame
-        msg.inertia.m = float(mass)
-        msg.inertia.com.x, msg.inertia.com.y, msg.inertia.com.z = (float(c) for c in com)
-        I = np.asarray(inertia, dtype=float)
-        (msg.inertia.ixx, msg.inertia.ixy, msg.inertia.ixz, msg.inertia.iyy, msg.inertia.iyz,
-         msg.inertia.izz) = (I[0, 0], I[0, 1], I[0, 2], I[1, 1], I[1, 2], I[2, 2])
+        msg = self.payload_msg(mass, com, inertia, frame_id=frame)
         for pub in self.pub_payload.values():
             pub.publish(msg)
         self.robot_loaded = self.robot.with_payload(mass, com=com, inertia=inertia) if mass > 0 else self.robot

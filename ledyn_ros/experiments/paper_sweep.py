@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..bags.stamps import stamp_ns
 from ..dynamics import LedynError, load_model, split_torques
 
 OPERATING_V = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)   # the report's speeds (= ledyn_ros.analysis.paper)
@@ -138,7 +139,7 @@ class PaperSweep:
 
     # ---- callbacks
     def _on_total(self, msg):
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        stamp = stamp_ns(msg.header.stamp)
         try:
             idx = [list(msg.name).index(j) for j in self.model.joint_names]
             self._answers[stamp] = np.asarray(msg.effort, dtype=float)[idx]
@@ -165,10 +166,6 @@ class PaperSweep:
         t = max(self.node.get_clock().now().nanoseconds, self._last_stamp + 1_000)
         self._last_stamp = t
         return t
-
-    def _time_msg(self, ns):
-        from builtin_interfaces.msg import Time
-        return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
     def wait_for_node(self):
         self._spin_until(lambda: self.pub_ref.get_subscription_count() > 0
@@ -199,12 +196,10 @@ class PaperSweep:
                                                       f"(--wait-joint-states)")
 
     def set_payload(self, load: float, published: int):
-        from geometry_msgs.msg import InertiaStamped
-        msg = InertiaStamped()
-        msg.header.stamp = self._time_msg(self.node.get_clock().now().nanoseconds)
-        msg.header.frame_id = self.model.links[-1].name
-        msg.inertia.m = float(load)               # COM at the frame origin, no inertia of its own:
-        self.pub_payload.publish(msg)             # eq. 18 takes the last link's COM and radii of gyration
+        from ..ros.conversions import payload_msg
+        # COM at the frame origin, no inertia of its own: eq. 18 takes the last link's COM and radii of gyration
+        self.pub_payload.publish(payload_msg(load, frame_id=self.model.links[-1].name,
+                                             stamp_ns=self.node.get_clock().now().nanoseconds))
         seen = self._diag_count
 
         def in_effect():
@@ -221,18 +216,12 @@ class PaperSweep:
         self._spin_until(in_effect, self.timeout_s, f"the node to report a {load:g} kg payload in /diagnostics")
 
     def point(self, v: float, expected_model) -> Sample:
-        from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+        from ..ros.conversions import reference_msg
         n = self.model.n
         q, qd = np.full(n, Q_OP), np.full(n, float(v))
-        msg = JointTrajectory()
-        msg.joint_names = list(self.model.joint_names)
-        p = JointTrajectoryPoint()
-        p.positions, p.velocities, p.accelerations = q.tolist(), qd.tolist(), qd.tolist()
-        msg.points = [p]                          # time_from_start 0: the answer has the header stamp
         for attempt in range(2):                  # one resend, with a new stamp, if nothing came back
-            stamp = self._stamp()
-            msg.header.stamp = self._time_msg(stamp)
-            self.pub_ref.publish(msg)
+            stamp = self._stamp()                 # time_from_start 0: the answer has the header stamp
+            self.pub_ref.publish(reference_msg(self.model.joint_names, q, qd, qd, stamp))
             try:
                 self._spin_until(lambda: stamp in self._answers, self.timeout_s / 2,
                                  f"{self.node_name}/total stamped {stamp}")

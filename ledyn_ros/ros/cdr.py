@@ -25,6 +25,7 @@ import struct
 
 import numpy as np
 
+from ledyn_ros.bags.stamps import NS_PER_S
 from ledyn_ros.ros.conversions import Reason, Rejected
 
 ENCAPSULATION_LE = b"\x00\x01\x00\x00"       # CDR_LE, options 0
@@ -139,7 +140,7 @@ class JointStateView:
 
     @property
     def stamp_ns(self) -> int:
-        return self.sec * 1_000_000_000 + self.nanosec
+        return self.sec * NS_PER_S + self.nanosec
 
 
 _EMPTY = np.zeros(0)

@@ -12,9 +12,12 @@ from enum import Enum
 
 import numpy as np
 from builtin_interfaces.msg import Time
+from geometry_msgs.msg import InertiaStamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from ledyn_ros.bags.stamps import NS_PER_S, sec_nanosec, stamp_ns, to_ns
 from ledyn_ros.dynamics import PayloadError
 
 
@@ -53,28 +56,24 @@ class Rejected(ValueError):
         super().__init__(f"{self.reason.value}: {detail}")
 
 
-# ---- time -----------------------------------------------------------------------------------
-def stamp_ns(t) -> int:
-    """builtin_interfaces/Time -> integer nanoseconds."""
-    return int(t.sec) * 1_000_000_000 + int(t.nanosec)
-
-
+# ---- time (``stamp_ns``: Time -> ns, from ledyn_ros.bags.stamps) ----------------------------
 def checked_ns(sec: int, nanosec: int, field: str) -> int:
     """``sec``/``nanosec`` of a Time or Duration as nanoseconds; raises Rejected (stamp_range) for a
     nanosec of 10⁹ or more, which would otherwise be read as extra seconds."""
-    if not 0 <= nanosec < 1_000_000_000:
+    if not 0 <= nanosec < NS_PER_S:
         raise Rejected(Reason.STAMP_RANGE, f"{field}.nanosec = {nanosec} is not below 10^9")
-    return sec * 1_000_000_000 + nanosec
+    return to_ns(sec, nanosec)
 
 
 def time_msg(ns: int) -> Time:
-    sec, nanosec = divmod(int(ns), 1_000_000_000)
+    """Integer nanoseconds -> builtin_interfaces/Time."""
+    sec, nanosec = sec_nanosec(ns)
     return Time(sec=sec, nanosec=nanosec)
 
 
 def duration_ns(d) -> int:
     """builtin_interfaces/Duration -> integer nanoseconds."""
-    return int(d.sec) * 1_000_000_000 + int(d.nanosec)
+    return stamp_ns(d)
 
 
 # ---- joints ---------------------------------------------------------------------------------
@@ -238,6 +237,36 @@ def state_msg(stamp: Time, names: list, position=(), velocity=(), effort=()) -> 
 def effort_msg(stamp: Time, names: list, effort) -> JointState:
     """A sensor_msgs/JointState carrying only names and efforts (position and velocity empty)."""
     return state_msg(stamp, names, effort=effort)
+
+
+def reference_msg(names, q, qd, qdd, stamp_ns: int, time_from_start_ns: int = 0) -> JointTrajectory:
+    """A trajectory_msgs/JointTrajectory of one point (q, q̇, q̈), stamped ``stamp_ns``: the
+    node's ``reference`` input."""
+    msg = JointTrajectory()
+    msg.header.stamp = time_msg(stamp_ns)
+    msg.joint_names = list(names)
+    pt = JointTrajectoryPoint()
+    pt.positions = float_array(q)
+    pt.velocities = float_array(qd)
+    pt.accelerations = float_array(qdd)
+    pt.time_from_start.sec, pt.time_from_start.nanosec = sec_nanosec(time_from_start_ns)
+    msg.points = [pt]
+    return msg
+
+
+def payload_msg(mass: float, com=(0.0, 0.0, 0.0), inertia=None, frame_id: str = "",
+                stamp_ns: int = 0) -> InertiaStamped:
+    """A geometry_msgs/InertiaStamped: ``mass`` kg with its COM ``com`` and inertia about the COM
+    ``inertia`` (3x3, default none) in ``frame_id``: the node's ``payload`` input."""
+    I = np.zeros((3, 3)) if inertia is None else np.asarray(inertia, dtype=float)
+    m = InertiaStamped()
+    m.header.stamp = time_msg(stamp_ns)
+    m.header.frame_id = frame_id
+    m.inertia.m = float(mass)
+    m.inertia.com.x, m.inertia.com.y, m.inertia.com.z = (float(c) for c in com)
+    m.inertia.ixx, m.inertia.ixy, m.inertia.ixz = float(I[0, 0]), float(I[0, 1]), float(I[0, 2])
+    m.inertia.iyy, m.inertia.iyz, m.inertia.izz = float(I[1, 1]), float(I[1, 2]), float(I[2, 2])
+    return m
 
 
 def command_msg(values, label: str = "joints") -> Float64MultiArray:

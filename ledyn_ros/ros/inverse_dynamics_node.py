@@ -29,6 +29,7 @@ from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
 
 from ledyn_ros.bags import topics
+from ledyn_ros.bags.stamps import NS_PER_S, sec_nanosec
 from ledyn_ros.dynamics import LedynError, OneState, PayloadError, load_model
 from ledyn_ros.dynamics.errors import ModelWarning
 from ledyn_ros.dynamics.held import HeldChain, paper_payload_as_rigid
@@ -588,7 +589,7 @@ class InverseDynamicsNode(Node):
             arm = self._model_or_reject()
             q, qd, qdd, from_start = trajectory_arrays(msg, arm.matcher)
             t = (stamp or t_rx) + from_start         # the time the first point describes
-            if not -2**31 <= t // 1_000_000_000 < 2**31:
+            if not -2**31 <= t // NS_PER_S < 2**31:
                 raise Rejected(Reason.STAMP_RANGE, f"header stamp + time_from_start = {t} ns is out of "
                                                    "the range of a ROS time (int32 seconds)")
             reset = self._check_time("reference", t, allow_repeat=True)
@@ -612,7 +613,7 @@ class InverseDynamicsNode(Node):
         if not all(map(math.isfinite, total)):       # e.g. overflow at absurd speeds: publish no NaN
             self._reject(Rejected(Reason.NON_FINITE, "torques overflow to inf/NaN"), self._state_source)
             return False
-        sec, nanosec = divmod(t_ns, 1_000_000_000)
+        sec, nanosec = sec_nanosec(t_ns)
         w = self._writers
         if w is None or w[0] is not arm.names:
             w = self._writers = (arm.names, EffortStateWriter(arm.names), CommandWriter(len(arm.names)))

@@ -28,6 +28,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
+from ..bags.stamps import stamp_ns
 from .params import RECORDER
 from .recording import BagRecorder, record_topics_iter
 from .runtime import StartupError
@@ -53,7 +54,7 @@ def stamp_of(msg) -> int | None:
     stamp = getattr(header, "stamp", None)
     if stamp is None:
         return None
-    ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+    ns = stamp_ns(stamp)
     return ns if ns > 0 else None
 
 

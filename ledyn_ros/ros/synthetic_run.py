@@ -10,7 +10,6 @@ known contents; the product's own writer is ``recording.BagRecorder``.
 from __future__ import annotations
 
 from ..bags import topics
-from ..bags.stamps import sec_nanosec
 from ..dynamics.metric import coriolis_error_pct
 from .recording import BagRecorder
 
@@ -29,13 +28,13 @@ def record_split_run(rec: BagRecorder, joint_names, stamps_ns, q, qd, qdd, split
     ``state_order``: a permutation of the joints for the input messages (a real arm's
     ``joint_states`` need not be in model order; the outputs always are).
     """
-    from builtin_interfaces.msg import Time
     from geometry_msgs.msg import InertiaStamped
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
-    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+    from trajectory_msgs.msg import JointTrajectory
 
     from . import qos as node_qos
+    from .conversions import payload_msg, reference_msg, state_msg, time_msg
     names = list(joint_names)
     perm = list(range(len(names))) if state_order is None else [int(k) for k in state_order]
     in_names = [names[k] for k in perm]
@@ -58,29 +57,20 @@ def record_split_run(rec: BagRecorder, joint_names, stamps_ns, q, qd, qdd, split
     last_load = None
     for i in range(N):
         t = int(stamps_ns[i])
-        sec, nanosec = sec_nanosec(t)
-        stamp = Time(sec=sec, nanosec=nanosec)
+        stamp = time_msg(t)
         log = t + int(log_delay_ns)
         load = float(loads[i]) if loads is not None else 0.0
         if loads is not None and load != last_load:
-            p = InertiaStamped()
-            p.header.stamp = stamp
-            p.inertia.m = load
-            written += rec.write(topics.PAYLOAD, p, log, t)
+            written += rec.write(topics.PAYLOAD, payload_msg(load, stamp_ns=t), log, t)
             last_load = load
         if reference:
-            m = JointTrajectory(joint_names=in_names)
-            m.header.stamp = stamp
-            m.points = [JointTrajectoryPoint(positions=q[i][perm].tolist(), velocities=qd[i][perm].tolist(),
-                                             accelerations=qdd[i][perm].tolist())]
+            m = reference_msg(in_names, q[i][perm], qd[i][perm], qdd[i][perm], t)
         else:
-            m = JointState(name=in_names, position=q[i][perm].tolist(), velocity=qd[i][perm].tolist())
-            m.header.stamp = stamp
+            m = state_msg(stamp, in_names, position=q[i][perm], velocity=qd[i][perm])
         written += rec.write(in_topic, m, log, t)
         for k, arr in parts.items():
-            o = JointState(name=names, effort=arr[i].tolist())
-            o.header.stamp = stamp
-            written += rec.write(topics.output_topic(k, namespace), o, log + 1, t)
+            written += rec.write(topics.output_topic(k, namespace), state_msg(stamp, names, effort=arr[i]),
+                                 log + 1, t)
         if effort_command:
             written += rec.write(command_topic,
                                  Float64MultiArray(data=split.total[i].tolist()), log + 1, t)

@@ -18,31 +18,19 @@ import rclpy
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+from trajectory_msgs.msg import JointTrajectory
 
 from ledyn_ros.dynamics import LedynError, load_model
 from ledyn_ros.sim.trajectory import SinusoidTrajectory
 
 from . import qos
-from .conversions import float_array, time_msg
+from .conversions import reference_msg
 from .params import TRAJECTORY_PUBLISHER
 from .runtime import StartupError, make_executor, run_node
 
 NODE_NAME = "trajectory_publisher"
 PARAMS = TRAJECTORY_PUBLISHER
 VECTOR_PARAMS = ("home", "amplitude", "frequency", "phase")
-
-
-def reference_msg(names, q, qd, qdd, stamp_ns: int) -> JointTrajectory:
-    msg = JointTrajectory()
-    msg.header.stamp = time_msg(stamp_ns)
-    msg.joint_names = list(names)
-    pt = JointTrajectoryPoint()
-    pt.positions = float_array(q)
-    pt.velocities = float_array(qd)
-    pt.accelerations = float_array(qdd)
-    msg.points = [pt]
-    return msg
 
 
 class TrajectoryPublisher(Node):
