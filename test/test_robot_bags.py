@@ -122,6 +122,16 @@ def test_out_of_order_repeated_and_bad_messages_are_counted_and_gaps_restart(tmp
     assert states.gaps == 1 and states.edge == 4 and states.samples == 400 - 4
 
 
+def test_memory_stays_bounded_with_ever_new_joint_name_lists():
+    states = StatesAnalysis(MODEL)
+    for k in range(500):
+        names = [f"{n}_{k}" for n in NAMES[:2]] + list(NAMES)    # extra joints, new each time
+        states.feed_state("/joint_states", rb.joint_state(rb.ROS2, 10**9 + k * 10**6, names,
+                                                          np.zeros(8), np.zeros(8)))
+    states.finish()
+    assert len(states._index) <= 32 and states.accepted == 500 and states.samples == 498
+
+
 def test_the_payload_from_the_command_line_or_the_recorded_topic(tmp_path, trajectory):
     t, q, qd, qdd, _ = trajectory
     frame = MODEL.links[-1].name

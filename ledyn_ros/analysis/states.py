@@ -31,6 +31,7 @@ from . import acceleration
 from .bag_tables import HIST_BINS, BinnedErrors, _f, _hist_index, _hist_quantile, _table
 
 BLOCK = 4096
+NAME_CACHE = 32                # name lists whose joint order is kept (a bag has a few; hostile ones many)
 NO_PAYLOAD = (0.0, (0.0, 0.0, 0.0), (0.0,) * 9)
 
 
@@ -188,6 +189,8 @@ class StatesAnalysis:
             if hit is None:
                 missing = [nm for nm in self.names if nm not in pos]
                 hit = "missing_joint" if missing else np.array([pos[nm] for nm in self.names], np.int64)
+            if len(self._index) >= NAME_CACHE:
+                self._index.clear()
             self._index[key] = hit
         return hit
 
