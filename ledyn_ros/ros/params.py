@@ -218,11 +218,12 @@ def _values_text(p: Param) -> str:
 
 
 # ---- checks beyond type, range and choices ------------------------------------------------------
-def _distinct(what: str, at_least_one: bool):
+def _distinct(what: str, one_of: tuple = ()):
+    """Names listed at most once, none empty; with ``one_of``, at least one of them."""
     def check(value):
         items = list(value)
-        if at_least_one and not items:
-            return f"{what} must name at least one of " + ", ".join(PARTS)
+        if one_of and not items:
+            return f"{what} must name at least one of " + ", ".join(one_of)
         if any(not v for v in items):
             return f"{what}: empty name"
         if len(set(items)) != len(items):
@@ -298,7 +299,7 @@ INVERSE_DYNAMICS = Spec("inverse_dynamics", (
           read_only=True, brief="URDF: slack on the inertia triangle inequality"),
     Param("joint_names", STRINGS, "Names of the model's joints in incoming and outgoing messages, in model "
           "order; empty: the model's own names. Messages are matched by name in any order; extra joints are "
-          "ignored.", read_only=True, check=_distinct("joint_names", at_least_one=False),
+          "ignored.", read_only=True, check=_distinct("joint_names"),
           brief="names of the model's joints in messages (matched by name, any order); empty: the model's"),
     Param("state_source", "joint_states", "Which input drives the outputs: measured joint_states "
           "(acceleration estimated) or the reference trajectory (exact feed-forward).", choices=STATE_SOURCES,
@@ -318,7 +319,7 @@ INVERSE_DYNAMICS = Spec("inverse_dynamics", (
           "and inertia of the message ignored). Refused at run time if the current payload does not fit.",
           choices=PAYLOAD_MODELS, brief="`rigid_body` (parallel axis) or `paper` (report eq. 18)"),
     Param("command_terms", list(PARTS), "Parts summed into ~/effort_command (JointGroupEffortController), "
-          "each at most once.", choices=PARTS, check=_distinct("command_terms", at_least_one=True),
+          "each at most once.", choices=PARTS, check=_distinct("command_terms", one_of=PARTS),
           brief="parts summed into `~/effort_command`"),
     Param("diagnostics_period", 1.0, "Period of the /diagnostics status, s.", range=(0.05, 60.0),
           read_only=True, brief="diagnostics rate, s"),
