@@ -174,7 +174,8 @@ def scratch(tmp_path_factory):
             (dst / name).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(ROOT / name, dst / name)
     venv = ROOT / ".venv"
-    assert venv.is_dir(), "make venv first"
+    if subprocess.run(["make", "-q", "venv"], cwd=ROOT).returncode != 0:    # make demo would rebuild it
+        pytest.fail(".venv is missing or older than requirements.lock/setup.py/...: run make venv (make test does)")
     (dst / ".venv").symlink_to(venv)
     return dst
 
