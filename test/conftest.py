@@ -14,14 +14,14 @@ def rng():
 
 
 # ---- the two modes of scripts/netns-run -----------------------------------------------------------
-# Tests marked needs_netns need the network namespace itself (only 'lo' in sight, the private
-# /dev/shm, root in it): in a fallback run they are reported as not run, with the reason, never
-# silently.
+# Tests marked needs_netns need what only the namespace mode has: the network namespace itself
+# (only 'lo' in sight, the private /dev/shm, root in it) or namespaces of their own (unshare -m):
+# in a fallback run they are reported as not run, with the reason, never silently.
 NETNS_MODE = os.environ.get("LEDYN_NETNS_MODE", "none")
 
 
 def pytest_configure(config):
-    config.addinivalue_line("markers", "needs_netns: needs scripts/netns-run's network namespace itself")
+    config.addinivalue_line("markers", "needs_netns: needs namespaces (scripts/netns-run's namespace mode)")
 
 
 def pytest_report_header(config):
@@ -31,7 +31,7 @@ def pytest_report_header(config):
 def pytest_collection_modifyitems(config, items):
     if NETNS_MODE == "namespace":
         return
-    reason = (f"needs scripts/netns-run's network namespace; this run's mode is {NETNS_MODE!r} "
+    reason = (f"needs namespaces (scripts/netns-run's namespace mode); this run's mode is {NETNS_MODE!r} "
               "(run make test where a namespace can be made)")
     for item in items:
         if item.get_closest_marker("needs_netns"):
@@ -39,7 +39,7 @@ def pytest_collection_modifyitems(config, items):
 
 
 def pytest_terminal_summary(terminalreporter):
-    skipped = [r for r in terminalreporter.stats.get("skipped", []) if "network namespace" in str(r.longrepr)]
+    skipped = [r for r in terminalreporter.stats.get("skipped", []) if "namespace mode" in str(r.longrepr)]
     if NETNS_MODE != "namespace" or skipped:
         terminalreporter.write_line(
-            f"netns-run mode {NETNS_MODE}: {len(skipped)} test(s) that need the network namespace not run")
+            f"netns-run mode {NETNS_MODE}: {len(skipped)} test(s) that need namespaces not run")

@@ -270,6 +270,7 @@ print(json.dumps({"readable": n, "complete": s.report.complete}))
 
 
 @pytest.mark.timeout(120)
+@pytest.mark.needs_netns      # a tiny tmpfs in a mount namespace of its own (unshare -m)
 def test_disk_full_is_an_error_and_the_process_keeps_going(tmp_path):
     if shutil.which("unshare") is None:
         pytest.fail("unshare (util-linux) is needed for the tiny-tmpfs disk-full test")

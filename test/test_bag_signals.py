@@ -135,6 +135,7 @@ def test_sigkill_loses_only_the_open_chunk(tmp_path, node):
 
 
 @pytest.mark.timeout(120)
+@pytest.mark.needs_netns      # a tiny tmpfs in a mount namespace of its own (unshare -m)
 def test_disk_full_recorder_keeps_running_and_says_why(tmp_path, node):
     if shutil.which("unshare") is None:
         pytest.fail("unshare (util-linux) is needed for the tiny-tmpfs disk-full test")
