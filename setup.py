@@ -37,7 +37,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test", "benchmarks"]),
-    package_data={PACKAGE: ["data/*.csv"]},
+    package_data={PACKAGE: ["data/*.csv", "data/*.yaml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

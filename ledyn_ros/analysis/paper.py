@@ -173,7 +173,8 @@ def plot_figures(computed_rows, outdir, published=None, stem: str = "fig") -> li
                 if p:
                     ax.plot([r["v"] for r in p], [r[f"E{i}"] for r in p], "o", mfc="none", color=color)
             ax.set_yscale("log")
-            ax.set_xlabel("joint velocity and acceleration v (rad/s, rad/s²)")
+            unit = "rad/s, rad/s²; joint 3 m/s, m/s²" if arm == "stanford" else "rad/s, rad/s²"
+            ax.set_xlabel(f"joint velocity and acceleration v ({unit})")
             ax.set_ylabel("error in joint force (%)")
             ax.set_title(f"({letter}) {ARM_TITLES.get(arm, arm)}, load {load:g} kg")
             ax.grid(True, which="both", alpha=0.3)

@@ -1,11 +1,12 @@
-"""``ledyn_paper_tables``: the report's Tables 1-4 and Figs 1-3 from the dynamics core directly."""
+"""``ledyn_paper_tables``: the report's Tables 1-4 and Figs 1-3 from the dynamics core directly, and
+the readings of the literature parameters side by side (``--variants``, ``--variant NAME``)."""
 from __future__ import annotations
 
 import argparse
 import sys
 
 from ..dynamics import LedynError
-from . import paper
+from . import paper, paper_figures, variants
 
 
 def main(argv=None) -> int:
@@ -22,10 +23,25 @@ def main(argv=None) -> int:
                     help="ne: compiled Newton-Euler; le: the report's Lagrange-Euler terms")
     ap.add_argument("--arms", default=",".join(paper.ARMS), help="comma-separated models (default: both)")
     ap.add_argument("--timing", action="store_true", help="also measure Table 1's analogue")
+    ap.add_argument("--variants", action="store_true",
+                    help="the readings of the parameters side by side: cells within 10 %% per variant "
+                         "(with --csv: variant,arm,cells_within_10pct,cells_total,median_ratio,max_ratio)")
+    ap.add_argument("--variant", metavar="NAME",
+                    help="Tables 2-4 (and --csv, --figures) under one reading (see --variants)")
     args = ap.parse_args(argv)
     try:
-        rows = paper.compute_rows(arms=[a for a in args.arms.split(",") if a],
-                                  payload_model=args.payload_model, method=args.method)
+        if args.variants:
+            table = variants.summary(payload_model=args.payload_model)
+            sys.stdout.write(variants.summary_csv(table) if args.csv else
+                             variants.format_summary(table, fmt="markdown" if args.markdown else "text"))
+            return 0
+        arms = [a for a in args.arms.split(",") if a]
+        models = None
+        if args.variant:
+            models = variants.variant_models(args.variant)
+            arms = list(models)
+        rows = paper.compute_rows(arms=arms, payload_model=args.payload_model, method=args.method,
+                                  models=models)
     except LedynError as exc:
         print(f"ledyn_paper_tables: {exc}", file=sys.stderr)
         return 2
@@ -34,7 +50,9 @@ def main(argv=None) -> int:
         return 0
     sys.stdout.write(paper.format_comparison(rows, fmt="markdown" if args.markdown else "text"))
     if args.figures:
-        for p in paper.plot_figures(rows, args.figures):
+        figures = paper.plot_figures(rows, args.figures)
+        figures += [paper_figures.plot_com_sweep(args.figures), *paper_figures.plot_column_fits(args.figures)]
+        for p in figures:
             print(f"figure: {p}")
     if args.timing:
         t = paper.table1_timing()
