@@ -6,6 +6,17 @@ from __future__ import annotations
 from pathlib import Path
 
 
+def save_figure(fig, path, dpi: int = 110) -> Path:
+    """Lay out, write as PNG (the folder made if needed) and close a matplotlib figure."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    import matplotlib.pyplot as plt
+    plt.close(fig)
+    return path
+
+
 def plot_binned(rows, n: int, outdir, label: str = "run", tolerance: float | None = 5.0,
                 stem: str = "binned") -> list[Path]:
     import matplotlib
@@ -34,10 +45,6 @@ def plot_binned(rows, n: int, outdir, label: str = "run", tolerance: float | Non
         ax.set_title(f"{label}\nload {load:g} kg: median solid, p95 dashed", fontsize=9)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(ncol=4, fontsize=8)
-        fig.tight_layout()
         safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in label)
-        path = outdir / f"{stem}_{safe}_load{load:g}kg.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths.append(path)
+        paths.append(save_figure(fig, outdir / f"{stem}_{safe}_load{load:g}kg.png"))
     return paths

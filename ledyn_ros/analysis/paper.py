@@ -20,6 +20,7 @@ import numpy as np
 from ..dynamics import load_model, split_torques
 from ..dynamics.lagrange_euler import P_i, P_ij, P_ijk, delta_matrices
 from ..dynamics.metric import coriolis_error_pct
+from .figures import save_figure
 
 Q_OP = 0.4
 OPERATING_V = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
@@ -180,11 +181,7 @@ def plot_figures(computed_rows, outdir, published=None, stem: str = "fig") -> li
             ax.grid(True, which="both", alpha=0.3)
             ax.legend(ncol=3, fontsize=8, title="lines: computed, o: published", title_fontsize=8)
         fig.suptitle(f"Fig. {case}. Case {case}: error of neglecting Coriolis/centripetal forces")
-        fig.tight_layout()
-        path = outdir / f"{stem}{case}_case{case}.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths.append(path)
+        paths.append(save_figure(fig, outdir / f"{stem}{case}_case{case}.png"))
     return paths
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from . import column_fit, paper, variants
+from .figures import save_figure
 
 SWEEP_DISTANCES = tuple(np.round(np.arange(0.05, 1.0001, 0.025), 3))
 FILE_COM6_M, TOOL_COM6_M = 0.1554, 0.263 + 0.1554
@@ -42,13 +43,7 @@ def plot_com_sweep(outdir, distances=SWEEP_DISTANCES) -> Path:
     ax.set_ylabel("cells within 10 % (of 108)")
     ax.set_title("Stanford arm, Tables 2-4 (eq. 18 payload): the match hangs on link 6's COM", fontsize=10)
     ax.grid(True, alpha=0.3)
-    fig.tight_layout()
-    outdir = Path(outdir)
-    outdir.mkdir(parents=True, exist_ok=True)
-    path = outdir / "fig_com_sweep.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, Path(outdir) / "fig_com_sweep.png")
 
 
 def plot_column_fits(outdir, published=None) -> list[Path]:
@@ -56,7 +51,6 @@ def plot_column_fits(outdir, published=None) -> list[Path]:
     rows = published if published is not None else paper.published_rows()
     fits = column_fit.fit_table_columns(rows)
     outdir = Path(outdir)
-    outdir.mkdir(parents=True, exist_ok=True)
     vv = np.linspace(min(paper.OPERATING_V), max(paper.OPERATING_V), 200)
     paths = []
     for arm in paper.ARMS:
@@ -79,9 +73,5 @@ def plot_column_fits(outdir, published=None) -> list[Path]:
                     ax.set_ylabel("published error (%)", fontsize=7)
         fig.suptitle(f"{paper.ARM_TITLES[arm]}: published columns (o) and the best "
                      "E(v) = 100 v²|c| / |d v + c v² + g| (line)", fontsize=10)
-        fig.tight_layout()
-        path = outdir / f"fig_column_fit_{arm}.png"
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
-        paths.append(path)
+        paths.append(save_figure(fig, outdir / f"fig_column_fit_{arm}.png", dpi=100))
     return paths
