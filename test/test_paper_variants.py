@@ -206,3 +206,10 @@ def test_com_sweep_and_figures(tmp_path):
     for p in [sweep, *fits]:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000
     assert sorted(p.name for p in fits) == ["fig_column_fit_puma560.png", "fig_column_fit_stanford.png"]
+
+
+def test_the_comparison_doc_shows_the_variant_table_as_computed(summary):
+    from pathlib import Path
+    doc = (Path(__file__).resolve().parents[1] / "doc" / "paper_comparison.md").read_text()
+    table = variants.format_summary(summary, fmt="markdown").split("\n\n")[0]
+    assert table in doc
