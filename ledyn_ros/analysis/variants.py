@@ -21,7 +21,7 @@ import numpy as np
 import yaml
 
 from ..dynamics import LedynError
-from ..dynamics.loader import model_from_dict, resolve_model_path
+from ..dynamics.loader import model_from_dict, read_model_yaml, resolve_model_path
 from . import paper
 
 VARIANTS_RESOURCE = "data/paper_variants.yaml"
@@ -96,7 +96,7 @@ def load_variants(text: str | None = None) -> dict[str, Variant]:
 def _model_data(name: str):
     """(path, the YAML structure) of a model file in config/, by name."""
     path = resolve_model_path(name)
-    return path, yaml.safe_load(path.read_text())
+    return path, read_model_yaml(path)
 
 
 def _apply(data: dict, overlay: dict, variant: str) -> None:
