@@ -85,7 +85,7 @@ def in_process() -> dict:
 
 def with_node() -> dict:
     import numpy as np
-    from test_node_support import TOL, expected, live_node
+    from node_support import TOL, expected, live_node
     from ledyn_ros.dynamics import load_model
     model = load_model("puma560")
     names = model.joint_names
