@@ -57,6 +57,8 @@ DRAIN_QUIET_S = 0.1                           # shutdown: the input queue is dra
 DRAIN_MAX_S = 0.5                             # without a message, for at most this long (a sender
                                               # that never stops: the stop stays within a second)
 
+UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"      # what the ROS graph reports for a node not yet discovered
+
 
 def bounded(text: str, limit: int = ERROR_MAX_CHARS) -> str:
     """``text`` cut to ``limit`` characters (saying how much was cut): an error message built from
@@ -420,8 +422,12 @@ class InverseDynamicsNode(Node):
         deadline = time.monotonic() + 0.5
         while True:
             infos = self.get_publishers_info_by_topic(sub.topic_name)
-            fqns = sorted({(i.node_namespace.rstrip("/") + "/" + i.node_name) for i in infos})
-            if fqns or not allowed or time.monotonic() > deadline:
+            # a publisher's endpoint can be known before its node's name (the graph's discovery info
+            # comes on a topic of its own): that name is waited for too
+            unnamed = any(i.node_name == UNKNOWN_NODE_NAME for i in infos)
+            fqns = sorted({(i.node_namespace.rstrip("/") + "/" + i.node_name) for i in infos
+                           if i.node_name != UNKNOWN_NODE_NAME})
+            if (not unnamed and (fqns or not allowed)) or time.monotonic() > deadline:
                 break
             time.sleep(0.02)
         if not allowed:
