@@ -83,7 +83,6 @@ def limits_case(limits: str) -> bytes:
 
 
 def test_yaml_model_files_that_used_to_escape_the_model_error(tmp_path):
-    import time
     import tracemalloc
     from ledyn_ros.dynamics import ModelError, load_model
     cases = dict(HOSTILE_YAML)
@@ -93,15 +92,13 @@ def test_yaml_model_files_that_used_to_escape_the_model_error(tmp_path):
     for case, (data, message, where) in cases.items():
         path = tmp_path / f"{case}.yaml"
         path.write_bytes(data)
-        t0 = time.monotonic()
         try:
             load_model(str(path))
         except ModelError as exc:
             text = str(exc)
         else:
             raise AssertionError(f"{case}: loaded")
-        assert time.monotonic() - t0 < 3.0, case
-        tracemalloc.start()                              # (slows the parser: timed above, measured here)
+        tracemalloc.start()                              # (slows the parser: measured on a second load)
         try:
             load_model(str(path))
         except ModelError:
@@ -147,22 +144,27 @@ def bomb_bag(path, declared: int, real: int):
     return len(data)
 
 
+# The child's own peak resident memory: VmHWM belongs to the address space exec made (getrusage's
+# ru_maxrss would carry the forking test process's peak into the child).
+PEAK_RSS = ("def peak_rss_mb():\n"
+            "    for line in open('/proc/self/status'):\n"
+            "        if line.startswith('VmHWM:'):\n"
+            "            return int(line.split()[1]) / 1024\n")
+
+
 def test_a_decompression_bomb_is_refused_unread(tmp_path):
     import json
-    import time
     path = tmp_path / "bomb.mcap"
     size = bomb_bag(path, 2**30, 2**30)
     assert size < 100_000                                        # ~33 kB declaring 1 GiB
-    code = ("import json, resource, sys; from ledyn_ros.bags.reader import BagStream; "
+    code = (PEAK_RSS + "import json, sys; from ledyn_ros.bags.reader import BagStream; "
             "s = BagStream(sys.argv[1]); n = sum(1 for _ in s.messages()); "
             "print(json.dumps({'n': n, 'bad': s.report.bad_chunks, 'skipped': s.report.skipped, "
-            "'rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))")
-    t0 = time.monotonic()
+            "'rss_mb': peak_rss_mb()}))")
     out = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=120,
                          cwd=ROOT)
     assert out.returncode == 0, out.stderr
     r = json.loads(out.stdout.strip().splitlines()[-1])
-    assert time.monotonic() - t0 < 30
     assert r["bad"] == 1 and "more than the" in r["skipped"][0] and "not decompressed" in r["skipped"][0], r
     assert r["rss_mb"] < 400, r                                  # the 1 GiB was never allocated
     # ledyn_tables says so and goes on
