@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
 import time
 from dataclasses import dataclass
@@ -37,7 +36,7 @@ from ..analysis.tracking import TrackingRun, table_text, write_outputs
 from ..bags.stamps import stamp_ns
 from ..dynamics import load_model, split_torques
 from ..sim.trajectory import SinusoidTrajectory
-from .supervisor import Supervisor, command
+from .supervisor import Supervisor, command, interrupt_on_signals
 
 RUNS = {"all": ["inertial", "coriolis", "gravity"], "no_coriolis": ["inertial", "gravity"]}
 GAP_S = 0.03                        # a gap in a sim's stamps longer than this is a disturbance
@@ -365,9 +364,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="bags/closed_loop", help="output folder (tables, figure, logs)")
     args = ap.parse_args(argv)
 
-    def _terminate(signum, frame):
-        raise KeyboardInterrupt
-    signal.signal(signal.SIGTERM, _terminate)
+    interrupt_on_signals()
     kw = {"model": args.model, "feedforward": args.feedforward}
     if args.speeds:
         kw["speeds"] = tuple(args.speeds)

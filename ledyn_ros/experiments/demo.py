@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
-from .supervisor import ChildTimeout, Supervisor, command
+from .supervisor import ChildTimeout, Supervisor, command, interrupt_on_signals
 
 ARMS = ("stanford", "puma560")
 TIME_BUDGET_S = 165.0              # the whole demo stays under three minutes
@@ -36,19 +36,6 @@ NETNS_RUN = Path(__file__).resolve().parents[2] / "scripts" / "netns-run"
 
 class DemoError(RuntimeError):
     pass
-
-
-# ----------------------------------------------------------------------------------- processes
-
-def install_signal_handlers():
-    """SIGTERM (and SIGHUP) behave like Ctrl-C: unwind, stopping every child on the way out."""
-    def handler(signum, frame):
-        raise KeyboardInterrupt(f"signal {signum}")
-    for sig in (signal.SIGTERM, signal.SIGHUP):
-        try:
-            signal.signal(sig, handler)
-        except (ValueError, OSError):
-            pass                                 # not the main thread: the caller handles it
 
 
 # ----------------------------------------------------------------------------------- the pipeline
@@ -338,7 +325,7 @@ def main(argv=None) -> int:
     stamp = datetime.now(timezone.utc).strftime("%Y%m%d_%H%M%S")
     out_dir = Path(args.out) if args.out else Path("out") / f"demo_{stamp}"
     bag_root = Path(args.bags) if args.bags else Path("bags") / out_dir.name
-    install_signal_handlers()
+    interrupt_on_signals()
     children = Supervisor(out_dir / "logs")
     try:
         result = run_demo(out_dir, args.arms, args.speeds, args.loads, bag_root,
@@ -359,12 +346,7 @@ def main(argv=None) -> int:
         print(f"demo: {e}", file=sys.stderr)
         return 1
     finally:
-        # bounded (at most STOP_GRACE_S per child): a second Ctrl-C must not cut the cleanup short
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-            try:
-                signal.signal(sig, signal.SIG_IGN)
-            except (ValueError, OSError):
-                pass
+        interrupt_on_signals(ignore=True)       # the bounded cleanup: a second Ctrl-C must not cut it short
         children.stop_all()
 
 

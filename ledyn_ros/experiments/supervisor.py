@@ -33,6 +33,19 @@ class ChildTimeout(RuntimeError):
     """A child given to :meth:`Supervisor.run` did not finish in time (it has been stopped)."""
 
 
+def interrupt_on_signals(ignore: bool = False) -> None:
+    """A driver's signals: SIGTERM and SIGHUP behave like Ctrl-C (KeyboardInterrupt: unwind, stopping
+    every child on the way out); ``ignore``: SIGINT, SIGTERM and SIGHUP ignored (during that bounded
+    cleanup, which a second Ctrl-C must not cut short)."""
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP) if ignore else (signal.SIGTERM, signal.SIGHUP):
+        try:
+            signal.signal(sig, signal.SIG_IGN if ignore else interrupt)
+        except (ValueError, OSError):
+            pass                                 # not the main thread: the caller handles it
+
+
 def command(name: str, *args: str) -> list[str]:
     """argv that runs the executable ``name`` (a key of EXECUTABLES) with this interpreter."""
     module, func = EXECUTABLES[name].split(":")
