@@ -215,7 +215,9 @@ class Client:
         assert self.spin_until(lambda: self._param_client.service_is_ready(), START_TIMEOUT), \
             "set_parameters service not available"
         req = SetParameters.Request()
-        req.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
+        # an empty list is a string array here (rclpy would guess a byte array)
+        req.parameters = [(Parameter(k, Parameter.Type.STRING_ARRAY, []) if isinstance(v, list) and not v
+                           else Parameter(k, value=v)).to_parameter_msg() for k, v in values.items()]
         fut = self._param_client.call_async(req)
         assert self.spin_until(fut.done, ANSWER_TIMEOUT), "set_parameters did not answer"
         return fut.result().results
@@ -284,7 +286,11 @@ class Stamps:
         return self.next(2_000_000_000)
 
 
-def expected(model, q, qd, qdd, terms=("inertial", "coriolis", "gravity")) -> dict:
+JS_COMMAND = ("coriolis", "gravity")            # ~/effort_command by default, driven by joint_states
+REFERENCE_COMMAND = ("inertial", "coriolis", "gravity")     # ... and driven by the reference
+
+
+def expected(model, q, qd, qdd, terms=JS_COMMAND) -> dict:
     s = split_torques(model, q, qd, qdd)
     out = {"inertial": s.inertial, "coriolis": s.coriolis, "gravity": s.gravity, "total": s.total,
            "coriolis_error": coriolis_error_pct(s),
@@ -292,7 +298,7 @@ def expected(model, q, qd, qdd, terms=("inertial", "coriolis", "gravity")) -> di
     return out
 
 
-def check_outputs(outs: dict, model, q, qd, qdd, names, terms=("inertial", "coriolis", "gravity")):
+def check_outputs(outs: dict, model, q, qd, qdd, names, terms=JS_COMMAND):
     """Every output against the core's split of the same state, to 1e-9, names and fields as promised."""
     exp = expected(model, q, qd, qdd, terms)
     stamps = {stamp_ns(outs[k].header.stamp) for k in JS_OUTPUTS}

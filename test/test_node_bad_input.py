@@ -10,7 +10,7 @@ import pytest
 from rclpy.serialization import serialize_message
 
 from ledyn_ros.dynamics import load_model
-from node_support import (check_outputs, live_node, stamp_origin)
+from node_support import (REFERENCE_COMMAND, check_outputs, live_node, stamp_origin)
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -165,7 +165,7 @@ def test_bad_reference_messages(live, rng):
             q, qd, qdd = (rng.uniform(-1, 1, 6) for _ in range(3))
             tg = stamps.next()
             client.publish_ref(NAMES, q, qd, qdd, tg)
-            check_outputs(client.wait_outputs(tg), MODEL, q, qd, qdd, NAMES)
+            check_outputs(client.wait_outputs(tg), MODEL, q, qd, qdd, NAMES, terms=REFERENCE_COMMAND)
             assert not client.answered(tb), reason
             client.wait_diag(lambda v, r=reason, b=before: int(v[f"rejected.{r}"]) == b + 1)
         # backwards in the reference stream
@@ -199,7 +199,7 @@ def test_bad_run_time_parameters_are_refused_with_a_reason(live, rng, values, wo
     (result,) = client.set_parameters(**values)
     assert not result.successful
     assert words in result.reason, result.reason
-    # nothing changed: all three parts still in the command
+    # nothing changed: the default command (joint_states: coriolis + gravity) still
     q, qd = rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6)
     t = stamps.fresh()
     client.publish_js(NAMES, q, qd, t)
@@ -236,7 +236,7 @@ def test_run_time_parameters_take_effect(live, rng):
                       NAMES, terms=("gravity", "inertial"))
     finally:
         assert all(r.successful for r in client.set_parameters(
-            command_terms=["inertial", "coriolis", "gravity"], acceleration_cutoff_hz=0.0,
+            command_terms=[], acceleration_cutoff_hz=0.0,
             payload_model="rigid_body"))
         client.publish_payload(0.0)
         client.wait_diag(lambda v: float(v["payload_mass_kg"]) == 0.0)

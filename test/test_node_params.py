@@ -153,3 +153,22 @@ def test_signal_stops_the_node_cleanly_while_it_computes(ros, sig, executor, rng
     finally:
         client.close()
         proc.close()
+
+
+def test_a_command_with_the_inertial_part_of_an_estimated_acceleration_is_warned_about(ros):
+    """Driven by joint_states, the default command is coriolis + gravity and nothing is said; asked for
+    the inertial part too, the node says at start what that does to an arm it commands."""
+    warned = NodeProcess("-p", "command_terms:=[inertial, coriolis, gravity]", ns=unique_ns())
+    quiet = NodeProcess(ns=unique_ns())
+    try:
+        deadline = time.monotonic() + 120
+        while not all("ready:" in p.log() for p in (warned, quiet)) and time.monotonic() < deadline:
+            assert warned.alive() and quiet.alive(), warned.log() + quiet.log()
+            time.sleep(0.1)
+        assert "command = inertial + coriolis + gravity" in warned.log(), warned.log()
+        assert "includes the inertial part" in warned.log(), warned.log()
+        assert "command = coriolis + gravity" in quiet.log(), quiet.log()
+        assert "includes the inertial part" not in quiet.log(), quiet.log()
+    finally:
+        warned.close()
+        quiet.close()

@@ -42,7 +42,8 @@ def test_every_parameter_has_a_description_and_every_number_a_range():
 
 def test_checks_refuse_what_they_should():
     check = INVERSE_DYNAMICS.check
-    assert check("command_terms", []) and check("command_terms", ["gravity", "gravity"])
+    assert check("command_terms", ["gravity", "gravity"]) and check("command_terms", [""])
+    assert check("command_terms", []) is None              # empty: the default for the state source
     assert check("command_terms", ["gravity", "friction"]) and check("command_terms", ["gravity"]) is None
     assert check("joint_names", ["a", "a"]) and check("joint_names", ["a", ""]) and check("joint_names", []) is None
     assert check("rerun", "somewhere") and check("rerun", "save:x.rrd") is None and check("rerun", "") is None
@@ -162,3 +163,11 @@ def test_the_rewrite_command_rewrites_only_blocks(tmp_path):
     text = doc.read_text(encoding="utf-8")
     assert text.startswith("before\n<!-- parameters recorder -->\n| parameter |") and text.endswith(
         "<!-- end parameters -->\nafter\n") and "stale" not in text and "`chunk_seconds`" in text
+
+
+def test_the_default_command_never_sums_the_inertial_part_of_an_estimated_acceleration():
+    from ledyn_ros.ros.params import command_terms
+    assert INVERSE_DYNAMICS["command_terms"].default == params.STRINGS                   # empty by default
+    assert command_terms("joint_states", ()) == ("coriolis", "gravity")
+    assert command_terms("reference", ()) == ("inertial", "coriolis", "gravity")
+    assert command_terms("joint_states", ("inertial", "gravity")) == ("inertial", "gravity")   # asked for

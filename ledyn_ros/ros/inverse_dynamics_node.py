@@ -39,7 +39,7 @@ from ledyn_ros.dynamics.urdf_export import hand_frame_name
 from ledyn_ros.dynamics.urdf_model import model_from_urdf
 
 from . import qos
-from .params import FROM_DESCRIPTION, INVERSE_DYNAMICS
+from .params import FROM_DESCRIPTION, INVERSE_DYNAMICS, command_terms
 from .runtime import StartupError, StopFlag, make_executor, run_node
 from .cdr import CommandWriter, EffortStateWriter, JointStateReader
 from .conversions import (AccelerationEstimator, JointMatcher, PresentMatcher, Reason, Rejected, StampOrder,
@@ -214,7 +214,8 @@ class InverseDynamicsNode(Node):
         self._sim_time = bool(self.get_parameter("use_sim_time").value)
         self._state_source = cfg["state_source"]
         self._payload_model = cfg["payload_model"]
-        self._terms = tuple(cfg["command_terms"])
+        self._terms_given = tuple(cfg["command_terms"])
+        self._terms = command_terms(self._state_source, self._terms_given)
         self._warn_period = cfg["warn_period"]
         self._joint_names = list(cfg["joint_names"])
         self._model_param = cfg["model"]
@@ -290,6 +291,7 @@ class InverseDynamicsNode(Node):
             f"ready: model {arm.bare.name if arm else '(waiting for robot_description)'}, "
             f"state from {self._state_source}, payload model {self._payload_model}, "
             f"command = {' + '.join(self._terms)}")
+        self._warn_inertial_feedback()
 
     # ---- parameters -------------------------------------------------------------------------
     def _check_parameters(self, params) -> SetParametersResult:
@@ -317,17 +319,29 @@ class InverseDynamicsNode(Node):
                 self._staged_model = bare
         return SetParametersResult(successful=True)
 
+    def _warn_inertial_feedback(self):
+        if self._state_source == topics.JOINT_STATES and "inertial" in self._terms:
+            self.get_logger().warning(
+                "~/effort_command includes the inertial part D(q)q̈ with q̈ differenced from the measured "
+                "joint_states: sent to the arm measured, this feeds its own acceleration back into it "
+                "(tracking degrades, or the arm diverges). Feed-forward from the reference (state_source:=reference), or "
+                "leave command_terms empty (coriolis + gravity with joint_states).")
+
     def _apply_parameters(self, params):
         for p in params:
             if p.name == "state_source" and p.value != self._state_source:
                 self._state_source = p.value
                 self._restart_timeline()
+                self._terms = command_terms(self._state_source, self._terms_given)
+                self._warn_inertial_feedback()
             elif p.name == "payload_model":
                 self._payload_model = p.value
                 if self._arm is not None:
                     self._arm = self._arm.with_payload(self._arm.payload, p.value)
             elif p.name == "command_terms":
-                self._terms = tuple(p.value)
+                self._terms_given = tuple(p.value)
+                self._terms = command_terms(self._state_source, self._terms_given)
+                self._warn_inertial_feedback()
             elif p.name == "acceleration_cutoff_hz":
                 self._accel.cutoff_hz = float(p.value)
             elif p.name == "acceleration_max_dt":

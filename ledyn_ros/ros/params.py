@@ -217,6 +217,15 @@ def _values_text(p: Param) -> str:
     return "; ".join(parts)
 
 
+# what ~/effort_command sums when command_terms is empty: never the inertial part of an estimated q̈
+DEFAULT_COMMAND_TERMS = {topics.REFERENCE: PARTS, topics.JOINT_STATES: ("coriolis", "gravity")}
+
+
+def command_terms(state_source: str, given) -> tuple:
+    """The parts ~/effort_command sums: ``given`` (command_terms), or the default for the source."""
+    return tuple(given) if given else DEFAULT_COMMAND_TERMS[state_source]
+
+
 # ---- checks beyond type, range and choices ------------------------------------------------------
 def _distinct(what: str, one_of: tuple = ()):
     """Names listed at most once, none empty; with ``one_of``, at least one of them."""
@@ -318,9 +327,12 @@ INVERSE_DYNAMICS = Spec("inverse_dynamics", (
           "inertia, parallel-axis theorem) or paper (report eq. 18: the last link scaled by the mass; COM "
           "and inertia of the message ignored). Refused at run time if the current payload does not fit.",
           choices=PAYLOAD_MODELS, brief="`rigid_body` (parallel axis) or `paper` (report eq. 18)"),
-    Param("command_terms", list(PARTS), "Parts summed into ~/effort_command (JointGroupEffortController), "
-          "each at most once.", choices=PARTS, check=_distinct("command_terms", one_of=PARTS),
-          brief="parts summed into `~/effort_command`"),
+    Param("command_terms", STRINGS, "Parts summed into ~/effort_command (JointGroupEffortController), "
+          "each at most once; empty: by state_source, all three from the reference, coriolis and gravity "
+          "from joint_states (the inertial part from q̈ differenced from the arm's own velocities would "
+          "feed the arm's acceleration back into it).", choices=PARTS,
+          check=_distinct("command_terms"),
+          brief="parts summed into `~/effort_command`; empty: by `state_source` (doc/sim.md)"),
     Param("diagnostics_period", 1.0, "Period of the /diagnostics status, s.", range=(0.05, 60.0),
           read_only=True, brief="diagnostics rate, s"),
     WARN_PERIOD,
