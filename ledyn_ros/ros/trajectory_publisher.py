@@ -50,7 +50,8 @@ class TrajectoryPublisher(Node):
         self.rate = float(p["rate"])
         self.duration = float(p["duration"])
         self.pub = self.create_publisher(JointTrajectory, "reference", qos.REFERENCE)
-        self.t0_ns = self.get_clock().now().nanoseconds
+        self.t0_ns = None             # the first stamp published (the clock may not run yet: use_sim_time)
+        self.last_ns = 0
         self.published = 0
         self.add_on_set_parameters_callback(self._on_set)
         self.get_logger().info(
@@ -71,11 +72,20 @@ class TrajectoryPublisher(Node):
         return SetParametersResult(successful=True)
 
     def elapsed(self, now_ns: int | None = None) -> float:
+        if self.t0_ns is None:
+            return 0.0
         now_ns = self.get_clock().now().nanoseconds if now_ns is None else now_ns
         return (now_ns - self.t0_ns) * 1e-9
 
-    def publish_now(self) -> float:
+    def publish_now(self) -> float | None:
+        """Publish the reference for now; None (nothing published) while the clock stands still:
+        with use_sim_time before the first /clock, or when it has not moved since the last one."""
         now_ns = self.get_clock().now().nanoseconds
+        if now_ns <= self.last_ns:
+            return None
+        if self.t0_ns is None:
+            self.t0_ns = now_ns       # the fade-in starts with the first point published
+        self.last_ns = now_ns
         t = self.elapsed(now_ns)
         q, qd, qdd = self.traj.sample(t)
         self.pub.publish(reference_msg(self.robot.joint_names, q, qd, qdd, now_ns))
@@ -95,7 +105,7 @@ class TrajectoryPublisher(Node):
                     if rclpy.ok():
                         raise
                     break
-                if self.duration and t >= self.duration:
+                if t is not None and self.duration and t >= self.duration:
                     break
                 next_t += period
                 if now - next_t > 0.5:            # far behind: don't burst, start afresh
