@@ -17,4 +17,5 @@ EXECUTABLES = {
     "ledyn_paper_tables": "ledyn_ros.analysis.paper_cli:main",
     "ledyn_urdf": "ledyn_ros.dynamics.urdf_export:main",
     "ledyn_demo": "ledyn_ros.experiments.demo:main",
+    "ledyn_live": "ledyn_ros.experiments.live:main",
 }

@@ -54,6 +54,7 @@ def test_ament_index_finds_the_installed_executable_and_it_answers(workspace, mo
     assert (share / "config" / "inverse_dynamics.yaml").is_file()
     assert (share / "config" / "stanford.yaml").is_file()
     assert (share / "config" / "fastdds_loopback.xml").is_file()     # the loopback profile for users
+    assert (share / "launch" / "live.launch.py").is_file()
 
     # the installed copy of the package, not the source tree, is what runs
     site = next((install / "lib").glob("python3*/site-packages"))

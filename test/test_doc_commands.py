@@ -10,6 +10,9 @@ fence gives the test options (shell words):
                                                                  output shows the text; exit 0 after it
     <!-- doc-test: replace="--minutes 60" with="--minutes 0.05" -->   a long run bounded: the test runs
                                                                  the command with OLD replaced by NEW
+    <!-- doc-test: by=test_live.py -->                          run (as written, parsed from the doc
+                                                                 with ``doc_block``) by that test file,
+                                                                 which checks more than exit codes
 
 ``make test`` is this suite itself: it is not run again, ``make -n test`` must show it running
 pytest over test/. Every other code block needs a tag (``text``, ``python``, ``yaml``…), and an
@@ -33,7 +36,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ["README.md", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "doc").glob("*.md"))]
 SUITE = "make test"
-OPTIONS = {"until", "timeout", "replace", "with"}
+OPTIONS = {"until", "timeout", "replace", "with", "by"}
 SHELL_TAGS = {"sh", "bash", "shell", "console", "zsh", "shell-session"}
 FENCE = re.compile(r"^(```+|~~~+)(.*)$")
 ANNOTATION = re.compile(r"^<!--\s*doc-test:(.*?)-->\s*$")
@@ -109,6 +112,8 @@ def parse_options(text: str) -> dict:
         raise ValueError("doc-test: replace= and with= go together")
     if "timeout" in options:
         float(options["timeout"])
+    if "by" in options and len(options) > 1:
+        raise ValueError("doc-test: by= stands alone (the test named runs the block its own way)")
     return options
 
 
@@ -137,6 +142,15 @@ def all_blocks():
 
 
 BLOCKS, PROBLEMS = all_blocks()
+RUN_HERE = [b for b in BLOCKS if "by" not in b.options]    # the others: by the test file they name
+
+
+def doc_block(doc: str, contains: str) -> Block:
+    """The one sh block of ``doc`` (e.g. "doc/sim.md") that has a command containing ``contains`` —
+    for a test named in the block's ``by=`` that runs the commands as written."""
+    found = [b for b in BLOCKS if b.doc == doc and any(contains in c for c in b.commands)]
+    assert len(found) == 1, f"{doc}: {len(found)} sh blocks with a command containing {contains!r}"
+    return found[0]
 
 
 # ---- the scanner ------------------------------------------------------------------------------------
@@ -148,6 +162,17 @@ def test_every_command_shown_in_the_docs_is_in_a_block_this_test_runs():
         if "replace" in block.options:
             assert any(block.options["replace"] in c for c in block.commands), \
                 f"{block.id}: replace={block.options['replace']!r} occurs in no command"
+        if "by" in block.options:
+            runner = ROOT / "test" / block.options["by"]
+            assert runner.is_file() and "doc_block(" in runner.read_text(), \
+                f"{block.id}: by={block.options['by']}: no such test file, or it reads no doc block"
+
+
+def test_by_names_the_test_that_runs_a_block_and_stands_alone():
+    assert parse_options("by=test_live.py") == {"by": "test_live.py"}
+    with pytest.raises(ValueError):
+        parse_options("by=test_live.py until=ready")
+    assert all("by" not in b.options for b in RUN_HERE)
 
 
 def test_the_scanner_finds_what_it_must():
@@ -230,7 +255,7 @@ _RAN: dict[tuple, tuple[int, str]] = {}       # a command shown twice (README an
 
 
 @pytest.mark.timeout(1800)
-@pytest.mark.parametrize("block", BLOCKS, ids=[b.id for b in BLOCKS])
+@pytest.mark.parametrize("block", RUN_HERE, ids=[b.id for b in RUN_HERE])
 def test_doc_command_runs_as_written(block, scratch):
     if os.environ.get("LEDYN_IN_NETNS") != "1":
         pytest.fail("the docs' commands start ROS processes: run this test inside scripts/netns-run (make test)")

@@ -1,0 +1,267 @@
+"""ledyn_live: the live loop in one command — the simulated arm, the inverse-dynamics node and the
+reference, wired as doc/sim.md shows.
+
+    ledyn_live [--model puma560] [--payload KG] [--speed-scale 2.0] [--duration S]
+               [--rerun spawn|connect[:url]|save:FILE] [--record] [--bag-dir bags] [--out DIR]
+
+Starts, through the package's supervisor (``supervisor``), the three processes of :func:`plan`:
+``sim_arm`` (MuJoCo) applying ``/inverse_dynamics/effort_command``, ``inverse_dynamics`` with
+``state_source=reference`` (the feed-forward is computed from the desired q, q̇, q̈ — never from
+the arm's own differenced acceleration, which a PD loop cannot hold) and ``trajectory_publisher``.
+It prints what runs (each process's command line and pid, its log), publishes the payload on
+``payload`` (transient local: the sim and the node both take it), prints a status line every few
+seconds from ``/diagnostics`` and ``/sim_arm/tracking_error``, and stops everything cleanly on
+Ctrl-C, SIGTERM or after ``--duration``. Exit 0 when every process ran to the end and stopped
+cleanly; otherwise 1, naming the process that did not (and its log's tail); 2 for bad arguments.
+
+``launch/live.launch.py`` starts the same three from the same :func:`plan`, for a full ROS 2
+install with ``ros2 launch``.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import re
+import sys
+import time
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+
+from .supervisor import Supervisor, command, interrupt_on_signals
+
+NODE = "inverse_dynamics"
+SIM = "sim_arm"
+STATUS_PERIOD_S = 2.0
+START_TIMEOUT_S = 60.0
+RERUN = re.compile(r"^(spawn|connect(:.+)?|save:.+)$")
+
+
+@dataclass
+class Process:
+    """One executable of the loop: what ``ros2 run``, ``ros2 launch`` and ledyn_live all start."""
+    executable: str
+    parameters: dict = field(default_factory=dict)
+    remappings: list = field(default_factory=list)      # [(from, to)]
+
+    def ros_args(self, ns: str = "") -> list[str]:
+        args = ["--ros-args"] + (["-r", f"__ns:={ns}"] if ns else [])
+        for k, v in self.parameters.items():
+            args += ["-p", f"{k}:={_param_text(v)}"]
+        for a, b in self.remappings:
+            args += ["-r", f"{a}:={b}"]
+        return args
+
+    def command_line(self) -> str:
+        """As a user types it (console script on PATH)."""
+        return " ".join([self.executable, *self.ros_args()])
+
+
+def _param_text(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def plan(model="puma560", speed_scale=2.0, record=False, bag_dir="bags", rerun="", ns="",
+         state_source="reference", command_terms=None) -> list[Process]:
+    """The three processes of the live loop, wired right (values may be launch substitutions).
+
+    The sim is the clock (``clock:=sim``, published on ``/clock``; the others ``use_sim_time``): a
+    busy machine slows the whole loop down instead of making the sim skip time under the others.
+    ``ns``: a namespace for all three (start them with ``ros_args(ns)``); ``state_source`` and
+    ``command_terms``: other wirings, for measuring them."""
+    clock = [("/clock", f"{ns}/clock")] if ns else []
+    node_params = {"model": model, "state_source": state_source, "use_sim_time": True}
+    if command_terms is not None:
+        node_params["command_terms"] = "[" + ", ".join(command_terms) + "]"
+    if record:
+        node_params.update(record=True, bag_dir=bag_dir)
+    if rerun:
+        node_params["rerun"] = rerun
+    return [
+        Process("sim_arm", {"model": model, "clock": "sim"}, [("effort_command", f"{ns}/{NODE}/effort_command")]),
+        Process(NODE, node_params, clock),
+        Process("trajectory_publisher", {"model": model, "speed_scale": speed_scale, "use_sim_time": True}, clock),
+    ]
+
+
+# ----------------------------------------------------------------------------------- the monitor
+class Monitor:
+    """ledyn_live's own rclpy node: publishes the payload, reads the node's and the sim's
+    diagnostics and the sim's tracking error for the status lines."""
+
+    def __init__(self, robot, payload_kg: float = 0.0, payload_com=(0.0, 0.0, 0.0), ns: str = ""):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import InertiaStamped
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+        from sensor_msgs.msg import JointState
+
+        from ..ros import qos
+
+        self.rclpy = rclpy
+        self.owns_context = not rclpy.ok()
+        if self.owns_context:
+            rclpy.init(signal_handler_options=SignalHandlerOptions.NO)   # ours: Ctrl-C stops the children
+        self.node = rclpy.create_node("ledyn_live")
+        self.names = {"node": f"{ns}/{NODE}", "sim": f"{ns}/{SIM}"}
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self.diag: dict[str, dict] = {}
+        self.err_sq, self.err_n, self.err_max = 0.0, 0, 0.0
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, qos.DIAGNOSTICS)
+        self.node.create_subscription(JointState, f"{ns}/{SIM}/tracking_error", self._on_error, qos.OUTPUT)
+        self.pub_payload = None
+        if payload_kg > 0:
+            msg = InertiaStamped()
+            msg.header.frame_id = robot.links[-1].name
+            msg.inertia.m = float(payload_kg)
+            msg.inertia.com.x, msg.inertia.com.y, msg.inertia.com.z = (float(c) for c in payload_com)
+            self.pub_payload = self.node.create_publisher(InertiaStamped, f"{ns}/payload", qos.PAYLOAD)
+            self.pub_payload.publish(msg)          # transient local: late subscribers get it too
+
+    def _on_diag(self, msg):
+        for st in msg.status:
+            for who, name in self.names.items():
+                if st.name.startswith(f"{name}:"):
+                    self.diag[who] = {kv.key: kv.value for kv in st.values}
+
+    def _on_error(self, msg):
+        for e in msg.position:
+            self.err_sq += e * e
+            self.err_n += 1
+            self.err_max = max(self.err_max, abs(e))
+
+    def spin(self, seconds: float):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
+
+    def status_line(self, elapsed: float) -> str:
+        sim, node = self.diag.get("sim", {}), self.diag.get("node", {})
+        rms = math.sqrt(self.err_sq / self.err_n) if self.err_n else math.nan
+        self.err_sq, self.err_n, max_err, self.err_max = 0.0, 0, self.err_max, 0.0
+        return (f"ledyn_live: {elapsed:5.1f} s | sim {sim.get('publish_rate_achieved_hz', '?')} Hz, "
+                f"real-time factor {sim.get('real_time_factor', '?')}, divergences {sim.get('divergences', '?')}"
+                f" | node computed {node.get('computed_total', '?')} of "
+                f"{node.get('received.' + node.get('state_source', 'reference'), '?')} "
+                f"{node.get('state_source', 'reference')}, rejected {node.get('rejected_total', '?')} | tracking error RMS {rms:.2e}, "
+                f"max {max_err:.2e} rad")
+
+    def close(self):
+        self.node.destroy_node()
+        if self.owns_context:
+            self.rclpy.try_shutdown()
+
+
+# ----------------------------------------------------------------------------------- the command
+def _floats3(text: str):
+    try:
+        v = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        v = ()
+    if len(v) != 3 or not all(math.isfinite(x) for x in v):
+        raise argparse.ArgumentTypeError(f"expected x,y,z in metres, got {text!r}")
+    return v
+
+
+def _nonneg(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return v
+
+
+def _rerun(text: str) -> str:
+    if text and not RERUN.match(text):
+        raise argparse.ArgumentTypeError(f"expected spawn, connect, connect:<url> or save:<file.rrd>, got {text!r}")
+    return text
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="ledyn_live", description=__doc__.split("\n\n")[0])
+    p.add_argument("--model", default="puma560", help="arm model: a name from config/ or a YAML/URDF path")
+    p.add_argument("--payload", type=_nonneg, default=0.0, help="payload mass at the hand, kg (default 0)")
+    p.add_argument("--payload-com", type=_floats3, default=(0.0, 0.0, 0.0),
+                   help="the payload's centre of mass in the last link's frame, m (default 0,0,0)")
+    p.add_argument("--speed-scale", type=_nonneg, default=2.0, help="the reference's speed scale (default 2)")
+    p.add_argument("--duration", type=_nonneg, default=0.0, help="stop after this many seconds (0: at Ctrl-C)")
+    p.add_argument("--rerun", type=_rerun, default="", help="the node's live plots: spawn, connect[:url], save:FILE")
+    p.add_argument("--record", action="store_true", help="the node records an MCAP bag in --bag-dir")
+    p.add_argument("--bag-dir", default="bags", help="folder of the node's bag (default bags)")
+    p.add_argument("--out", default=None, help="folder of the processes' logs (default out/live_<time>)")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        args = parse_args(argv)
+    except SystemExit as e:
+        return 2 if e.code else 0
+    from ..dynamics import LedynError, load_model
+    try:
+        robot = load_model(args.model)
+    except (LedynError, OSError) as e:
+        print(f"ledyn_live: --model: {e}", file=sys.stderr)
+        return 2
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%d_%H%M%S")
+    out = Path(args.out) if args.out else Path("out") / f"live_{stamp}"
+    procs = plan(args.model, args.speed_scale, args.record, args.bag_dir, args.rerun)
+    interrupt_on_signals()
+    children = Supervisor(out)
+    monitor = None
+    started = []
+    failed = None
+    try:
+        for p in procs:
+            child = children.start(p.executable, command(p.executable, *p.ros_args()))
+            started.append(child)
+            print(f"ledyn_live: started {p.executable} (pid {child.pid}): {p.command_line()}", flush=True)
+        print(f"ledyn_live: logs in {out}/; " + (f"stopping after {args.duration:g} s" if args.duration
+                                                   else "Ctrl-C stops everything"), flush=True)
+        monitor = Monitor(robot, args.payload, args.payload_com)
+        t0 = time.monotonic()
+        next_status = t0 + STATUS_PERIOD_S
+        while not args.duration or time.monotonic() - t0 < args.duration:
+            monitor.spin(0.1)
+            gone = [c for c in started if not c.alive()]
+            if gone:
+                failed = gone[0]
+                print(f"ledyn_live: {failed.name} exited ({failed.proc.returncode}) while running; log "
+                      f"{failed.log_path}:\n{failed.tail()}", file=sys.stderr, flush=True)
+                break
+            if time.monotonic() >= next_status:
+                print(monitor.status_line(time.monotonic() - t0), flush=True)
+                next_status += STATUS_PERIOD_S
+    except KeyboardInterrupt:
+        print("\nledyn_live: interrupted; stopping ...", file=sys.stderr, flush=True)
+    finally:
+        interrupt_on_signals(ignore=True)       # a second Ctrl-C must not cut the cleanup short
+        if monitor is not None:
+            try:
+                monitor.close()
+            except Exception:  # noqa: BLE001 - the children are stopped whatever happens here
+                pass
+        codes = children.close()
+    if failed is not None:
+        return 1
+    bad = [(name, rc) for name, rc in codes.items() if rc != 0]
+    for name, rc in bad:
+        child = next(c for c in started if c.name == name)
+        print(f"ledyn_live: {name} did not stop cleanly (exit {rc}); log {child.log_path}:\n{child.tail()}",
+              file=sys.stderr)
+    if not bad:
+        print(f"ledyn_live: {', '.join(codes)} stopped cleanly", flush=True)
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,292 @@
+"""The live loop as a user wires it: the commands doc/sim.md shows (three processes, and
+``ledyn_live``), run as written for ~10 s with this test's own subscriber: no divergence, the node
+answers at least 99 % of the states that drive it, the arm tracks within a stated bound; ledyn_live
+stops cleanly after --duration and on Ctrl-C, names a process that dies, refuses bad arguments;
+launch/live.launch.py names only executables, parameters and topics that exist."""
+from __future__ import annotations
+
+import ast
+import math
+import os
+import runpy
+import shlex
+import signal
+import subprocess
+import sys
+import time
+import types
+from pathlib import Path
+
+import psutil
+import pytest
+
+from ledyn_ros.bags import topics
+from ledyn_ros.executables import EXECUTABLES
+from ledyn_ros.experiments.live import plan
+from ledyn_ros.experiments.supervisor import Supervisor
+from ledyn_ros.ros.params import SPECS
+from test_doc_commands import doc_block
+
+pytestmark = pytest.mark.timeout(400)
+ROOT = Path(__file__).resolve().parents[1]
+RUN_S = 10.0
+ANSWERED = 0.99               # share of the driving states the node answers
+# q_ref − q over every joint and sample once the feed-forward flows. Measured: RMS ~5e-3 rad, max ~0.07;
+# a stall of the loaded machine (stale feed-forward) spikes to ~0.4 rad; the PD loop alone: RMS ~0.2 rad
+TRACKING_RMS_RAD = 0.05
+TRACKING_MAX_RAD = 0.5
+START_TIMEOUT = 120.0         # 2 busy cores: the node compiles its kernels at start-up
+
+
+def shell_env():
+    return dict(os.environ, PATH=f"{ROOT / '.venv' / 'bin'}{os.pathsep}{os.environ.get('PATH', '')}",
+                PYTHONUNBUFFERED="1")
+
+
+class Watch:
+    """This test's own subscriber: the node's and the sim's diagnostics, the sim's tracking error."""
+
+    def __init__(self):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import JointState
+
+        from ledyn_ros.ros import qos
+        self.rclpy = rclpy
+        if not rclpy.ok():
+            rclpy.init()
+        self.node = rclpy.create_node("test_live_watch")
+        self.ex = SingleThreadedExecutor()
+        self.ex.add_node(self.node)
+        self.diag, self.errors, self.ff_seen = {}, [], False
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, qos.DIAGNOSTICS)
+        self.node.create_subscription(JointState, "/sim_arm/tracking_error", self._on_error, qos.OUTPUT)
+
+    def _on_diag(self, msg):
+        for st in msg.status:
+            for who in ("inverse_dynamics", "sim_arm"):
+                if st.name.startswith(f"/{who}:"):
+                    self.diag[who] = {kv.key: kv.value for kv in st.values}
+
+    def _on_error(self, msg):
+        if any(f != 0.0 for f in msg.effort):          # the node's feed-forward reaches the arm
+            self.ff_seen = True
+        if self.ff_seen:
+            self.errors.append(list(msg.position))
+
+    def spin(self, seconds, until=None):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.ex.spin_once(timeout_sec=0.05)
+            if until is not None and until():
+                return True
+        return False
+
+    def close(self):
+        self.node.destroy_node()
+        self.rclpy.try_shutdown()
+
+
+def check_the_loop(watch: Watch, alive) -> dict:
+    """Wait for the feed-forward, watch RUN_S seconds, check the three criteria; the numbers."""
+    up = watch.spin(START_TIMEOUT, until=lambda: not alive() or (watch.ff_seen and "inverse_dynamics" in watch.diag))
+    assert alive(), "a process of the loop exited during start-up"
+    assert up, f"no feed-forward reached the arm within {START_TIMEOUT} s: {watch.diag}"
+    node0 = dict(watch.diag["inverse_dynamics"])
+    watch.errors.clear()
+    watch.spin(RUN_S, until=lambda: not alive())
+    assert alive(), "a process of the loop exited"
+    watch.spin(3.0)                                  # the diagnostics of the last period
+    node, sim = watch.diag["inverse_dynamics"], watch.diag["sim_arm"]
+    src = node["state_source"]
+    assert src == "reference"
+    received = int(node[f"received.{src}"]) - int(node0[f"received.{src}"])
+    computed = int(node["computed_total"]) - int(node0["computed_total"])
+    errs = [e for row in watch.errors for e in row]
+    rms = math.sqrt(sum(e * e for e in errs) / len(errs))
+    worst = max(abs(e) for e in errs)
+    figures = dict(divergences=int(sim["divergences"]), received=received, computed=computed, rms=rms,
+                   max=worst, samples=len(watch.errors), rtf=sim["real_time_factor"])
+    print(f"live loop: {figures}")
+    assert figures["divergences"] == 0, figures
+    assert received > 100 and computed >= ANSWERED * received, figures
+    assert len(watch.errors) > 100, figures
+    assert rms < TRACKING_RMS_RAD and worst < TRACKING_MAX_RAD, figures
+    return figures
+
+
+@pytest.fixture
+def ros():
+    if os.environ.get("LEDYN_IN_NETNS") != "1":
+        pytest.fail("ROS tests start rclpy: run them inside scripts/netns-run (make test)")
+    watch = Watch()
+    yield watch
+    watch.close()
+
+
+# ---- the documented commands -------------------------------------------------------------------
+def test_the_documented_three_commands_are_the_plan():
+    """doc/sim.md shows exactly the processes ledyn_live and the launch file start."""
+    block = doc_block("doc/sim.md", "trajectory_publisher --ros-args")
+    assert block.options == {"by": "test_live.py"}
+    assert [c.rstrip(" &") for c in block.commands if not c.startswith("wait")] == \
+        [p.command_line() for p in plan()]
+
+
+def test_the_documented_wiring_runs_stably_and_tracks(ros, tmp_path):
+    block = doc_block("doc/sim.md", "trajectory_publisher --ros-args")
+    sup = Supervisor(tmp_path / "logs", env=shell_env(), cwd=ROOT)
+    try:
+        # each command as written, by bash, all at once (the doc's three terminals)
+        started = [sup.start(f"doc_{k}", ["bash", "-c", f"exec {c.rstrip(' &')}"])
+                   for k, c in enumerate(c for c in block.commands if not c.startswith("wait"))]
+        check_the_loop(ros, lambda: all(c.alive() for c in started))
+    finally:
+        codes = sup.close()
+    assert all(rc == 0 for rc in codes.values()), (codes, [c.tail() for c in sup.children])
+
+
+def test_ledyn_live_as_documented_runs_stably_and_stops_by_itself(ros, tmp_path):
+    block = doc_block("doc/sim.md", "ledyn_live ")
+    assert block.options == {"by": "test_live.py"}
+    (command,) = block.commands
+    assert "--duration" in command
+    duration = float(shlex.split(command)[shlex.split(command).index("--duration") + 1])
+    assert duration >= RUN_S + 20, "the documented run must leave time for start-up and the watch"
+    proc = subprocess.Popen(["bash", "-c", f"exec {command} --out {tmp_path / 'out'}"], cwd=ROOT,
+                            env=shell_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        check_the_loop(ros, lambda: proc.poll() is None)
+        out, _ = proc.communicate(timeout=duration + 60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, out
+    for name in ("sim_arm", "inverse_dynamics", "trajectory_publisher"):
+        assert f"started {name} (pid" in out, out
+    assert "stopped cleanly" in out and "tracking error RMS" in out, out
+
+
+# ---- ledyn_live's exits ----------------------------------------------------------------------------
+def start_live(tmp_path, *args):
+    return subprocess.Popen([sys.executable, "-m", "ledyn_ros.experiments.live", "--out", str(tmp_path / "out"),
+                             *args], cwd=ROOT, env=shell_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+
+
+def wait_children(proc, names, timeout=START_TIMEOUT) -> dict:
+    """The pids of the named children once all run (ledyn_live's own children)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        found = {}
+        for c in psutil.Process(proc.pid).children(recursive=True):
+            try:
+                cmd = " ".join(c.cmdline())
+            except psutil.Error:
+                continue
+            for n in names:
+                if EXECUTABLES[n].split(":")[0] in cmd:
+                    found[n] = c.pid
+        if len(found) == len(names):
+            return found
+        assert proc.poll() is None, proc.stdout.read()
+        time.sleep(0.2)
+    raise AssertionError(f"children {names} not all seen")
+
+
+def gone(pids) -> bool:
+    for pid in pids:
+        try:
+            if psutil.Process(pid).status() != psutil.STATUS_ZOMBIE:
+                return False
+        except psutil.NoSuchProcess:
+            pass
+    return True
+
+
+def test_ctrl_c_stops_everything_cleanly(ros, tmp_path):
+    proc = start_live(tmp_path)
+    pids = wait_children(proc, ["sim_arm", "inverse_dynamics", "trajectory_publisher"])
+    ros.spin(START_TIMEOUT, until=lambda: "inverse_dynamics" in ros.diag)     # all three up
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 0, out
+    assert "interrupted" in out and "stopped cleanly" in out, out
+    assert gone(pids.values())
+
+
+def test_a_process_that_dies_is_named_and_the_rest_stopped(ros, tmp_path):
+    proc = start_live(tmp_path, "--duration", "120")
+    pids = wait_children(proc, ["sim_arm", "inverse_dynamics", "trajectory_publisher"])
+    os.kill(pids["trajectory_publisher"], signal.SIGKILL)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 1, out
+    assert "trajectory_publisher exited" in out, out
+    assert gone(pids.values())
+
+
+@pytest.mark.parametrize("args, word", [(["--model", "no_such_arm"], "--model"), (["--payload", "-1"], "--payload"),
+                                        (["--rerun", "nowhere"], "--rerun"), (["--speed-scale", "fast"], "--speed-scale"),
+                                        (["--payload-com", "1,2"], "--payload-com")])
+def test_bad_arguments_exit_2_before_starting_anything(tmp_path, args, word):
+    proc = start_live(tmp_path, *args)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 2 and word in out, out
+    assert not (tmp_path / "out").exists()
+
+
+# ---- the launch file -------------------------------------------------------------------------------
+def fake_launch(monkeypatch) -> dict:
+    """Stand-ins for the launch and launch_ros packages (no wheel here) that record what the launch
+    file builds."""
+    made = {"nodes": [], "arguments": {}}
+
+    class LaunchConfiguration:
+        def __init__(self, name):
+            self.name = name
+
+    def declare(name, default_value=None, description=""):
+        made["arguments"][name] = default_value
+        return ("argument", name)
+
+    def node(**kw):
+        made["nodes"].append(kw)
+        return ("node", kw["executable"])
+
+    mods = {"launch": {"LaunchDescription": lambda entities: ("description", list(entities))},
+            "launch.actions": {"DeclareLaunchArgument": declare},
+            "launch.substitutions": {"LaunchConfiguration": LaunchConfiguration},
+            "launch_ros": {}, "launch_ros.actions": {"Node": node}}
+    for name, attrs in mods.items():
+        m = types.ModuleType(name)
+        m.__dict__.update(attrs)
+        monkeypatch.setitem(sys.modules, name, m)
+    made["LaunchConfiguration"] = LaunchConfiguration
+    return made
+
+
+def test_the_launch_file_names_only_what_exists(monkeypatch):
+    path = ROOT / "launch" / "live.launch.py"
+    ast.parse(path.read_text())
+    made = fake_launch(monkeypatch)
+    kind, entities = runpy.run_path(str(path))["generate_launch_description"]()
+    assert kind == "description" and len(entities) == len(made["arguments"]) + 3
+    assert [n["executable"] for n in made["nodes"]] == [p.executable for p in plan()]
+    for n in made["nodes"]:
+        assert n["package"] == "ledyn_ros" and n["executable"] in EXECUTABLES
+        spec = SPECS[n["executable"]]
+        (params,) = n["parameters"]
+        for name, value in params.items():
+            if name == "use_sim_time":                    # every rclpy node has it
+                assert value is True
+                continue
+            assert name in spec.names(), f"{n['executable']} has no parameter {name!r}"
+            if isinstance(value, made["LaunchConfiguration"]):
+                assert value.name in made["arguments"], f"launch argument {value.name!r} not declared"
+                value = type(spec[name].default)(made["arguments"][value.name])
+            assert spec.check(name, value) is None, (name, value)
+    # the sim applies what the node publishes
+    sim = next(n for n in made["nodes"] if n["executable"] == "sim_arm")
+    assert dict(sim["remappings"]) == {topics.EFFORT_COMMAND: f"/inverse_dynamics/{topics.EFFORT_COMMAND}"}
