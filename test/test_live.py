@@ -31,10 +31,12 @@ pytestmark = pytest.mark.timeout(400)
 ROOT = Path(__file__).resolve().parents[1]
 RUN_S = 10.0
 ANSWERED = 0.99               # share of the driving states the node answers
-# q_ref − q over every joint and sample once the feed-forward flows. Measured: RMS ~5e-3 rad, max ~0.07;
-# a stall of the loaded machine (stale feed-forward) spikes to ~0.4 rad; the PD loop alone: RMS ~0.2 rad
-TRACKING_RMS_RAD = 0.05
-TRACKING_MAX_RAD = 0.5
+# q_ref − q over every joint and sample once the feed-forward flows: the loop holds. Measured here:
+# RMS 5e-3 .. 4e-2 rad, max 0.07 .. 0.56 rad (the latter with the machine so loaded that the sim ran at
+# a quarter of real time and the feed-forward went stale); an unstable wiring leaves this far behind
+# (all three parts from joint_states with the wall clock: 16 rad within 5 s)
+TRACKING_RMS_RAD = 0.1
+TRACKING_MAX_RAD = 1.0
 START_TIMEOUT = 120.0         # 2 busy cores: the node compiles its kernels at start-up
 
 
@@ -154,15 +156,9 @@ def test_ledyn_live_as_documented_runs_stably_and_stops_by_itself(ros, tmp_path)
     assert "--duration" in command
     duration = float(shlex.split(command)[shlex.split(command).index("--duration") + 1])
     assert duration >= RUN_S + 20, "the documented run must leave time for start-up and the watch"
-    proc = subprocess.Popen(["bash", "-c", f"exec {command} --out {tmp_path / 'out'}"], cwd=ROOT,
-                            env=shell_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        check_the_loop(ros, lambda: proc.poll() is None)
-        out, _ = proc.communicate(timeout=duration + 60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    proc = live_proc(["bash", "-c", f"exec {command} --out {tmp_path / 'out'}"])
+    check_the_loop(ros, lambda: proc.poll() is None)
+    out, _ = proc.communicate(timeout=duration + 60)
     assert proc.returncode == 0, out
     for name in ("sim_arm", "inverse_dynamics", "trajectory_publisher"):
         assert f"started {name} (pid" in out, out
@@ -170,10 +166,55 @@ def test_ledyn_live_as_documented_runs_stably_and_stops_by_itself(ros, tmp_path)
 
 
 # ---- ledyn_live's exits ----------------------------------------------------------------------------
-def start_live(tmp_path, *args):
-    return subprocess.Popen([sys.executable, "-m", "ledyn_ros.experiments.live", "--out", str(tmp_path / "out"),
-                             *args], cwd=ROOT, env=shell_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+_LIVE: list = []
+
+
+def live_proc(argv) -> subprocess.Popen:
+    """ledyn_live started by a test; stopped (with every process below it) after the test, whatever
+    happened: a leftover loop in the root namespace would disturb the tests after it."""
+    proc = subprocess.Popen(argv, cwd=ROOT, env=shell_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
+    _LIVE.append(proc)
+    return proc
+
+
+@pytest.fixture(autouse=True)
+def no_loop_left_behind():
+    yield
+    while _LIVE:
+        proc = _LIVE.pop()
+        try:
+            below = psutil.Process(proc.pid).children(recursive=True)
+        except psutil.Error:
+            below = []
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)             # ledyn_live stops its children itself
+            try:
+                proc.communicate(timeout=60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.communicate()
+        for p in below:
+            try:
+                p.kill()
+            except psutil.Error:
+                pass
+
+
+def start_live(tmp_path, *args):
+    return live_proc([sys.executable, "-m", "ledyn_ros.experiments.live", "--out", str(tmp_path / "out"), *args])
+
+
+def wait_ready(tmp_path, timeout=START_TIMEOUT):
+    """Until ledyn_live's three processes have started (each has logged; the node is ready)."""
+    logs = {n: tmp_path / "out" / f"{n}.log" for n in ("sim_arm", "inverse_dynamics", "trajectory_publisher")}
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        text = {n: p.read_text(errors="replace") if p.exists() else "" for n, p in logs.items()}
+        if all(text.values()) and "ready:" in text["inverse_dynamics"]:
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"ledyn_live's processes not up within {timeout} s: {text}")
 
 
 def wait_children(proc, names, timeout=START_TIMEOUT) -> dict:
@@ -209,7 +250,8 @@ def gone(pids) -> bool:
 def test_ctrl_c_stops_everything_cleanly(ros, tmp_path):
     proc = start_live(tmp_path)
     pids = wait_children(proc, ["sim_arm", "inverse_dynamics", "trajectory_publisher"])
-    ros.spin(START_TIMEOUT, until=lambda: "inverse_dynamics" in ros.diag)     # all three up
+    wait_ready(tmp_path)
+    ros.spin(3.0)                                   # running a while
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 0, out
