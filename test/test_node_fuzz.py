@@ -11,7 +11,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from ledyn_ros.dynamics import load_model
 from ledyn_ros.ros.conversions import time_msg
-from node_support import JS_OUTPUTS, check_outputs, live_node, stamp_origin
+from node_support import JS_OUTPUTS, REFERENCE_COMMAND, check_outputs, live_node, stamp_origin
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -127,7 +127,7 @@ def test_fuzz_every_input(rng):
                     "stamp_range", "malformed"][i % 7]
             if kind == "good":
                 client.publish_ref(NAMES, q, qd, qdd, t)
-                check_outputs(client.wait_outputs(t), MODEL, q, qd, qdd, NAMES)
+                check_outputs(client.wait_outputs(t), MODEL, q, qd, qdd, NAMES, terms=REFERENCE_COMMAND)
                 good += 1
                 continue
             if kind == "no_points":
@@ -165,6 +165,6 @@ def test_fuzz_every_input(rng):
         q, qd, qdd = (rng.uniform(-1, 1, 6) for _ in range(3))
         t = stamps.fresh()
         client.publish_ref(NAMES, q, qd, qdd, t)
-        check_outputs(client.wait_outputs(t), MODEL, q, qd, qdd, NAMES)
+        check_outputs(client.wait_outputs(t), MODEL, q, qd, qdd, NAMES, terms=REFERENCE_COMMAND)
         assert outputs_finite(client)
         assert proc.alive()

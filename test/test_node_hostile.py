@@ -20,7 +20,7 @@ from ledyn_ros.ros import qos
 from ledyn_ros.ros.conversions import AccelerationEstimator, Reason, Rejected, StampOrder, checked_ns
 from ledyn_ros.ros.inverse_dynamics_node import (DESCRIPTION_MAX_BYTES, ERROR_MAX_CHARS, bounded,
                                                  description_model, node_matches)
-from node_support import (Client, NodeProcess, Stamps, check_outputs, init_rclpy, live_node,
+from node_support import (REFERENCE_COMMAND, Client, NodeProcess, Stamps, check_outputs, init_rclpy, live_node,
                                shutdown_rclpy, stamp_origin, unique_ns)
 
 pytestmark = pytest.mark.timeout(300)
@@ -212,7 +212,7 @@ def test_a_sample_rejected_after_its_estimate_touches_nothing(rng, source):
             client.publish_ref(NAMES, q1, bad, qdd, t_bad)
             client.wait_diag(lambda v: int(v["rejected.non_finite"]) == before + 1)
             client.publish_ref(NAMES, q2, qd2, qdd, t2)
-            check_outputs(client.wait_outputs(t2), MODEL, q2, qd2, qdd, NAMES)
+            check_outputs(client.wait_outputs(t2), MODEL, q2, qd2, qdd, NAMES, terms=REFERENCE_COMMAND)
         assert not client.answered(t_bad)
 
 
