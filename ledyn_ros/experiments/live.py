@@ -102,6 +102,7 @@ class Monitor:
         from sensor_msgs.msg import JointState
 
         from ..ros import qos
+        from ..ros.conversions import payload_msg
 
         self.rclpy = rclpy
         self.owns_context = not rclpy.ok()
@@ -117,12 +118,9 @@ class Monitor:
         self.node.create_subscription(JointState, f"{ns}/{SIM}/tracking_error", self._on_error, qos.OUTPUT)
         self.pub_payload = None
         if payload_kg > 0:
-            msg = InertiaStamped()
-            msg.header.frame_id = robot.links[-1].name
-            msg.inertia.m = float(payload_kg)
-            msg.inertia.com.x, msg.inertia.com.y, msg.inertia.com.z = (float(c) for c in payload_com)
             self.pub_payload = self.node.create_publisher(InertiaStamped, f"{ns}/payload", qos.PAYLOAD)
-            self.pub_payload.publish(msg)          # transient local: late subscribers get it too
+            # transient local: late subscribers get it too
+            self.pub_payload.publish(payload_msg(payload_kg, payload_com, frame_id=robot.links[-1].name))
 
     def _on_diag(self, msg):
         for st in msg.status:
