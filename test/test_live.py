@@ -130,14 +130,14 @@ def ros():
 # ---- the documented commands -------------------------------------------------------------------
 def test_the_documented_three_commands_are_the_plan():
     """doc/sim.md shows exactly the processes ledyn_live and the launch file start."""
-    block = doc_block("doc/sim.md", "trajectory_publisher --ros-args")
+    block = doc_block("doc/sim.md", "-p use_sim_time:=true &")
     assert block.options == {"by": "test_live.py"}
     assert [c.rstrip(" &") for c in block.commands if not c.startswith("wait")] == \
         [p.command_line() for p in plan()]
 
 
 def test_the_documented_wiring_runs_stably_and_tracks(ros, tmp_path):
-    block = doc_block("doc/sim.md", "trajectory_publisher --ros-args")
+    block = doc_block("doc/sim.md", "-p use_sim_time:=true &")
     sup = Supervisor(tmp_path / "logs", env=shell_env(), cwd=ROOT)
     try:
         # each command as written, by bash, all at once (the doc's three terminals)
