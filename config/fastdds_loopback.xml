@@ -5,9 +5,10 @@
   would open UDP on every interface; discovery by unicast to 127.0.0.1 (participants 0-31 of the
   domain on this host), no multicast. Use it with
       export FASTRTPS_DEFAULT_PROFILES_FILE=<this file>
-      export ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT
-  SYSTEM_DEFAULT leaves discovery to this profile; LOCALHOST would make Jazzy's rmw_fastrtps add a
-  UDPv4 transport of its own, without the allow-list. scripts/netns-run sets both for every run.
+      export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+  With LOCALHOST, Jazzy's rmw_fastrtps adds a UDPv4 transport of its own for sending, whose sockets
+  bind 0.0.0.0 and each interface on kernel-chosen ports; it sends only to localhost peers, and every
+  port peers are told to send to is on 127.0.0.1 (this profile's). scripts/netns-run sets both.
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>

@@ -4,8 +4,9 @@ child process, answered over ROS by this process, then every socket of both list
     python test/loopback_probe.py [--in-process]
 
 Prints one JSON object: who ran it (uid, effective capabilities, the interfaces it sees), the
-environment netns-run set, whether the node's answer matched the core, and the sockets
-(protocol, local address, port) of the node and of this process. ``--in-process``: no node, a
+environment netns-run set, whether the node's answer matched the core, the sockets (protocol,
+local address, port) of the node and of this process, the kernel's ephemeral port range, and the
+packets every interface but ``lo`` sent and received during the run (from /proc/net/dev). ``--in-process``: no node, a
 publisher and a subscription of this process only (a quick control for the socket listing).
 """
 from __future__ import annotations
@@ -54,13 +55,26 @@ def sockets_of(pid) -> list[list]:
     return out
 
 
+def interface_packets() -> dict:
+    """{interface: [received, sent]} packets of every interface but lo (this network namespace's)."""
+    out = {}
+    with open("/proc/net/dev") as f:
+        for line in list(f)[2:]:
+            name, fields = line.split(":", 1)
+            fields = fields.split()
+            if name.strip() != "lo":
+                out[name.strip()] = [int(fields[1]), int(fields[9])]
+    return out
+
+
 def identity() -> dict:
     status = open("/proc/self/status").read()
     cap_eff = int(re.search(r"^CapEff:\s*([0-9a-f]+)", status, re.M).group(1), 16)
     links = subprocess.run(["ip", "-o", "-4", "addr"], capture_output=True, text=True).stdout
     return {"uid": os.getuid(), "cap_eff": cap_eff,
             "ipv4": sorted(f"{ln.split()[1]} {ln.split()[3]}" for ln in links.splitlines()),
-            "env": {k: os.environ.get(k) for k in ENV_KEYS}}
+            "env": {k: os.environ.get(k) for k in ENV_KEYS},
+            "ephemeral_ports": [int(p) for p in open("/proc/sys/net/ipv4/ip_local_port_range").read().split()]}
 
 
 def in_process() -> dict:
@@ -106,5 +120,8 @@ def with_node() -> dict:
 
 if __name__ == "__main__":
     result = identity()
+    before = interface_packets()
     result.update(in_process() if "--in-process" in sys.argv[1:] else with_node())
+    after = interface_packets()
+    result["interface_packets"] = {k: [a - b for a, b in zip(after[k], before.get(k, [0, 0]))] for k in after}
     print(json.dumps(result))

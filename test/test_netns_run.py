@@ -5,8 +5,9 @@ Both: a domain of its own and Fast DDS held to 127.0.0.1 by config/fastdds_loopb
 of that are marked ``needs_netns`` and run in that mode only. "fallback" (no namespace possible):
 one line says so. The fallback's loopback guarantee is tested by scripts/fallback-check: as user
 nobody, with namespace creation made to fail, inside an outer namespace holding a stand-in LAN
-interface, the node answers and binds 127.0.0.1 only; the same check sees the other interfaces
-when ROS runs with LOCALHOST discovery alone (so it can fail).
+interface, the node answers, every port of the domain is on 127.0.0.1, and no packet crosses the
+LAN interface; the same checks see the other interfaces and the LAN traffic when ROS runs without
+the profile (so they can fail).
 """
 import json
 import os
@@ -64,7 +65,7 @@ def test_every_run_gets_the_loopback_configuration():
     assert out.returncode == 0, out.stderr
     env = env_of(out.stdout)
     assert env["MODE"] in ("namespace", "fallback")
-    assert env["RANGE"] == "SYSTEM_DEFAULT"          # discovery as the profile says (see netns-run)
+    assert env["RANGE"] == "LOCALHOST"
     assert env["PROFILE"] == str(PROFILE)
     assert env["RMW"] == "rmw_fastrtps_cpp"
     assert 1 <= int(env["DOMAIN"]) <= 100
@@ -90,7 +91,7 @@ def test_fallback_when_no_namespace_can_be_made(failing_unshare):
     assert "stand-in of the test" in lines[0]           # the failing unshare was reached
     assert str(PROFILE) in lines[0] and "127.0.0.1" in lines[0]
     env = env_of(out.stdout)
-    assert env["MODE"] == "fallback" and env["RANGE"] == "SYSTEM_DEFAULT"
+    assert env["MODE"] == "fallback" and env["RANGE"] == "LOCALHOST"
     assert env["PROFILE"] == str(PROFILE) and env["RMW"] == "rmw_fastrtps_cpp"
     assert env["NET"] == os.readlink("/proc/self/ns/net")     # no namespace of its own: ours
     assert f"ROS_DOMAIN_ID={env['DOMAIN']}" in lines[0]
@@ -171,7 +172,15 @@ def test_fallback_as_an_ordinary_user_keeps_the_node_on_loopback():
     assert r["answered"], r                                          # pub/sub both ways, right values
     node, own = inet_sockets(r["node_sockets"]), inet_sockets(r["own_sockets"])
     assert node and own, r                                           # the listing found sockets
-    assert {s[1] for s in node + own} == {"127.0.0.1"}, r            # and every one is on loopback
+    # every port of the domain (where peers are told to send: discovery and data) is on loopback;
+    # what binds beyond it is rmw_fastrtps's LOCALHOST send transport, on kernel-chosen ports
+    domain = int(r["env"]["ROS_DOMAIN_ID"])
+    rtps = range(7400 + 250 * domain, 7400 + 250 * (domain + 1))
+    assert any(s[2] in rtps for s in node) and any(s[2] in rtps for s in own), r
+    assert {s[1] for s in node + own if s[2] in rtps} == {"127.0.0.1"}, r
+    low, high = r["ephemeral_ports"]
+    assert all(low <= s[2] <= high for s in node + own if s[1] != "127.0.0.1"), r
+    assert r["interface_packets"]["ledyn_lan0"] == [0, 0], r         # and nothing crossed the LAN
 
 
 @pytest.mark.needs_netns
@@ -188,3 +197,17 @@ def test_the_socket_check_sees_other_interfaces():
     assert r["answered"] and r["env"]["FASTRTPS_DEFAULT_PROFILES_FILE"] is None
     bound = {s[1] for s in inet_sockets(r["own_sockets"])}
     assert bound - {"127.0.0.1"}, r                                  # e.g. 0.0.0.0, 192.0.2.1
+
+
+@pytest.mark.needs_netns
+def test_the_packet_count_sees_traffic_on_the_lan():
+    """The packet count of the fallback check, with ROS discovering by multicast (no profile,
+    SYSTEM_DEFAULT): packets go out on the stand-in LAN interface, so a count of zero means something."""
+    if os.geteuid() != 0:
+        pytest.fail("the namespace mode ran as non-root: fallback-check needs root; run make test as root")
+    out = subprocess.run([str(FALLBACK_CHECK), "env", "LEDYN_IN_NETNS=1", "ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT",
+                          str(PYTHON), str(PROBE), "--in-process"],
+                         capture_output=True, text=True, env=fresh_env(), timeout=120, cwd=ROOT)
+    assert out.returncode == 0, out.stdout + out.stderr
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    assert r["answered"] and r["interface_packets"]["ledyn_lan0"][1] > 0, r
