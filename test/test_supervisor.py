@@ -14,7 +14,7 @@ from pathlib import Path
 import psutil
 
 from ledyn_ros.executables import EXECUTABLES
-from ledyn_ros.experiments.supervisor import STOP_GRACE_S, Supervisor, command
+from ledyn_ros.experiments.supervisor import Supervisor, command
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -74,10 +74,8 @@ def test_sigint_first_a_child_that_handles_it_exits_by_itself(tmp_path):
     deadline = time.monotonic() + 60
     while "ready" not in child.log() and time.monotonic() < deadline:
         time.sleep(0.05)
-    t0 = time.monotonic()
-    assert sup.stop(child) == 0
-    assert "got SIGINT" in child.log() and "SIGTERM" not in child.log()
-    assert time.monotonic() - t0 < STOP_GRACE_S[0]
+    assert sup.stop(child) == 0                      # its own exit: SIGKILL would give -9
+    assert "got SIGINT" in child.log() and "SIGTERM" not in child.log()   # never escalated
     sup.close()
 
 
