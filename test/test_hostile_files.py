@@ -1,7 +1,9 @@
 """Hostile or careless files and paths: a recorder prefix that leaves bag_dir, ledyn_tables writing
-over a folder, the table benchmark's bag folder."""
+over a folder, the table benchmark's bag folder, YAML model files that used to escape the model
+error, a decompression bomb in a bag, the bag of a killed recorder (repaired for other readers)."""
 import subprocess
 import sys
+from pathlib import Path
 
 from ledyn_ros.analysis import cli as tables_cli
 from ledyn_ros.ros.params import RECORDER
@@ -172,3 +174,66 @@ def test_a_decompression_bomb_is_refused_unread(tmp_path):
                          capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert out.returncode == 1 and "more than the 67108864 accepted; not decompressed" in out.stderr, \
         out.stdout + out.stderr
+
+
+KILLED_RECORDER = """
+import os, signal, sys
+from sensor_msgs.msg import JointState
+from ledyn_ros.ros.recording import BagRecorder
+from ledyn_ros.ros.conversions import state_msg, time_msg
+rec = BagRecorder(sys.argv[1], prefix="killed", chunk_size=4096)
+rec.add_topic("/joint_states", JointState)
+rec.add_metadata("ledyn_ros", {"model": "puma560"})
+for i in range(300):
+    t = 1_000_000_000 + i * 1_000_000
+    rec.write("/joint_states", state_msg(time_msg(t), ["a", "b"], [0.1 * i, 0.2], [0.3, 0.4]), t, t)
+rec.flush()
+print(rec.path, flush=True)
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def test_a_bag_from_a_killed_recorder_is_repaired_for_other_readers(tmp_path):
+    import hashlib
+    from mcap.reader import make_reader
+    from rosbags.highlevel import AnyReader
+    out = subprocess.run([sys.executable, "-c", KILLED_RECORDER, str(tmp_path)], capture_output=True, text=True,
+                         timeout=120, cwd=ROOT)
+    assert out.returncode == -9, out.stderr
+    bag = Path(out.stdout.strip().splitlines()[-1])
+    mcap_file = next(bag.glob("*.mcap"))
+    original = hashlib.sha256(mcap_file.read_bytes()).hexdigest()
+    assert not (bag / "metadata.yaml").exists()
+
+    def rosbags_count(path):
+        with AnyReader([path]) as reader:
+            return sum(1 for _ in reader.messages())
+
+    def mcap_count(path):
+        with open(path, "rb") as f:
+            return sum(1 for _ in make_reader(f).iter_messages())
+    # before: neither reader that this project did not write reads it whole
+    for count in (lambda: rosbags_count(bag), lambda: mcap_count(mcap_file)):
+        try:
+            n = count()
+        except Exception:  # noqa: BLE001 - each fails in its own way
+            n = None
+        assert n != 300
+    run = [sys.executable, "-m", "ledyn_ros.bags.repair", str(bag)]
+    out = subprocess.run(run, capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert out.returncode == 0, out.stdout + out.stderr
+    fixed = bag.with_name(bag.name + "_repaired")
+    assert f"wrote {fixed} (300 messages" in out.stdout, out.stdout
+    assert rosbags_count(fixed) == 300
+    assert mcap_count(next(fixed.glob("*.mcap"))) == 300
+    with AnyReader([fixed]) as reader:
+        msgs = [reader.deserialize(raw, conn.msgtype) for conn, _, raw in reader.messages()]
+        assert [round(float(m.position[0]), 9) for m in msgs] == [round(0.1 * i, 9) for i in range(300)]
+        assert reader.topics["/joint_states"].msgtype == "sensor_msgs/msg/JointState"
+    import yaml
+    meta = yaml.safe_load((fixed / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["message_count"] == 300 and meta["custom_data"]["ledyn_ros.model"] == "puma560"
+    # never overwriting: a second repair is refused; the original is untouched
+    again = subprocess.run(run, capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert again.returncode == 2 and "already exists; not overwritten" in again.stderr, again.stderr
+    assert hashlib.sha256(mcap_file.read_bytes()).hexdigest() == original

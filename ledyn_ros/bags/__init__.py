@@ -6,6 +6,9 @@
 - ``topics``: the node's input and output topics and what kind each topic is.
 - ``definitions``: message type names, ``.msg`` definitions and type hashes as rosbag2 stores them.
 - ``stamps``: ``builtin_interfaces/Time`` <-> integer nanoseconds.
+- ``metadata``: the ``metadata.yaml`` of a one-file bag.
+- ``repair``: a complete copy of a bag a killed recorder left without summary (``python -m
+  ledyn_ros.bags.repair BAG``).
 """
 from .reader import BagError, BagStream, RawMessage, ReadReport, resolve_mcap
 from .stamps import NS_PER_S, sec_nanosec, stamp_ns, to_ns

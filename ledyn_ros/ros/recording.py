@@ -38,6 +38,7 @@ from rclpy.serialization import serialize_message
 from ..bags.definitions import (MESSAGE_ENCODING, PROFILE, ROS_DISTRO, ROSBAG2_VERSION,  # noqa: F401
                                 SCHEMA_ENCODING, SEPARATOR, RecordingError, message_definition,
                                 type_hash, type_name_of)
+from ..bags.metadata import TopicInfo, bagfile_information, metadata_yaml
 from ..bags.stamps import sec_nanosec
 
 # RMW_DURATION_INFINITE as rosbag2 (v8) writes it
@@ -381,34 +382,10 @@ class BagRecorder:
                                    + (" (disk full)" if exc.errno == errno.ENOSPC else ""))
 
     def _metadata_yaml(self, inner: bool) -> str:
-        start = self._start_ns or 0
-        duration = max(0, (self._end_ns or 0) - start)
-        total = sum(self.counts.values())
-        custom = {f"{name}.{k}": v for name, data in self._metadata.items() for k, v in data.items()}
-        info = {
-            "version": ROSBAG2_VERSION,
-            "storage_identifier": "mcap",
-            "duration": {"nanoseconds": duration},
-            "starting_time": {"nanoseconds_since_epoch": start},
-            "message_count": total,
-            "topics_with_message_count": [
-                {"topic_metadata": {"name": t.name, "type": t.type_name, "serialization_format": "cdr",
-                                    "offered_qos_profiles": t.qos_yaml,
-                                    "type_description_hash": type_hash(t.type_name)},
-                 "message_count": t.count}
-                for t in self._topics.values()],
-            "compression_format": "",
-            "compression_mode": "",
-            "relative_file_paths": [self.mcap_path.name],
-            "files": [{"path": self.mcap_path.name,
-                       "starting_time": {"nanoseconds_since_epoch": start},
-                       "duration": {"nanoseconds": duration},
-                       "message_count": total}],
-            "custom_data": custom,
-            "ros_distro": ROS_DISTRO,
-        }
-        doc = info if inner else {"rosbag2_bagfile_information": info}
-        return yaml.safe_dump(doc, default_flow_style=False, sort_keys=False)
+        topics = [TopicInfo(t.name, t.type_name, t.qos_yaml, type_hash(t.type_name), t.count)
+                  for t in self._topics.values()]
+        info = bagfile_information(topics, self._start_ns, self._end_ns, self.mcap_path.name, self._metadata)
+        return metadata_yaml(info, inner)
 
     def _fail(self, message: str) -> None:
         if not self._failed:
