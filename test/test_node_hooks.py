@@ -53,6 +53,11 @@ def test_record_and_rerun_save(ros, tmp_path, rng):
         values = client.wait_diag(lambda v: True)
         assert values["recorder"].startswith("recording to"), values["recorder"]
         assert values["rerun"] == f"saving to {rrd}"
+        # the node answers (and records) what it had received before it stops: listen until it exited
+        proc.proc.send_signal(signal.SIGTERM)
+        while proc.alive():
+            client.spin_for(0.05)
+        client.spin_for(0.5)
         rc, _ = proc.stop(signal.SIGTERM)
         assert rc == 0, proc.log()
     finally:
