@@ -11,7 +11,7 @@ DEMO_ARGS ?=            # options of ledyn_ros.experiments.demo (doc/demo.md), e
 
 venv: $(STAMP)
 
-$(STAMP): requirements.lock setup.py setup.cfg pyproject.toml package.xml
+$(STAMP): requirements.lock setup.py setup.cfg pyproject.toml package.xml ledyn_ros/executables.py
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.lock
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .

@@ -16,6 +16,7 @@ EXECUTABLES = {
     "ledyn_tables": "ledyn_ros.analysis.cli:main",
     "ledyn_paper_tables": "ledyn_ros.analysis.paper_cli:main",
     "ledyn_urdf": "ledyn_ros.dynamics.urdf_export:main",
+    "ledyn_bag_repair": "ledyn_ros.bags.repair:main",
     "ledyn_demo": "ledyn_ros.experiments.demo:main",
     "ledyn_live": "ledyn_ros.experiments.live:main",
 }

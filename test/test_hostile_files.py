@@ -7,6 +7,7 @@ from pathlib import Path
 
 from ledyn_ros.analysis import cli as tables_cli
 from ledyn_ros.ros.params import RECORDER
+from ledyn_ros.experiments.supervisor import command
 from node_support import ROOT
 
 
@@ -219,7 +220,7 @@ def test_a_bag_from_a_killed_recorder_is_repaired_for_other_readers(tmp_path):
         except Exception:  # noqa: BLE001 - each fails in its own way
             n = None
         assert n != 300
-    run = [sys.executable, "-m", "ledyn_ros.bags.repair", str(bag)]
+    run = command("ledyn_bag_repair", str(bag))               # the installed executable's entry point
     out = subprocess.run(run, capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert out.returncode == 0, out.stdout + out.stderr
     fixed = bag.with_name(bag.name + "_repaired")
