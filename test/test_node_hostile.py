@@ -4,6 +4,7 @@ signal, who may publish the model and the payload, garbage bytes on every input.
 """
 import os
 import signal
+import sys
 import time
 
 import numpy as np
@@ -31,17 +32,42 @@ SEC = 1_000_000_000
 
 
 # ---- pure parts ---------------------------------------------------------------------------------
+_watching: list = []          # while it holds a list, every file this process opens is appended to it
+
+
+def _audit(event, args):
+    if event == "open" and _watching:
+        _watching[0].append(args[0])
+
+
+def _watch_opens() -> list:
+    """The paths this process opens from now on (Python's audit hook 'open': builtins.open, os.open,
+    io, pathlib), until ``_watching.clear()``; the hook stays, idle."""
+    if not getattr(_audit, "installed", False):
+        sys.addaudithook(_audit)
+        _audit.installed = True
+    opened: list = []
+    _watching[:] = [opened]
+    return opened
+
+
 def test_robot_description_is_urdf_text_only(tmp_path):
     secret = tmp_path / "secret.yaml"
     secret.write_text("api_key: s3cr3t-value\n")
     fifo = tmp_path / "fifo"
     os.mkfifo(fifo)
+    opened = _watch_opens()
     for text in ("stanford", "puma560", str(secret), str(fifo), "/dev/zero", "config/puma560.yaml"):
-        t0 = time.monotonic()
+        opened.clear()
         with pytest.raises(ModelError, match="not URDF text") as exc:
             description_model(text)
-        assert time.monotonic() - t0 < 1.0                    # a FIFO or /dev/zero is never opened
+        files = [p for p in opened if not str(p).endswith((".py", ".pyc", ".so"))]   # (imports aside)
+        assert not files, (text, files)                        # no name, path, FIFO or device opened
         assert "s3cr3t" not in str(exc.value) and "api_key" not in str(exc.value)
+    opened.clear()
+    open(secret).close()
+    assert [p for p in opened if str(p) == str(secret)]        # the watch sees an open
+    _watching.clear()
     assert description_model(to_urdf(MODEL)).n == 6
     with pytest.raises(ModelError, match="more than the"):
         description_model("<robot" + " " * DESCRIPTION_MAX_BYTES + "/>")
