@@ -183,31 +183,31 @@ def test_fallback_as_an_ordinary_user_keeps_the_node_on_loopback():
     assert r["interface_packets"]["ledyn_lan0"] == [0, 0], r         # and nothing crossed the LAN
 
 
-@pytest.mark.needs_netns
-def test_the_socket_check_sees_other_interfaces():
-    """The same check, ROS with LOCALHOST discovery alone (no netns-run, no profile): its sockets
-    bind 0.0.0.0 and the stand-in interface's address. Needs root and the namespace, as above."""
+def probe_without_profile(discovery_range: str) -> dict:
+    """The fallback check's probe (in-process pub/sub) with ROS as its defaults have it: no
+    netns-run, no profile, the given discovery range. Needs root and the namespace mode."""
     if os.geteuid() != 0:
         pytest.fail("the namespace mode ran as non-root: fallback-check needs root; run make test as root")
-    out = subprocess.run([str(FALLBACK_CHECK), "env", "LEDYN_IN_NETNS=1", "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST",
-                          str(PYTHON), str(PROBE), "--in-process"],
+    out = subprocess.run([str(FALLBACK_CHECK), "env", "LEDYN_IN_NETNS=1",
+                          f"ROS_AUTOMATIC_DISCOVERY_RANGE={discovery_range}", str(PYTHON), str(PROBE), "--in-process"],
                          capture_output=True, text=True, env=fresh_env(), timeout=120, cwd=ROOT)
     assert out.returncode == 0, out.stdout + out.stderr
     r = json.loads(out.stdout.strip().splitlines()[-1])
-    assert r["answered"] and r["env"]["FASTRTPS_DEFAULT_PROFILES_FILE"] is None
-    bound = {s[1] for s in inet_sockets(r["own_sockets"])}
-    assert bound - {"127.0.0.1"}, r                                  # e.g. 0.0.0.0, 192.0.2.1
+    assert r["answered"] and r["env"]["FASTRTPS_DEFAULT_PROFILES_FILE"] is None, r
+    return r
+
+
+@pytest.mark.needs_netns
+def test_the_socket_check_sees_other_interfaces():
+    """The same check, ROS with LOCALHOST discovery alone: its sockets bind 0.0.0.0 and the stand-in
+    interface's address."""
+    bound = {s[1] for s in inet_sockets(probe_without_profile("LOCALHOST")["own_sockets"])}
+    assert bound - {"127.0.0.1"}                                     # e.g. 0.0.0.0, 192.0.2.1
 
 
 @pytest.mark.needs_netns
 def test_the_packet_count_sees_traffic_on_the_lan():
-    """The packet count of the fallback check, with ROS discovering by multicast (no profile,
-    SYSTEM_DEFAULT): packets go out on the stand-in LAN interface, so a count of zero means something."""
-    if os.geteuid() != 0:
-        pytest.fail("the namespace mode ran as non-root: fallback-check needs root; run make test as root")
-    out = subprocess.run([str(FALLBACK_CHECK), "env", "LEDYN_IN_NETNS=1", "ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT",
-                          str(PYTHON), str(PROBE), "--in-process"],
-                         capture_output=True, text=True, env=fresh_env(), timeout=120, cwd=ROOT)
-    assert out.returncode == 0, out.stdout + out.stderr
-    r = json.loads(out.stdout.strip().splitlines()[-1])
-    assert r["answered"] and r["interface_packets"]["ledyn_lan0"][1] > 0, r
+    """The packet count of the fallback check, with ROS discovering by multicast (SYSTEM_DEFAULT):
+    packets go out on the stand-in LAN interface, so a count of zero means something."""
+    r = probe_without_profile("SYSTEM_DEFAULT")
+    assert r["interface_packets"]["ledyn_lan0"][1] > 0, r
