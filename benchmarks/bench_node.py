@@ -3,6 +3,7 @@
     scripts/netns-run .venv/bin/python benchmarks/bench_node.py [--seconds 10] [--rate 1000] [--rounds 3]
                                                                 [--executors events single_threaded]
                                                                 [--passthrough-raw] [--total-only]
+                                                                [--rerun off save connect connect@100]
 
 Five processes per run: a publisher of 6-joint sensor_msgs/JointState at --rate (stamp = wall time at
 publish), the node (puma560) and a pass-through node (republishes every JointState it receives,
@@ -13,6 +14,9 @@ and a counter that subscribes to the node's five other outputs (so the node publ
 never came back, "lost in" those the node (pass-through) never received. CPU is user+system time of
 each process over the measured window. Each round starts every process anew; the summary takes
 medians over rounds. Prints a table and writes benchmarks/results/node.json (--no-write: not).
+--rerun runs the node in several Rerun configurations in turn in each round (off, save, connect to a
+real viewer process, each optionally decimated with @HZ), compares each with the node without the
+sink in the same round, and writes benchmarks/results/node_rerun.json.
 """
 from __future__ import annotations
 
@@ -24,6 +28,7 @@ import math
 import os
 import platform
 import signal
+import socket
 import statistics
 import struct
 import subprocess
@@ -36,6 +41,7 @@ ROOT = HERE.parents[1]
 sys.path.insert(0, str(ROOT))
 from ledyn_ros.bags.stamps import NS_PER_S  # noqa: E402 - after the path it comes from
 RESULTS = ROOT / "benchmarks" / "results" / "node.json"
+RESULTS_RERUN = ROOT / "benchmarks" / "results" / "node_rerun.json"     # runs with --rerun
 JOINTS = [f"joint_{i}" for i in range(1, 7)]
 STAMP = struct.Struct("<iI")
 PASSTHROUGH_INPUT = "joint_states_passthrough"     # the pass-through's own input with --input staggered
@@ -110,7 +116,7 @@ def run_counter(ns: str) -> int:
 
     def report():
         return dict(counts, node_received=int(diag.get("received.joint_states", -1)),
-                    node_computed=int(diag.get("computed_total", -1)))
+                    node_computed=int(diag.get("computed_total", -1)), node_rerun=diag.get("rerun"))
     return spin_until_signal(node, EventsExecutor(), report)
 
 
@@ -198,21 +204,54 @@ def cpu_seconds(pid: int) -> float:
     return t.user + t.system
 
 
+def rerun_args(config: str, workdir: Path) -> tuple[list[str], list[str] | None]:
+    """The node's parameters for a --rerun configuration ("off", "save", "connect", each with an
+    optional "@<max rate Hz>") and, for "connect", the command of the viewer to stream to: the
+    rerun executable of rerun-sdk saving what it receives (``rerun --save``; no window needed)."""
+    mode, _, max_rate = config.partition("@")
+    if mode == "off" and not max_rate:
+        return [], None
+    args, viewer = [], None
+    if mode == "save":
+        args = ["-p", f"rerun:=save:{workdir / 'node.rrd'}"]
+    elif mode == "connect":
+        from ledyn_ros.viz.rerun_sink import viewer_executable
+        with socket.socket() as sock:
+            sock.bind(("127.0.0.1", 0))
+            port = sock.getsockname()[1]
+        viewer = [viewer_executable(), "--save", str(workdir / "viewer.rrd"), "--port", str(port)]
+        args = ["-p", f"rerun:=connect:{port}"]
+    else:
+        raise SystemExit(f"--rerun: unknown configuration {config!r} (off, save, connect; the last two [@HZ])")
+    if max_rate:
+        args += ["-p", f"rerun_max_rate:={float(max_rate)}"]
+    return args, viewer
+
+
 def one_run(executor_kind: str, rate: float, seconds: float, all_outputs: bool,
-            node_env: dict | None = None, passthrough_raw: bool = False, staggered: bool = False) -> list[dict]:
+            node_env: dict | None = None, passthrough_raw: bool = False, staggered: bool = False,
+            rerun: str = "off") -> list[dict]:
     """One round; every process it starts goes through the package's supervisor, stopped at the end."""
+    import shutil
+    import tempfile
+
     from ledyn_ros.experiments.supervisor import Supervisor
 
     children = Supervisor(env=dict(os.environ, PYTHONUNBUFFERED="1"), cwd=ROOT)
+    workdir = Path(tempfile.mkdtemp(prefix="bench_node_rerun_"))
     try:
-        return _measure(children, f"/bench_{executor_kind}_{os.getpid()}", executor_kind, rate, seconds,
-                        all_outputs, node_env, passthrough_raw, staggered)
+        rows = _measure(children, f"/bench_{executor_kind}_{os.getpid()}", executor_kind, rate, seconds,
+                        all_outputs, node_env, passthrough_raw, staggered, rerun, workdir)
     finally:
         children.close()
+        shutil.rmtree(workdir, ignore_errors=True)
+    for r in rows:
+        r["rerun"] = rerun
+    return rows
 
 
 def _measure(children, ns, executor_kind, rate, seconds, all_outputs, node_env, passthrough_raw,
-             staggered) -> list[dict]:
+             staggered, rerun="off", workdir=None) -> list[dict]:
     import rclpy
     from rclpy.experimental import EventsExecutor
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -224,9 +263,21 @@ def _measure(children, ns, executor_kind, rate, seconds, all_outputs, node_env, 
         return children.start(name, [sys.executable, str(HERE), "--role", name, "--ns", ns, *args],
                               stdout=subprocess.PIPE, text=True).proc
 
+    sink_args, viewer = rerun_args(rerun, workdir)
+    if viewer is not None:                           # a real viewer process, listening before the node starts
+        children.start("viewer", viewer, stdout=subprocess.DEVNULL)
+        port = int(viewer[viewer.index("--port") + 1])
+        end = time.monotonic() + 30
+        while time.monotonic() < end:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+                break
+            except OSError:
+                time.sleep(0.1)
     procs = {
         "node": children.start("node", command("inverse_dynamics", "--ros-args", "-r", f"__ns:={ns}",
-                                               "-p", f"executor:={executor_kind}", "--log-level", "warn"),
+                                               "-p", f"executor:={executor_kind}", *sink_args,
+                                               "--log-level", "warn"),
                                stdout=None, env=node_env).proc,
         "passthrough": role("passthrough", "--executor-kind", executor_kind,
                             *(["--passthrough-raw"] if passthrough_raw else []),
@@ -341,6 +392,11 @@ def main(argv=None) -> int:
                     help="shared: node and pass-through read one joint_states topic (they wake together "
                          "and compete for the CPUs); staggered: one topic each, half a period apart")
     ap.add_argument("--pt-topic", default="joint_states", help=argparse.SUPPRESS)
+    ap.add_argument("--rerun", nargs="+", default=["off"], metavar="CONFIG",
+                    help="node configurations run in turn in every round: off (no sink), save (rerun:=save:), "
+                         "connect (rerun:=connect: to a real viewer process, `rerun --save`), the last two "
+                         "with an optional @HZ for rerun_max_rate, e.g. off save connect connect@100; "
+                         "anything but 'off' alone writes results/node_rerun.json")
     ap.add_argument("--no-write", action="store_true", help="print only, do not write results/node.json")
     a = ap.parse_args(argv)
     if a.role == "passthrough":
@@ -353,17 +409,20 @@ def main(argv=None) -> int:
     if a.nice:
         # before any thread or child exists: every process and thread of the run inherits it
         os.nice(a.nice)
+    for config in a.rerun:
+        rerun_args(config, ROOT)                      # a bad configuration stops here, before any run
     rows = []
     for rnd in range(1, a.rounds + 1):
         for kind in a.executors:
-            before = machine_noise()
-            got = one_run(kind, a.rate, a.seconds, all_outputs=not a.total_only,
-                          node_env={"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"} if a.node_async else None,
-                          passthrough_raw=a.passthrough_raw, staggered=a.input == "staggered")
-            noise = machine_noise(before)
-            for r in got:
-                r.update(round=rnd, **noise)
-            rows += got
+            for config in a.rerun:                    # alternating within each round
+                before = machine_noise()
+                got = one_run(kind, a.rate, a.seconds, all_outputs=not a.total_only,
+                              node_env={"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"} if a.node_async else None,
+                              passthrough_raw=a.passthrough_raw, staggered=a.input == "staggered", rerun=config)
+                noise = machine_noise(before)
+                for r in got:
+                    r.update(round=rnd, **noise)
+                rows += got
     header = (f"{'round':<7}{'executor':<16}{'process':<13}{'sent':>7}{'lost':>6}{'lost in':>9}{'p50 ms':>9}"
               f"{'p99 ms':>9}{'max ms':>9}{'CPU %':>8}")
     print(header)
@@ -375,16 +434,18 @@ def main(argv=None) -> int:
     print("lost: samples whose ~/total never reached the measuring process; lost in: of them, those "
           "the node (or pass-through) never received")
     summary = {}
-    for kind in a.executors:
+    for kind, config in [(kind, config) for kind in a.executors for config in a.rerun]:
         runs = [(pt, nd) for pt, nd in zip(*(
-            [r for r in rows if r["executor"] == kind and r["process"] == proc] for proc in ("passthrough", "node")))]
+            [r for r in rows if r["executor"] == kind and r["rerun"] == config and r["process"] == proc]
+            for proc in ("passthrough", "node")))]
+        label = kind if a.rerun == ["off"] else f"{kind} rerun={config}"
         for pt, nd in runs:
-            print(f"round {pt['round']} {kind}: node/pass-through p50 x{nd['p50_ms'] / pt['p50_ms']:.2f}, "
+            print(f"round {pt['round']} {label}: node/pass-through p50 x{nd['p50_ms'] / pt['p50_ms']:.2f}, "
                   f"p99 x{nd['p99_ms'] / pt['p99_ms']:.2f}; steal {pt['steal_pct']:.1f} %, CPU pressure "
                   f"{pt['cpu_pressure_pct']:.1f} %; CPU % of each process: "
                   + ", ".join(f"{k} {v}" for k, v in pt["run_cpu_pct"].items()))
         med = statistics.median
-        summary[kind] = {
+        summary[label] = {
             "rounds": len(runs),
             "median_p50_ratio": med(nd["p50_ms"] / pt["p50_ms"] for pt, nd in runs),
             "median_p99_ratio": med(nd["p99_ms"] / pt["p99_ms"] for pt, nd in runs),
@@ -395,13 +456,24 @@ def main(argv=None) -> int:
             "passthrough_lost": [pt["lost"] for pt, _ in runs],
             "median_node_cpu_pct": med(nd["cpu_pct"] for _, nd in runs),
         }
-        sm = summary[kind]
-        print(f"{kind}, median of {len(runs)} rounds: p50 x{sm['median_p50_ratio']:.2f}, "
+        sm = summary[label]
+        if config != "off" and "off" in a.rerun:
+            # against the same executor's node without the sink, in the same round
+            off = {r["round"]: r for r in rows if r["executor"] == kind and r["rerun"] == "off"
+                   and r["process"] == "node"}
+            pairs = [(nd, off[nd["round"]]) for _, nd in runs if nd["round"] in off]
+            sm["median_p50_vs_off"] = med(nd["p50_ms"] / o["p50_ms"] for nd, o in pairs)
+            sm["median_p99_vs_off"] = med(nd["p99_ms"] / o["p99_ms"] for nd, o in pairs)
+            sm["median_cpu_vs_off"] = med(nd["cpu_pct"] / o["cpu_pct"] for nd, o in pairs)
+            print(f"{label} against rerun=off, median of {len(pairs)} rounds: p50 x{sm['median_p50_vs_off']:.2f}, "
+                  f"p99 x{sm['median_p99_vs_off']:.2f}, CPU x{sm['median_cpu_vs_off']:.2f}")
+        print(f"{label}, median of {len(runs)} rounds: p50 x{sm['median_p50_ratio']:.2f}, "
               f"p99 x{sm['median_p99_ratio']:.2f}, node p99 {sm['median_node_p99_ms']:.2f} ms, "
               f"lost node {sm['node_lost']} pass-through {sm['passthrough_lost']}")
     if not a.no_write:
-        RESULTS.parent.mkdir(parents=True, exist_ok=True)
-        RESULTS.write_text(json.dumps({
+        results = RESULTS if a.rerun == ["off"] else RESULTS_RERUN
+        results.parent.mkdir(parents=True, exist_ok=True)
+        results.write_text(json.dumps({
             "command": "scripts/netns-run .venv/bin/python benchmarks/bench_node.py "
                        + " ".join(argv if argv is not None else sys.argv[1:]),
             "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -409,7 +481,7 @@ def main(argv=None) -> int:
                         "python": platform.python_version()},
             "rate_hz": a.rate, "seconds": a.seconds, "nice": a.nice, "node_async": a.node_async,
             "summary": summary, "rows": rows}, indent=2) + "\n")
-        print(f"wrote {RESULTS.relative_to(ROOT)}")
+        print(f"wrote {results.relative_to(ROOT)}")
     return 0
 
 

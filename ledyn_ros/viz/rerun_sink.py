@@ -524,6 +524,15 @@ class RerunSink:
                               effort_prefixes=self._effort_prefixes, window_s=self.window_s,
                               rms_window_s=self.rms_window_s, active_tab=active_tab)
 
+    def blueprint(self, active_tab: int | None = None) -> rrb.Blueprint:
+        """The layout of what this sink has logged so far, with tab ``active_tab`` shown."""
+        return self._blueprint(active_tab)
+
+    def tabs(self) -> list[str]:
+        """The names of the tabs of ``blueprint()``, in order."""
+        return blueprint_tab_names(self.joint_names, self._state_prefixes, with_pose=self.model is not None,
+                                   with_split=self._blueprint_split)
+
     def _open_sink(self):
         blueprint = self._blueprint()
         if self.kind == "save":
