@@ -248,9 +248,16 @@ def gone(pids) -> bool:
 
 
 def test_ctrl_c_stops_everything_cleanly(ros, tmp_path):
-    proc = start_live(tmp_path)
+    """Also the payload: ledyn_live's --payload reaches both the node and the sim arm."""
+    proc = start_live(tmp_path, "--payload", "1.5", "--payload-com", "0,0,0.05")
     pids = wait_children(proc, ["sim_arm", "inverse_dynamics", "trajectory_publisher"])
     wait_ready(tmp_path)
+
+    def carried() -> bool:
+        node, sim = ros.diag.get("inverse_dynamics", {}), ros.diag.get("sim_arm", {})
+        return node.get("payload_mass_kg") == "1.5" and sim.get("payload_kg") == "1.5"
+    assert ros.spin(START_TIMEOUT, until=carried), ros.diag
+    assert ros.diag["inverse_dynamics"]["payload_com_m"] == "0.0 0.0 0.05", ros.diag
     ros.spin(3.0)                                   # running a while
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=60)
