@@ -64,6 +64,13 @@ def test_command_runs_an_executable_and_run_returns_it(tmp_path):
     sup.close()
 
 
+def wait_for_log(child, ready, timeout=60.0):
+    """Until ``ready(child's log)`` holds (the child has set up what the test needs), at most ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while not ready(child.log()) and time.monotonic() < deadline:
+        time.sleep(0.05)
+
+
 def test_sigint_first_a_child_that_handles_it_exits_by_itself(tmp_path):
     sup = Supervisor(tmp_path / "logs")
     code = ("import signal, sys, time\n"
@@ -71,9 +78,7 @@ def test_sigint_first_a_child_that_handles_it_exits_by_itself(tmp_path):
             "signal.signal(signal.SIGINT, bye); signal.signal(signal.SIGTERM, bye)\n"
             "print('ready', flush=True); time.sleep(300)\n")
     child = sup.start("polite", [sys.executable, "-c", code])
-    deadline = time.monotonic() + 60
-    while "ready" not in child.log() and time.monotonic() < deadline:
-        time.sleep(0.05)
+    wait_for_log(child, lambda log: "ready" in log)
     assert sup.stop(child) == 0                      # its own exit: SIGKILL would give -9
     assert "got SIGINT" in child.log() and "SIGTERM" not in child.log()   # never escalated
     sup.close()
@@ -88,9 +93,7 @@ def test_stop_reaches_a_grandchild_that_left_the_process_group(tmp_path):
             "p = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(300)'], start_new_session=True)\n"
             "print(p.pid, flush=True); time.sleep(300)\n")
     child = sup.start("stubborn", [sys.executable, "-c", code])
-    deadline = time.monotonic() + 60
-    while not child.log().strip() and time.monotonic() < deadline:
-        time.sleep(0.05)
+    wait_for_log(child, lambda log: log.strip())
     grandchild = int(child.log().split()[0])
     assert psutil.pid_exists(grandchild)
     codes = sup.stop_all()

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
-from .supervisor import ChildTimeout, Supervisor, command, interrupt_on_signals
+from .supervisor import ChildTimeout, Supervisor, command, interrupt_on_signals, parsed_args
 
 ARMS = ("stanford", "puma560")
 TIME_BUDGET_S = 165.0              # the whole demo stays under three minutes
@@ -306,10 +306,9 @@ def ensure_netns(argv) -> None:
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    try:
-        args = parse_args(argv)
-    except SystemExit as e:
-        return 2 if e.code else 0
+    args = parsed_args(parse_args, argv)
+    if isinstance(args, int):
+        return args
     from ..dynamics import LedynError, load_model
     for arm in args.arms:
         try:

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
-from .supervisor import Supervisor, command, interrupt_on_signals
+from .supervisor import Supervisor, command, interrupt_on_signals, parsed_args
 
 NODE = "inverse_dynamics"
 SIM = "sim_arm"
@@ -200,10 +200,9 @@ def parse_args(argv):
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    try:
-        args = parse_args(argv)
-    except SystemExit as e:
-        return 2 if e.code else 0
+    args = parsed_args(parse_args, argv)
+    if isinstance(args, int):
+        return args
     from ..dynamics import LedynError, load_model
     try:
         robot = load_model(args.model)

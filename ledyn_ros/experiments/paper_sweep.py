@@ -22,6 +22,7 @@ import numpy as np
 
 from ..bags.stamps import stamp_ns
 from ..dynamics import LedynError, load_model, split_torques
+from .supervisor import parsed_args
 
 OPERATING_V = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)   # the report's speeds (= ledyn_ros.analysis.paper)
 LOADS = (0.0, 1.0, 2.0)                         # Tables 2, 3, 4
@@ -257,10 +258,9 @@ def main(argv=None) -> int:
     from rclpy.utilities import remove_ros_args
 
     args_all = sys.argv if argv is None else ["paper_sweep", *argv]
-    try:
-        args = parse_args(remove_ros_args(args_all)[1:])
-    except SystemExit as e:
-        return EXIT_USAGE if e.code else EXIT_OK
+    args = parsed_args(parse_args, remove_ros_args(args_all)[1:])
+    if isinstance(args, int):
+        return args
     try:
         model = load_model(args.model)
     except (LedynError, OSError, ImportError) as e:

@@ -33,6 +33,15 @@ class ChildTimeout(RuntimeError):
     """A child given to :meth:`Supervisor.run` did not finish in time (it has been stopped)."""
 
 
+def parsed_args(parse, argv):
+    """``parse(argv)`` (an argparse parser's ``parse_args``), or, where argparse would exit, the
+    driver's exit status instead: 2 for a usage error, 0 for ``--help``."""
+    try:
+        return parse(argv)
+    except SystemExit as e:
+        return 2 if e.code else 0
+
+
 def interrupt_on_signals(ignore: bool = False) -> None:
     """A driver's signals: SIGTERM and SIGHUP behave like Ctrl-C (KeyboardInterrupt: unwind, stopping
     every child on the way out); ``ignore``: SIGINT, SIGTERM and SIGHUP ignored (during that bounded
