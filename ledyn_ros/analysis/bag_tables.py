@@ -283,7 +283,7 @@ class RunAnalysis:
     """Feed decoded messages in file order (``feed``), then ``finish()``; see the module doc."""
 
     def __init__(self, metadata: dict | None = None, bin_width: float = 0.25,
-                 recompute: Recompute | None = None, sink=None):
+                 recompute: Recompute | None = None, sink=None, rows=None):
         meta = dict(metadata or {})
         self.model = meta.get("model", "")
         self.state_source = meta.get("state_source", "")
@@ -293,6 +293,7 @@ class RunAnalysis:
         self.bin_width = bin_width
         self.recompute = recompute
         self.sink = sink
+        self.rows = rows            # per-sample hook (the Parquet table): called once per block
         self.n: int | None = len(self.joint_names) if self.joint_names else None
         self.binned: BinnedErrors | None = None
         self.points: PaperPoints | None = None
@@ -485,18 +486,25 @@ class RunAnalysis:
         if op.any():
             self.points.add(loads[op], v[op], err[op])
         self.samples += N
+        joints = list(self.joint_names or [f"joint{j + 1}" for j in range(I.shape[1])])
+        if self.rows is not None:
+            self.rows("recorded", stamps, q, qd, qdd, I, C, G, total, err, loads, joints=joints, arm=self.arm)
         if self.recompute is not None:
             full, parts = self.recompute.run(pkeys, q, qd, qdd, {"inertial": I, "coriolis": C, "gravity": G})
             if full.any():
                 tot = parts[full].sum(axis=1)
                 err_re = coriolis_error_pct(coriolis=parts[full, 1], total=tot)
+                if self.rows is not None:
+                    self.rows("recomputed", stamps[full], q[full], qd[full], qdd[full], parts[full, 0],
+                              parts[full, 1], parts[full, 2], tot, err_re, loads[full], joints=joints,
+                              arm=self.recompute.base.name)
                 self.binned_re.add(loads[full], speed[full], err_re)
                 opf = op[full]
                 if opf.any():
                     self.points_re.add(loads[full][opf], v[full][opf], err_re[opf])
         if self.sink is not None and not hasattr(self.sink, "log_batch"):
             try:      # a factory: made once the joint names are known
-                self.sink = self.sink(list(self.joint_names or [f"joint{j + 1}" for j in range(I.shape[1])]))
+                self.sink = self.sink(joints)
             except Exception as exc:  # noqa: BLE001
                 self.sink_error, self.sink = str(exc), None
         if self.sink is not None:

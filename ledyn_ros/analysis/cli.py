@@ -12,7 +12,8 @@ that model from the recorded states: beside the recorded split (recomputation), 
 ``--qdd-method``), with, where efforts are recorded, measured minus computed total per joint.
 
 Output: terminal text (or ``--format markdown|csv``); with ``--out DIR`` also tables.md, CSVs and
-PNG figures; ``--rrd FILE`` a Rerun recording of the recorded split (needs rerun-sdk).
+PNG figures; ``--rrd FILE`` a Rerun recording of the recorded split (needs rerun-sdk);
+``--parquet DIR`` every sample, per joint, as Parquet partitioned by bag (``analysis/parquet.py``).
 Exit status: 0 when every bag gave something, 1 when a bag could not be read at all (not a bag,
 or nothing whole in it), 2 on bad arguments. A truncated or damaged bag is read as far as it can
 be, and the report says how much that was.
@@ -39,10 +40,11 @@ JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
 
 def analyse_bag(path, bin_width=0.25, recompute: Recompute | None = None, sink=None,
                 progress: bool | None = None, states: StatesAnalysis | None = None,
-                joint_states_topics=None):
+                joint_states_topics=None, rows=None):
     """One streaming pass over one bag: (stream, RunAnalysis); ``states`` (a StatesAnalysis) is fed
     the ``sensor_msgs/JointState`` topics (``joint_states_topics``, default every one that is not
-    an output of the node) and the payload. Raises BagError for a file that is not a bag."""
+    an output of the node) and the payload; ``rows`` is the RunAnalysis' per-sample hook (Parquet).
+    Raises BagError for a file that is not a bag."""
     bar = None
 
     def tick(pos):
@@ -54,7 +56,7 @@ def analyse_bag(path, bin_width=0.25, recompute: Recompute | None = None, sink=N
         from tqdm import tqdm
         bar = tqdm(total=stream.report.size_bytes, unit="B", unit_scale=True, desc=Path(path).name,
                    disable=None if progress is None else not progress, leave=False, file=sys.stderr)
-    run = RunAnalysis(bin_width=bin_width, recompute=recompute, sink=sink)
+    run = RunAnalysis(bin_width=bin_width, recompute=recompute, sink=sink, rows=rows)
     wanted = {t.strip("/") for t in joint_states_topics} if joint_states_topics else None
     routes: dict[str, tuple] = {}
     meta_seen = False
@@ -137,8 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="what is printed on the terminal")
     ap.add_argument("--out", metavar="DIR", help="also write tables.md, CSVs and PNG figures here")
     ap.add_argument("--no-figures", action="store_true", help="with --out: no PNGs")
-    ap.add_argument("--force", action="store_true", help="with --out: write into a folder that is not empty "
-                    "(files of the same name are replaced)")
+    ap.add_argument("--force", action="store_true", help="with --out/--parquet: write into a folder that is "
+                    "not empty (files of the same name, the bags' Parquet partitions, are replaced)")
     ap.add_argument("--tolerance", type=float, default=5.0, help="error limit in %% (default 5)")
     ap.add_argument("--limit-stat", choices=("median", "p95", "max"), default="p95",
                     help="bin statistic held under the tolerance for the speed limit (default p95)")
@@ -158,6 +160,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--max-gap", type=float, default=0.5,
                     help="a longer gap (s) between states restarts the q̈ estimate (default 0.5)")
     ap.add_argument("--rrd", metavar="FILE", help="also save the recorded split as a Rerun .rrd")
+    ap.add_argument("--parquet", metavar="DIR", help="also write every sample (per joint) as Parquet, "
+                    "DIR/bag=<name>/part-*.parquet (with --force: the partitions of these bags replaced)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     return ap
 
@@ -303,21 +307,30 @@ def states_sections(args, o: Output, states: StatesAnalysis, name: str, bag) -> 
 def analyse_one(args, o: Output, k: int, bag) -> bool:
     """Analyse one bag and print/collect its sections; False when it could not be read."""
     recompute = Recompute(args.model, args.payload_model, model=args.loaded_model) if args.model else None
+    part = None
+    if args.parquet:
+        from .parquet import PartWriter          # pyarrow, imported only when asked
+        part = PartWriter(args.parquet, Path(bag).name)
     states = None
     if args.model:
         states = StatesAnalysis(args.loaded_model, args.payload_model, payload=args.payload,
                                 method=args.qdd_method, window=args.qdd_window, max_gap=args.max_gap,
-                                bin_width=args.bin_width)
+                                bin_width=args.bin_width, rows=part)
     try:
         stream, run = analyse_bag(bag, args.bin_width, recompute, rerun_sink(args, k),
                                   progress=False if args.no_progress else None, states=states,
-                                  joint_states_topics=args.joint_states_topic)
+                                  joint_states_topics=args.joint_states_topic, rows=part)
+        if part is not None and part.close() is not None:
+            o.written.append(part.path)
     except BagError as exc:
         print(f"ledyn_tables: {exc}", file=sys.stderr)
         return False
     except LedynError as exc:
         print(f"ledyn_tables: {bag}: {exc}", file=sys.stderr)
         return False
+    finally:
+        if part is not None:
+            part.abort()                  # after close(): nothing left to remove; else the unfinished part goes
     rep = stream.report
     if rep.messages == 0:
         print(f"ledyn_tables: {rep.summary()}: nothing could be read", file=sys.stderr)
@@ -384,6 +397,13 @@ def main(argv=None) -> int:
         print(f"ledyn_tables: --out {out}: exists and is not an empty folder; nothing written "
               "(--force writes into it, replacing files of the same name)", file=sys.stderr)
         return 2
+    if args.parquet:
+        from .parquet import ParquetError, prepare
+        try:
+            prepare(args.parquet, [Path(b).name for b in args.bags], force=args.force)
+        except ParquetError as exc:
+            print(f"ledyn_tables: {exc}", file=sys.stderr)
+            return 2
     o = Output(args.format, out, not args.no_figures)
     failures = sum(not analyse_one(args, o, k, bag) for k, bag in enumerate(args.bags))
     paper_sections(args, o)

@@ -136,8 +136,9 @@ class StatesAnalysis:
     then ``finish()``; see the module doc."""
 
     def __init__(self, model, payload_model: str = "rigid_body", payload=None, method: str = "central",
-                 window: int | None = None, max_gap: float = 0.5, bin_width: float = 0.25):
+                 window: int | None = None, max_gap: float = 0.5, bin_width: float = 0.25, rows=None):
         self.model = model
+        self.rows = rows            # per-sample hook (the Parquet table): called once per block
         self.n = model.n
         self.names = list(model.joint_names)
         self.payload_model = payload_model
@@ -272,13 +273,13 @@ class StatesAnalysis:
             qd_in = np.array(s.qd) if s.velocity else None
             qd, qdd = acceleration.estimate(t, q, qd_in, self.method, self.window)
             rows = slice(before, N - after)
-            self._compute(q[rows], qd, qdd, s.effort[rows], s.payload[rows])
+            self._compute(q[rows], qd, qdd, s.effort[rows], s.payload[rows], t[rows])
         if final:
             s.clear()
         else:
             s.keep_last(before + after)
 
-    def _compute(self, q, qd, qdd, efforts, payloads) -> None:
+    def _compute(self, q, qd, qdd, efforts, payloads, stamps) -> None:
         N = len(q)
         parts = np.full((N, 3, self.n), np.nan)
         for key in set(payloads):
@@ -293,9 +294,14 @@ class StatesAnalysis:
         speed = np.max(np.abs(qd), axis=1)
         err = coriolis_error_pct(coriolis=parts[:, 1], total=total)
         self.binned.add(loads[ok], speed[ok], err[ok])
+        measured = None
         if any(e is not None for e in efforts):
             measured = np.array([e if e is not None else np.full(self.n, np.nan) for e in efforts])
             self.effort.add(speed[ok], (measured - total)[ok])
+        if self.rows is not None and ok.any():
+            self.rows("states", stamps[ok], q[ok], qd[ok], qdd[ok], parts[ok, 0], parts[ok, 1], parts[ok, 2],
+                      total[ok], err[ok], loads[ok], joints=self.names, arm=self.model.name,
+                      effort=None if measured is None else measured[ok])
         self.samples += N
 
     # -- text -----------------------------------------------------------------------------------
