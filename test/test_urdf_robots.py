@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from lxml import etree
 
-from urdf_reference import PARTS, description, pin_parts, rel_err, states
+from urdf_reference import PARTS, description, payload_on, pin_parts, rel_err, states
 from ledyn_ros.dynamics import (ModelError, OneState, PayloadError, inertia_matrix, inverse_dynamics, load_model,
                                 split_torques)
 from ledyn_ros.dynamics.errors import ModelWarning
@@ -184,17 +184,6 @@ def test_floating_base_is_refused_a_fixed_base_is_assumed():
 
 
 # ---- payload frames ------------------------------------------------------------------------------
-
-
-def payload_on(text, frame, mass, com, I):
-    """The description with the payload as a fixed link on ``frame`` (for Pinocchio)."""
-    c = " ".join(repr(float(v)) for v in com)
-    I = [[float(x) for x in row] for row in I]
-    extra = (f'<joint name="payload_joint" type="fixed"><parent link="{frame}"/><child link="payload"/></joint>'
-             f'<link name="payload"><inertial><origin xyz="{c}"/><mass value="{mass}"/>'
-             f'<inertia ixx="{I[0][0]!r}" ixy="{I[0][1]!r}" ixz="{I[0][2]!r}" iyy="{I[1][1]!r}" '
-             f'iyz="{I[1][2]!r}" izz="{I[2][2]!r}"/></inertial></link>')
-    return text.replace("</robot>", extra + "</robot>")
 
 
 @pytest.mark.parametrize("robot,frame", [("panda", "panda_hand"), ("panda", "panda_hand_tcp"),

@@ -89,3 +89,14 @@ def pin_parts(urdf: str, names, q, qd, qdd, gravity=(0.0, 0.0, -9.81), held=None
 def states(n, N, seed):
     rng = np.random.default_rng(seed)
     return rng.uniform(-1.5, 1.5, (N, n)), rng.uniform(-2.0, 2.0, (N, n)), rng.uniform(-3.0, 3.0, (N, n))
+
+
+def payload_on(text, frame, mass, com, I):
+    """The description with the payload as a fixed link on ``frame`` (for Pinocchio)."""
+    c = " ".join(repr(float(v)) for v in com)
+    I = [[float(x) for x in row] for row in I]
+    extra = (f'<joint name="payload_joint" type="fixed"><parent link="{frame}"/><child link="payload"/></joint>'
+             f'<link name="payload"><inertial><origin xyz="{c}"/><mass value="{mass}"/>'
+             f'<inertia ixx="{I[0][0]!r}" ixy="{I[0][1]!r}" ixz="{I[0][2]!r}" iyy="{I[1][1]!r}" '
+             f'iyz="{I[1][2]!r}" izz="{I[2][2]!r}"/></inertial></link>')
+    return text.replace("</robot>", extra + "</robot>")

@@ -22,10 +22,11 @@ from the *recorded* parts, and accumulates:
 """
 from __future__ import annotations
 
+import copy
 import csv
 import io
 import math
-from collections import OrderedDict
+from collections import Counter, OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -44,6 +45,90 @@ BLOCK = 4096                   # samples per vectorised block
 
 
 # ----------------------------------------------------------------------------------------------
+# Exact sums and "first by order": what makes partial results merge exactly
+# ----------------------------------------------------------------------------------------------
+#
+# A result from part of a bag merges with the others' exactly and in any order (issue 11): counts,
+# histograms, min and max are exact already; float sums are kept as Python ints of value·2**1074
+# (every finite double is an integer multiple of 2**-1074, so these sums are exact integers) and
+# rounded once, correctly, when a row is made; a "first value" keeps the one whose ``order`` key
+# (bag index, first owned chunk; given by the caller) is the smallest.
+
+EXACT_SHIFT = 1074             # value·2**1074 is an integer for every finite double
+_E_OFFSET = 1073               # frexp exponents of finite nonzero doubles: -1073 … 1024
+_E_RANGE = 2100
+_LO_BITS = 26
+
+
+def exact_sums(x: np.ndarray) -> list[int]:
+    """Per column of the finite (N, n) array ``x``: the exact sum as a Python int of sum·2**1074.
+
+    Vectorised: x = M·2**(e-53) with M a 53-bit integer (``np.frexp``); the M of equal (column, e)
+    are summed exactly in int64 (split in two halves so that no partial sum can overflow) and each
+    group is shifted into place as a Python int."""
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 1:
+        x = x[:, None]
+    n = x.shape[1]
+    out = [0] * n
+    if x.size == 0:
+        return out
+    m, e = np.frexp(x)
+    M = (m * 2.0 ** 53).astype(np.int64)                              # exact: |M| < 2**53
+    key = (np.arange(n, dtype=np.int64)[None, :] * _E_RANGE + (e.astype(np.int64) + _E_OFFSET)).ravel()
+    uniq, inv = np.unique(key, return_inverse=True)
+    hi = np.zeros(len(uniq), np.int64)
+    lo = np.zeros(len(uniq), np.int64)
+    Mf = M.ravel()
+    np.add.at(hi, inv, Mf >> _LO_BITS)                                 # |hi| < 2**27 each
+    np.add.at(lo, inv, Mf & ((1 << _LO_BITS) - 1))                     # 0 <= lo < 2**26 each
+    for u, h, l in zip(uniq.tolist(), hi.tolist(), lo.tolist()):
+        j, ee = divmod(u, _E_RANGE)
+        s = (h << _LO_BITS) + l
+        shift = ee - _E_OFFSET - 53 + EXACT_SHIFT
+        out[j] += s << shift if shift >= 0 else s >> -shift          # exact: M is a multiple there
+    return out
+
+
+def exact_ratio(total: int, count: int) -> float:
+    """(total·2**-1074) / count, correctly rounded (Python's int division rounds correctly)."""
+    return total / (count << EXACT_SHIFT)
+
+
+def first_by_order(a, b):
+    """Of two (order, value) pairs (value None: absent), the present one with the smaller order;
+    on equal orders the smaller ``repr`` of the value, so that the choice never depends on the
+    merge order."""
+    if a is None or a[1] is None:
+        return b
+    if b is None or b[1] is None:
+        return a
+    return min(a, b, key=lambda p: (p[0], repr(p[1])))
+
+
+def merge_sequences(a: tuple, b: tuple) -> tuple:
+    """Two sequences of (key, item), each sorted by key, as one sorted by key (a stable union)."""
+    return tuple(sorted(a + b, key=lambda p: p[0]))
+
+
+def changes(seq) -> list:
+    """The items of a (key, item) sequence in key order, each run of equal items once (the payload
+    masses in the order they were sent, each change once)."""
+    out: list = []
+    for _, x in seq:
+        if not out or out[-1] != x:
+            out.append(x)
+    return out
+
+
+def _same(a, b, *names) -> None:
+    for nm in names:
+        if getattr(a, nm) != getattr(b, nm):
+            raise ValueError(f"cannot merge results of different {nm}: {getattr(a, nm)!r} and "
+                             f"{getattr(b, nm)!r}")
+
+
+# ----------------------------------------------------------------------------------------------
 # Accumulators
 # ----------------------------------------------------------------------------------------------
 
@@ -54,6 +139,20 @@ class _Bin:
     emax: np.ndarray          # (n,)
     smin: float
     smax: float
+
+    def merged(self, o: "_Bin") -> "_Bin":
+        return _Bin(self.count + o.count, self.hist + o.hist, np.maximum(self.emax, o.emax),
+                    min(self.smin, o.smin), max(self.smax, o.smax))
+
+    def __getstate__(self):          # pickled sparse: a bin's histogram is mostly zeros
+        nz = np.flatnonzero(self.hist)
+        return (self.count, self.hist.shape, nz.astype(np.int32), self.hist.ravel()[nz], self.emax,
+                self.smin, self.smax)
+
+    def __setstate__(self, st):
+        self.count, shape, nz, vals, self.emax, self.smin, self.smax = st
+        self.hist = np.zeros(shape, np.int64)
+        self.hist.ravel()[nz] = vals
 
 
 def _hist_index(err: np.ndarray) -> np.ndarray:
@@ -74,7 +173,8 @@ def _hist_quantile(hist_j: np.ndarray, count: int, emax: float, p: float) -> flo
 
 
 class BinnedErrors:
-    """Error per joint binned by (load, speed); fixed memory per bin."""
+    """Error per joint binned by (load, speed); fixed memory per bin. ``merge`` is exact and
+    order-independent (counts, histograms, max, min)."""
 
     def __init__(self, n: int, bin_width: float = 0.25):
         if not bin_width > 0:
@@ -82,6 +182,16 @@ class BinnedErrors:
         self.n, self.bin_width = n, float(bin_width)
         self.bins: dict[tuple[float, int], _Bin] = {}
         self.samples = 0
+
+    def merge(self, other: "BinnedErrors") -> "BinnedErrors":
+        """A new BinnedErrors holding both's samples."""
+        _same(self, other, "n", "bin_width")
+        out = BinnedErrors(self.n, self.bin_width)
+        for key in sorted(set(self.bins) | set(other.bins)):
+            a, b = self.bins.get(key), other.bins.get(key)
+            out.bins[key] = a.merged(b) if a is not None and b is not None else copy.deepcopy(a or b)
+        out.samples = self.samples + other.samples
+        return out
 
     def add(self, loads: np.ndarray, speed: np.ndarray, err: np.ndarray) -> None:
         ok = np.isfinite(speed)
@@ -129,11 +239,18 @@ class BinnedErrors:
 
 
 class PaperPoints:
-    """The error at each operating point (load, v), exact; repeated samples must agree."""
+    """The error at each operating point (load, v), exact; repeated samples must agree.
 
-    def __init__(self, n: int):
+    Per point: the error of its first sample (the first one fed; across merged parts the one of
+    the part with the smallest ``order``), the count, and the per-joint min and max over all its
+    samples. ``spread`` (in rows) is max over joints of (max − min) of the finite errors — the
+    range of the repeated samples, which does not depend on which one came first (before the
+    fleet merge it was the largest deviation from the first sample, at most this range)."""
+
+    def __init__(self, n: int, order: tuple = (0, 0)):
         self.n = n
-        self.points: dict[tuple[float, float], list] = {}    # -> [err (n,), count, spread]
+        self.order = tuple(order)
+        self.points: dict[tuple[float, float], list] = {}    # -> [err (n,), count, emin, emax, order]
         self.samples = 0
 
     def add(self, loads, v, err) -> None:
@@ -141,20 +258,38 @@ class PaperPoints:
             key = (float(load), float(vv))
             cur = self.points.get(key)
             if cur is None:
-                self.points[key] = [e.copy(), 1, 0.0]
+                self.points[key] = [e.copy(), 1, e.copy(), e.copy(), self.order]
             else:
-                d = np.abs(e - cur[0])
-                d = d[np.isfinite(d)]
                 cur[1] += 1
-                cur[2] = max(cur[2], float(d.max()) if d.size else 0.0)
+                np.fmin(cur[2], e, out=cur[2])
+                np.fmax(cur[3], e, out=cur[3])
         self.samples += len(v)
+
+    def merge(self, other: "PaperPoints") -> "PaperPoints":
+        """A new PaperPoints holding both's samples; each point's value is the one of the smaller
+        order (on equal orders the smaller error bytes, so the merge order never matters)."""
+        _same(self, other, "n")
+        out = PaperPoints(self.n, min(self.order, other.order))
+        for key in sorted(set(self.points) | set(other.points)):
+            a, b = self.points.get(key), other.points.get(key)
+            if a is None or b is None:
+                out.points[key] = copy.deepcopy(a or b)
+                continue
+            first = min(a, b, key=lambda p: (p[4], p[0].tobytes()))
+            out.points[key] = [first[0].copy(), a[1] + b[1], np.fmin(a[2], b[2]), np.fmax(a[3], b[3]), first[4]]
+        out.samples = self.samples + other.samples
+        return out
 
     def rows(self, arm: str) -> list[dict]:
         """Rows as ``paper.published_rows()``: table, load_kg, arm, v, E1..En (+ count, spread)."""
         table_of = {load: t for t, load in paper.LOADS_BY_TABLE.items()}
         out = []
-        for (load, v), (e, count, spread) in sorted(self.points.items()):
+        for (load, v), (e, count, emin, emax, _) in sorted(self.points.items()):
             table = next((t for l, t in table_of.items() if abs(l - load) <= 1e-9), None)
+            with np.errstate(invalid="ignore"):
+                d = emax - emin
+            d = d[np.isfinite(d)]
+            spread = float(d.max()) if d.size else 0.0
             row = {"table": table, "load_kg": load, "arm": arm, "v": v, "count": count, "spread": spread}
             row.update({f"E{i + 1}": float(e[i]) for i in range(self.n)})
             out.append(row)
@@ -225,30 +360,40 @@ class Recompute:
     """split_torques(model with the recorded payload, q, q̇, q̈) for every sample with a full state.
 
     q̈ is the recorded one for ``reference``; for ``joint_states`` it is the backward difference of
-    velocities over stamps (no filter; the first state has none and is left out).
+    velocities over stamps (no filter; the first state has none and is left out). A recorded
+    payload is taken in its ``header.frame_id`` as the node takes it (``payload_frames``).
     """
 
     def __init__(self, model_name: str, payload_model: str = "paper", method: str = "ne", model=None):
         from ..dynamics import load_model
         self.base = model if model is not None else load_model(model_name)
         self.model_name, self.payload_model, self.method = model_name, payload_model, method
+        self.frames = payload_frames(self.base)
         self._models: dict = {}
         self.samples = 0
         self.skipped = 0
         self.max_diff = {k: np.zeros(self.base.n) for k in ("inertial", "coriolis", "gravity")}
 
     def model_for(self, payload):
-        key = payload
+        """The model carrying ``payload`` (mass, com, inertia 9[, frame]); raises PayloadError
+        for one the model refuses (``refusal`` says why first)."""
+        key = tuple(payload)
         m = self._models.get(key)
         if m is None:
-            mass, com, inertia = payload
-            if mass <= 0:                  # none, or one the node refused (a negative mass)
+            if key[0] <= 0:                # none, or one the node refused (a negative mass)
                 m = self.base
             else:
-                m = self.base.carrying(self.payload_model, mass, com=tuple(com),
-                                       inertia=np.array(inertia, dtype=float).reshape(3, 3))
+                m = carrying(self.base, self.payload_model, key)
             self._models[key] = m
         return m
+
+    def refusal(self, payload) -> str | None:
+        """Why the node would refuse ``payload`` for this model (a reason name), or None."""
+        return payload_refusal(self, payload)
+
+    def result(self) -> "RecomputeResult":
+        return RecomputeResult(self.model_name, self.payload_model, self.method, self.samples, self.skipped,
+                               {k: v.copy() for k, v in self.max_diff.items()})
 
     def run(self, payload_keys, q, qd, qdd, recorded: dict) -> tuple[np.ndarray, np.ndarray]:
         """(mask of recomputed rows, parts (N, 3, n) with NaN where not recomputed)."""
@@ -269,6 +414,73 @@ class Recompute:
         return full, parts
 
 
+@dataclass
+class RecomputeResult:
+    """The counters of a ``Recompute`` (picklable, no model); ``merge`` is exact."""
+    model_name: str
+    payload_model: str
+    method: str
+    samples: int
+    skipped: int
+    max_diff: dict
+
+    def merge(self, other: "RecomputeResult") -> "RecomputeResult":
+        _same(self, other, "model_name", "payload_model", "method")
+        return RecomputeResult(self.model_name, self.payload_model, self.method, self.samples + other.samples,
+                               self.skipped + other.skipped,
+                               {k: np.maximum(v, other.max_diff[k]) for k, v in self.max_diff.items()})
+
+
+# ----------------------------------------------------------------------------------------------
+# Payload messages, as the node takes them
+# ----------------------------------------------------------------------------------------------
+
+def payload_frames(model) -> tuple:
+    """The ``header.frame_id`` values a payload message may have for ``model``, as the node
+    accepts them: a URDF model's frames fixed to its last moving link (``payload_frames``); for a
+    YAML model its last link and the hand frame of its URDF export. The empty frame_id (what
+    recorders that do not set one leave) is read offline as the last link's frame."""
+    from ..dynamics.urdf_export import hand_frame_name
+    frames = model.payload_frames if model.frames else (model.links[-1].name, hand_frame_name(model))
+    return ("", *frames)
+
+
+def carrying(model, payload_model: str, payload):
+    """``model.carrying`` for a payload (mass, com, inertia 9[, frame]) as the node calls it."""
+    mass, com, inertia = payload[:3]
+    frame = payload[3] if len(payload) > 3 else ""
+    return model.carrying(payload_model, mass, com=tuple(com),
+                          inertia=np.array(inertia, dtype=float).reshape(3, 3),
+                          frame=frame if (frame and model.frames) else None)
+
+
+def payload_refusal(owner, payload) -> str | None:
+    """The node's rejection reason for ``payload`` given ``owner`` (with ``frames`` and
+    ``model_for``), or None when it is taken: ``payload_frame`` for a frame not fixed to the last
+    moving link, else the reason of the PayloadError the model raises."""
+    from ..dynamics import PayloadError
+    frame = payload[3] if len(payload) > 3 else ""
+    if frame not in owner.frames:
+        return "payload_frame"
+    try:
+        owner.model_for(payload)
+    except PayloadError as exc:
+        return {"mass": "payload_mass", "com": "payload_non_finite",
+                "payload_model": "payload_model"}.get(exc.field, "payload_inertia")
+    return None
+
+
+def payload_of(msg) -> tuple:
+    """(mass, com, inertia as 9 floats, frame_id) of a geometry_msgs/InertiaStamped."""
+    i = msg.inertia
+    return (float(i.m), (float(i.com.x), float(i.com.y), float(i.com.z)),
+            (float(i.ixx), float(i.ixy), float(i.ixz), float(i.ixy), float(i.iyy), float(i.iyz),
+             float(i.ixz), float(i.iyz), float(i.izz)), str(msg.header.frame_id))
+
+
+NO_PAYLOAD = (0.0, (0.0, 0.0, 0.0), (0.0,) * 9, "")
+
+
 # ----------------------------------------------------------------------------------------------
 # One run
 # ----------------------------------------------------------------------------------------------
@@ -276,14 +488,101 @@ class Recompute:
 @dataclass
 class Pending:
     payload: tuple
+    owned: bool = True
     parts: dict = field(default_factory=dict)
 
 
+_RUN_COUNTS = ("samples", "incomplete", "unmatched", "matched_by_order", "rejected_names")
+_RUN_META = ("model", "state_source", "payload_model", "joint_names", "sink_error")
+
+
+@dataclass
+class RunResult:
+    """What a ``RunAnalysis`` found, small and picklable (accumulators and counters; no messages,
+    no models). ``merge`` is exact and order-independent: the results of the owned ranges of a bag,
+    merged in any order, equal the result of one unsplit run."""
+    order: tuple
+    bin_width: float
+    n: int | None
+    meta: dict                     # name -> (order, value or None): the first by order
+    counts: dict                   # _RUN_COUNTS -> int
+    payload_rejected: dict         # reason -> count
+    payloads: tuple                # ((order, i), mass) of each payload change, by key
+    max_recorded_error_diff: float
+    binned: BinnedErrors | None = None
+    points: PaperPoints | None = None
+    binned_re: BinnedErrors | None = None
+    points_re: PaperPoints | None = None
+    recompute: RecomputeResult | None = None
+
+    def _meta(self, name):
+        p = self.meta.get(name)
+        return None if p is None else p[1]
+
+    model = property(lambda self: self._meta("model") or "")
+    state_source = property(lambda self: self._meta("state_source") or "")
+    payload_model = property(lambda self: self._meta("payload_model") or "")
+    joint_names = property(lambda self: list(self._meta("joint_names") or []) or None)
+    sink_error = property(lambda self: self._meta("sink_error"))
+    samples = property(lambda self: self.counts["samples"])
+    incomplete = property(lambda self: self.counts["incomplete"])
+    unmatched = property(lambda self: self.counts["unmatched"])
+    matched_by_order = property(lambda self: self.counts["matched_by_order"])
+    rejected_names = property(lambda self: self.counts["rejected_names"])
+
+    @property
+    def payloads_seen(self) -> list[float]:
+        return changes(self.payloads)
+
+    @property
+    def arm(self) -> str:
+        return self.model or "unknown"
+
+    def paper_rows(self, recomputed: bool = False) -> list[dict]:
+        pts = self.points_re if recomputed else self.points
+        return pts.rows(self.arm if not recomputed else f"{self.recompute.model_name}") if pts else []
+
+    def is_paper_run(self) -> bool:
+        return bool(self.points and self.points.samples and self.points.samples == self.samples)
+
+    def merge(self, other: "RunResult") -> "RunResult":
+        _same(self, other, "bin_width")
+        if self.n is not None and other.n is not None:
+            _same(self, other, "n")
+
+        def both(a, b):
+            return a.merge(b) if a is not None and b is not None else copy.deepcopy(a if a is not None else b)
+        return RunResult(
+            order=min(self.order, other.order), bin_width=self.bin_width,
+            n=self.n if self.n is not None else other.n,
+            meta={k: first_by_order(self.meta.get(k), other.meta.get(k)) for k in _RUN_META},
+            counts={k: self.counts[k] + other.counts[k] for k in _RUN_COUNTS},
+            payload_rejected=_sum_counts(self.payload_rejected, other.payload_rejected),
+            payloads=merge_sequences(self.payloads, other.payloads),
+            max_recorded_error_diff=max(self.max_recorded_error_diff, other.max_recorded_error_diff),
+            binned=both(self.binned, other.binned), points=both(self.points, other.points),
+            binned_re=both(self.binned_re, other.binned_re), points_re=both(self.points_re, other.points_re),
+            recompute=both(self.recompute, other.recompute))
+
+
+def _sum_counts(a: dict, b: dict) -> dict:
+    return {k: a.get(k, 0) + b.get(k, 0) for k in sorted(set(a) | set(b))}
+
+
 class RunAnalysis:
-    """Feed decoded messages in file order (``feed``), then ``finish()``; see the module doc."""
+    """Feed decoded messages in file order (``feed``), then ``finish()`` and ``result()``; see the
+    module doc.
+
+    ``feed(kind, msg, owned=False)`` feeds context (the warm-up before a task's range of the bag,
+    the tail after it): it updates the streaming state (states kept for the join, the last state
+    for q̈, the payload in effect, samples whose outputs are still arriving) but nothing of its own
+    is counted or accumulated. A sample is owned when the first output message of its stamp is.
+    ``order`` ((bag index, first owned chunk)) decides which part's value is "first" on a merge.
+    ``rows(source, stamps, q, qd, qdd, inertial, coriolis, gravity, total, err, loads)`` is called
+    once per processed block with the owned samples (source "recorded", then "recomputed")."""
 
     def __init__(self, metadata: dict | None = None, bin_width: float = 0.25,
-                 recompute: Recompute | None = None, sink=None, rows=None):
+                 recompute: Recompute | None = None, sink=None, order: tuple = (0, 0), rows=None):
         meta = dict(metadata or {})
         self.model = meta.get("model", "")
         self.state_source = meta.get("state_source", "")
@@ -293,6 +592,7 @@ class RunAnalysis:
         self.bin_width = bin_width
         self.recompute = recompute
         self.sink = sink
+        self.order = tuple(order)
         self.rows = rows            # per-sample hook (the Parquet table): called once per block
         self.n: int | None = len(self.joint_names) if self.joint_names else None
         self.binned: BinnedErrors | None = None
@@ -302,8 +602,10 @@ class RunAnalysis:
         self.states = {"joint_states": OrderedDict(), "reference": OrderedDict()}
         self._prev_js: tuple | None = None      # (stamp, qd) for differencing
         self.pending: OrderedDict[int, Pending] = OrderedDict()
-        self.payload = (0.0, (0.0, 0.0, 0.0), (0.0,) * 9)
+        self.payload = NO_PAYLOAD
+        self._last_mass: float | None = None   # of the last payload taken, owned or not
         self.payloads_seen: list[float] = []
+        self.payload_rejected: Counter = Counter()
         self._index_cache: dict[tuple, np.ndarray | None] = {}
         self._buf: list[tuple] = []
         self.samples = 0
@@ -342,19 +644,19 @@ class RunAnalysis:
     def _ensure(self, n: int) -> None:
         if self.binned is None:
             self.n = n
-            self.binned, self.points = BinnedErrors(n, self.bin_width), PaperPoints(n)
+            self.binned, self.points = BinnedErrors(n, self.bin_width), PaperPoints(n, self.order)
             if self.recompute is not None:
-                self.binned_re, self.points_re = BinnedErrors(n, self.bin_width), PaperPoints(n)
+                self.binned_re, self.points_re = BinnedErrors(n, self.bin_width), PaperPoints(n, self.order)
 
-    def feed(self, kind: str, msg) -> None:
+    def feed(self, kind: str, msg, owned: bool = True) -> None:
         if kind in OUTPUT_KINDS:
-            self._output(kind, msg)
+            self._output(kind, msg, owned)
         elif kind == "joint_states":
-            self._joint_state(msg)
+            self._joint_state(msg, owned)
         elif kind == "reference":
-            self._reference(msg)
+            self._reference(msg, owned)
         elif kind == "payload":
-            self._payload(msg)
+            self._payload(msg, owned)
 
     def _remember(self, source: str, stamp: int, value) -> None:
         d = self.states[source]
@@ -362,15 +664,15 @@ class RunAnalysis:
         if len(d) > STATE_WINDOW:
             d.popitem(last=False)
 
-    def _joint_state(self, msg) -> None:
+    def _joint_state(self, msg, owned: bool = True) -> None:
         idx = self._order(msg.name) if len(msg.name) else None
         if idx is None:
-            self.rejected_names += 1
+            self.rejected_names += owned
             return
         stamp = stamp_ns(msg.header.stamp)
         pos, vel = np.asarray(msg.position, float), np.asarray(msg.velocity, float)
         if len(pos) != len(msg.name) or len(vel) != len(msg.name):
-            self.rejected_names += 1
+            self.rejected_names += owned
             return
         q, qd = pos[idx], vel[idx]
         qdd = np.full(len(idx), np.nan)
@@ -379,12 +681,12 @@ class RunAnalysis:
         self._prev_js = (stamp, qd)
         self._remember("joint_states", stamp, (q, qd, qdd))
 
-    def _reference(self, msg) -> None:
+    def _reference(self, msg, owned: bool = True) -> None:
         if not len(msg.points) or not len(msg.joint_names):
             return
         idx = self._order(msg.joint_names)
         if idx is None:
-            self.rejected_names += 1
+            self.rejected_names += owned
             return
         p = msg.points[0]
         n = len(msg.joint_names)
@@ -395,23 +697,26 @@ class RunAnalysis:
         self._remember("reference", stamp_ns(msg.header.stamp), (arr(p.positions), arr(p.velocities),
                                                            arr(p.accelerations)))
 
-    def _payload(self, msg) -> None:
-        i = msg.inertia
-        self.payload = (float(i.m), (float(i.com.x), float(i.com.y), float(i.com.z)),
-                        (float(i.ixx), float(i.ixy), float(i.ixz), float(i.ixy), float(i.iyy),
-                         float(i.iyz), float(i.ixz), float(i.iyz), float(i.izz)))
-        if not self.payloads_seen or self.payloads_seen[-1] != self.payload[0]:
-            self.payloads_seen.append(self.payload[0])
+    def _payload(self, msg, owned: bool = True) -> None:
+        p = payload_of(msg)
+        why = self.recompute.refusal(p) if self.recompute is not None else None
+        if why:                  # as the node: counted, the previous payload stays in effect
+            self.payload_rejected[why] += owned
+            return
+        self.payload = p
+        if owned and self._last_mass != p[0]:
+            self.payloads_seen.append(p[0])
+        self._last_mass = p[0]
 
-    def _output(self, kind: str, msg) -> None:
+    def _output(self, kind: str, msg, owned: bool = True) -> None:
         idx = self._order(msg.name) if len(msg.name) else None
         if idx is None:
-            self.rejected_names += 1
+            self.rejected_names += owned
             return
         stamp = stamp_ns(msg.header.stamp)
         p = self.pending.get(stamp)
         if p is None:
-            p = self.pending[stamp] = Pending(self.payload)
+            p = self.pending[stamp] = Pending(self.payload, owned)
             if len(self.pending) > OUTPUT_WINDOW:
                 self._finalize(*self.pending.popitem(last=False))
         eff = np.asarray(msg.effort, float)
@@ -432,6 +737,8 @@ class RunAnalysis:
         return None
 
     def _finalize(self, stamp: int, p: Pending) -> None:
+        if not p.owned:          # context: another part of the bag owns this sample
+            return
         if not all(k in p.parts for k in NEEDED):
             self.incomplete += 1
             return
@@ -516,17 +823,33 @@ class RunAnalysis:
                 self.sink = None
 
     # -- results ------------------------------------------------------------------------------
+    def result(self) -> RunResult:
+        """The counters and accumulators so far (call after ``finish()``), as a RunResult."""
+        o = self.order
+        meta = {"model": self.model or None, "state_source": self.state_source or None,
+                "payload_model": self.payload_model or None,
+                "joint_names": tuple(self.joint_names) if self.joint_names else None,
+                "sink_error": self.sink_error}
+        return RunResult(
+            order=o, bin_width=self.bin_width, n=self.n,
+            meta={k: (o, v) for k, v in meta.items()},
+            counts={k: getattr(self, k) for k in _RUN_COUNTS},
+            payload_rejected=_sum_counts(self.payload_rejected, {}),
+            payloads=tuple(((o, i), m) for i, m in enumerate(self.payloads_seen)),
+            max_recorded_error_diff=self.max_recorded_error_diff,
+            binned=copy.deepcopy(self.binned), points=copy.deepcopy(self.points),
+            binned_re=copy.deepcopy(self.binned_re), points_re=copy.deepcopy(self.points_re),
+            recompute=self.recompute.result() if self.recompute is not None else None)
+
     @property
     def arm(self) -> str:
-        m = self.model or "unknown"
-        return m
+        return self.model or "unknown"
 
     def paper_rows(self, recomputed: bool = False) -> list[dict]:
-        pts = self.points_re if recomputed else self.points
-        return pts.rows(self.arm if not recomputed else f"{self.recompute.model_name}") if pts else []
+        return self.result().paper_rows(recomputed)
 
     def is_paper_run(self) -> bool:
-        return bool(self.points and self.points.samples and self.points.samples == self.samples)
+        return self.result().is_paper_run()
 
 
 # ----------------------------------------------------------------------------------------------

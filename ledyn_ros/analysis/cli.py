@@ -238,14 +238,17 @@ def rerun_sink(args, k: int):
     return sink
 
 
-def bag_head(bag, stream, run) -> list[str]:
-    rep = stream.report
+def bag_head(bag, rep, run) -> list[str]:
+    """The heading lines of one bag from its ReadReport and RunResult."""
     head = [f"== {bag} ==", rep.summary(),
             f"model {run.model or '?'}, state source {run.state_source or '?'}, payload model "
             f"{run.payload_model or '?'}; {run.samples} samples"
             + (f", {run.incomplete} incomplete" if run.incomplete else "")
             + (f", {run.unmatched} without a recorded state" if run.unmatched else "")
             + (f"; loads seen {', '.join(f'{x:g}' for x in run.payloads_seen)} kg" if run.payloads_seen else "")]
+    if run.payload_rejected:
+        head.append("payload messages left out as the node leaves them out (the previous payload stays): "
+                    + ", ".join(f"{k} {v}" for k, v in run.payload_rejected.items()))
     if run.max_recorded_error_diff:
         head.append(f"recorded coriolis_error vs. recomputed from the parts: max |diff| "
                     f"{run.max_recorded_error_diff:.3g} %")
@@ -270,7 +273,9 @@ def binned_sections(args, o: Output, binned, n: int, what: str, stem: str, name:
     return sections
 
 
-def recompute_sections(args, o: Output, run, recompute, n: int, name: str) -> list[str]:
+def recompute_sections(args, o: Output, run, n: int, name: str) -> list[str]:
+    """The recomputed split's summary and table, from a RunResult."""
+    recompute = run.recompute
     diffs = ", ".join(f"{k} {v.max():.3g}" for k, v in recompute.max_diff.items())
     sections = [f"Recomputed with model {args.model}, payload model {args.payload_model}: "
                 f"{recompute.samples} samples ({recompute.skipped} without a full state); "
@@ -286,7 +291,8 @@ def recompute_sections(args, o: Output, run, recompute, n: int, name: str) -> li
     return sections
 
 
-def states_sections(args, o: Output, states: StatesAnalysis, name: str, bag) -> list[str]:
+def states_sections(args, o: Output, states, name: str, bag) -> list[str]:
+    """The sections of the split computed from the joint states, from a StatesResult."""
     what = f"computed with {args.model} from the recorded joint states"
     sections = [f"Computed with model {args.model} from the recorded joint states: {states.summary()}"
                 + (f"; loads seen {', '.join(f'{x:g}' for x in states.payloads_seen)} kg"
@@ -331,14 +337,20 @@ def analyse_one(args, o: Output, k: int, bag) -> bool:
     finally:
         if part is not None:
             part.abort()                  # after close(): nothing left to remove; else the unfinished part goes
-    rep = stream.report
+    return bag_sections(args, o, bag, stream.report, run.result(),
+                        states.result() if states is not None else None)
+
+
+def bag_sections(args, o: Output, bag, rep, run, states) -> bool:
+    """Print/collect the sections of one bag from its results (ReadReport, RunResult, StatesResult
+    or None: one run's, or the merge of a fleet run's parts); False when nothing could be read."""
     if rep.messages == 0:
         print(f"ledyn_tables: {rep.summary()}: nothing could be read", file=sys.stderr)
         return False
     if not rep.complete or rep.bad_chunks:
         print(f"ledyn_tables: warning: {rep.summary()}", file=sys.stderr)
     name = Path(bag).name
-    head = bag_head(bag, stream, run)
+    head = bag_head(bag, rep, run)
     sections = []
     n = run.n or 0
     if run.samples == 0:
@@ -347,8 +359,8 @@ def analyse_one(args, o: Output, k: int, bag) -> bool:
     o.paper.extend(run.paper_rows())
     if run.binned and not run.is_paper_run():
         sections += binned_sections(args, o, run.binned, n, "recorded split", "", name, bag)
-    if recompute is not None and run.samples:
-        sections += recompute_sections(args, o, run, recompute, n, name)
+    if run.recompute is not None and run.samples:
+        sections += recompute_sections(args, o, run, n, name)
     if states is not None and (states.accepted or states.rejected or not run.samples):
         sections += states_sections(args, o, states, name, bag)
     o.md.append("\n\n".join(["### " + head[0].strip("= "), "\n\n".join(head[1:]), *sections]))

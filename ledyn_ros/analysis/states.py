@@ -19,8 +19,10 @@ duplicated names, arrays of another length, NaN/inf, a stamp not after the last 
 """
 from __future__ import annotations
 
+import copy
 import math
 from collections import Counter
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -28,23 +30,20 @@ from ..bags.stamps import NS_PER_S, stamp_ns
 from ..dynamics import split_torques
 from ..dynamics.metric import coriolis_error_pct
 from . import acceleration
-from .bag_tables import HIST_BINS, BinnedErrors, _f, _hist_index, _hist_quantile, _table
+from .bag_tables import (HIST_BINS, NO_PAYLOAD, BinnedErrors, _f, _hist_index, _hist_quantile, _sum_counts,
+                         _table, carrying, changes, exact_ratio, exact_sums, merge_sequences, payload_frames, payload_of,
+                         payload_refusal)
 
 BLOCK = 4096
 NAME_CACHE = 32                # name lists whose joint order is kept (a bag has a few; hostile ones many)
-NO_PAYLOAD = (0.0, (0.0, 0.0, 0.0), (0.0,) * 9)
-
-
-def payload_of(msg) -> tuple:
-    """(mass, com, inertia as 9 floats) of a geometry_msgs/InertiaStamped."""
-    i = msg.inertia
-    return (float(i.m), (float(i.com.x), float(i.com.y), float(i.com.z)),
-            (float(i.ixx), float(i.ixy), float(i.ixz), float(i.ixy), float(i.iyy), float(i.iyz),
-             float(i.ixz), float(i.iyz), float(i.izz)))
 
 
 class EffortErrors:
-    """Measured minus computed joint force per joint, by speed bin and over all; fixed memory."""
+    """Measured minus computed joint force per joint, by speed bin and over all; fixed memory.
+
+    Per bin: count, the exact sums of d and d² (Python ints of value·2**1074, see
+    ``bag_tables.exact_sums``; mean and RMS are rounded once, correctly, when a row is made), a
+    histogram of |d|, max |d| and the speed range — so ``merge`` is exact and order-independent."""
 
     def __init__(self, n: int, bin_width: float):
         self.n, self.bin_width = n, float(bin_width)
@@ -53,7 +52,7 @@ class EffortErrors:
 
     @staticmethod
     def _new(n):
-        return [np.zeros(n, np.int64), np.zeros(n), np.zeros(n), np.zeros((n, HIST_BINS + 2), np.int64),
+        return [np.zeros(n, np.int64), [0] * n, [0] * n, np.zeros((n, HIST_BINS + 2), np.int64),
                 np.zeros(n), math.inf, -math.inf]
 
     def add(self, speed: np.ndarray, diff: np.ndarray) -> None:
@@ -77,8 +76,8 @@ class EffortErrors:
         ok = np.isfinite(d)
         z = np.where(ok, d, 0.0)
         a[0] += ok.sum(axis=0)
-        a[1] += z.sum(axis=0)
-        a[2] += (z * z).sum(axis=0)
+        a[1] = [x + y for x, y in zip(a[1], exact_sums(z))]
+        a[2] = [x + y for x, y in zip(a[2], exact_sums(z * z))]
         idx = np.where(ok, _hist_index(np.abs(z)), -1)
         for j in range(self.n):
             col = idx[:, j]
@@ -86,13 +85,33 @@ class EffortErrors:
         np.maximum(a[4], np.abs(z).max(axis=0), out=a[4])
         a[5], a[6] = min(a[5], float(s.min())), max(a[6], float(s.max()))
 
+    @staticmethod
+    def _merged(a, b):
+        return [a[0] + b[0], [x + y for x, y in zip(a[1], b[1])], [x + y for x, y in zip(a[2], b[2])],
+                a[3] + b[3], np.maximum(a[4], b[4]), min(a[5], b[5]), max(a[6], b[6])]
+
+    def merge(self, other: "EffortErrors") -> "EffortErrors":
+        """A new EffortErrors holding both's samples (exact)."""
+        if (self.n, self.bin_width) != (other.n, other.bin_width):
+            raise ValueError(f"cannot merge effort errors of {self.n} joints / bin {self.bin_width} with "
+                             f"{other.n} / {other.bin_width}")
+        out = EffortErrors(self.n, self.bin_width)
+        for key in sorted(set(self.bins) | set(other.bins)):
+            a, b = self.bins.get(key), other.bins.get(key)
+            out.bins[key] = self._merged(a, b) if a is not None and b is not None else copy.deepcopy(a or b)
+        if self.total is not None and other.total is not None:
+            out.total = self._merged(self.total, other.total)
+        else:
+            out.total = copy.deepcopy(self.total if self.total is not None else other.total)
+        return out
+
     def _row(self, a, lo, hi) -> dict:
         row = {"speed_lo": lo, "speed_hi": hi, "speed_min": a[5], "speed_max": a[6]}
         for j in range(self.n):
             c = int(a[0][j])
             row[f"count{j + 1}"] = c
-            row[f"mean{j + 1}"] = float(a[1][j] / c) if c else None
-            row[f"rms{j + 1}"] = float(math.sqrt(a[2][j] / c)) if c else None
+            row[f"mean{j + 1}"] = exact_ratio(a[1][j], c) if c else None
+            row[f"rms{j + 1}"] = math.sqrt(exact_ratio(a[2][j], c)) if c else None
             row[f"p95_{j + 1}"] = _hist_quantile(a[3][j], c, float(a[4][j]), 0.95) if c else None
             row[f"max{j + 1}"] = float(a[4][j]) if c else None
         return row
@@ -112,31 +131,102 @@ class EffortErrors:
 class _Stream:
     """The accepted states of one topic not yet estimated (a few windows at most)."""
 
+    FIELDS = ("t", "q", "qd", "effort", "payload", "owned")
+
     def __init__(self):
-        self.t: list[int] = []
-        self.q: list = []
-        self.qd: list = []
-        self.effort: list = []
-        self.payload: list = []
+        for name in self.FIELDS:
+            setattr(self, name, [])
         self.last: int | None = None
         self.velocity: bool | None = None     # decided by the first accepted message
 
     def clear(self) -> None:
-        for name in ("t", "q", "qd", "effort", "payload"):
+        for name in self.FIELDS:
             setattr(self, name, [])
 
     def keep_last(self, k: int) -> None:
-        for name in ("t", "q", "qd", "effort", "payload"):
+        for name in self.FIELDS:
             lst = getattr(self, name)
             setattr(self, name, lst[len(lst) - k:] if k else [])
 
 
+@dataclass
+class StatesResult:
+    """What a ``StatesAnalysis`` found, small and picklable; ``merge`` is exact and
+    order-independent (see ``bag_tables.RunResult``)."""
+    order: tuple
+    n: int
+    how: str                       # the q̈ method text of the summary (without the velocity part)
+    payload_model: str
+    max_gap_ns: int
+    velocity_estimated: bool
+    binned: BinnedErrors
+    effort: EffortErrors
+    rejected: dict                 # reason -> count
+    topics: tuple                  # ((order, i), topic) in order of first appearance
+    per_topic_counts: dict         # topic -> accepted
+    payloads: tuple                # ((order, i), mass) of each payload change
+    accepted: int
+    samples: int
+    gaps: int
+    edge: int
+
+    @property
+    def per_topic(self) -> dict:
+        seen: dict = {}
+        for _, t in self.topics:
+            seen.setdefault(t, self.per_topic_counts[t])
+        return seen
+
+    @property
+    def payloads_seen(self) -> list[float]:
+        return changes(self.payloads)
+
+    def merge(self, other: "StatesResult") -> "StatesResult":
+        for nm in ("n", "how", "payload_model", "max_gap_ns"):
+            if getattr(self, nm) != getattr(other, nm):
+                raise ValueError(f"cannot merge states results of different {nm}")
+        return StatesResult(
+            order=min(self.order, other.order), n=self.n, how=self.how, payload_model=self.payload_model,
+            max_gap_ns=self.max_gap_ns, velocity_estimated=self.velocity_estimated or other.velocity_estimated,
+            binned=self.binned.merge(other.binned), effort=self.effort.merge(other.effort),
+            rejected=_sum_counts(self.rejected, other.rejected),
+            topics=merge_sequences(self.topics, other.topics),
+            per_topic_counts=_sum_counts(self.per_topic_counts, other.per_topic_counts),
+            payloads=merge_sequences(self.payloads, other.payloads),
+            accepted=self.accepted + other.accepted, samples=self.samples + other.samples,
+            gaps=self.gaps + other.gaps, edge=self.edge + other.edge)
+
+    def summary(self) -> str:
+        how = self.how + (" of q̇" if not self.velocity_estimated else ", q̇ and q̈ from q (no velocity recorded)")
+        s = (f"{self.samples} samples from {', '.join(f'{t} ({c})' for t, c in self.per_topic.items()) or 'no topic'}"
+             f"; {how}; payload model {self.payload_model}")
+        if self.edge:
+            s += f"; {self.edge} at the ends of stretches without a centred window"
+        if self.gaps:
+            s += f"; {self.gaps} gap(s) longer than {self.max_gap_ns / NS_PER_S:g} s"
+        if self.rejected:
+            s += "; left out: " + ", ".join(f"{k} {v}" for k, v in sorted(self.rejected.items()))
+        return s
+
+
 class StatesAnalysis:
     """Feed JointState messages (``feed_state``) and payloads (``feed_payload``) in file order,
-    then ``finish()``; see the module doc."""
+    then ``finish()`` and ``result()``; see the module doc.
+
+    ``owned=False`` feeds context (the warm-up before a task's range, the tail after it): it
+    updates the streams (q̈ windows, last stamps, gaps, the payload in effect) but nothing of its
+    own is counted (rejections included) or accumulated; a sample is owned when its JointState
+    message is. ``rows(source="states", stamps, q, qd, qdd, inertial, coriolis, gravity, total,
+    err, loads)`` is called once per computed block with the owned samples.
+
+    A recorded payload is taken in its ``header.frame_id`` as the node takes it: a frame fixed to
+    the last moving link (``bag_tables.payload_frames``; the empty frame_id is the last link's
+    frame); one in another frame, or one the model refuses, is counted by the node's reason and
+    the previous payload stays in effect."""
 
     def __init__(self, model, payload_model: str = "rigid_body", payload=None, method: str = "central",
-                 window: int | None = None, max_gap: float = 0.5, bin_width: float = 0.25, rows=None):
+                 window: int | None = None, max_gap: float = 0.5, bin_width: float = 0.25,
+                 order: tuple = (0, 0), rows=None):
         self.model = model
         self.rows = rows            # per-sample hook (the Parquet table): called once per block
         self.n = model.n
@@ -149,9 +239,12 @@ class StatesAnalysis:
         if not max_gap > 0:
             raise ValueError("max_gap must be > 0")
         self.max_gap_ns = int(max_gap * NS_PER_S)
+        self.order = tuple(order)
+        self.frames = payload_frames(model)
         self.fixed_payload = payload is not None
-        self.payload = tuple(payload) if payload is not None else NO_PAYLOAD
+        self.payload = (*tuple(payload)[:3], "") if payload is not None else NO_PAYLOAD
         self.payloads_seen: list[float] = [self.payload[0]] if self.fixed_payload else []
+        self._last_mass: float | None = None
         self.binned = BinnedErrors(self.n, bin_width)
         self.effort = EffortErrors(self.n, bin_width)
         self.rejected: Counter = Counter()
@@ -165,16 +258,21 @@ class StatesAnalysis:
         self._models: dict = {}
 
     # -- input --------------------------------------------------------------------------------
-    def feed_payload(self, msg) -> None:
+    def feed_payload(self, msg, owned: bool = True) -> None:
         if self.fixed_payload:
             return
         p = payload_of(msg)
         if not all(map(math.isfinite, (p[0], *p[1], *p[2]))) or p[0] < 0:
-            self.rejected["payload_non_finite" if p[0] >= 0 else "payload_mass"] += 1
+            self.rejected["payload_non_finite" if p[0] >= 0 else "payload_mass"] += owned
+            return
+        why = payload_refusal(self, p)
+        if why:
+            self.rejected[why] += owned
             return
         self.payload = p
-        if not self.payloads_seen or self.payloads_seen[-1] != p[0]:
+        if owned and self._last_mass != p[0]:
             self.payloads_seen.append(p[0])
+        self._last_mass = p[0]
 
     def _order(self, names) -> np.ndarray | str:
         key = tuple(names)
@@ -195,21 +293,24 @@ class StatesAnalysis:
             self._index[key] = hit
         return hit
 
-    def feed_state(self, topic: str, msg) -> None:
+    def feed_state(self, topic: str, msg, owned: bool = True) -> None:
+        bad = self._take_state(topic, msg, owned)
+        if bad is not None and owned:
+            self.rejected[bad] += 1
+
+    def _take_state(self, topic: str, msg, owned: bool) -> str | None:
+        """Takes one JointState into its stream; the rejection reason when it is left out."""
         idx = self._order(msg.name)
         if isinstance(idx, str):
-            self.rejected[idx] += 1
-            return
+            return idx
         k = len(msg.name)
         pos = np.asarray(msg.position, dtype=float)
         vel = np.asarray(msg.velocity, dtype=float)
         eff = np.asarray(msg.effort, dtype=float)
         if len(pos) == 0:
-            self.rejected["empty_position"] += 1
-            return
+            return "empty_position"
         if len(pos) != k or len(vel) not in (0, k) or len(eff) not in (0, k):
-            self.rejected["length_mismatch"] += 1
-            return
+            return "length_mismatch"
         s = self._streams.get(topic)
         if s is None:
             s = self._streams[topic] = _Stream()
@@ -217,23 +318,19 @@ class StatesAnalysis:
             s.velocity = len(vel) > 0
             self.velocity_estimated |= not s.velocity
         if s.velocity and len(vel) == 0:
-            self.rejected["empty_velocity"] += 1
-            return
+            return "empty_velocity"
         q = pos[idx]
         qd = vel[idx] if s.velocity else None
         if not np.all(np.isfinite(q)) or (qd is not None and not np.all(np.isfinite(qd))):
-            self.rejected["non_finite"] += 1
-            return
+            return "non_finite"
         t = stamp_ns(msg.header.stamp)
         if s.last is not None:
             if t == s.last:
-                self.rejected["stamp_repeated"] += 1
-                return
+                return "stamp_repeated"
             if t < s.last:
-                self.rejected["stamp_backwards"] += 1
-                return
+                return "stamp_backwards"
             if t - s.last > self.max_gap_ns:
-                self.gaps += 1
+                self.gaps += owned
                 self._process(s, final=True)
         s.last = t
         s.t.append(t)
@@ -241,10 +338,13 @@ class StatesAnalysis:
         s.qd.append(qd)
         s.effort.append(eff[idx] if len(eff) else None)
         s.payload.append(self.payload)
-        self.accepted += 1
-        self.per_topic[topic] += 1
+        s.owned.append(owned)
+        if owned:
+            self.accepted += 1
+            self.per_topic[topic] += 1
         if len(s.t) >= BLOCK + self._before + self._after:
             self._process(s, final=False)
+        return None
 
     def finish(self) -> None:
         for s in self._streams.values():
@@ -253,15 +353,13 @@ class StatesAnalysis:
     @property
     def edge(self) -> int:
         """Accepted states that had no centred window (the ends of each stretch)."""
-        return self.accepted - self.samples - sum(len(s.t) for s in self._streams.values())
+        return self.accepted - self.samples - sum(sum(s.owned) for s in self._streams.values())
 
     # -- computing ----------------------------------------------------------------------------
     def model_for(self, payload):
         m = self._models.get(payload)
         if m is None:
-            mass, com, inertia = payload
-            m = self._models[payload] = self.model.carrying(
-                self.payload_model, mass, com=com, inertia=np.array(inertia).reshape(3, 3))
+            m = self._models[payload] = carrying(self.model, self.payload_model, payload)
         return m
 
     def _process(self, s: _Stream, final: bool) -> None:
@@ -272,14 +370,17 @@ class StatesAnalysis:
             q = np.array(s.q)
             qd_in = np.array(s.qd) if s.velocity else None
             qd, qdd = acceleration.estimate(t, q, qd_in, self.method, self.window)
-            rows = slice(before, N - after)
-            self._compute(q[rows], qd, qdd, s.effort[rows], s.payload[rows], t[rows])
+            mine = np.flatnonzero(np.array(s.owned[before:N - after], dtype=bool))
+            if len(mine):
+                rows = mine + before
+                self._compute(t[rows], q[rows], qd[mine], qdd[mine], [s.effort[i] for i in rows],
+                              [s.payload[i] for i in rows])
         if final:
             s.clear()
         else:
             s.keep_last(before + after)
 
-    def _compute(self, q, qd, qdd, efforts, payloads, stamps) -> None:
+    def _compute(self, t, q, qd, qdd, efforts, payloads) -> None:
         N = len(q)
         parts = np.full((N, 3, self.n), np.nan)
         for key in set(payloads):
@@ -299,24 +400,27 @@ class StatesAnalysis:
             measured = np.array([e if e is not None else np.full(self.n, np.nan) for e in efforts])
             self.effort.add(speed[ok], (measured - total)[ok])
         if self.rows is not None and ok.any():
-            self.rows("states", stamps[ok], q[ok], qd[ok], qdd[ok], parts[ok, 0], parts[ok, 1], parts[ok, 2],
+            self.rows("states", t[ok], q[ok], qd[ok], qdd[ok], parts[ok, 0], parts[ok, 1], parts[ok, 2],
                       total[ok], err[ok], loads[ok], joints=self.names, arm=self.model.name,
                       effort=None if measured is None else measured[ok])
         self.samples += N
 
-    # -- text -----------------------------------------------------------------------------------
+    # -- results ------------------------------------------------------------------------------
+    def result(self) -> StatesResult:
+        """The counters and accumulators so far (call after ``finish()``), as a StatesResult."""
+        o = self.order
+        how = f"q̈ {self.method}" + (f" (window {self.window})" if self.method == "savgol" else "")
+        return StatesResult(
+            order=o, n=self.n, how=how, payload_model=self.payload_model, max_gap_ns=self.max_gap_ns,
+            velocity_estimated=self.velocity_estimated, binned=copy.deepcopy(self.binned),
+            effort=copy.deepcopy(self.effort), rejected=_sum_counts(self.rejected, {}),
+            topics=tuple(((o, i), t) for i, t in enumerate(self.per_topic)),
+            per_topic_counts=dict(self.per_topic),
+            payloads=tuple(((o, i), m) for i, m in enumerate(self.payloads_seen)),
+            accepted=self.accepted, samples=self.samples, gaps=self.gaps, edge=self.edge)
+
     def summary(self) -> str:
-        how = (f"q̈ {self.method}" + (f" (window {self.window})" if self.method == "savgol" else "")
-               + (" of q̇" if not self.velocity_estimated else ", q̇ and q̈ from q (no velocity recorded)"))
-        s = (f"{self.samples} samples from {', '.join(f'{t} ({c})' for t, c in self.per_topic.items()) or 'no topic'}"
-             f"; {how}; payload model {self.payload_model}")
-        if self.edge:
-            s += f"; {self.edge} at the ends of stretches without a centred window"
-        if self.gaps:
-            s += f"; {self.gaps} gap(s) longer than {self.max_gap_ns / NS_PER_S:g} s"
-        if self.rejected:
-            s += "; left out: " + ", ".join(f"{k} {v}" for k, v in sorted(self.rejected.items()))
-        return s
+        return self.result().summary()
 
 
 def format_effort(rows, n: int, fmt: str = "text", title: str = "") -> str:

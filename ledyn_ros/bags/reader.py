@@ -68,6 +68,35 @@ class ReadReport:
     per_topic: dict[str, int] = field(default_factory=dict)
     first_ns: int | None = None
     last_ns: int | None = None
+    order: tuple = (0, 0)             # (bag index, first owned chunk) of the range this report read
+    skipped_keys: list = field(default_factory=list, repr=False)   # merge keys of ``skipped``
+    error_key: tuple | None = None    # the order of the range whose ``error`` this is
+
+    def merge(self, other: "ReadReport") -> "ReadReport":
+        """The report of both ranges of one bag, exact and order-independent: sums of messages,
+        bytes, chunks and per-topic counts, the skipped chunks' reasons in bag order, the span of
+        stamps; complete when a range reached the footer; the error of the last range (by
+        ``order``) that stopped early."""
+        def keyed(r):
+            keys = r.skipped_keys if len(r.skipped_keys) == len(r.skipped) else \
+                [(r.order, i) for i in range(len(r.skipped))]
+            return list(zip(keys, r.skipped))
+        skipped = sorted(keyed(self) + keyed(other), key=lambda p: p[0])
+        errors = [(r.error_key or r.order, r.error) for r in (self, other) if r.error]
+        last_error = max(errors, key=lambda p: (p[0], p[1])) if errors else (None, None)
+        stamps = [x for x in (self.first_ns, other.first_ns) if x is not None]
+        ends = [x for x in (self.last_ns, other.last_ns) if x is not None]
+        topics = {t: self.per_topic.get(t, 0) + other.per_topic.get(t, 0)
+                  for t in sorted(set(self.per_topic) | set(other.per_topic))}
+        return ReadReport(
+            path=min(self.path, other.path, key=str), size_bytes=max(self.size_bytes, other.size_bytes),
+            bytes_read=self.bytes_read + other.bytes_read, messages=self.messages + other.messages,
+            chunks=self.chunks + other.chunks, bad_chunks=self.bad_chunks + other.bad_chunks,
+            complete=self.complete or other.complete, error=last_error[1],
+            skipped=[p[1] for p in skipped], per_topic=topics,
+            first_ns=min(stamps) if stamps else None, last_ns=max(ends) if ends else None,
+            order=min(self.order, other.order), skipped_keys=[p[0] for p in skipped],
+            error_key=last_error[0])
 
     def summary(self) -> str:
         pct = 100.0 * self.bytes_read / self.size_bytes if self.size_bytes else 0.0
