@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import io
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -28,6 +29,8 @@ import pyarrow.parquet as pq
 import pytest
 
 import robot_bags as rb
+from test_doc_commands import doc_block
+from test_tables_sweep import sweep_bag
 from ledyn_ros.analysis import cli, parquet
 from ledyn_ros.dynamics import coriolis_error_pct, load_model, split_torques
 from ledyn_ros.ros.recording import BagRecorder
@@ -213,6 +216,24 @@ def test_a_robot_bag_with_a_model_gives_the_states_rows_and_the_measured_effort(
     binned = list(csv.DictReader(io.StringIO((out / f"binned_states_{bag.name}.csv").read_text())))
     got = sql("SELECT floor(speed / 0.25)::INT, count(DISTINCT stamp) FROM PARTS GROUP BY 1 ORDER BY 1", root)
     assert got == [(round(float(r["speed_lo"]) / 0.25), int(r["count"])) for r in binned]
+
+
+def readme_query() -> str:
+    """The SQL of the README's DuckDB example, as written there."""
+    (command,) = [c for c in doc_block("README.md", "duckdb").commands if "duckdb" in c]
+    return re.search(r'duckdb\.sql\(\\"(.*)\\"\)', command).group(1)
+
+
+def test_the_readme_query_gives_tables_2_to_4(tmp_path, monkeypatch, capsys):
+    bag = sweep_bag(tmp_path, "stanford")
+    assert run_cli([bag, "--parquet", tmp_path / "out" / "samples"], capsys) == 0
+    _, run = cli.analyse_bag(bag, progress=False)
+    want = sorted((r["arm"], r["load_kg"], r["v"], *(round(r[f"E{j}"], 2) for j in range(1, 7)))
+                  for r in run.paper_rows())
+    assert len(want) == 18
+    monkeypatch.chdir(tmp_path)
+    got = duckdb.sql(readme_query()).fetchall()
+    assert got == want
 
 
 def test_one_partition_per_bag_and_the_folder_rules(node, robot, tmp_path, capsys):
