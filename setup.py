@@ -17,6 +17,7 @@ EXECUTABLES = runpy.run_path(str(Path(__file__).resolve().parent / PACKAGE / "ex
 # The ROS packages (rclpy, the message packages, ament_index_python) are package.xml's alone: they
 # come from a ROS install or, in the venv, from the ros-jazzy-* wheels of requirements.lock.
 RUNTIME_DEPENDENCIES = {
+    "fsspec": None,                          # bags in object storage (ledyn_ros/bags/locations.py)
     "lxml": "python3-lxml",                  # URDF parsing
     "matplotlib": "python3-matplotlib",      # figures
     "mcap": None,                            # bag files
@@ -33,6 +34,14 @@ RUNTIME_DEPENDENCIES = {
     "zstandard": None,                       # bag chunk compression
 }
 
+# Distributions no module of the package imports but a library loads by name at run time:
+# distribution -> "library:key" of the registry entry that loads it (test/test_dependencies.py checks
+# that the library's registry names a module of that distribution under that key).
+PLUGIN_DEPENDENCIES = {
+    "gcsfs": "fsspec:gs",                    # gs:// bags
+    "s3fs": "fsspec:s3",                     # s3:// bags
+}
+
 setup(
     name=PACKAGE,
     version="0.1.0",
@@ -44,7 +53,7 @@ setup(
         (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml") + glob("config/*.xml"))),
         (f"share/{PACKAGE}/launch", sorted(glob("launch/*.launch.py"))),
     ],
-    install_requires=["setuptools", *RUNTIME_DEPENDENCIES],
+    install_requires=["setuptools", *RUNTIME_DEPENDENCIES, *PLUGIN_DEPENDENCIES],
     zip_safe=False,
     maintainer="ledyn_ros developers",
     maintainer_email="ledyn@example.com",

@@ -69,12 +69,12 @@ def problems(imports: dict[str, set[str]], table: dict[str, str | None], exec_de
     return out
 
 
-def setup_table() -> dict:
+def setup_table(name: str = "RUNTIME_DEPENDENCIES") -> dict:
     tree = ast.parse((ROOT / "setup.py").read_text())
     for node in tree.body:
-        if isinstance(node, ast.Assign) and any(getattr(t, "id", "") == "RUNTIME_DEPENDENCIES" for t in node.targets):
+        if isinstance(node, ast.Assign) and any(getattr(t, "id", "") == name for t in node.targets):
             return ast.literal_eval(node.value)
-    raise AssertionError("setup.py defines no RUNTIME_DEPENDENCIES")
+    raise AssertionError(f"setup.py defines no {name}")
 
 
 def exec_depends() -> set[str]:
@@ -90,8 +90,28 @@ def test_every_third_party_import_is_declared():
     assert not found, "\n".join(found)
 
 
+def test_plugin_distributions_are_what_their_library_loads():
+    """s3fs and gcsfs are never imported by ledyn_ros: fsspec imports them for s3:// and gs://. Each
+    is declared only if the library it serves is a runtime dependency and that library's registry
+    names a module of exactly that distribution under the key given."""
+    plugins = setup_table("PLUGIN_DEPENDENCIES")
+    runtime = {normalize(d) for d in setup_table()}
+    providers = md.packages_distributions()
+    assert plugins
+    for dist, where in plugins.items():
+        library, key = where.split(":")
+        assert normalize(library) in runtime, f"{dist}: {library} is no runtime dependency"
+        if library == "fsspec":
+            from fsspec.registry import known_implementations
+            target = known_implementations[key]["class"]
+        else:
+            raise AssertionError(f"{dist}: no check for plugins of {library}")
+        module = target.split(".")[0]
+        assert normalize(dist) in {normalize(d) for d in providers.get(module, [])}, (dist, target)
+
+
 def test_declared_distributions_are_pinned_and_in_the_install_metadata():
-    table = setup_table()
+    table = {**setup_table(), **dict.fromkeys(setup_table("PLUGIN_DEPENDENCIES"))}
     lock = {normalize(line.split("==")[0]) for line in (ROOT / "requirements.lock").read_text().splitlines()
             if "==" in line and not line.startswith("#")}
     assert not [d for d in table if normalize(d) not in lock], "not pinned in requirements.lock"

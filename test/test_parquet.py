@@ -251,12 +251,15 @@ def test_one_partition_per_bag_and_the_folder_rules(node, robot, tmp_path, capsy
     # --force: the node bag's partition replaced (not added to), the other bag's kept
     assert run_cli([node_bag_, "--model", "puma560", "--parquet", root, "--force"], capsys) == 0
     assert sql("SELECT bag, source, count(*) FROM PARTS GROUP BY ALL ORDER BY ALL", root) == before
-    # two bags of one name would share a partition: refused before anything runs
+    # two bags of one name: expand_bags puts each one's folder before it, one partition each
     twin = tmp_path / "other" / robot_bag.name
     twin.parent.mkdir()
     twin.symlink_to(robot_bag)
-    assert run_cli([robot_bag, twin, "--model", "puma560", "--parquet", tmp_path / "new"], None) == 2
-    assert "would collide" in capsys.readouterr().err and not (tmp_path / "new").exists()
+    assert run_cli([robot_bag, twin, "--model", "puma560", "--parquet", tmp_path / "new"], capsys) == 0
+    assert sorted(p.name for p in (tmp_path / "new").iterdir()) == sorted(
+        [f"bag={robot_bag.parent.name}_{robot_bag.name}", f"bag=other_{robot_bag.name}"])
+    with pytest.raises(parquet.ParquetError, match="would collide"):      # what prepare still refuses
+        parquet.prepare(tmp_path / "new2", ["run", "run"])
     # a file where the folder should be
     (tmp_path / "afile").write_text("x")
     assert run_cli([robot_bag, "--parquet", tmp_path / "afile"], None) == 2

@@ -25,6 +25,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..bags.locations import bag_name, expand_bags, parse_storage_options
 from ..bags.reader import BagError
 from ..bags.sources import open_bag
 from ..bags.topics import DECODED, OUTPUT_KINDS, PAYLOAD, topic_kind
@@ -54,7 +55,7 @@ def analyse_bag(path, bin_width=0.25, recompute: Recompute | None = None, sink=N
     stream = open_bag(path, progress=tick)
     if progress is not False and stream.report.size_bytes >= PROGRESS_MIN_BYTES:
         from tqdm import tqdm
-        bar = tqdm(total=stream.report.size_bytes, unit="B", unit_scale=True, desc=Path(path).name,
+        bar = tqdm(total=stream.report.size_bytes, unit="B", unit_scale=True, desc=bag_name(path),
                    disable=None if progress is None else not progress, leave=False, file=sys.stderr)
     run = RunAnalysis(bin_width=bin_width, recompute=recompute, sink=sink, rows=rows)
     wanted = {t.strip("/") for t in joint_states_topics} if joint_states_topics else None
@@ -134,7 +135,11 @@ def build_parser() -> argparse.ArgumentParser:
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
                                  epilog=__doc__.split("\n", 2)[2])
     ap.add_argument("bags", nargs="+", metavar="BAG",
-                    help="rosbag2 folder (MCAP or SQLite3), .mcap or .db3 file, or ROS 1 .bag")
+                    help="rosbag2 folder (MCAP or SQLite3), .mcap or .db3 file, or ROS 1 .bag; a folder of "
+                         "bags, a glob, or a URL: file://, s3://bucket/prefix/, gs://... (doc/fleet.md)")
+    ap.add_argument("--storage-options", action="append", default=[], metavar="KEY=VALUE",
+                    help="option of the s3:// / gs:// filesystem (s3fs, gcsfs), repeatable: e.g. "
+                         "endpoint_url=http://127.0.0.1:9000, anon=true, profile=NAME, token=anon")
     ap.add_argument("--format", choices=("text", "markdown", "csv"), default="text",
                     help="what is printed on the terminal")
     ap.add_argument("--out", metavar="DIR", help="also write tables.md, CSVs and PNG figures here")
@@ -228,7 +233,7 @@ def rerun_sink(args, k: int):
     if not args.rrd:
         return None
     rrd = Path(args.rrd)
-    if len(args.bags) > 1:
+    if len(args.refs) > 1:
         rrd = rrd.with_name(f"{rrd.stem}_{k}{rrd.suffix or '.rrd'}")
 
     def sink(names, rrd=rrd):
@@ -316,7 +321,7 @@ def analyse_one(args, o: Output, k: int, bag) -> bool:
     part = None
     if args.parquet:
         from .parquet import PartWriter          # pyarrow, imported only when asked
-        part = PartWriter(args.parquet, Path(bag).name)
+        part = PartWriter(args.parquet, bag_name(bag))
     states = None
     if args.model:
         states = StatesAnalysis(args.loaded_model, args.payload_model, payload=args.payload,
@@ -349,7 +354,7 @@ def bag_sections(args, o: Output, bag, rep, run, states) -> bool:
         return False
     if not rep.complete or rep.bad_chunks:
         print(f"ledyn_tables: warning: {rep.summary()}", file=sys.stderr)
-    name = Path(bag).name
+    name = bag_name(bag)
     head = bag_head(bag, rep, run)
     sections = []
     n = run.n or 0
@@ -397,6 +402,10 @@ def main(argv=None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
     check_args(ap, args)
+    try:
+        args.storage_options = parse_storage_options(args.storage_options)
+    except ValueError as exc:
+        ap.error(f"--storage-options {exc}")
     args.loaded_model = None
     if args.model:
         try:
@@ -409,15 +418,19 @@ def main(argv=None) -> int:
         print(f"ledyn_tables: --out {out}: exists and is not an empty folder; nothing written "
               "(--force writes into it, replacing files of the same name)", file=sys.stderr)
         return 2
+    bag_errors: list[BagError] = []
+    args.refs = expand_bags(args.bags, args.storage_options, errors=bag_errors)
+    for exc in bag_errors:
+        print(f"ledyn_tables: {exc}", file=sys.stderr)
     if args.parquet:
         from .parquet import ParquetError, prepare
         try:
-            prepare(args.parquet, [Path(b).name for b in args.bags], force=args.force)
+            prepare(args.parquet, [ref.name for ref in args.refs], force=args.force)
         except ParquetError as exc:
             print(f"ledyn_tables: {exc}", file=sys.stderr)
             return 2
     o = Output(args.format, out, not args.no_figures)
-    failures = sum(not analyse_one(args, o, k, bag) for k, bag in enumerate(args.bags))
+    failures = len(bag_errors) + sum(not analyse_one(args, o, k, ref) for k, ref in enumerate(args.refs))
     paper_sections(args, o)
     if o.fmt == "csv":
         sys.stdout.write("\n".join(o.csv_parts))

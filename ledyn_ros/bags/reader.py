@@ -144,7 +144,9 @@ class BagStream:
     """One pass over one bag. ``messages()`` may be called once."""
 
     def __init__(self, path, progress: Callable[[int], None] | None = None):
-        self.path = resolve_mcap(path)
+        ref = path if hasattr(path, "data_url") else None        # a locations.BagRef: ref.open()
+        self.path = ref.data_url if ref is not None else resolve_mcap(path)
+        self._open = ref.open if ref is not None else (lambda: open(self.path, "rb", buffering=1 << 20))
         self.report = ReadReport(self.path)
         self.metadata: dict[str, dict[str, str]] = {}
         self.schemas: dict[int, Schema] = {}
@@ -155,8 +157,8 @@ class BagStream:
         self._registered: set[str] = set()
         self._decoders: dict[str, Callable] = {}
         try:
-            self.report.size_bytes = os.path.getsize(self.path)
-            with open(self.path, "rb") as f:
+            self.report.size_bytes = ref.data_size if ref is not None else os.path.getsize(self.path)
+            with self._open() as f:
                 magic = f.read(8)
         except OSError as exc:
             raise BagError(f"{self.path}: cannot read: {exc.strerror or exc}") from None
@@ -168,7 +170,7 @@ class BagStream:
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
         wanted = set(topics) if topics is not None else None
         rep = self.report
-        with open(self.path, "rb", buffering=1 << 20) as f:
+        with self._open() as f:
             reader = StreamReader(f, emit_chunks=True, validate_crcs=False,
                                   record_size_limit=RECORD_LIMIT)
             records = reader.records

@@ -15,6 +15,7 @@ before stays.
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 from typing import Iterable, Iterator
 
@@ -51,11 +52,32 @@ def storage_of(path) -> str:
 
 
 def open_bag(path, progress=None):
-    """A stream over the bag at ``path`` (see the module doc); raises BagError."""
+    """A stream over the bag at ``path`` (see the module doc): a path, or a ``locations.BagRef``
+    (remote MCAP is read in place; remote SQLite3 / ROS 1 from a temporary local copy, removed when
+    the stream has been read); raises BagError."""
+    from .locations import BagRef
+    if isinstance(path, BagRef):
+        return _open_ref(path, progress)
     storage = storage_of(path)
     if storage == "mcap":
         return BagStream(path, progress=progress)
     return RosbagsStream(path, storage)
+
+
+def _open_ref(ref, progress=None):
+    if ref.is_local:
+        return open_bag(Path(ref.url), progress=progress)
+    if ref.storage == "mcap":
+        return BagStream(ref, progress=progress)
+    tmp = tempfile.TemporaryDirectory(prefix="ledyn_bag_")
+    try:
+        stream = RosbagsStream(ref.copy_to(Path(tmp.name)), ref.storage)
+    except BaseException:
+        tmp.cleanup()
+        raise
+    stream.report.path = ref.url
+    stream.tmp = tmp                # removed by _close(), or with the stream
+    return stream
 
 
 class RosbagsStream:
@@ -107,6 +129,9 @@ class RosbagsStream:
             self._reader.close()
         except Exception:  # noqa: BLE001 - closing after a failure must not hide the failure
             pass
+        tmp = getattr(self, "tmp", None)
+        if tmp is not None:
+            tmp.cleanup()
 
 
 def _size(path: Path) -> int:
