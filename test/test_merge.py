@@ -104,6 +104,22 @@ def test_exact_sums_equal_fraction_sums_and_round_correctly():
                 assert exact_ratio(sums[j], c) == float(want / c)
 
 
+def test_exact_running_sums_do_not_overflow_over_many_blocks():
+    """Full 53-bit mantissas at the top of an exponent class, over more rows than one int64 pass
+    holds (2**19): the running sum folds into Python ints in time and stays exact."""
+    v = math.ldexp((1 << 53) - 1, -53 + 46)        # frexp exponent 46: 46 + 1073 = 1119, 15 mod 16
+    assert (np.frexp(v)[1] + 1073) % 16 == 15
+    acc = bag_tables.ExactSums(2)
+    block = np.tile([v, -v], (4096, 1))
+    hi, lo = bag_tables.exact_parts(block)
+    for _ in range(1000):                          # 4 096 000 rows: 2**64 in one int64 without folding
+        acc.add_parts(hi[0], lo[0], len(block))
+    got = acc.values()
+    assert Fraction(got[0], 2 ** 1074) == 4_096_000 * Fraction(v) and got[1] == -got[0]
+    with pytest.raises(ValueError, match="at most"):
+        bag_tables.exact_parts(np.zeros((2 ** 19 + 1, 1)))
+
+
 def test_exact_sums_of_a_split_are_the_sum_of_the_whole():
     rng = np.random.default_rng(2)
     x = rng.standard_normal((5000, 6)) * 10.0 ** rng.integers(-20, 20, (5000, 6))
@@ -412,10 +428,11 @@ def robot_messages(storage, rng, n=2500):
     return msgs
 
 
-@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+@pytest.mark.parametrize("storage", rb.STORAGES)
 def test_a_robot_joint_states_bag_split_anywhere_gives_the_unsplit_tables(tmp_path, storage):
     rng = np.random.default_rng(5)
-    bag = rb.write_bag(tmp_path / f"robot_{storage}", storage, robot_messages(storage, rng))
+    bag = rb.write_bag(tmp_path / ("robot.bag" if storage == "ros1" else f"robot_{storage}"), storage,
+                       robot_messages(storage, rng))
     stream, msgs = decoded(bag)
     args = cli_args("--model", "puma560", "--payload-model", "rigid_body", "--qdd-method", "savgol")
 

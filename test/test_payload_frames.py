@@ -88,7 +88,8 @@ def test_the_recomputed_split_takes_the_recorded_frame_and_counts_a_bad_one():
     assert rel_err(split_torques(m, q, qd, qdd).total, ref["total"]) < 1e-9
     run.feed("payload", payload_msg(2.0, frame_id="base_link"))             # refused: 1.7 kg stays
     run.feed("payload", payload_msg(2.0, frame_id="base_link"), owned=False)  # context: not counted
-    assert run.payload[0] == 1.7 and run.result().payload_rejected == {"payload_frame": 1}
+    run.feed("payload", payload_msg(-1.0, frame_id="tool0"))                 # refused: a negative mass
+    assert run.payload[0] == 1.7 and run.result().payload_rejected == {"payload_frame": 1, "payload_mass": 1}
     assert run.result().payloads_seen == [1.7]
 
 

@@ -56,38 +56,97 @@ BLOCK = 4096                   # samples per vectorised block
 
 EXACT_SHIFT = 1074             # value·2**1074 is an integer for every finite double
 _E_OFFSET = 1073               # frexp exponents of finite nonzero doubles: -1073 … 1024
-_E_RANGE = 2100
-_LO_BITS = 26
+_E_CLASS = 16                  # exponents summed together (shifted into one integer)
+_E_CLASSES = (1024 + _E_OFFSET) // _E_CLASS + 1
+_ROWS = 1 << 19                # rows per pass: no int64 partial sum below can overflow
 
 
-def exact_sums(x: np.ndarray) -> list[int]:
-    """Per column of the finite (N, n) array ``x``: the exact sum as a Python int of sum·2**1074.
+def exact_parts(x: np.ndarray, group: np.ndarray | None = None, groups: int = 1) -> tuple:
+    """(hi, lo), int64 arrays (groups, n, classes): the exact column sums of the finite (N, n)
+    array ``x`` (at most 2**19 rows) per group, in pieces that ``ExactSums`` turns into integers.
 
-    Vectorised: x = M·2**(e-53) with M a 53-bit integer (``np.frexp``); the M of equal (column, e)
-    are summed exactly in int64 (split in two halves so that no partial sum can overflow) and each
-    group is shifted into place as a Python int."""
+    x = M·2**(e-53) with M a 53-bit integer (``np.frexp``), split in a high (27-bit) and a low
+    (26-bit) half; within a class of 16 exponents each half times 2**(e mod 16) fits 43 bits and
+    is summed per (group, column, class) in int64 (``np.add.at``), exactly."""
     x = np.asarray(x, dtype=float)
     if x.ndim == 1:
         x = x[:, None]
-    n = x.shape[1]
-    out = [0] * n
-    if x.size == 0:
-        return out
+    N, n = x.shape
+    if N > _ROWS:
+        raise ValueError(f"exact_parts takes at most {_ROWS} rows, got {N}")
+    g = np.zeros(N, np.int64) if group is None else np.asarray(group, np.int64)
     m, e = np.frexp(x)
-    M = (m * 2.0 ** 53).astype(np.int64)                              # exact: |M| < 2**53
-    key = (np.arange(n, dtype=np.int64)[None, :] * _E_RANGE + (e.astype(np.int64) + _E_OFFSET)).ravel()
-    uniq, inv = np.unique(key, return_inverse=True)
-    hi = np.zeros(len(uniq), np.int64)
-    lo = np.zeros(len(uniq), np.int64)
-    Mf = M.ravel()
-    np.add.at(hi, inv, Mf >> _LO_BITS)                                 # |hi| < 2**27 each
-    np.add.at(lo, inv, Mf & ((1 << _LO_BITS) - 1))                     # 0 <= lo < 2**26 each
-    for u, h, l in zip(uniq.tolist(), hi.tolist(), lo.tolist()):
-        j, ee = divmod(u, _E_RANGE)
-        s = (h << _LO_BITS) + l
-        shift = ee - _E_OFFSET - 53 + EXACT_SHIFT
-        out[j] += s << shift if shift >= 0 else s >> -shift          # exact: M is a multiple there
-    return out
+    ei = e.astype(np.int64) + _E_OFFSET
+    sub = (ei % _E_CLASS).ravel()
+    M = (m * 2.0 ** 53).astype(np.int64).ravel()                      # exact: |M| < 2**53
+    key = ((g[:, None] * n + np.arange(n)[None, :]) * _E_CLASSES + ei // _E_CLASS).ravel()
+    hi = np.zeros(groups * n * _E_CLASSES, np.int64)
+    lo = np.zeros(groups * n * _E_CLASSES, np.int64)
+    np.add.at(hi, key, (M >> 26) << sub)
+    np.add.at(lo, key, (M & ((1 << 26) - 1)) << sub)
+    return hi.reshape(groups, n, _E_CLASSES), lo.reshape(groups, n, _E_CLASSES)
+
+
+class ExactSums:
+    """Exact running sums of n columns of floats: int64 pieces per exponent class while adding
+    (vectorised), folded into Python ints of sum·2**1074 before they could overflow and whenever
+    the value is read, merged or pickled."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.ints = [0] * n
+        self._hi = np.zeros((n, _E_CLASSES), np.int64)
+        self._lo = np.zeros((n, _E_CLASSES), np.int64)
+        self._rows = 0
+
+    def add(self, x: np.ndarray) -> None:
+        for r0 in range(0, len(x), _ROWS):
+            part = x[r0:r0 + _ROWS]
+            hi, lo = exact_parts(part)
+            self.add_parts(hi[0], lo[0], len(part))
+
+    def add_parts(self, hi: np.ndarray, lo: np.ndarray, rows: int) -> None:
+        """Add ``exact_parts`` pieces (n, classes) of ``rows`` rows."""
+        if self._rows + rows > _ROWS:         # below 2**19 rows of 43-bit terms: no int64 overflow
+            self._fold()
+        self._hi += hi
+        self._lo += lo
+        self._rows += rows
+
+    def _fold(self) -> None:
+        for k in np.flatnonzero(self._hi | self._lo).tolist():
+            j, cls = divmod(k, _E_CLASSES)
+            v = (int(self._hi.flat[k]) << 26) + int(self._lo.flat[k])
+            shift = cls * _E_CLASS - _E_OFFSET - 53 + EXACT_SHIFT
+            self.ints[j] += v << shift if shift >= 0 else v >> -shift    # exact: a multiple there
+        self._hi[:] = 0
+        self._lo[:] = 0
+        self._rows = 0
+
+    def values(self) -> list[int]:
+        """The sums, each as the Python int sum·2**1074."""
+        self._fold()
+        return list(self.ints)
+
+    def merged(self, other: "ExactSums") -> "ExactSums":
+        out = ExactSums(self.n)
+        out.ints = [a + b for a, b in zip(self.values(), other.values())]
+        return out
+
+    def __getstate__(self):
+        return self.n, self.values()
+
+    def __setstate__(self, state):
+        self.__init__(state[0])
+        self.ints = list(state[1])
+
+
+def exact_sums(x: np.ndarray) -> list[int]:
+    """The exact column sums of the finite (N, n) array ``x``, as Python ints of sum·2**1074."""
+    x = np.asarray(x, dtype=float)
+    acc = ExactSums(x.shape[1] if x.ndim == 2 else 1)
+    acc.add(x if x.ndim == 2 else x[:, None])
+    return acc.values()
 
 
 def exact_ratio(total: int, count: int) -> float:
@@ -144,15 +203,28 @@ class _Bin:
         return _Bin(self.count + o.count, self.hist + o.hist, np.maximum(self.emax, o.emax),
                     min(self.smin, o.smin), max(self.smax, o.smax))
 
-    def __getstate__(self):          # pickled sparse: a bin's histogram is mostly zeros
-        nz = np.flatnonzero(self.hist)
-        return (self.count, self.hist.shape, nz.astype(np.int32), self.hist.ravel()[nz], self.emax,
-                self.smin, self.smax)
+    def __getstate__(self):
+        return self.count, pack_hist(self.hist), self.emax, self.smin, self.smax
 
     def __setstate__(self, st):
-        self.count, shape, nz, vals, self.emax, self.smin, self.smax = st
-        self.hist = np.zeros(shape, np.int64)
-        self.hist.ravel()[nz] = vals
+        self.count, packed, self.emax, self.smin, self.smax = st
+        self.hist = unpack_hist(packed)
+
+
+def pack_hist(h: np.ndarray) -> tuple:
+    """A histogram as it is pickled (a part's result travels from a worker): its nonzero cells,
+    positions and counts in the smallest integer types that hold them."""
+    nz = np.flatnonzero(h)
+    vals = h.ravel()[nz]
+    small = np.uint16 if vals.size == 0 or vals.max() < 2 ** 16 else np.uint32 if vals.max() < 2 ** 32 else np.int64
+    return h.shape, nz.astype(np.uint16 if h.size <= 2 ** 16 else np.uint32), vals.astype(small)
+
+
+def unpack_hist(packed) -> np.ndarray:
+    shape, nz, vals = packed
+    h = np.zeros(shape, np.int64)
+    h.ravel()[nz.astype(np.int64)] = vals
+    return h
 
 
 def _hist_index(err: np.ndarray) -> np.ndarray:
@@ -440,9 +512,8 @@ def payload_frames(model) -> tuple:
     accepts them: a URDF model's frames fixed to its last moving link (``payload_frames``); for a
     YAML model its last link and the hand frame of its URDF export. The empty frame_id (what
     recorders that do not set one leave) is read offline as the last link's frame."""
-    from ..dynamics.urdf_export import hand_frame_name
-    frames = model.payload_frames if model.frames else (model.links[-1].name, hand_frame_name(model))
-    return ("", *frames)
+    from ..dynamics.urdf_export import payload_message_frames
+    return ("", *payload_message_frames(model))
 
 
 def carrying(model, payload_model: str, payload):
@@ -456,12 +527,18 @@ def carrying(model, payload_model: str, payload):
 
 def payload_refusal(owner, payload) -> str | None:
     """The node's rejection reason for ``payload`` given ``owner`` (with ``frames`` and
-    ``model_for``), or None when it is taken: ``payload_frame`` for a frame not fixed to the last
-    moving link, else the reason of the PayloadError the model raises."""
+    ``model_for``), or None when it is taken, in the node's order: ``payload_frame`` for a frame
+    not fixed to the last moving link, ``payload_non_finite``, ``payload_mass`` (negative), else
+    the reason of the PayloadError the model raises (``conversions.payload_reason``'s names)."""
     from ..dynamics import PayloadError
+    mass, com, inertia = payload[:3]
     frame = payload[3] if len(payload) > 3 else ""
     if frame not in owner.frames:
         return "payload_frame"
+    if not all(map(math.isfinite, (mass, *com, *inertia))):
+        return "payload_non_finite"
+    if mass < 0:
+        return "payload_mass"
     try:
         owner.model_for(payload)
     except PayloadError as exc:

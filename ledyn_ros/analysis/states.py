@@ -30,9 +30,9 @@ from ..bags.stamps import NS_PER_S, stamp_ns
 from ..dynamics import split_torques
 from ..dynamics.metric import coriolis_error_pct
 from . import acceleration
-from .bag_tables import (HIST_BINS, NO_PAYLOAD, BinnedErrors, _f, _hist_index, _hist_quantile, _sum_counts,
-                         _table, carrying, changes, exact_ratio, exact_sums, merge_sequences, payload_frames, payload_of,
-                         payload_refusal)
+from .bag_tables import (HIST_BINS, NO_PAYLOAD, BinnedErrors, ExactSums, _f, _hist_index, _hist_quantile,
+                         _sum_counts, _table, carrying, changes, exact_parts, exact_ratio, merge_sequences,
+                         pack_hist, payload_frames, payload_of, payload_refusal, unpack_hist)
 
 BLOCK = 4096
 NAME_CACHE = 32                # name lists whose joint order is kept (a bag has a few; hostile ones many)
@@ -52,11 +52,27 @@ class EffortErrors:
 
     @staticmethod
     def _new(n):
-        return [np.zeros(n, np.int64), [0] * n, [0] * n, np.zeros((n, HIST_BINS + 2), np.int64),
+        return [np.zeros(n, np.int64), ExactSums(n), ExactSums(n), np.zeros((n, HIST_BINS + 2), np.int64),
                 np.zeros(n), math.inf, -math.inf]
+
+    def __getstate__(self):              # histograms pickled sparse (bag_tables.pack_hist)
+        def packed(a):
+            return None if a is None else [*a[:3], pack_hist(a[3]), *a[4:]]
+        return self.n, self.bin_width, {k: packed(a) for k, a in self.bins.items()}, packed(self.total)
+
+    def __setstate__(self, st):
+        def unpacked(a):
+            return None if a is None else [*a[:3], unpack_hist(a[3]), *a[4:]]
+        self.n, self.bin_width, bins, total = st
+        self.bins = {k: unpacked(a) for k, a in bins.items()}
+        self.total = unpacked(total)
 
     def add(self, speed: np.ndarray, diff: np.ndarray) -> None:
         """``diff`` (N, n), NaN where a joint's effort was not recorded."""
+        if len(speed) > BLOCK:
+            for r0 in range(0, len(speed), BLOCK):
+                self.add(speed[r0:r0 + BLOCK], diff[r0:r0 + BLOCK])
+            return
         keep = np.isfinite(speed) & np.any(np.isfinite(diff), axis=1)
         speed, diff = speed[keep], diff[keep]
         if not len(speed):
@@ -64,21 +80,24 @@ class EffortErrors:
         if self.total is None:
             self.total = self._new(self.n)
         b = np.floor(speed / self.bin_width).astype(np.int64)
-        for key in np.unique(b):
-            m = b == key
-            acc = self.bins.get(int(key))
-            if acc is None:
-                acc = self.bins[int(key)] = self._new(self.n)
-            for a in (acc, self.total):
-                self._accumulate(a, speed[m], diff[m])
-
-    def _accumulate(self, a, s, d) -> None:
-        ok = np.isfinite(d)
-        z = np.where(ok, d, 0.0)
-        a[0] += ok.sum(axis=0)
-        a[1] = [x + y for x, y in zip(a[1], exact_sums(z))]
-        a[2] = [x + y for x, y in zip(a[2], exact_sums(z * z))]
+        ok = np.isfinite(diff)
+        z = np.where(ok, diff, 0.0)
         idx = np.where(ok, _hist_index(np.abs(z)), -1)
+        uniq, inv = np.unique(b, return_inverse=True)
+        inv = inv.reshape(-1)
+        sums = self._sums(z, inv, len(uniq))
+        for g, key in enumerate(uniq.tolist()):
+            m = inv == g
+            acc = self.bins.get(key)
+            if acc is None:
+                acc = self.bins[key] = self._new(self.n)
+            self._accumulate(acc, speed[m], ok[m], z[m], idx[m])
+            self._add_sums(acc, [p[g] for p in sums], int(m.sum()))
+        self._accumulate(self.total, speed, ok, z, idx)
+        self._add_sums(self.total, [p.sum(axis=0) for p in sums], len(z))
+
+    def _accumulate(self, a, s, ok, z, idx) -> None:
+        a[0] += ok.sum(axis=0)
         for j in range(self.n):
             col = idx[:, j]
             a[3][j] += np.bincount(col[col >= 0], minlength=HIST_BINS + 2)
@@ -86,9 +105,20 @@ class EffortErrors:
         a[5], a[6] = min(a[5], float(s.min())), max(a[6], float(s.max()))
 
     @staticmethod
+    def _sums(z, group, groups) -> list:
+        """The pieces of the exact sums of d and of d² per bin (``z``: d, 0 where not recorded):
+        ``exact_parts`` of each, hi and lo (groups, n, classes)."""
+        return [*exact_parts(z, group, groups), *exact_parts(z * z, group, groups)]
+
+    @staticmethod
+    def _add_sums(a, parts, rows: int) -> None:
+        a[1].add_parts(parts[0], parts[1], rows)
+        a[2].add_parts(parts[2], parts[3], rows)
+
+    @staticmethod
     def _merged(a, b):
-        return [a[0] + b[0], [x + y for x, y in zip(a[1], b[1])], [x + y for x, y in zip(a[2], b[2])],
-                a[3] + b[3], np.maximum(a[4], b[4]), min(a[5], b[5]), max(a[6], b[6])]
+        return [a[0] + b[0], a[1].merged(b[1]), a[2].merged(b[2]), a[3] + b[3], np.maximum(a[4], b[4]),
+                min(a[5], b[5]), max(a[6], b[6])]
 
     def merge(self, other: "EffortErrors") -> "EffortErrors":
         """A new EffortErrors holding both's samples (exact)."""
@@ -107,11 +137,12 @@ class EffortErrors:
 
     def _row(self, a, lo, hi) -> dict:
         row = {"speed_lo": lo, "speed_hi": hi, "speed_min": a[5], "speed_max": a[6]}
+        sums, squares = a[1].values(), a[2].values()
         for j in range(self.n):
             c = int(a[0][j])
             row[f"count{j + 1}"] = c
-            row[f"mean{j + 1}"] = exact_ratio(a[1][j], c) if c else None
-            row[f"rms{j + 1}"] = math.sqrt(exact_ratio(a[2][j], c)) if c else None
+            row[f"mean{j + 1}"] = exact_ratio(sums[j], c) if c else None
+            row[f"rms{j + 1}"] = math.sqrt(exact_ratio(squares[j], c)) if c else None
             row[f"p95_{j + 1}"] = _hist_quantile(a[3][j], c, float(a[4][j]), 0.95) if c else None
             row[f"max{j + 1}"] = float(a[4][j]) if c else None
         return row
@@ -262,9 +293,6 @@ class StatesAnalysis:
         if self.fixed_payload:
             return
         p = payload_of(msg)
-        if not all(map(math.isfinite, (p[0], *p[1], *p[2]))) or p[0] < 0:
-            self.rejected["payload_non_finite" if p[0] >= 0 else "payload_mass"] += owned
-            return
         why = payload_refusal(self, p)
         if why:
             self.rejected[why] += owned

@@ -36,6 +36,13 @@ def hand_frame_name(model) -> str:
     return _unique(f"{model.links[-1].name}_frame", set(model.link_names) | {base_link_name(model)})
 
 
+def payload_message_frames(model) -> tuple:
+    """The ``header.frame_id`` values a payload message may have for ``model`` (the node's
+    ``payload`` topic, the offline analysis' recorded payloads): a URDF model's frames fixed to its
+    last moving link (``payload_frames``); a YAML model's last link and its hand frame."""
+    return model.payload_frames if model.frames else (model.links[-1].name, hand_frame_name(model))
+
+
 def _num(x) -> str:
     """Shortest text that reads back as the same double."""
     return repr(float(x))

@@ -35,7 +35,7 @@ from ledyn_ros.dynamics.errors import ModelWarning
 from ledyn_ros.dynamics.held import HeldChain, paper_payload_as_rigid
 from ledyn_ros.dynamics.loader import urdf_text
 from ledyn_ros.dynamics.metric import coriolis_error_list
-from ledyn_ros.dynamics.urdf_export import hand_frame_name
+from ledyn_ros.dynamics.urdf_export import payload_message_frames
 from ledyn_ros.dynamics.urdf_model import model_from_urdf
 
 from . import qos
@@ -120,7 +120,7 @@ class Arm:
                                f"model '{bare.name}'")
         # a URDF model names the frames fixed to its last moving link; a YAML model's last link
         # frame also goes by the name of the hand frame of its URDF export
-        frames = bare.payload_frames if bare.frames else (bare.links[-1].name, hand_frame_name(bare))
+        frames = payload_message_frames(bare)
         held = None
         if whole is not None:
             held = PresentMatcher([nm for nm in whole.joint_names if nm not in set(bare.joint_names)])
