@@ -1,5 +1,6 @@
 """Machine-code kernels (ledyn_ros/dynamics/jit.py): the same numbers as the Python kernels, bit for
 bit; switched to when asked or after enough calls; the Python kernels whenever numba cannot serve."""
+import json
 import subprocess
 import sys
 
@@ -230,3 +231,95 @@ def test_a_cache_others_may_write_is_refused(monkeypatch, tmp_path, where):
     assert "cache refused" in status and "writable by group or others" in status, status
     args = [0.3] * (3 * model.n) + list(payload_vector(model))
     assert fast(*args) == kern.scalar(*args)
+
+
+@pytest.mark.filterwarnings("ignore::ledyn_ros.dynamics.errors.ModelWarning")   # PR2's sensor links
+def test_compiled_batch_of_a_tree_is_the_one_state_kernels_and_pinocchio(monkeypatch):
+    """The 20-joint tree of the speed goal (PR2 from example-robot-data: 30 bodies, 10 of them
+    mimic joints) through the compiled batch on two threads, in chunks that do not divide the
+    states evenly: every bit of every part equal to OneState's, and the parts equal to Pinocchio's
+    full model (mimic joints folded onto their masters) to 1e-9."""
+    from urdf_reference import PARTS, description, pin_parts, rel_err, states
+    monkeypatch.setenv("LEDYN_JIT", "always")
+    monkeypatch.setenv("LEDYN_THREADS", "2")
+    text = description("pr2_description/urdf/pr2.urdf")
+    model = load_model(text)
+    assert model.n == 20 and len(model.joints) == 30 and not model.serial
+    N = 2 * 1024 + 77
+    q, qd, qdd = states(model.n, N, seed=7)
+    split = split_torques(model, q, qd, qdd)
+    k = kernels(model)
+    assert k.split.batch_jit_status.startswith("compiled by numba"), k.split.batch_jit_status
+    one = OneState(model)
+    one.compile()
+    for i in range(N):
+        parts = one.split(q[i].tolist(), qd[i].tolist(), qdd[i].tolist())
+        for field in PARTS:
+            assert getattr(parts, field) == tuple(getattr(split, field)[i].tolist()), (i, field)
+    mimic = {model.joints[i].name: (model.joints[mm[0]].name, mm[1], mm[2])
+             for i, mm in enumerate(model.mimic) if mm}
+    pick = [0, 1, 1023, 1024, N - 1]
+    ref = pin_parts(text, model.joint_names, q[pick], qd[pick], qdd[pick], mimic=mimic)
+    for p in PARTS:
+        assert rel_err(getattr(split, p)[pick], ref[p]) < 1e-9, p
+
+
+SHARED_CACHE_CHILD = """
+import json, sys, time
+from pathlib import Path
+import numpy as np
+from ledyn_ros.dynamics import OneState, load_model
+from ledyn_ros.dynamics.newton_euler import kernels
+me, other, where = sys.argv[1], sys.argv[2], Path(sys.argv[3])
+(where / f"ready_{me}").touch()
+deadline = time.monotonic() + 600                      # a hang guard, not a measurement
+while not (where / f"ready_{other}").exists():         # both start compiling together
+    assert time.monotonic() < deadline, "the other process never came"
+    time.sleep(0.01)
+model = load_model("puma560").with_payload(0.7, com=(0.01, 0.0, 0.03), inertia=np.eye(3) * 2e-3)
+one = OneState(model)
+status = one.compile()
+overlapped = not (where / f"done_{other}").exists()    # the other had not finished when this one had
+(where / f"done_{me}").touch()
+k = kernels(model)
+rng = np.random.default_rng(int(me))
+same = 0
+for _ in range(200):
+    args = (*rng.uniform(-2, 2, 3 * model.n).tolist(), *k.payload)
+    same += (k.split.one(*args) == k.split.scalar(*args)) + (k.total.one(*args) == k.total.scalar(*args))
+print(json.dumps({"status": status, "compiled": one.compiled, "same": same, "overlapped": overlapped}))
+"""
+
+
+def test_two_processes_compiling_into_one_cache_at_once(tmp_path):
+    """Two fresh processes compile the same kernels into one empty cache folder at the same moment
+    (each waits for the other before compiling): both end with machine code cached there and equal
+    to the Python kernels bit for bit; the folder holds each kernel once, whole, and a third
+    process loads both from it (numba's cache reports the loads) with the same numbers."""
+    cache = tmp_path / "cache"
+    env = {"LEDYN_CACHE_DIR": str(cache), "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
+    kids = [subprocess.Popen([sys.executable, "-c", SHARED_CACHE_CHILD, me, other, str(tmp_path)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+            for me, other in (("1", "2"), ("2", "1"))]
+    results = []
+    for kid in kids:
+        out, err = kid.communicate(timeout=900)
+        assert kid.returncode == 0, err
+        results.append(json.loads(out.strip().splitlines()[-1]))
+    for r in results:
+        assert r["compiled"] and f"cached in {cache / 'kernels'}" in r["status"], r
+        assert r["same"] == 400, r
+    assert any(r["overlapped"] for r in results)         # the compiles did run at the same time
+    d = cache / "kernels"
+    sources = sorted(d.glob("ledyn_kernel_*.py"))
+    assert len(sources) == 2 and not list(d.glob("*.tmp"))
+    for src in sources:
+        compile(src.read_text(), str(src), "exec")       # whole files, not interleaved halves
+    assert len(list((d / "__pycache__").glob("ledyn_kernel_*.nbi"))) == 2
+    third = subprocess.run([sys.executable, "-c", SHARED_CACHE_CHILD, "3", "3", str(tmp_path)],
+                           capture_output=True, text=True, env=dict(env, NUMBA_DEBUG_CACHE="1"), timeout=900)
+    assert third.returncode == 0, third.stderr
+    r = json.loads(third.stdout.strip().splitlines()[-1])
+    assert r["compiled"] and r["same"] == 400, r
+    assert third.stdout.count("data loaded from") == 2, third.stdout
+    assert "data saved to" not in third.stdout, third.stdout

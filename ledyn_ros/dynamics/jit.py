@@ -17,13 +17,14 @@ own cache beside the generated source), so a later process loads one in millisec
 with an unwritable cache (then compiled in memory only) or on any compile error, the Python kernel
 stays in use and ``status`` says why.
 
-A batch (N states) goes to a batch kernel in machine code -- the same straight-line code in a loop
-over a range of states, compiled without the GIL and run by one thread per core on disjoint ranges,
-writing straight into the outputs (no scratch memory), bit for bit the one-state kernels -- when
-``LEDYN_JIT=always``, or for ``auto`` when N >= ``AUTO_BATCH`` (a first compile of a few seconds
-pays there; it is cached like the others). Smaller batches, ``off`` and no numba: numpy, chunked
-(the same operations on arrays; equal to the one-state kernels to rounding, not to the bit, since
-numpy's sin and cos are not libm's).
+A batch (N states) goes to a batch kernel in machine code -- the one-state kernel's operations over
+a range of states, 64 states at a time: the sines and cosines of a chunk first, then the rest (only
++ - *, which the compiler runs as SIMD code over several states at once), bit for bit the one-state
+kernels; compiled without the GIL and run by one thread per core on disjoint ranges, writing
+straight into the outputs (scratch: a few tens of kB per thread) -- when ``LEDYN_JIT=always``, or
+for ``auto`` when N >= ``AUTO_BATCH`` (a first compile of seconds pays there; it is cached like the
+others). Smaller batches, ``off`` and no numba: numpy, chunked (the same operations on arrays; equal
+to the one-state kernels to rounding, not to the bit, since numpy's sin and cos are not libm's).
 
 Importing a cached module runs it, and numba's cache index is a pickle, so the cache is trusted
 only when it is this user's alone: the folder, its parent and numba's ``__pycache__`` must be owned
@@ -42,6 +43,8 @@ import sys
 import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+
+import numpy as np
 
 AUTO_AFTER = 200
 AUTO_BATCH = 100_000   # states: a batch this large is worth its first compile (then it is cached)
@@ -121,10 +124,14 @@ def trusted_cache_dir() -> tuple[Path | None, str]:
     return d, ""
 
 
+HEADER = "from math import sin, cos\n\nimport numpy as np\n\n\n"   # what a kernel's module holds before its source
+
+
 def kernel_module_name(source: str) -> str:
-    """The cached module's name of a kernel source: a hash of numba's and Python's versions and the source."""
+    """The cached module's name of a kernel source: a hash of numba's and Python's versions and the
+    module's text (``HEADER`` and the source)."""
     import numba
-    return "ledyn_kernel_" + hashlib.sha256(f"{numba.__version__} {sys.version}\n{source}".encode()).hexdigest()[:20]
+    return "ledyn_kernel_" + hashlib.sha256(f"{numba.__version__} {sys.version}\n{HEADER}{source}".encode()).hexdigest()[:20]
 
 
 def compile_source(name: str, source: str, n_args: int, warm: tuple | None = None):
@@ -137,8 +144,7 @@ def compile_source(name: str, source: str, n_args: int, warm: tuple | None = Non
     except ImportError:
         return None, "numba not installed"
     batch = warm is not None
-    header = "from math import sin, cos\n\n\n"
-    text = (header + source).encode()
+    text = (HEADER + source).encode()
     modname = kernel_module_name(source)
     try:
         d, why = trusted_cache_dir()
@@ -163,7 +169,7 @@ def compile_source(name: str, source: str, n_args: int, warm: tuple | None = Non
                 spec.loader.exec_module(mod)
             fn, where = numba.njit(cache=True, nogil=batch)(getattr(mod, name)), f"cached in {d}"
         else:
-            ns = {"sin": math.sin, "cos": math.cos}
+            ns = {"sin": math.sin, "cos": math.cos, "np": np}
             exec(compile(source, f"<ledyn jit {name}>", "exec"), ns)
             fn, where = numba.njit(nogil=batch)(ns[name]), f"not cached ({why})"
         fn(*(warm if batch else [0.0] * n_args))       # numba compiles (or loads) on the first call

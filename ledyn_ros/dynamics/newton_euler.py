@@ -78,6 +78,21 @@ def _const_mat(M):
     return tuple(tuple(float(x) for x in row) for row in np.asarray(M)[:3, :3])
 
 
+ROUNDING = 1e-15   # |x| below this in a fixed rotation is cos(±π/2)'s rounding (6.1e-17), not data
+
+
+def _rotation_consts(M):
+    """The fixed rotation M's entries as constants, those within ``ROUNDING`` of 0 or ±1 made exact:
+    an rpy of ±π/2 (or a product of such) gives entries like cos(π/2) = 6.1e-17, which would keep
+    every product with them in the kernel; taken as 0 the symbolic pass folds them away (Panda's
+    split: 1634 operations instead of 2030). The change is below the rounding of the entries
+    themselves, so the torques move by rounding only (tested against Pinocchio, which keeps them)."""
+    R = np.array(np.asarray(M, dtype=float)[:3, :3])
+    for exact in (0.0, 1.0, -1.0):
+        R[np.abs(R - exact) < ROUNDING] = exact
+    return _const_mat(R)
+
+
 def _const_vec(v):
     return tuple(float(x) for x in np.asarray(v)[:3])
 
@@ -165,7 +180,7 @@ def _joint_motion(joint, qi, before=None):
                              for col in range(3)) for r in range(3))
         pm = (0.0, 0.0, 0.0)
     pre = np.asarray(joint.pre, dtype=float) if before is None else np.asarray(before) @ joint.pre
-    pre_R, pre_p = _const_mat(pre), _const_vec(pre[:3, 3])
+    pre_R, pre_p = _rotation_consts(pre), _const_vec(pre[:3, 3])
     return _mm(pre_R, Rm), _add(_mv(pre_R, pm), pre_p)
 
 

@@ -16,6 +16,8 @@ import numpy as np
 
 from . import jit
 
+BATCH_CHUNK = 64   # states per pass of a compiled batch (see Kernel.batch_source)
+
 _CONST, _INPUT, _ADD, _SUB, _MUL, _NEG, _SIN, _COS = range(8)
 
 
@@ -164,7 +166,8 @@ class Kernel:
         self.name = name
         self.input_names = list(graph.inputs)
         self.groups = groups
-        self._lines, self._results, self.n_ops = _emit(graph, [graph.value(o) for o in outputs])
+        self._graph, self._outputs = graph, [graph.value(o) for o in outputs]
+        self._lines, self._results, self.n_ops = _emit(graph, self._outputs)
         size = len(self._results) // groups
         ret = ", ".join(self._results) if groups == 1 else ", ".join(
             "(" + ", ".join(self._results[g * size:(g + 1) * size]) + ",)" for g in range(groups))
@@ -221,38 +224,88 @@ class Kernel:
                 self._batch = fn if fn is not None else False
             return self._batch or None
 
+    def batch_scratch_bytes(self, arrays: int, width: int) -> int:
+        """The scratch memory of :meth:`batch_source`'s code per thread: its three tables of one
+        chunk (numba allocates them outside Python's allocator, where tracemalloc cannot see)."""
+        rows = arrays * width + len(_trig_nodes(self._graph, self._outputs)) + len(self._results)
+        return rows * BATCH_CHUNK * 8
+
     def batch_source(self, arrays: int, width: int) -> str:
-        """Source of ``batch_<name>(a0, ..., c, out, lo, hi)``: this kernel's straight-line code for
-        the states lo <= s < hi of a batch, input k·width + j read from a_k[s, j] (``arrays``
-        arrays of shape (N, width)), the inputs after those from the vector c, output g·size + j
-        written to out[g, s, j] (out of shape (groups, N, size)). Compiled without the GIL, so
-        threads run it on disjoint ranges of states on every core."""
+        """Source of ``batch_<name>(a0, ..., c, out, lo, hi)``: this kernel's operations for the
+        states lo <= s < hi of a batch, input k·width + j read from a_k[s, j] (``arrays`` arrays
+        of shape (N, width)), the inputs after those from the vector c, output g·size + j written
+        to out[g, s, j] (out of shape (groups, N, size)). Compiled without the GIL, so threads run
+        it on disjoint ranges of states on every core.
+
+        It works through ``BATCH_CHUNK`` states at a time in three loops over the chunk: (1) the
+        inputs copied into the columns of a small table, and every sin and cos of the kernel
+        evaluated (libm calls, which keep a loop scalar); (2) the rest of the kernel -- nothing
+        but + - * on the table's columns, one state per iteration, which the compiler turns into
+        SIMD code over several states at once; (3) the outputs copied from their columns into
+        ``out``. Each value is the same IEEE operation on the same operands as in the one-state
+        kernel, so the results are bit for bit its own. Scratch: the three tables of one chunk
+        per thread (a few tens of kB), whatever N is."""
         n_state = arrays * width
         size = len(self._results) // self.groups
+        n_out = len(self._results)
         arr = [f"a{k}" for k in range(arrays)]
+        trig = _trig_nodes(self._graph, self._outputs)
+        t_lines, t_results, _ = _emit(self._graph, [Sym(self._graph, i) for i in trig])
+        b_lines, b_results, _ = _emit(self._graph, self._outputs,
+                                      leaves={i: f"t{k}" for k, i in enumerate(trig)})
+        state = self.input_names[:n_state]
         lines = [f"def batch_{self.name}({', '.join(arr)}, c, out, lo, hi):"]
         lines += [f"    {nm} = c[{i}]" for i, nm in enumerate(self.input_names[n_state:])]
-        lines.append("    for s in range(lo, hi):")
-        lines += [f"        {nm} = {arr[i // width]}[s, {i % width}]"
-                  for i, nm in enumerate(self.input_names[:n_state])]
-        lines += ["    " + line for line in self._lines]
-        lines += [f"        out[{k // size}, s, {k % size}] = {expr}" for k, expr in enumerate(self._results)]
+        lines += [f"    in_ = np.empty(({max(1, n_state)}, {BATCH_CHUNK}))",
+                  f"    trig_ = np.empty(({max(1, len(trig))}, {BATCH_CHUNK}))",
+                  f"    out_ = np.empty(({max(1, n_out)}, {BATCH_CHUNK}))",
+                  f"    for s0_ in range(lo, hi, {BATCH_CHUNK}):",
+                  f"        cnt_ = min({BATCH_CHUNK}, hi - s0_)",
+                  "        for s in range(cnt_):"]
+        lines += [f"            {nm} = {arr[i // width]}[s0_ + s, {i % width}]" for i, nm in enumerate(state)]
+        lines += [f"            in_[{i}, s] = {nm}" for i, nm in enumerate(state)]
+        lines += ["        " + line for line in t_lines]
+        lines += [f"            trig_[{k}, s] = {expr}" for k, expr in enumerate(t_results)]
+        lines.append("        for s in range(cnt_):")
+        lines += [f"            {nm} = in_[{i}, s]" for i, nm in enumerate(state)]
+        lines += [f"            t{k} = trig_[{k}, s]" for k in range(len(trig))]
+        lines += ["        " + line for line in b_lines]
+        lines += [f"            out_[{k}, s] = {expr}" for k, expr in enumerate(b_results)]
+        lines.append("        for s in range(cnt_):")
+        lines += [f"            out[{k // size}, s0_ + s, {k % size}] = out_[{k}, s]" for k in range(n_out)]
         return "\n".join(lines) + "\n"
 
 
-def _emit(graph: Graph, outputs, max_depth: int = 12):
+def _args_of(nodes, i):
+    op, a, b = nodes[i]
+    if op in (_ADD, _SUB, _MUL):
+        return (a, b)
+    if op in (_NEG, _SIN, _COS):
+        return (a,)
+    return ()
+
+
+def _trig_nodes(graph: Graph, outputs) -> list:
+    """The sin and cos nodes ``outputs`` depend on, in graph order."""
+    nodes, seen, stack = graph.nodes, set(), [o.i for o in outputs]
+    while stack:
+        i = stack.pop()
+        if i not in seen:
+            seen.add(i)
+            stack += _args_of(nodes, i)
+    return sorted(i for i in seen if nodes[i][0] in (_SIN, _COS))
+
+
+def _emit(graph: Graph, outputs, max_depth: int = 12, leaves: dict | None = None):
     """The body's lines (4 spaces in), each output's expression, the operation count: dead nodes
     dropped, single-use nodes inlined into their user (fewer loads and stores per operation),
-    registers reused once a value is dead."""
+    registers reused once a value is dead. ``leaves``: nodes taken as given, by the name of the
+    variable holding them (what they depend on is not emitted for them)."""
     nodes = graph.nodes
+    leaves = leaves or {}
 
     def args_of(i):
-        op, a, b = nodes[i]
-        if op in (_ADD, _SUB, _MUL):
-            return (a, b)
-        if op in (_NEG, _SIN, _COS):
-            return (a,)
-        return ()
+        return () if i in leaves else _args_of(nodes, i)
 
     needed = set()
     stack = [o.i for o in outputs]
@@ -267,7 +320,7 @@ def _emit(graph: Graph, outputs, max_depth: int = 12):
         for a in args_of(i):
             users[a].append(i)
     pinned = {o.i for o in outputs}
-    leaf = {i for i in order if nodes[i][0] in (_CONST, _INPUT)}
+    leaf = {i for i in order if nodes[i][0] in (_CONST, _INPUT) or i in leaves}
 
     # inline a node into its only user, unless it is an output, a leaf, or would nest too deep
     depth: dict[int, int] = {}
@@ -298,6 +351,9 @@ def _emit(graph: Graph, outputs, max_depth: int = 12):
     n_ops = 0
     for i in order:
         op, a, b = nodes[i]
+        if i in leaves:
+            text[i] = leaves[i]
+            continue
         if op == _CONST:
             text[i] = repr(a) if a >= 0 else f"({a!r})"
             continue
