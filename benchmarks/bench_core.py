@@ -13,9 +13,10 @@
    every core, and the numpy one -- against a Python loop over Pinocchio's split (timed on a
    subset, per state), alternating rounds, medians; the peak memory each adds beyond its inputs
    and outputs; for the PUMA 560, the Stanford arm, a 7-joint URDF arm (Panda) and a 20-joint
-   chain with skewed axes.
-3. Compile cost: the node's start (``OneState.compile()``) in a new process on a fresh cache
-   folder, and again on the filled one.
+   tree (PR2, with its 10 mimic joints; ``chain<n>`` gives a serial arm with skewed axes). Each
+   arm's compiled batch is checked against the one-state kernels and Pinocchio first.
+3. Compile cost as a stranger meets it: a user's script in a new process with a new, empty HOME
+   (fresh cache), then again on the cache it filled, several rounds, medians.
 4. Table 1's analogue: the report's Lagrange-Euler terms, case I and II.
 Writes benchmarks/results/core.json.
 """
@@ -25,6 +26,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import statistics
 import subprocess
 import sys
@@ -137,35 +139,64 @@ def skew_chain_urdf(n: int) -> str:
     return f'<robot name="skew{n}">' + "".join(links + joints) + "</robot>"
 
 
+def robot_text(rel: str) -> str:
+    """A URDF of the pinned example-robot-data wheel."""
+    import importlib.metadata
+    robots = importlib.metadata.distribution("example-robot-data").locate_file(
+        "cmeel.prefix/share/example-robot-data/robots")
+    return (Path(robots) / rel).read_text()
+
+
 def arm_model(arm: str):
     """The report's arms by name; "panda" (the 7-joint arm of the pinned example-robot-data,
-    link0 to link8); "chain<n>" (:func:`skew_chain_urdf`)."""
-    if arm == "panda":
-        import importlib.metadata
-        import warnings
-        robots = importlib.metadata.distribution("example-robot-data").locate_file(
-            "cmeel.prefix/share/example-robot-data/robots")
+    link0 to link8); "pr2" (the whole PR2 tree of example-robot-data: 20 joints -- torso, head,
+    two arms, grippers, casters -- and 10 mimic joints of the grippers, 30 bodies); "chain<n>"
+    (:func:`skew_chain_urdf`)."""
+    import warnings
+    if arm in ("panda", "pr2"):
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")             # the fingers held rigid: listed in a warning
-            return load_model((Path(robots) / "panda_description/urdf/panda.urdf").read_text(),
-                              root="panda_link0", tip="panda_link8")
+            warnings.simplefilter("ignore")             # held fingers, PR2's sensor links: listed in warnings
+            if arm == "pr2":
+                return load_model(robot_text("pr2_description/urdf/pr2.urdf"))
+            return load_model(robot_text("panda_description/urdf/panda.urdf"), root="panda_link0", tip="panda_link8")
     if arm.startswith("chain"):
         return load_model(skew_chain_urdf(int(arm[5:])))
     return load_model(arm)
 
 
+def pin_for(arm, model):
+    """(pm, pd, state, order): Pinocchio's model of ``arm``, ``state(q, qd, qdd)`` giving its
+    arguments for one of our states, and where our joints are in its torques. The PR2 tree: the
+    URDF itself with Pinocchio's own mimic joints (so both compute the same 20 torques), continuous
+    joints as (cos, sin); every other arm: its URDF export."""
+    if arm != "pr2":
+        pm, pd = pin_setup(model)
+        return pm, pd, lambda q, qd, qdd: (q, qd, qdd), list(range(model.n))
+    from bench_trees import pin_state
+    pm = pin.buildModelFromXML(robot_text("pr2_description/urdf/pr2.urdf"), mimic=True)
+    order = [pm.joints[pm.getJointId(nm)].idx_v for nm in model.joint_names]
+    return pm, pm.createData(), lambda q, qd, qdd: pin_state(model, pm, q, qd, qdd)[:3], order
+
+
+def load():
+    """The 1-minute load average now (the machine is shared: recorded beside every figure)."""
+    return float(Path("/proc/loadavg").read_text().split()[0])
+
+
 def batch(arm, N, loop_n, rounds):
     """``split_torques`` over N states -- the compiled batch (every core) and the numpy one
     (LEDYN_JIT=off) -- against a Python loop over Pinocchio's three calls (per state, over
-    ``loop_n`` states), in alternating rounds; medians of the per-round ratios."""
+    ``loop_n`` states), in alternating rounds; medians of the per-round ratios. The compiled batch
+    is checked against the one-state kernels (bit for bit) and Pinocchio (1e-9) before timing."""
     model = arm_model(arm)
     k = kernels(model)
     t0 = time.perf_counter()
     k.split.batch_compiled(3, model.n)
     compile_s = time.perf_counter() - t0
-    pm, pd = pin_setup(model)
+    pm, pd, pin_args, order = pin_for(arm, model)
     rng = np.random.default_rng(2)
     Q, QD, QDD = rng.uniform(-1, 1, size=(3, N, model.n))
+    states = [pin_args(Q[i], QD[i], QDD[i]) for i in range(loop_n)]
 
     def ours(jit_mode):
         os.environ["LEDYN_JIT"] = jit_mode
@@ -176,15 +207,27 @@ def batch(arm, N, loop_n, rounds):
         finally:
             os.environ.pop("LEDYN_JIT")
 
-    t_loop, t_jit, t_np = [], [], []
+    os.environ["LEDYN_JIT"] = "always"
+    m = min(4096, loop_n)
+    got = split_torques(model, Q[:m], QD[:m], QDD[:m])
+    os.environ.pop("LEDYN_JIT")
+    one = OneState(model)
+    one.compile()
+    for i in (0, 1, m // 2, m - 1):
+        assert one.split(Q[i].tolist(), QD[i].tolist(), QDD[i].tolist()).total == tuple(got.total[i].tolist())
+        ref = np.asarray(pin_split(pm, pd, *states[i])[3])[order]
+        assert np.abs(got.total[i] - ref).max() <= 1e-9 * np.abs(ref).max()
+    t_loop, t_jit, t_np, loads = [], [], [], []
     for _ in range(rounds):
+        loads.append(load())
         t0 = time.perf_counter()
-        for i in range(loop_n):
-            pin_split(pm, pd, Q[i], QD[i], QDD[i])
+        for a in states:
+            pin_split(pm, pd, *a)
         t_loop.append((time.perf_counter() - t0) / loop_n)
         t_jit.append(ours("always"))
         t_np.append(ours("off"))
-    # memory: what each call allocates beyond its four (N, n) outputs
+    # memory: what each call allocates beyond its four (N, n) outputs (Python's allocator; the
+    # compiled batch's tables of one chunk per thread are numba's, counted from the kernel)
     scratch = {}
     for jit_mode in ("always", "off"):
         os.environ["LEDYN_JIT"] = jit_mode
@@ -197,42 +240,78 @@ def batch(arm, N, loop_n, rounds):
         del out
     med = statistics.median
     us = med(t_jit) * 1e6
-    return {"arm": arm, "n": model.n, "N": N, "threads": jit.threads(), "split_ops": k.split.n_ops,
-            "compile_batch_s": compile_s, "kernels": k.split.batch_jit_status,
+    return {"arm": arm, "n": model.n, "bodies": len(model.joints), "N": N, "threads": jit.threads(),
+            "split_ops": k.split.n_ops, "compile_batch_s": compile_s, "kernels": k.split.batch_jit_status,
             "ours_us_per_state": us, "numpy_us_per_state": med(t_np) * 1e6,
             "pinocchio_loop_us_per_state": med(t_loop) * 1e6,
             "speedup": med([a / b for a, b in zip(t_loop, t_jit)]),
             "speedup_numpy": med([a / b for a, b in zip(t_loop, t_np)]),
             "ns_per_op_per_thread": us * 1e3 * jit.threads() / k.split.n_ops,
-            "scratch_MB": scratch["always"], "scratch_numpy_MB": scratch["off"],
-            "outputs_MB": 4 * N * model.n * 8 / 2 ** 20}
+            "scratch_MB": scratch["always"] + jit.threads() * k.split.batch_scratch_bytes(3, model.n) / 2 ** 20,
+            "scratch_numpy_MB": scratch["off"], "outputs_MB": 4 * N * model.n * 8 / 2 ** 20,
+            "loadavg": loads, "rounds": {"pinocchio_loop_us": [t * 1e6 for t in t_loop],
+                                         "compiled_us": [t * 1e6 for t in t_jit], "numpy_us": [t * 1e6 for t in t_np]}}
 
 
 COMPILE_CHILD = """
-import json, sys, time
-sys.path.insert(0, {here!r})
-from bench_core import arm_model
-from ledyn_ros.dynamics import OneState
-model = arm_model({arm!r})
-one = OneState(model)
+import json, time
 t0, c0 = time.perf_counter(), time.process_time()
+import warnings
+from ledyn_ros.dynamics import OneState, load_model
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    model = load_model({source!r}, **{options!r})
+one = OneState(model)
+t1, c1 = time.perf_counter(), time.process_time()
 status = one.compile()
-print(json.dumps({{"seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - c0,
-                  "status": status, "compiled": one.compiled}}))
+print(json.dumps({{"compile_s": time.perf_counter() - t1, "compile_cpu_s": time.process_time() - c1,
+                  "before_s": t1 - t0, "before_cpu_s": c1 - c0, "status": status, "compiled": one.compiled}}))
 """
 
 
-def compile_cost(arm, cache):
-    """The node's start for ``arm``: OneState.compile() (both one-state kernels) in a new process
-    on a fresh cache folder, then in another process on the filled one."""
-    out = {"arm": arm}
-    for label in ("fresh_cache", "warm_cache"):
-        env = dict(os.environ, LEDYN_CACHE_DIR=str(cache / arm))
-        r = subprocess.run([sys.executable, "-c", COMPILE_CHILD.format(here=str(Path(__file__).parent), arm=arm)],
-                           capture_output=True, text=True, env=env, timeout=900, check=True)
-        res = json.loads(r.stdout.strip().splitlines()[-1])
-        assert res["compiled"], res["status"]
-        out[label + "_s"], out[label + "_cpu_s"] = res["seconds"], res["cpu_seconds"]
+def compile_source_of(arm):
+    """What a user's script passes to load_model for ``arm``: a name, or a URDF's text and options."""
+    if arm == "panda":
+        return robot_text("panda_description/urdf/panda.urdf"), {"root": "panda_link0", "tip": "panda_link8"}
+    if arm == "pr2":
+        return robot_text("pr2_description/urdf/pr2.urdf"), {}
+    return arm, {}
+
+
+def compile_cost(arm, rounds):
+    """The node's start for ``arm`` as a stranger would see it: a new process of a user's script
+    (import, load_model, OneState.compile() -- both one-state kernels) with a new, empty HOME (so
+    an empty ~/.cache), then the same script again on the cache it filled; ``rounds`` times, each
+    with a new HOME. Wall clock and CPU of the whole process (from the parent: start to exit) and
+    of compile() alone (from the child); medians, every round kept."""
+    here = Path(__file__).resolve().parents[1]
+    source, options = compile_source_of(arm)
+    code = COMPILE_CHILD.format(source=source, options=options)
+    env0 = {k: v for k, v in os.environ.items()
+            if k not in ("LEDYN_CACHE_DIR", "XDG_CACHE_HOME", "NUMBA_CACHE_DIR", "LEDYN_JIT")}
+    env0["PYTHONPATH"] = str(here)
+    runs = {"fresh_cache": [], "warm_cache": []}
+    for _ in range(rounds):
+        with tempfile.TemporaryDirectory() as home:
+            env = dict(env0, HOME=home)
+            for label in ("fresh_cache", "warm_cache"):
+                ld = load()
+                ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+                t0 = time.perf_counter()
+                r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                                   timeout=1800, check=True, cwd=home)
+                wall = time.perf_counter() - t0
+                ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+                res = json.loads(r.stdout.strip().splitlines()[-1])
+                assert res["compiled"] and f"cached in {home}" in res["status"], res["status"]
+                res.update(process_s=wall, process_cpu_s=(ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime),
+                           loadavg=ld)
+                runs[label].append(res)
+    out = {"arm": arm, "rounds": runs}
+    for label, rs in runs.items():
+        for key in ("compile_s", "compile_cpu_s", "process_s", "process_cpu_s"):
+            out[f"{label}_{key}"] = statistics.median(r[key] for r in rs)
+        out[f"{label}_loadavg"] = [r["loadavg"] for r in rs]
     return out
 
 
@@ -244,8 +323,9 @@ def main():
     chosen = args.arms.split(",") if args.arms else None
     # one-state blocks of ~0.2-2 ms, each shorter than a time slice: on a loaded machine a preemption
     # spoils a few blocks (the median ignores them), not the long block of the slower side
-    blocks, calls, N, loop_n, rounds = (21, 200, 20_000, 2_000, 3) if args.quick else (101, 200, 1_000_000, 20_000, 3)
-    res = {"python": platform.python_version(), "numpy": np.__version__, "pinocchio": pin.__version__,
+    blocks, calls, N, loop_n, rounds, compile_rounds = ((21, 200, 20_000, 2_000, 3, 1) if args.quick
+                                                        else (101, 200, 1_000_000, 20_000, 5, 5))
+    res = {"loadavg_at_start": Path("/proc/loadavg").read_text().split()[:3], "python": platform.python_version(), "numpy": np.__version__, "pinocchio": pin.__version__,
            "single": [], "batch": []}
     res["single_total"] = []
     for title, key, total_only in (("all three parts + total, against Pinocchio's three calls", "single", False),
@@ -264,22 +344,24 @@ def main():
           "loop over Pinocchio's three calls (µs per state, medians of alternating rounds)")
     print(f"{'arm':9s} {'n':>3s} {'ops':>5s} {'ours':>7s} {'numpy':>7s} {'pin loop':>9s} {'speedup':>8s} "
           f"{'numpy':>7s} {'ns/op/thr':>9s} {'scratch MB':>10s} {'numpy MB':>9s} {'compile s':>9s}")
-    for arm in chosen or ("puma560", "stanford", "panda", "chain20"):
+    for arm in chosen or ("puma560", "stanford", "panda", "pr2"):
         r = batch(arm, N, loop_n, rounds)
         res["batch"].append(r)
         print(f"{arm:9s} {r['n']:3d} {r['split_ops']:5d} {r['ours_us_per_state']:7.3f} {r['numpy_us_per_state']:7.3f} "
               f"{r['pinocchio_loop_us_per_state']:9.3f} {r['speedup']:8.1f} {r['speedup_numpy']:7.1f} "
               f"{r['ns_per_op_per_thread']:9.2f} {r['scratch_MB']:10.1f} {r['scratch_numpy_MB']:9.1f} "
               f"{r['compile_batch_s']:9.1f}")
-    print("\nCompile cost: OneState.compile() (split + total) in a new process, fresh cache, then warm "
-          "(wall clock; CPU of the process)")
+    print(f"\nCompile cost: a user's script (import, load_model, OneState.compile()) in a new process with a "
+          f"new HOME, then again on the cache it filled; medians of {compile_rounds} rounds "
+          "(wall clock, CPU; the whole process and compile() alone)")
     res["compile"] = []
-    with tempfile.TemporaryDirectory() as cache:
-        for arm in chosen or ("puma560", "panda"):
-            r = compile_cost(arm, Path(cache))
-            res["compile"].append(r)
-            print(f"{arm:9s} fresh {r['fresh_cache_s']:6.2f} s (CPU {r['fresh_cache_cpu_s']:5.2f} s)   "
-                  f"warm {r['warm_cache_s']:6.2f} s (CPU {r['warm_cache_cpu_s']:5.2f} s)")
+    for arm in chosen or ("puma560", "panda"):
+        r = compile_cost(arm, compile_rounds)
+        res["compile"].append(r)
+        for label in ("fresh_cache", "warm_cache"):
+            print(f"{arm:9s} {label:11s} process {r[label + '_process_s']:6.2f} s (CPU {r[label + '_process_cpu_s']:5.2f} s)"
+                  f"   compile() {r[label + '_compile_s']:6.2f} s (CPU {r[label + '_compile_cpu_s']:5.2f} s)"
+                  f"   load {r[label + '_loadavg']}")
     t = table1_timing(repeats=500 if args.quick else 3000)
     res["table1"] = t
     print("\nTable 1 analogue (Stanford, one state): "
