@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 import robot_bags as rb
+from object_storage import AWS_UNSET, aws_test_env, moto_server
 from ledyn_ros.analysis import cli
 from ledyn_ros.bags.locations import BagRef, expand_bags, parse_storage_options
 from ledyn_ros.bags.reader import BagError
@@ -266,28 +267,11 @@ def aws_env(tmp_path_factory):
     """Dummy credentials only; no profile file of this machine, no EC2 metadata lookups."""
     home = tmp_path_factory.mktemp("aws")
     with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("AWS_ACCESS_KEY_ID", "testing")
-        mp.setenv("AWS_SECRET_ACCESS_KEY", "testing")
-        mp.setenv("AWS_DEFAULT_REGION", "us-east-1")
-        mp.setenv("AWS_EC2_METADATA_DISABLED", "true")
-        mp.setenv("AWS_CONFIG_FILE", str(home / "config"))
-        mp.setenv("AWS_SHARED_CREDENTIALS_FILE", str(home / "credentials"))
-        for k in ("AWS_PROFILE", "AWS_SESSION_TOKEN", "AWS_ENDPOINT_URL", "AWS_ENDPOINT_URL_S3"):
+        for k, v in aws_test_env(home).items():
+            mp.setenv(k, v)
+        for k in AWS_UNSET:
             mp.delenv(k, raising=False)
         yield home
-
-
-@contextlib.contextmanager
-def moto_server():
-    from moto.server import ThreadedMotoServer
-    server = ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
-    server.start()
-    try:
-        host, port = server.get_host_and_port()
-        assert host == "127.0.0.1"
-        yield f"http://{host}:{port}"
-    finally:
-        server.stop()
 
 
 def s3fs_for(endpoint, **kw):
@@ -390,7 +374,7 @@ def s3_with_auth(aws_env, fleet):
     """Its own moto server that checks credentials: a user 'reader' with an access key, then every
     request authenticated (moto's reset-auth)."""
     import boto3
-    with moto_server() as endpoint:
+    with moto_server(reset=False) as endpoint:                   # the s3 fixture's buckets stay
         iam = boto3.client("iam", endpoint_url=endpoint)
         iam.create_user(UserName="reader")
         key = iam.create_access_key(UserName="reader")["AccessKey"]
@@ -475,3 +459,56 @@ def test_gcs_tables_are_byte_identical_to_the_local_bags(gcs, fleet, tmp_path, c
     rc, _, err = tables(["gs://no-such-bucket/x/", "--storage-options", f"endpoint_url={gcs}",
                          "--storage-options", "token=anon"], tmp_path / "missing", capsys)
     assert rc == 1 and "ledyn_tables: gs://no-such-bucket/x/: no such bucket 'no-such-bucket'" in err, err
+
+
+# ---- memory: a remote MCAP streams in blocks -------------------------------------------------------
+def big_mcap(path: Path, total: int, message: int = 64 * 1024) -> int:
+    """An MCAP of ``total`` bytes of incompressible messages (1 MiB chunks); returns the count."""
+    from mcap.writer import CompressionType, Writer
+    rng = np.random.default_rng(3)
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=2**20, compression=CompressionType.NONE)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema("test_msgs/msg/Blob", "ros2msg", b"uint8[] data")
+        cid = w.register_channel("/blob", "cdr", sid)
+        n = total // message
+        for i in range(n):
+            w.add_message(cid, log_time=i * 1000, publish_time=i * 1000, data=rng.bytes(message))
+        w.finish()
+    return n
+
+
+MEMORY_PROBE = """
+import json, sys, tracemalloc
+from ledyn_ros.bags.locations import expand_bags
+from ledyn_ros.bags.sources import open_bag
+ref = expand_bags([sys.argv[1]], {"endpoint_url": sys.argv[2]})[0]
+stream = open_bag(ref)
+tracemalloc.start()
+count = sum(1 for _ in stream.messages())
+streamed = tracemalloc.get_traced_memory()[1]
+tracemalloc.stop()
+tracemalloc.start()
+with ref.open() as f:
+    size = len(f.read())
+held = tracemalloc.get_traced_memory()[1]
+print(json.dumps({"count": count, "complete": stream.report.complete, "streamed": streamed, "held": held,
+                  "size": size, "data_size": ref.data_size}))
+"""
+
+
+def test_s3_mcap_memory_stays_bounded_by_the_block_size(s3, aws_env, tmp_path):
+    """Streaming a 48 MiB MCAP from S3 holds a few blocks at a time (tracemalloc's peak in a process
+    of its own: the server's memory is not counted), not the bag; control: reading it whole does."""
+    import subprocess
+    from ledyn_ros.bags.locations import BLOCK_SIZE
+    path = tmp_path / "big.mcap"
+    n = big_mcap(path, 48 * 2**20)
+    s3fs_for(s3).put_file(str(path), "fleet/big/big.mcap")
+    out = subprocess.run([sys.executable, "-c", MEMORY_PROBE, "s3://fleet/big/big.mcap", s3], capture_output=True,
+                         text=True, timeout=600, env=dict(os.environ))
+    assert out.returncode == 0, out.stderr[-3000:]
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    assert r["count"] == n and r["complete"] and r["size"] == r["data_size"] == path.stat().st_size
+    assert r["held"] > r["size"] > 12 * BLOCK_SIZE                   # the control sees a whole bag
+    assert r["streamed"] < 5 * BLOCK_SIZE, f"peak {r['streamed'] / 2**20:.1f} MiB streaming a 48 MiB bag"

@@ -13,6 +13,9 @@ fence gives the test options (shell words):
     <!-- doc-test: by=test_live.py -->                          run (as written, parsed from the doc
                                                                  with ``doc_block``) by that test file,
                                                                  which checks more than exit codes
+    <!-- doc-test: fixture=s3 -->                              the block's commands run with a server
+                                                                 of FIXTURES on loopback, its address
+                                                                 in the environment (S3_ENDPOINT_URL)
 
 ``make test`` is this suite itself: it is not run again, ``make -n test`` must show it running
 pytest over test/. Every other code block needs a tag (``text``, ``python``, ``yaml``…), and an
@@ -20,12 +23,14 @@ indented code block is refused: a command can only be shown in a way this test r
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import shlex
 import shutil
 import signal
 import subprocess
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -36,7 +41,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ["README.md", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "doc").glob("*.md"))]
 SUITE = "make test"
-OPTIONS = {"until", "timeout", "replace", "with", "by"}
+OPTIONS = {"until", "timeout", "replace", "with", "by", "fixture"}
 SHELL_TAGS = {"sh", "bash", "shell", "console", "zsh", "shell-session"}
 FENCE = re.compile(r"^(```+|~~~+)(.*)$")
 ANNOTATION = re.compile(r"^<!--\s*doc-test:(.*?)-->\s*$")
@@ -112,6 +117,8 @@ def parse_options(text: str) -> dict:
         raise ValueError("doc-test: replace= and with= go together")
     if "timeout" in options:
         float(options["timeout"])
+    if "fixture" in options and options["fixture"] not in FIXTURES:
+        raise ValueError(f"doc-test: fixture={options['fixture']!r}: expected one of {sorted(FIXTURES)}")
     if "by" in options and len(options) > 1:
         raise ValueError("doc-test: by= stands alone (the test named runs the block its own way)")
     return options
@@ -130,6 +137,17 @@ def commands_of(body: list[str]) -> list[str]:
     if current:
         commands.append(current.rstrip("\n"))
     return commands
+
+
+@contextlib.contextmanager
+def s3_fixture():
+    """moto's S3 server on 127.0.0.1 with dummy AWS credentials: the environment of the commands."""
+    from object_storage import AWS_UNSET, aws_test_env, moto_server
+    with tempfile.TemporaryDirectory(prefix="doc_s3_") as home, moto_server() as endpoint:
+        yield {**aws_test_env(Path(home)), "S3_ENDPOINT_URL": endpoint}, AWS_UNSET
+
+
+FIXTURES = {"s3": s3_fixture}       # name -> context manager yielding (environment to add, names to unset)
 
 
 def all_blocks():
@@ -175,6 +193,24 @@ def test_by_names_the_test_that_runs_a_block_and_stands_alone():
     assert all("by" not in b.options for b in RUN_HERE)
 
 
+def test_a_fixture_is_one_this_test_has():
+    assert parse_options("fixture=s3 timeout=60") == {"fixture": "s3", "timeout": "60"}
+    with pytest.raises(ValueError, match="fixture='ftp'"):
+        parse_options("fixture=ftp")
+
+
+def test_the_s3_fixture_serves_on_loopback_and_stops():
+    import urllib.error
+    import urllib.request
+    with s3_fixture() as (env, unset):
+        url = env["S3_ENDPOINT_URL"]
+        assert url.startswith("http://127.0.0.1:") and env["AWS_EC2_METADATA_DISABLED"] == "true"
+        assert "AWS_PROFILE" in unset
+        urllib.request.urlopen(f"{url}/moto-api/").close()             # it answers
+    with pytest.raises(urllib.error.URLError):                         # and is gone after
+        urllib.request.urlopen(f"{url}/moto-api/", timeout=30)
+
+
 def test_the_scanner_finds_what_it_must():
     text = "\n".join([
         "intro", "", "    ledyn_tables bags/x", "", "```", "make demo", "```", "", "```bash", "ls", "```",
@@ -205,8 +241,11 @@ def scratch(tmp_path_factory):
     return dst
 
 
-def run_command(command: str, cwd: Path, until: str | None, timeout: float) -> tuple[int, str]:
+def run_command(command: str, cwd: Path, until: str | None, timeout: float,
+                extra_env: tuple[dict, tuple] = ({}, ())) -> tuple[int, str]:
     env = dict(os.environ, PATH=f"{cwd / '.venv' / 'bin'}{os.pathsep}{os.environ.get('PATH', '')}")
+    add, unset = extra_env
+    env = {k: v for k, v in {**env, **add}.items() if k not in unset}
     proc = subprocess.Popen(["bash", "-c", command], cwd=cwd, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, errors="replace", start_new_session=True)
     out, seen = [], threading.Event()
@@ -260,6 +299,12 @@ def test_doc_command_runs_as_written(block, scratch):
     if os.environ.get("LEDYN_IN_NETNS") != "1":
         pytest.fail("the docs' commands start ROS processes: run this test inside scripts/netns-run (make test)")
     opts = block.options
+    with FIXTURES[opts["fixture"]]() if "fixture" in opts else contextlib.nullcontext(({}, ())) as extra_env:
+        run_block(block, scratch, extra_env)
+
+
+def run_block(block, scratch, extra_env) -> None:
+    opts = block.options
     for command in block.commands:
         if shlex.split(command, comments=True) == SUITE.split():
             dry = subprocess.run(["make", "-n", "test"], cwd=scratch, capture_output=True, text=True, timeout=60)
@@ -268,7 +313,7 @@ def test_doc_command_runs_as_written(block, scratch):
         run = command.replace(opts["replace"], opts["with"]) if "replace" in opts else command
         key = (tuple(shlex.split(run, comments=True)), opts.get("until"))
         if key not in _RAN:
-            _RAN[key] = run_command(run, scratch, opts.get("until"), float(opts.get("timeout", 600)))
+            _RAN[key] = run_command(run, scratch, opts.get("until"), float(opts.get("timeout", 600)), extra_env)
         rc, out = _RAN[key]
         assert rc == 0, f"{block.id}: `{run}` exited {rc}:\n{out[-4000:]}"
         assert "Traceback" not in out, f"{block.id}: `{run}`:\n{out[-4000:]}"
