@@ -303,6 +303,10 @@ def test_row_groups_and_memory_are_bounded(tmp_path, rng):
     assert meta.num_rows == n * N * blocks
     assert meta.num_row_groups >= n * N * blocks // parquet.ROW_GROUP_ROWS
     assert all(meta.row_group(k).num_rows <= parquet.ROW_GROUP_ROWS for k in range(meta.num_row_groups))
+    names = [meta.schema.column(k).name for k in range(meta.num_columns)]
+    enc = {name: meta.row_group(0).column(k).encodings for k, name in enumerate(names)}
+    assert all("BYTE_STREAM_SPLIT" in enc[c] for c in parquet.BYTE_STREAM_SPLIT), enc
+    assert all("RLE_DICTIONARY" in enc[c] for c in parquet.DICTIONARY) and "RLE_DICTIONARY" not in enc["q"]
     # what is held while writing: about a row group of columns (and one block's input), not the part
     one_group = parquet.ROW_GROUP_ROWS * len(parquet.SCHEMA) * 8
     assert peak < 3 * one_group < meta.num_rows * len(parquet.SCHEMA) * 8 / 2, (peak, one_group)

@@ -58,6 +58,12 @@ COMPRESSION = "zstd"
 _STR = pa.dictionary(pa.int32(), pa.string())
 FLOATS = ("q", "qd", "qdd", "inertial", "coriolis", "gravity", "total", "error_pct", "load_kg", "speed",
           "effort")
+# Parquet encodings: a dictionary where values repeat (names, the load, the joint index); the
+# floats of each joint byte-stream-split (their bytes grouped by significance) before zstd. Against
+# pyarrow's default (a dictionary tried on every column) this is 28 % smaller and ~5x less CPU on
+# bench_parquet's bag (74.4 -> 53.8 bytes per row)
+DICTIONARY = ["arm", "source", "joint", "joint_index", "load_kg"]
+BYTE_STREAM_SPLIT = ["q", "qd", "qdd", "inertial", "coriolis", "gravity", "total", "error_pct", "effort"]
 
 SCHEMA = pa.schema([
     pa.field("arm", _STR, nullable=False),
@@ -182,7 +188,8 @@ class PartWriter:
         if self._writer is None:
             self.folder.mkdir(parents=True, exist_ok=True)
             schema = SCHEMA.with_metadata({k: str(v) for k, v in self.metadata.items()})
-            self._writer = pq.ParquetWriter(self.tmp, schema, compression=COMPRESSION)
+            self._writer = pq.ParquetWriter(self.tmp, schema, compression=COMPRESSION, use_dictionary=DICTIONARY,
+                                            use_byte_stream_split=BYTE_STREAM_SPLIT)
         table = pa.Table.from_batches(self._pending, schema=self._writer.schema)
         self._pending, self._pending_rows = [], 0
         self._writer.write_table(table, row_group_size=ROW_GROUP_ROWS)
