@@ -369,6 +369,21 @@ def test_s3_errors_name_the_url_and_the_cli_goes_on(s3, fleet, tmp_path, capsys,
     assert rc == 1 and "== s3://fleet/2026/robot2/old.bag ==" in out and "no such bucket" in err
 
 
+def test_an_unreachable_endpoint_is_named(aws_env, tmp_path, capsys):
+    import socket
+    with socket.socket() as s:                # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    endpoint = ["--storage-options", f"endpoint_url=http://127.0.0.1:{port}"]
+    rc, out, err = tables(["s3://fleet/2026/", *endpoint, "--storage-options", "config_kwargs.retries.max_attempts=1"],
+                          tmp_path / "out", capsys)
+    assert rc == 1 and "Traceback" not in err
+    assert "ledyn_tables: s3://fleet/2026/: EndpointConnectionError: Could not connect to the endpoint URL" in err, err
+    # an option s3fs does not take is named as such (s3fs passes it on, the session refuses it)
+    rc, out, err = tables(["s3://fleet/2026/", *endpoint, "--storage-options", "retries=1"], tmp_path / "o2", capsys)
+    assert rc == 1 and "s3://fleet/2026/: a --storage-options key this filesystem does not take" in err, err
+
+
 @pytest.fixture
 def s3_with_auth(aws_env, fleet):
     """Its own moto server that checks credentials: a user 'reader' with an access key, then every

@@ -1,5 +1,7 @@
 """``ledyn_tables BAG [BAG...]``: the report's error tables from recorded runs, without ROS.
 
+BAG: a bag, a folder of bags, a glob or a URL (file://, s3://, gs://; ``--storage-options KEY=VALUE``
+for the filesystem), expanded by ``bags.locations.expand_bags`` (doc/fleet.md).
 For each bag (a rosbag2 folder, an .mcap or .db3 file, or a ROS 1 .bag): the error of neglecting
 Coriolis/centripetal forces per joint, computed from the recorded inertial/coriolis/gravity outputs,
 - at the report's operating points (q_i = 0.4, q̇_i = q̈_i = v, loads 0/1/2 kg): Tables 2-4 in the
@@ -15,7 +17,8 @@ Output: terminal text (or ``--format markdown|csv``); with ``--out DIR`` also ta
 PNG figures; ``--rrd FILE`` a Rerun recording of the recorded split (needs rerun-sdk);
 ``--parquet DIR`` every sample, per joint, as Parquet partitioned by bag (``analysis/parquet.py``).
 Exit status: 0 when every bag gave something, 1 when a bag could not be read at all (not a bag,
-or nothing whole in it), 2 on bad arguments. A truncated or damaged bag is read as far as it can
+or nothing whole in it) or a BAG argument named none (nothing matched, no such bucket or key,
+access denied), 2 on bad arguments. A truncated or damaged bag is read as far as it can
 be, and the report says how much that was.
 """
 from __future__ import annotations

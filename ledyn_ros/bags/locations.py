@@ -410,7 +410,9 @@ def _bucket_note(fs, path: str) -> str:
 
 def describe(exc: BaseException) -> str:
     """A storage error in one line: what it means, then the library's words (cut)."""
-    if isinstance(exc, PermissionError):
+    if isinstance(exc, TypeError) and "unexpected keyword argument" in str(exc):
+        kind = "a --storage-options key this filesystem does not take"
+    elif isinstance(exc, PermissionError):
         kind = "access denied"
     elif isinstance(exc, FileNotFoundError):
         kind = "not found"
