@@ -178,6 +178,16 @@ def test_storage_options_are_parsed_and_bad_items_named():
         parse_storage_options(["a=1", "a.b=2"])
 
 
+def test_storage_errors_in_one_line():
+    from ledyn_ros.bags.locations import describe
+    from gcsfs.retry import HttpError
+    assert describe(PermissionError("Forbidden")) == "access denied: Forbidden"        # s3fs's 403
+    assert describe(OSError("Forbidden: fleet/x.mcap\nno")) == "access denied: Forbidden: fleet/x.mcap no"  # gcsfs
+    assert describe(HttpError({"code": 401, "message": "Invalid Credentials"})).startswith("access denied")
+    assert describe(FileNotFoundError("fleet/x")) == "not found: fleet/x"
+    assert describe(ValueError("x" * 1000)) == "ValueError: " + "x" * 300 + "..."
+
+
 def test_cli_refuses_a_bad_storage_option(capsys):
     with pytest.raises(SystemExit) as e:
         cli.main(["bags", "--storage-options", "anon"])
@@ -228,6 +238,11 @@ def test_the_folder_rule_on_rosbag2_names_and_loose_files(tmp_path):
 def test_globs_and_file_urls(fleet):
     refs = expand_bags([str(fleet / "*" / "arm_*")])
     assert [Path(r.url).name for r in refs] == ["arm_mcap", "arm_db3"]
+    # the files a glob matches are bags by their names: a bag folder's metadata.yaml is none
+    inside = expand_bags([str(fleet / "robot1" / "arm_mcap" / "*")])
+    assert [Path(r.url).name for r in inside] == ["arm_mcap.mcap"]
+    with pytest.raises(BagError, match="matched 1 path.s., no bag among them"):
+        expand_bags([str(fleet / "robot2" / "*.txt")])
     assert [r.name for r in expand_bags([f"file://{fleet}/robot2/*.bag"])] == ["old.bag"]
     assert expand_bags([f"file://{fleet}/robot1/arm_mcap"])[0].url == str(fleet / "robot1" / "arm_mcap")
 

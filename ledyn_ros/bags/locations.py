@@ -14,7 +14,8 @@ Which paths are bags (the same rule locally and in object storage, where a "fold
 - any other folder (or prefix) stands for every bag under it, at any depth: each sub-folder that is a
   bag by the rule above (nothing below it is looked at), and each ``.mcap``, ``.db3`` or ``.bag`` file
   that is in no such bag folder;
-- a glob (``*``, ``?``, ``[``) stands for what it matches, each match taken as above;
+- a glob (``*``, ``?``, ``[``) stands for what it matches: each folder as above, each ``.mcap``,
+  ``.db3`` or ``.bag`` file (other files it matches, such as ``metadata.yaml``, are left out);
 - a folder, prefix or glob with no bag in it is an error (``BagError`` naming it), and so are a
   missing file, bucket or key, or access denied.
 
@@ -202,14 +203,17 @@ def _expand_one(item: str, options: dict) -> list[BagRef]:
     shown = item
     if GLOB_CHARS.search(path):
         try:
-            matches = sorted(fs.glob(path))
+            matches = fs.glob(path, detail=True)
         except Exception as exc:  # noqa: BLE001
             raise BagError(f"{shown}: {_missing_or(fs, path, exc)}") from None
         if not matches:
             raise BagError(f"{shown}: nothing matched{_bucket_note(fs, path)}")
         refs = []
-        for m in matches:
-            refs += _expand_path(fs, m, options, strict=False)
+        for m, info in sorted(matches.items()):
+            if info.get("type") == "directory":
+                refs += _expand_path(fs, m, options, strict=False)
+            elif posixpath.splitext(m)[1].lower() in DATA_SUFFIXES:     # a matched file: a bag by its name
+                refs.append(_file_ref(fs, m, int(info.get("size") or 0), options))
         if not refs:
             raise BagError(f"{shown}: matched {len(matches)} path(s), no bag among them")
         return refs
@@ -412,7 +416,8 @@ def describe(exc: BaseException) -> str:
     """A storage error in one line: what it means, then the library's words (cut)."""
     if isinstance(exc, TypeError) and "unexpected keyword argument" in str(exc):
         kind = "a --storage-options key this filesystem does not take"
-    elif isinstance(exc, PermissionError):
+    elif isinstance(exc, PermissionError) or getattr(exc, "code", None) in (401, 403) or \
+            (type(exc) is OSError and str(exc).startswith("Forbidden")):       # gcsfs: 403 -> OSError
         kind = "access denied"
     elif isinstance(exc, FileNotFoundError):
         kind = "not found"
