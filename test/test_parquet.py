@@ -32,6 +32,7 @@ import robot_bags as rb
 from test_doc_commands import doc_block
 from test_tables_sweep import sweep_bag
 from ledyn_ros.analysis import cli, parquet
+from test_bag_locations import aws_env, loopback_only  # noqa: F401 - fixtures: dummy AWS keys; loopback only
 from ledyn_ros.dynamics import coriolis_error_pct, load_model, split_torques
 from ledyn_ros.ros.recording import BagRecorder
 from ledyn_ros.ros.synthetic_run import record_split_run
@@ -368,3 +369,71 @@ def test_nothing_imports_pyarrow_unless_parquet_is_asked():
     code = ("import sys; from ledyn_ros.analysis import cli; "
             "sys.exit(1 if 'pyarrow' in sys.modules or 'ledyn_ros.analysis.parquet' in sys.modules else 0)")
     assert subprocess.run([sys.executable, "-c", code], env=dict(os.environ)).returncode == 0
+
+
+# ---- object storage: --parquet s3://bucket/prefix on moto's server (127.0.0.1) ------------------
+@pytest.fixture(scope="module")
+def lake(aws_env):
+    """An S3 server on loopback with an empty bucket ``lake``; yields (endpoint, s3fs)."""
+    import s3fs
+    from object_storage import moto_server
+    with moto_server() as endpoint:
+        fs = s3fs.S3FileSystem(endpoint_url=endpoint, skip_instance_cache=True)
+        fs.mkdir("lake")
+        yield endpoint, fs
+
+
+def test_parts_written_to_s3_are_the_local_ones(lake, node, robot, tmp_path, capsys, loopback_only):
+    endpoint, fs = lake
+    bags = [node[0], robot[0], "--model", "puma560"]
+    opts = ["--storage-options", f"endpoint_url={endpoint}"]
+    assert run_cli([*bags, "--parquet", tmp_path / "local"], capsys) == 0
+    assert run_cli([*bags, "--parquet", "s3://lake/runs/samples", *opts], capsys) == 0
+    local = sorted(p.relative_to(tmp_path / "local").as_posix() for p in (tmp_path / "local").rglob("*.parquet"))
+    fs.invalidate_cache()
+    remote = sorted(p[len("lake/runs/samples/"):] for p in fs.find("lake/runs/samples"))
+    assert remote == local and len(local) == 2
+    # read in place from the bucket, through pyarrow's dataset over the fsspec filesystem
+    got = ds.dataset("lake/runs/samples", filesystem=fs, format="parquet", partitioning="hive").to_table()
+    assert got.num_rows == table(tmp_path / "local").num_rows
+    for k, f in enumerate(got.schema):
+        if pa.types.is_dictionary(f.type):
+            got = got.set_column(k, f.name, got[f.name].cast(pa.string()))
+    order = [("bag", "ascending"), ("source", "ascending"), ("stamp", "ascending"), ("joint_index", "ascending")]
+    assert got.sort_by(order).equals(table(tmp_path / "local"))
+    # the folder rules hold for a prefix: not empty -> refused; --force replaces, not adds
+    assert run_cli([node[0], "--parquet", "s3://lake/runs/samples", *opts], None) == 2
+    assert "is not empty" in capsys.readouterr().err
+    assert run_cli([node[0], "--model", "puma560", "--parquet", "s3://lake/runs/samples", "--force", *opts],
+                   capsys) == 0
+    fs.invalidate_cache()
+    assert sorted(p[len("lake/runs/samples/"):] for p in fs.find("lake/runs/samples")) == local
+    # a bucket that is not there is named before anything runs
+    assert run_cli([node[0], "--parquet", "s3://no-such-lake/x", *opts], None) == 2
+    assert "no such bucket 'no-such-lake'" in capsys.readouterr().err
+
+
+KILLED_S3 = textwrap.dedent("""
+    import os, signal, sys
+    import numpy as np
+    from ledyn_ros.analysis import parquet
+    w = parquet.PartWriter("s3://lake/killed", "k", storage_options={"endpoint_url": sys.argv[1]})
+    a = np.ones((4096, 6))
+    for k in range(2 * parquet.ROW_GROUP_ROWS // (4096 * 6) + 2):
+        w("recorded", np.arange(4096) + k * 4096, a, a, a, a, a, a, a, a, np.ones(4096), joints=list("abcdef"), arm="x")
+    print(w.tmp, flush=True)
+    os.kill(os.getpid(), signal.SIGKILL)
+""")
+
+
+def test_a_writer_killed_before_its_upload_leaves_nothing_in_the_bucket(lake):
+    endpoint, fs = lake
+    proc = subprocess.run([sys.executable, "-c", KILLED_S3, endpoint], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    tmp = Path(proc.stdout.strip())
+    try:
+        assert tmp.is_file() and tmp.stat().st_size > 0                   # it was writing
+        fs.invalidate_cache()
+        assert fs.find("lake/killed") == []
+    finally:
+        tmp.unlink(missing_ok=True)

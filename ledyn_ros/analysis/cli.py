@@ -169,7 +169,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a longer gap (s) between states restarts the q̈ estimate (default 0.5)")
     ap.add_argument("--rrd", metavar="FILE", help="also save the recorded split as a Rerun .rrd")
     ap.add_argument("--parquet", metavar="DIR", help="also write every sample (per joint) as Parquet, "
-                    "DIR/bag=<name>/part-*.parquet (with --force: the partitions of these bags replaced)")
+                    "DIR/bag=<name>/part-*.parquet; DIR may be s3://... or gs://... (with --force: the "
+                    "partitions of these bags replaced)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     return ap
 
@@ -324,7 +325,7 @@ def analyse_one(args, o: Output, k: int, bag) -> bool:
     part = None
     if args.parquet:
         from .parquet import PartWriter          # pyarrow, imported only when asked
-        part = PartWriter(args.parquet, bag_name(bag))
+        part = PartWriter(args.parquet, bag_name(bag), storage_options=args.storage_options)
     states = None
     if args.model:
         states = StatesAnalysis(args.loaded_model, args.payload_model, payload=args.payload,
@@ -428,7 +429,8 @@ def main(argv=None) -> int:
     if args.parquet:
         from .parquet import ParquetError, prepare
         try:
-            prepare(args.parquet, [ref.name for ref in args.refs], force=args.force)
+            prepare(args.parquet, [ref.name for ref in args.refs], force=args.force,
+                    storage_options=args.storage_options)
         except ParquetError as exc:
             print(f"ledyn_tables: {exc}", file=sys.stderr)
             return 2

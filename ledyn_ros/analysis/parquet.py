@@ -8,6 +8,9 @@ bag, or a range of a large MCAP bag's chunks — writes its own part, so the par
 different Dask workers never collide. A part is written under a hidden temporary name
 (``.part-…parquet.<random>.tmp``, which readers skip) and renamed when complete: a worker killed
 mid-task leaves no half file that a reader sees, and the task's retry writes the part whole.
+DIR may also be a URL of object storage (``s3://bucket/prefix``, ``gs://…``, with the bags'
+``--storage-options``), which workers on other machines reach: each part is written to a local
+temporary file and uploaded whole when complete (an object appears only when its upload does).
 
 **Long format** (a row per sample *and joint*) rather than wide (a row per sample, columns q1…qn):
 bags of arms with different joint counts (6 for PUMA, 7 for a Panda, 48 for a TIAGo tree) share one
@@ -44,6 +47,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import tempfile
 import uuid
 from pathlib import Path
 from urllib.parse import quote
@@ -92,12 +96,48 @@ def part_name(start: int) -> str:
     return f"part-{int(start):08d}.parquet"
 
 
-def prepare(root, bag_names, force: bool = False) -> Path:
-    """Check ``--parquet DIR`` before anything runs: refuse a folder that is not empty (unless
-    ``force``) and two bags of one name (their partitions would collide). With ``force`` the
-    partitions of these bags are emptied first, so no part of an earlier run is counted twice.
-    Returns DIR as a Path; raises ParquetError."""
-    root = Path(root)
+def target(root, storage_options: dict | None = None):
+    """Where ``--parquet`` writes: (None, local Path) for a path or file:// URL, else (fsspec
+    filesystem, path without the protocol) for s3://, gs://, ... (``storage_options`` as for the
+    bags). Raises ParquetError for a protocol or options the filesystem refuses."""
+    text = str(root)
+    if "://" not in text:
+        return None, Path(text)
+    from ..bags.locations import _filesystem, _is_local
+    from ..bags.reader import BagError
+    try:
+        fs = _filesystem(text, dict(storage_options or {}))
+    except BagError as exc:
+        raise ParquetError(f"--parquet {exc}") from None
+    path = fs._strip_protocol(text).rstrip("/")
+    return (None, Path(path)) if _is_local(fs) else (fs, path)
+
+
+def _prepare_remote(fs, root: str, url: str, parts, force: bool) -> str:
+    from ..bags.locations import _bucket, _bucket_exists, describe
+    if _bucket_exists(fs, root) is False:
+        raise ParquetError(f"--parquet {url}: no such bucket {_bucket(root)!r}")
+    try:
+        entries = fs.ls(root, detail=False) if fs.exists(root) else []
+        if entries and not force:
+            raise ParquetError(f"--parquet {url}: exists and is not empty; nothing written (--force replaces "
+                               f"the partitions of the bags analysed)")
+        for part in parts if entries else ():
+            if fs.exists(f"{root}/{part}"):
+                fs.rm(f"{root}/{part}", recursive=True)
+    except ParquetError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any storage error: named, nothing run
+        raise ParquetError(f"--parquet {url}: {describe(exc)}") from None
+    return url
+
+
+def prepare(root, bag_names, force: bool = False, storage_options: dict | None = None):
+    """Check ``--parquet DIR`` before anything runs: refuse a folder (or prefix) that is not empty
+    (unless ``force``) and two bags of one name (their partitions would collide). With ``force``
+    the partitions of these bags are emptied first, so no part of an earlier run is counted twice.
+    Returns DIR (a Path, or the URL); raises ParquetError."""
+    fs, root_path = target(root, storage_options)
     seen: dict[str, str] = {}
     for name in bag_names:
         part = partition_name(name)
@@ -105,6 +145,9 @@ def prepare(root, bag_names, force: bool = False) -> Path:
             raise ParquetError(f"--parquet {root}: two bags named {name!r} ({seen[part]!r} and {name!r}): their "
                                f"partitions {part} would collide; rename or analyse them separately")
         seen[part] = name
+    if fs is not None:
+        return _prepare_remote(fs, root_path, str(root), list(seen), force)
+    root = root_path
     if root.exists() and not root.is_dir():
         raise ParquetError(f"--parquet {root}: exists and is not a folder")
     if root.is_dir() and any(root.iterdir()):
@@ -131,12 +174,24 @@ def _floats(a: np.ndarray) -> pa.Array:
 class PartWriter:
     """The rows of one task: ``DIR/bag=<bag>/part-<start>.parquet``. Call it as the analyses'
     ``rows=`` hook (once per processed block, owned samples only), then ``close()`` (the file
-    appears, complete) or ``abort()`` (nothing appears). A task with no rows writes no file."""
+    appears, complete) or ``abort()`` (nothing appears). A task with no rows writes no file.
 
-    def __init__(self, root, bag: str, start: int = 0, metadata: dict | None = None):
-        self.folder = Path(root) / partition_name(bag)
-        self.path = self.folder / part_name(start)
-        self.tmp = self.folder / f".{self.path.name}.{uuid.uuid4().hex}.tmp"
+    DIR may be a URL (s3://bucket/prefix, gs://..., with ``storage_options``): the part is then
+    written to a local temporary file and uploaded whole by ``close()`` — an object store shows
+    an object only once its upload completes, so a killed worker leaves nothing there either."""
+
+    def __init__(self, root, bag: str, start: int = 0, metadata: dict | None = None,
+                 storage_options: dict | None = None):
+        self.fs, base = target(root, storage_options)
+        name = part_name(start)
+        if self.fs is None:
+            self.folder = base / partition_name(bag)
+            self.path = self.folder / name
+            self.tmp = self.folder / f".{name}.{uuid.uuid4().hex}.tmp"
+        else:
+            self.folder = Path(tempfile.gettempdir())
+            self.path = f"{base}/{partition_name(bag)}/{name}"
+            self.tmp = self.folder / f".ledyn_{uuid.uuid4().hex}_{name}.tmp"
         self.metadata = {"ledyn_ros.bag": bag, "ledyn_ros.part_start": str(int(start)), **(metadata or {})}
         self.rows = 0
         self.samples = 0
@@ -194,16 +249,21 @@ class PartWriter:
         self._pending, self._pending_rows = [], 0
         self._writer.write_table(table, row_group_size=ROW_GROUP_ROWS)
 
-    def close(self) -> Path | None:
-        """Write what is buffered, close, and rename the part into place; its path (None: no rows)."""
+    def close(self):
+        """Write what is buffered, close, and rename (or upload) the part into place; its path or URL
+        (None: no rows)."""
         try:
             self._flush()
             if self._writer is None:
                 return None
             self._writer.close()
             self._writer = None
-            os.replace(self.tmp, self.path)
-            return self.path
+            if self.fs is None:
+                os.replace(self.tmp, self.path)
+                return self.path
+            self.fs.put_file(str(self.tmp), self.path)
+            self.tmp.unlink()
+            return self.fs.unstrip_protocol(self.path)
         except BaseException:
             self.abort()
             raise
