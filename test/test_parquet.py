@@ -333,6 +333,7 @@ def test_bag_names_are_partitions_that_read_back(tmp_path, rng):
     (folder,) = tmp_path.iterdir()
     assert folder.name == "bag=run%201%3Da%25b.mcap"
     assert set(table(tmp_path)["bag"].to_pylist()) == {name}
+    assert sql("SELECT DISTINCT bag FROM PARTS", tmp_path) == [(name,)]             # DuckDB decodes it too
     with pytest.raises(parquet.ParquetError, match="would collide"):
         parquet.prepare(tmp_path / "x", ["a.mcap", "b", "a.mcap"])
 
