@@ -259,6 +259,8 @@ class InverseDynamicsNode(Node):
         self._pub_command = self.create_publisher(Float64MultiArray, f"~/{topics.EFFORT_COMMAND}", qos.OUTPUT)
         self._pub_error = self.create_publisher(JointState, f"~/{topics.CORIOLIS_ERROR}", qos.OUTPUT)
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS)
+        # the five outputs after ~/total, in the order they go out
+        self._others = tuple(self._pub[p] for p in PARTS) + (self._pub_command, self._pub_error)
         # inputs
         # joint_states as bytes: cdr.JointStateReader reads them in place (several times cheaper than
         # rclpy's message objects); the outputs go out as bytes too (cdr.EffortStateWriter)
@@ -639,31 +641,35 @@ class InverseDynamicsNode(Node):
             w = self._writers = (arm.names, EffortStateWriter(arm.names), CommandWriter(len(arm.names)))
         _, state_w, command_w = w
         out = [] if self._recorder is not None else None     # (publisher, bytes) for the bag
-        self._send(self._pub["total"], state_w.render, (sec, nanosec, total), out)
+        pub_total = self._pub["total"]
+        self._send(pub_total, state_w.render, (sec, nanosec, total), out, pub_total.get_subscription_count())
 
+        # the five other outputs: each is rendered and written only for a reader (or the bag), and
+        # with none of them read, no bag and no viewer, the split is not even computed. The count
+        # is asked per sample: a reader that arrives later gets the next sample.
+        readers = [pub.get_subscription_count() for pub in self._others]
+        if out is None and self._sink is None and not any(readers):
+            self._computed(t0)
+            return True
         parts = dyn.split(q, qd, qdd)
         if not all(map(math.isfinite, sum(parts, ()))):   # cannot happen with a finite total; never publish it
             self._reject(Rejected(Reason.NON_FINITE, "torque parts overflow to inf/NaN"), self._state_source)
             self._record_outputs(out, t_ns)
             return False
-        for part in PARTS:
-            self._send(self._pub[part], state_w.render, (sec, nanosec, getattr(parts, part)), out)
+        inertial, coriolis, gravity = parts.inertial, parts.coriolis, parts.gravity
         terms = self._terms
         cmd = getattr(parts, terms[0])
         for term in terms[1:]:
             cmd = [a + b for a, b in zip(cmd, getattr(parts, term))]
-        self._send(self._pub_command, command_w.render, (cmd,), out)
-        inertial, coriolis, gravity = parts.inertial, parts.coriolis, parts.gravity
         error_pct = coriolis_error_list(coriolis, total)
-        self._send(self._pub_error, state_w.render, (sec, nanosec, error_pct), out)
+        pub_i, pub_c, pub_g, pub_cmd, pub_e = self._others
+        self._send(pub_i, state_w.render, (sec, nanosec, inertial), out, readers[0])
+        self._send(pub_c, state_w.render, (sec, nanosec, coriolis), out, readers[1])
+        self._send(pub_g, state_w.render, (sec, nanosec, gravity), out, readers[2])
+        self._send(pub_cmd, command_w.render, (cmd,), out, readers[3])
+        self._send(pub_e, state_w.render, (sec, nanosec, error_pct), out, readers[4])
 
-        st = self._stats
-        st.computed += 1
-        st.period_computed += 1
-        dt = time.perf_counter() - t0
-        st.period_time_sum += dt
-        if dt > st.period_time_max:
-            st.period_time_max = dt
+        self._computed(t0)
         self._record_outputs(out, t_ns)
         if self._sink is not None:
             try:
@@ -675,6 +681,16 @@ class InverseDynamicsNode(Node):
                 self._close_sink(f"error: {exc}")
         return True
 
+    def _computed(self, t0: float):
+        """Count a sample answered; its compute time from ``t0`` (perf_counter) goes to diagnostics."""
+        st = self._stats
+        st.computed += 1
+        st.period_computed += 1
+        dt = time.perf_counter() - t0
+        st.period_time_sum += dt
+        if dt > st.period_time_max:
+            st.period_time_max = dt
+
     def _record_outputs(self, out, t_ns: int):
         if out:
             t_pub = self._now_ns()
@@ -682,10 +698,10 @@ class InverseDynamicsNode(Node):
                 self._record(pub, data, t_pub, t_ns)
 
     @staticmethod
-    def _send(pub, render, args, out):
-        """Render and publish one output; an output nobody subscribes to (and no bag takes) is
-        not even rendered. ``out`` (a list, when recording) collects the bytes."""
-        subscribed = pub.get_subscription_count()
+    def _send(pub, render, args, out, subscribed: int):
+        """Render and publish one output to its ``subscribed`` readers (``get_subscription_count``);
+        an output nobody subscribes to (and no bag takes) is not even rendered. ``out`` (a list,
+        when recording) collects the bytes."""
         if not subscribed and out is None:
             return
         data = render(*args)
