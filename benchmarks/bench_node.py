@@ -40,8 +40,11 @@ HERE = Path(__file__).resolve()
 ROOT = HERE.parents[1]
 sys.path.insert(0, str(ROOT))
 from ledyn_ros.bags.stamps import NS_PER_S  # noqa: E402 - after the path it comes from
+sys.path.insert(0, str(HERE.parent))
+import node_trace  # noqa: E402 - beside this file
 RESULTS = ROOT / "benchmarks" / "results" / "node.json"
 RESULTS_RERUN = ROOT / "benchmarks" / "results" / "node_rerun.json"     # runs with --rerun
+RESULTS_TRACE = ROOT / "benchmarks" / "results" / "node_trace.json"     # runs with --trace and its kin
 JOINTS = [f"joint_{i}" for i in range(1, 7)]
 STAMP = struct.Struct("<iI")
 PASSTHROUGH_INPUT = "joint_states_passthrough"     # the pass-through's own input with --input staggered
@@ -83,11 +86,12 @@ def run_passthrough(ns: str, executor_kind: str, raw: bool = False, topic: str =
         received[0] += 1
     # typed: what an ordinary rclpy node does; raw: bytes in, the same bytes out (no conversion)
     node.create_subscription(JointState, topic, on, qos.JOINT_STATES, raw=raw)
-    return spin_until_signal(node, make_executor(executor_kind), lambda: {"received": received[0]})
+    return spin_until_signal(node, make_executor(executor_kind), lambda: {"received": received[0],
+                                                                           "threads_cpu_s": node_trace.thread_cpu()})
 
 
 # ---- the counter (role "counter"): subscribes to the node's other outputs, so that it publishes all
-def run_counter(ns: str) -> int:
+def run_counter(ns: str, paths: list[str]) -> int:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.experimental import EventsExecutor
@@ -98,25 +102,28 @@ def run_counter(ns: str) -> int:
 
     rclpy.init()
     node = rclpy.create_node("bench_counter")
-    counts = {}
-    diag = {}
+    counts = {path: {} for path in paths}
+    diag = {path: {} for path in paths}
 
     def on_diag(msg):
         for st in msg.status:
-            if st.name.startswith(f"{ns}/inverse_dynamics"):
-                diag.update({kv.key: kv.value for kv in st.values})
+            path = st.name.split(":")[0]
+            if path in diag:
+                diag[path].update({kv.key: kv.value for kv in st.values})
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, qos.DIAGNOSTICS)
-    for name in ("inertial", "coriolis", "gravity", "coriolis_error", "effort_command"):
-        counts[name] = 0
+    for path in paths:
+        for name in ("inertial", "coriolis", "gravity", "coriolis_error", "effort_command"):
+            counts[path][name] = 0
 
-        def on(_msg, k=name):
-            counts[k] += 1
-        node.create_subscription(Float64MultiArray if name == "effort_command" else JointState,
-                                 f"{ns}/inverse_dynamics/{name}", on, qos.OUTPUT, raw=True)
+            def on(_msg, c=counts[path], k=name):
+                c[k] += 1
+            node.create_subscription(Float64MultiArray if name == "effort_command" else JointState,
+                                     f"{path}/{name}", on, qos.OUTPUT, raw=True)
 
     def report():
-        return dict(counts, node_received=int(diag.get("received.joint_states", -1)),
-                    node_computed=int(diag.get("computed_total", -1)), node_rerun=diag.get("rerun"))
+        return {path: dict(counts[path], node_received=int(diag[path].get("received.joint_states", -1)),
+                           node_computed=int(diag[path].get("computed_total", -1)),
+                           node_rerun=diag[path].get("rerun")) for path in paths}
     return spin_until_signal(node, EventsExecutor(), report)
 
 
@@ -230,7 +237,7 @@ def rerun_args(config: str, workdir: Path) -> tuple[list[str], list[str] | None]
 
 def one_run(executor_kind: str, rate: float, seconds: float, all_outputs: bool,
             node_env: dict | None = None, passthrough_raw: bool = False, staggered: bool = False,
-            rerun: str = "off") -> list[dict]:
+            rerun: str = "off", traced: dict | None = None) -> list[dict]:
     """One round; every process it starts goes through the package's supervisor, stopped at the end."""
     import shutil
     import tempfile
@@ -241,7 +248,7 @@ def one_run(executor_kind: str, rate: float, seconds: float, all_outputs: bool,
     workdir = Path(tempfile.mkdtemp(prefix="bench_node_rerun_"))
     try:
         rows = _measure(children, f"/bench_{executor_kind}_{os.getpid()}", executor_kind, rate, seconds,
-                        all_outputs, node_env, passthrough_raw, staggered, rerun, workdir)
+                        all_outputs, node_env, passthrough_raw, staggered, rerun, workdir, traced)
     finally:
         children.close()
         shutil.rmtree(workdir, ignore_errors=True)
@@ -251,7 +258,10 @@ def one_run(executor_kind: str, rate: float, seconds: float, all_outputs: bool,
 
 
 def _measure(children, ns, executor_kind, rate, seconds, all_outputs, node_env, passthrough_raw,
-             staggered, rerun="off", workdir=None) -> list[dict]:
+             staggered, rerun="off", workdir=None, traced=None) -> list[dict]:
+    """One round. ``traced`` ({"arms": n, "gc": "on"|"off", "params": [...]}): the node runs as
+    node_trace.py (its class with per-callback timestamps; n nodes in one executor), its rows get
+    the trace's tail analysis."""
     import rclpy
     from rclpy.experimental import EventsExecutor
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -264,6 +274,10 @@ def _measure(children, ns, executor_kind, rate, seconds, all_outputs, node_env, 
                               stdout=subprocess.PIPE, text=True).proc
 
     sink_args, viewer = rerun_args(rerun, workdir)
+    arms = traced["arms"] if traced else 1
+    spaces = [ns] if arms == 1 else [f"{ns}/arm{k}" for k in range(1, arms + 1)]
+    paths = [f"{space}/inverse_dynamics" for space in spaces]
+    trace_path = workdir / "trace.json"
     if viewer is not None:                           # a real viewer process, listening before the node starts
         children.start("viewer", viewer, stdout=subprocess.DEVNULL)
         port = int(viewer[viewer.index("--port") + 1])
@@ -274,21 +288,25 @@ def _measure(children, ns, executor_kind, rate, seconds, all_outputs, node_env, 
                 break
             except OSError:
                 time.sleep(0.1)
+    if traced:
+        node_cmd = [sys.executable, str(HERE), "--role", "node", "--ns", ns, "--arms", str(arms),
+                    "--executor-kind", executor_kind, "--trace-file", str(trace_path),
+                    "--node-gc", traced["gc"], *(f"--node-param={p}" for p in traced["params"])]
+    else:
+        node_cmd = command("inverse_dynamics", "--ros-args", "-r", f"__ns:={ns}", "-p", f"executor:={executor_kind}",
+                           *sink_args, "--log-level", "warn")
     procs = {
-        "node": children.start("node", command("inverse_dynamics", "--ros-args", "-r", f"__ns:={ns}",
-                                               "-p", f"executor:={executor_kind}", *sink_args,
-                                               "--log-level", "warn"),
-                               stdout=None, env=node_env).proc,
+        "node": children.start("node", node_cmd, stdout=None, env=node_env).proc,
         "passthrough": role("passthrough", "--executor-kind", executor_kind,
                             *(["--passthrough-raw"] if passthrough_raw else []),
                             *(["--pt-topic", PASSTHROUGH_INPUT] if staggered else [])),
     }
     if all_outputs:
-        procs["counter"] = role("counter")
+        procs["counter"] = role("counter", "--node-paths", *paths)
     rclpy.init()
     sink = rclpy.create_node("bench_sink")
     # (receive time, stamp) in ns, in flat int arrays: no object the cyclic GC would walk
-    received = {"node": (array.array("q"), array.array("q")), "passthrough": (array.array("q"), array.array("q"))}
+    received = {path: (array.array("q"), array.array("q")) for path in paths + ["passthrough"]}
 
     def on(kind):
         rx, st = received[kind]
@@ -301,13 +319,14 @@ def _measure(children, ns, executor_kind, rate, seconds, all_outputs, node_env, 
         return record
     # a deep reader history: a stall of this measuring process must not count as a loss
     deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000, reliability=ReliabilityPolicy.RELIABLE)
-    sink.create_subscription(JointState, f"{ns}/inverse_dynamics/total", on("node"), deep, raw=True)
+    for path in paths:
+        sink.create_subscription(JointState, f"{path}/total", on(path), deep, raw=True)
     sink.create_subscription(JointState, f"{ns}/passthrough/total", on("passthrough"), deep, raw=True)
     ex = EventsExecutor()
     ex.add_node(sink)
     end = time.monotonic() + 60
     while time.monotonic() < end and not all(
-            sink.count_publishers(f"{ns}/{n}/total") for n in ("inverse_dynamics", "passthrough")):
+            sink.count_publishers(f"{path}/total") for path in paths + [f"{ns}/passthrough"]):
         ex.spin_once(timeout_sec=0.05)
     pub = role("pub", "--rate", str(rate), "--seconds", str(seconds), "--subscribers", "2",
                *(["--input", "staggered"] if staggered else []))
@@ -336,41 +355,59 @@ def _measure(children, ns, executor_kind, rate, seconds, all_outputs, node_env, 
     for c in children.children:
         if c.name != "pub":
             children.send(c, signal.SIGINT)
-    other, pass_received = {}, None
+    other, pass_received, pass_threads = {}, None, None
     for k, p in procs.items():
         if k == "counter":
             out, _ = p.communicate(timeout=10)
             other = json.loads(out.strip().splitlines()[-1])
         elif k == "passthrough":
             out, _ = p.communicate(timeout=10)
-            pass_received = json.loads(out.strip().splitlines()[-1])["received"]
+            pass_report = json.loads(out.strip().splitlines()[-1])
+            pass_received, pass_threads = pass_report["received"], pass_report["threads_cpu_s"]
         else:
             p.wait(timeout=10)
     sink.destroy_node()
     rclpy.try_shutdown()
 
+    trace = json.loads(trace_path.read_text()) if traced else None
     rows = []
-    for kind in ("passthrough", "node"):
-        rxs, stamps = received[kind]
+    for path in ["passthrough"] + paths:
+        kind = "passthrough" if path == "passthrough" else "node"
+        name = kind if arms == 1 or kind == "passthrough" else f"node {path.split('/')[-2]}"
+        rxs, stamps = received[path]
         got = {stamp: rx for rx, stamp in zip(rxs, stamps) if info["first"] <= stamp <= info["last"]}
         lat = sorted((rx - stamp) * 1e-6 for stamp, rx in got.items())
-        rows.append({"executor": executor_kind, "process": kind, "all_outputs_subscribed": all_outputs,
-                     "passthrough": "raw" if passthrough_raw else "typed",
-                     "input": "staggered" if staggered else "shared",
-                     "other_outputs_received": other if kind == "node" else None,
-                     # samples that reached the process (the rest were lost on the way in)
-                     "process_received": other.get("node_received") if kind == "node" else pass_received,
-                     "sent": info["sent"], "received": len(got),
-                     "lost": info["sent"] - len(got), "p50_ms": percentile(lat, 50),
-                     "p99_ms": percentile(lat, 99), "max_ms": lat[-1] if lat else float("nan"),
-                     "cpu_pct": 100.0 * (cpu1[kind] - cpu0[kind]) / wall,
-                     "run_cpu_pct": load})
+        # samples that reached the process (the rest were lost on the way in)
+        if kind == "passthrough":
+            process_received = pass_received
+        elif trace is not None:
+            space = path.rsplit("/", 1)[0]
+            process_received = sum(1 for i in range(0, len(trace["nodes"][space]["samples"]), 5)
+                                   if info["first"] <= trace["nodes"][space]["samples"][i] <= info["last"])
+        else:
+            process_received = other.get(path, {}).get("node_received")
+        row = {"executor": executor_kind, "process": name, "all_outputs_subscribed": all_outputs,
+               "passthrough": "raw" if passthrough_raw else "typed",
+               "input": "staggered" if staggered else "shared",
+               "other_outputs_received": other.get(path) if kind == "node" else None,
+               "process_received": process_received,
+               "sent": info["sent"], "received": len(got),
+               "lost": info["sent"] - len(got), "p50_ms": percentile(lat, 50),
+               "p99_ms": percentile(lat, 99), "max_ms": lat[-1] if lat else float("nan"),
+               "cpu_pct": 100.0 * (cpu1[kind] - cpu0[kind]) / wall,     # the whole process, all arms
+               "run_cpu_pct": load}
+        if kind == "passthrough":
+            row["threads_cpu_s"] = pass_threads
+        if traced and kind == "node":
+            row.update(arm=path, arms=arms, node_gc=traced["gc"], node_params=traced["params"],
+                       tail=node_trace.tail_causes(trace, path.rsplit("/", 1)[0], got, info["first"], info["last"]))
+        rows.append(row)
     return rows
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--role", choices=("driver", "pub", "passthrough", "counter"), default="driver")
+    ap.add_argument("--role", choices=("driver", "pub", "passthrough", "counter", "node"), default="driver")
     ap.add_argument("--total-only", action="store_true",
                     help="subscribe to ~/total only (the node then skips serialising its other outputs)")
     ap.add_argument("--ns", default="/bench")
@@ -397,12 +434,28 @@ def main(argv=None) -> int:
                          "connect (rerun:=connect: to a real viewer process, `rerun --save`), the last two "
                          "with an optional @HZ for rerun_max_rate, e.g. off save connect connect@100; "
                          "anything but 'off' alone writes results/node_rerun.json")
+    ap.add_argument("--trace", action="store_true",
+                    help="run the node as benchmarks/node_trace.py (the node's class with per-callback "
+                         "timestamps and GC passes recorded) and print where its tail goes")
+    ap.add_argument("--arms", type=int, default=1,
+                    help="with --trace: this many nodes (arm1, arm2, ...) in one process and executor, "
+                         "all on the one joint_states input")
+    ap.add_argument("--node-gc", choices=("on", "off"), default="on",
+                    help="with --trace: off = the node's cyclic garbage collector disabled")
+    ap.add_argument("--node-param", action="append", default=[], metavar="NAME:=VALUE",
+                    help="with --trace: a parameter of the node(s), e.g. diagnostics_period:=60")
+    ap.add_argument("--trace-file", help=argparse.SUPPRESS)
+    ap.add_argument("--node-paths", nargs="+", help=argparse.SUPPRESS)
+    ap.add_argument("--out", help="write the results here (default: benchmarks/results/node.json, node_trace.json "
+                                  "with --trace and its options, node_rerun.json with --rerun)")
     ap.add_argument("--no-write", action="store_true", help="print only, do not write results/node.json")
     a = ap.parse_args(argv)
     if a.role == "passthrough":
         return run_passthrough(a.ns, a.executor_kind, a.passthrough_raw, a.pt_topic)
     if a.role == "counter":
-        return run_counter(a.ns)
+        return run_counter(a.ns, a.node_paths)
+    if a.role == "node":
+        return node_trace.run(a.ns, a.arms, a.trace_file, a.executor_kind, a.node_gc, a.node_param)
     if a.role == "pub":
         return run_publisher(a.ns, a.rate, a.seconds, a.subscribers, a.input == "staggered")
 
@@ -411,6 +464,7 @@ def main(argv=None) -> int:
         os.nice(a.nice)
     for config in a.rerun:
         rerun_args(config, ROOT)                      # a bad configuration stops here, before any run
+    traced = a.trace or a.arms > 1 or a.node_gc == "off" or bool(a.node_param)
     rows = []
     for rnd in range(1, a.rounds + 1):
         for kind in a.executors:
@@ -418,7 +472,8 @@ def main(argv=None) -> int:
                 before = machine_noise()
                 got = one_run(kind, a.rate, a.seconds, all_outputs=not a.total_only,
                               node_env={"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"} if a.node_async else None,
-                              passthrough_raw=a.passthrough_raw, staggered=a.input == "staggered", rerun=config)
+                              passthrough_raw=a.passthrough_raw, staggered=a.input == "staggered", rerun=config,
+                              traced={"arms": a.arms, "gc": a.node_gc, "params": a.node_param} if traced else None)
                 noise = machine_noise(before)
                 for r in got:
                     r.update(round=rnd, **noise)
@@ -433,12 +488,24 @@ def main(argv=None) -> int:
               f"{r['p50_ms']:>9.3f}{r['p99_ms']:>9.3f}{r['max_ms']:>9.3f}{r['cpu_pct']:>8.1f}")
     print("lost: samples whose ~/total never reached the measuring process; lost in: of them, those "
           "the node (or pass-through) never received")
+    for r in rows:
+        if r.get("threads_cpu_s") and traced:
+            print(f"round {r['round']} pass-through CPU s by thread {r['threads_cpu_s']}")
+        if r.get("tail", {}).get("samples"):
+            t = r["tail"]
+            print(f"round {r['round']} {r['process']} tail (latency >= p99 {t['p99_ms']:.3f} ms, {t['tail']} samples): "
+                  f"medians ms {t['tail_median_ms']} (all samples: {t['all_median_ms']}); of the tail behind the "
+                  f"previous callback {t['tail_behind_previous']}, during a GC pass {t['tail_gc']}, during "
+                  f"diagnostics {t['tail_diagnostics']}; GC passes by generation {t['gc_passes_by_generation']}, "
+                  f"longest {t['gc_ms_max']:.3f} ms; CPU s by thread {t['threads_cpu_s']}")
     summary = {}
-    for kind, config in [(kind, config) for kind in a.executors for config in a.rerun]:
+    nodes = sorted({r["process"] for r in rows if r["process"] != "passthrough"})
+    for kind, config, proc in [(k, c, n) for k in a.executors for c in a.rerun for n in nodes]:
         runs = [(pt, nd) for pt, nd in zip(*(
-            [r for r in rows if r["executor"] == kind and r["rerun"] == config and r["process"] == proc]
-            for proc in ("passthrough", "node")))]
+            [r for r in rows if r["executor"] == kind and r["rerun"] == config and r["process"] == p]
+            for p in ("passthrough", proc)))]
         label = kind if a.rerun == ["off"] else f"{kind} rerun={config}"
+        label += "" if proc == "node" else f" {proc}"
         for pt, nd in runs:
             print(f"round {pt['round']} {label}: node/pass-through p50 x{nd['p50_ms'] / pt['p50_ms']:.2f}, "
                   f"p99 x{nd['p99_ms'] / pt['p99_ms']:.2f}; steal {pt['steal_pct']:.1f} %, CPU pressure "
@@ -471,7 +538,8 @@ def main(argv=None) -> int:
               f"p99 x{sm['median_p99_ratio']:.2f}, node p99 {sm['median_node_p99_ms']:.2f} ms, "
               f"lost node {sm['node_lost']} pass-through {sm['passthrough_lost']}")
     if not a.no_write:
-        results = RESULTS if a.rerun == ["off"] else RESULTS_RERUN
+        results = Path(a.out).resolve() if a.out else RESULTS if a.rerun == ["off"] and not traced else \
+            RESULTS_TRACE if traced else RESULTS_RERUN
         results.parent.mkdir(parents=True, exist_ok=True)
         results.write_text(json.dumps({
             "command": "scripts/netns-run .venv/bin/python benchmarks/bench_node.py "
@@ -480,6 +548,7 @@ def main(argv=None) -> int:
             "machine": {"cpus": os.cpu_count(), "load_avg_1min_at_end": os.getloadavg()[0],
                         "python": platform.python_version()},
             "rate_hz": a.rate, "seconds": a.seconds, "nice": a.nice, "node_async": a.node_async,
+            "total_only": a.total_only, "passthrough_raw": a.passthrough_raw,
             "summary": summary, "rows": rows}, indent=2) + "\n")
         print(f"wrote {results.relative_to(ROOT)}")
     return 0
