@@ -201,7 +201,7 @@ def machine_noise(before: dict | None = None) -> dict:
         return now
     span = max(now["t"] - before["t"], 1e-9)
     ticks = max(now["all"] - before["all"], 1)
-    return {"steal_pct": 100.0 * (now["steal"] - before["steal"]) / ticks,
+    return {"load_avg_1min": os.getloadavg()[0], "steal_pct": 100.0 * (now["steal"] - before["steal"]) / ticks,
             "cpu_pressure_pct": 100.0 * (now["some_us"] - before["some_us"]) * 1e-6 / span}
 
 
@@ -409,7 +409,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--role", choices=("driver", "pub", "passthrough", "counter", "node"), default="driver")
     ap.add_argument("--total-only", action="store_true",
-                    help="subscribe to ~/total only (the node then skips serialising its other outputs)")
+                    help="subscribe to ~/total only (the node then skips serialising its other outputs); "
+                         "the same as --outputs total")
+    ap.add_argument("--outputs", nargs="+", choices=("all", "total"), default=["all"],
+                    help="which outputs are subscribed, each configuration in turn in every round: all "
+                         "(a counting process takes the five besides ~/total) or total (only ~/total)")
     ap.add_argument("--ns", default="/bench")
     ap.add_argument("--rate", type=float, default=1000.0)
     ap.add_argument("--seconds", type=float, default=10.0)
@@ -462,15 +466,16 @@ def main(argv=None) -> int:
     if a.nice:
         # before any thread or child exists: every process and thread of the run inherits it
         os.nice(a.nice)
+    outputs_configs = ["total"] if a.total_only else a.outputs
     for config in a.rerun:
         rerun_args(config, ROOT)                      # a bad configuration stops here, before any run
     traced = a.trace or a.arms > 1 or a.node_gc == "off" or bool(a.node_param)
     rows = []
     for rnd in range(1, a.rounds + 1):
         for kind in a.executors:
-            for config in a.rerun:                    # alternating within each round
+            for config, outputs in [(c, o) for c in a.rerun for o in outputs_configs]:   # alternating within each round
                 before = machine_noise()
-                got = one_run(kind, a.rate, a.seconds, all_outputs=not a.total_only,
+                got = one_run(kind, a.rate, a.seconds, all_outputs=outputs == "all",
                               node_env={"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"} if a.node_async else None,
                               passthrough_raw=a.passthrough_raw, staggered=a.input == "staggered", rerun=config,
                               traced={"arms": a.arms, "gc": a.node_gc, "params": a.node_param} if traced else None)
@@ -478,16 +483,16 @@ def main(argv=None) -> int:
                 for r in got:
                     r.update(round=rnd, **noise)
                 rows += got
-    header = (f"{'round':<7}{'executor':<16}{'process':<13}{'sent':>7}{'lost':>6}{'lost in':>9}{'p50 ms':>9}"
+    header = (f"{'round':<7}{'executor':<16}{'read':<7}{'process':<13}{'sent':>7}{'lost':>6}{'lost in':>9}{'p50 ms':>9}"
               f"{'p99 ms':>9}{'max ms':>9}{'CPU %':>8}")
     print(header)
     print("-" * len(header))
     for r in rows:
         lost_in = r["sent"] - r["process_received"] if r["process_received"] is not None else "?"
-        print(f"{r['round']:<7}{r['executor']:<16}{r['process']:<13}{r['sent']:>7}{r['lost']:>6}{lost_in:>9}"
+        print(f"{r['round']:<7}{r['executor']:<16}{'all' if r['all_outputs_subscribed'] else 'total':<7}{r['process']:<13}{r['sent']:>7}{r['lost']:>6}{lost_in:>9}"
               f"{r['p50_ms']:>9.3f}{r['p99_ms']:>9.3f}{r['max_ms']:>9.3f}{r['cpu_pct']:>8.1f}")
     print("lost: samples whose ~/total never reached the measuring process; lost in: of them, those "
-          "the node (or pass-through) never received")
+          "the node (or pass-through) never received (?: not known, no counter with only ~/total read)")
     for r in rows:
         if r.get("threads_cpu_s") and traced:
             print(f"round {r['round']} pass-through CPU s by thread {r['threads_cpu_s']}")
@@ -500,15 +505,18 @@ def main(argv=None) -> int:
                   f"longest {t['gc_ms_max']:.3f} ms; CPU s by thread {t['threads_cpu_s']}")
     summary = {}
     nodes = sorted({r["process"] for r in rows if r["process"] != "passthrough"})
-    for kind, config, proc in [(k, c, n) for k in a.executors for c in a.rerun for n in nodes]:
+    for kind, config, outputs, proc in [(k, c, o, n) for k in a.executors for c in a.rerun
+                                        for o in outputs_configs for n in nodes]:
         runs = [(pt, nd) for pt, nd in zip(*(
-            [r for r in rows if r["executor"] == kind and r["rerun"] == config and r["process"] == p]
+            [r for r in rows if r["executor"] == kind and r["rerun"] == config and r["process"] == p
+             and r["all_outputs_subscribed"] == (outputs == "all")]
             for p in ("passthrough", proc)))]
         label = kind if a.rerun == ["off"] else f"{kind} rerun={config}"
+        label += "" if len(outputs_configs) == 1 else f" {outputs}-subscribed"
         label += "" if proc == "node" else f" {proc}"
         for pt, nd in runs:
             print(f"round {pt['round']} {label}: node/pass-through p50 x{nd['p50_ms'] / pt['p50_ms']:.2f}, "
-                  f"p99 x{nd['p99_ms'] / pt['p99_ms']:.2f}; steal {pt['steal_pct']:.1f} %, CPU pressure "
+                  f"p99 x{nd['p99_ms'] / pt['p99_ms']:.2f}; load {pt['load_avg_1min']:.1f}, steal {pt['steal_pct']:.1f} %, CPU pressure "
                   f"{pt['cpu_pressure_pct']:.1f} %; CPU % of each process: "
                   + ", ".join(f"{k} {v}" for k, v in pt["run_cpu_pct"].items()))
         med = statistics.median
@@ -527,7 +535,7 @@ def main(argv=None) -> int:
         if config != "off" and "off" in a.rerun:
             # against the same executor's node without the sink, in the same round
             off = {r["round"]: r for r in rows if r["executor"] == kind and r["rerun"] == "off"
-                   and r["process"] == "node"}
+                   and r["process"] == "node" and r["all_outputs_subscribed"] == (outputs == "all")}
             pairs = [(nd, off[nd["round"]]) for _, nd in runs if nd["round"] in off]
             sm["median_p50_vs_off"] = med(nd["p50_ms"] / o["p50_ms"] for nd, o in pairs)
             sm["median_p99_vs_off"] = med(nd["p99_ms"] / o["p99_ms"] for nd, o in pairs)
@@ -548,7 +556,7 @@ def main(argv=None) -> int:
             "machine": {"cpus": os.cpu_count(), "load_avg_1min_at_end": os.getloadavg()[0],
                         "python": platform.python_version()},
             "rate_hz": a.rate, "seconds": a.seconds, "nice": a.nice, "node_async": a.node_async,
-            "total_only": a.total_only, "passthrough_raw": a.passthrough_raw,
+            "outputs_subscribed": outputs_configs, "passthrough_raw": a.passthrough_raw,
             "summary": summary, "rows": rows}, indent=2) + "\n")
         print(f"wrote {results.relative_to(ROOT)}")
     return 0
