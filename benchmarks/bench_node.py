@@ -501,7 +501,7 @@ def main(argv=None) -> int:
             print(f"round {r['round']} {r['process']} tail (latency >= p99 {t['p99_ms']:.3f} ms, {t['tail']} samples): "
                   f"medians ms {t['tail_median_ms']} (all samples: {t['all_median_ms']}); of the tail behind the "
                   f"previous callback {t['tail_behind_previous']}, during a GC pass {t['tail_gc']}, during "
-                  f"diagnostics {t['tail_diagnostics']}; GC passes by generation {t['gc_passes_by_generation']}, "
+                  f"diagnostics {t['tail_diagnostics']} (longest diagnostics callback {t['diagnostics_ms_max']:.3f} ms); GC passes by generation {t['gc_passes_by_generation']}, "
                   f"longest {t['gc_ms_max']:.3f} ms; CPU s by thread {t['threads_cpu_s']}")
     summary = {}
     nodes = sorted({r["process"] for r in rows if r["process"] != "passthrough"})
@@ -558,7 +558,7 @@ def main(argv=None) -> int:
             "rate_hz": a.rate, "seconds": a.seconds, "nice": a.nice, "node_async": a.node_async,
             "outputs_subscribed": outputs_configs, "passthrough_raw": a.passthrough_raw,
             "summary": summary, "rows": rows}, indent=2) + "\n")
-        print(f"wrote {results.relative_to(ROOT)}")
+        print(f"wrote {results.relative_to(ROOT) if results.is_relative_to(ROOT) else results}")
     return 0
 
 

@@ -152,6 +152,7 @@ def tail_causes(trace: dict, space: str, received: dict, first: int, last: int) 
             "tail_behind_previous": sum(p["behind_previous"] for p in tail),
             "tail_gc": sum(p["gc"] for p in tail), "tail_diagnostics": sum(p["diagnostics"] for p in tail),
             "all_behind_previous": sum(p["behind_previous"] for p in parts),
+            "diagnostics_ms_max": max((b - a for a, b in diag), default=0) * 1e-6,
             "gc_passes": len(gcs), "gc_ms_max": max((b - a for a, b, _ in gcs), default=0) * 1e-6,
             "gc_passes_by_generation": [sum(1 for *_, g in gcs if g == k) for k in range(3)],
             "threads_cpu_s": trace.get("threads_cpu_s")}
