@@ -235,6 +235,34 @@ def test_the_folder_rule_on_rosbag2_names_and_loose_files(tmp_path):
     assert [r.name for r in expand_bags([tmp_path / "same"])] == ["r1_run", "r2_run"]
 
 
+def test_the_folder_rule_on_a_large_listing():
+    """The rule over a bucket listing alone (no request: every bag folder's storage is plain from
+    its file names): 3000 bag folders, a bag inside a bag (not looked at), loose files."""
+    from ledyn_ros.bags import locations
+
+    class Listing:                                   # what the rule asks of a remote filesystem
+        protocol = ("s3", "s3a")
+
+        def unstrip_protocol(self, path):
+            return f"s3://{path}"
+    files = {}
+    for r in range(30):
+        for b in range(100):
+            d = f"fleet/2026/robot{r:02d}/run_{b:03d}"
+            files[f"{d}/metadata.yaml"] = 100
+            files[f"{d}/run_{b:03d}_0.mcap"] = 1000
+    files["fleet/2026/robot00/run_000/nested/nested.mcap"] = 5      # inside a bag: part of it
+    files["fleet/2026/loose.bag"] = 7
+    files["fleet/2026/robot01/notes.txt"] = 1
+    refs = locations._bags_in_tree(Listing(), "fleet/2026", files, {})
+    assert len(refs) == 3001
+    assert refs[-1].url == "s3://fleet/2026/loose.bag" and refs[-1].storage == "ros1"
+    first = refs[0]
+    assert first.url == "s3://fleet/2026/robot00/run_000" and first.storage == "mcap"
+    assert first.data_url == "s3://fleet/2026/robot00/run_000/run_000_0.mcap" and first.size == 1100
+    assert not any("nested" in r.url for r in refs)
+
+
 def test_globs_and_file_urls(fleet):
     refs = expand_bags([str(fleet / "*" / "arm_*")])
     assert [Path(r.url).name for r in refs] == ["arm_mcap", "arm_db3"]

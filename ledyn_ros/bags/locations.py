@@ -251,16 +251,20 @@ def _bags_in_tree(fs, root: str, files: dict[str, int], options: dict) -> list[B
     by_dir: dict[str, dict[str, int]] = {}
     for f, size in files.items():
         by_dir.setdefault(posixpath.dirname(f), {})[posixpath.basename(f)] = size
-    bag_dirs = sorted(d for d in by_dir if (d == root or d.startswith(root + "/")) and _is_bag_dir(d, by_dir[d]))
-    outer: list[str] = []
-    for d in bag_dirs:                       # keep the outermost bag folders only
-        if not any(d.startswith(o + "/") for o in outer):
-            outer.append(d)
-    if root in outer:
+    bag_dirs = {d for d in by_dir if _is_bag_dir(d, by_dir[d])}
+    if root in bag_dirs:
         return [_dir_ref(fs, root, by_dir[root], options)]
+
+    def in_bag(path: str) -> bool:             # below a bag folder (its parents looked up: O(depth))
+        while len(path) > len(root):
+            path = posixpath.dirname(path)
+            if path in bag_dirs:
+                return True
+        return False
+    outer = sorted(d for d in bag_dirs if not in_bag(d))       # the outermost bag folders only
     refs = [_dir_ref(fs, d, by_dir[d], options) for d in outer]
     for f, size in sorted(files.items()):
-        if posixpath.splitext(f)[1].lower() in DATA_SUFFIXES and not any(f.startswith(o + "/") for o in outer):
+        if posixpath.splitext(f)[1].lower() in DATA_SUFFIXES and not in_bag(f):
             refs.append(_file_ref(fs, f, size, options))
     return refs
 
