@@ -410,6 +410,10 @@ def test_s3_errors_name_the_url_and_the_cli_goes_on(s3, fleet, tmp_path, capsys,
         assert "Traceback" not in err + out
     rc, out, err = tables(["s3://no-such-bucket/x/", "s3://fleet/2026/robot2/*.bag", *opts], tmp_path / "mixed", capsys)
     assert rc == 1 and "== s3://fleet/2026/robot2/old.bag ==" in out and "no such bucket" in err
+    # the endpoint as boto's client takes it works the same
+    rc, out, err = tables(["s3://fleet/2026/robot2/old.bag", "--storage-options", f"client_kwargs.endpoint_url={s3}"],
+                          tmp_path / "client_kwargs", capsys)
+    assert rc == 0 and "== s3://fleet/2026/robot2/old.bag ==" in out, err
 
 
 def test_an_unreachable_endpoint_is_named(aws_env, tmp_path, capsys):
