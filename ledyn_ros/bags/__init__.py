@@ -3,6 +3,8 @@
 - ``reader``: ``BagStream``, one streaming pass over a rosbag2 MCAP bag, damaged parts skipped and
   counted (``ReadReport``), messages decoded with rosbags from the schemas stored in the bag.
 - ``sources``: ``open_bag``, the same stream over rosbag2 SQLite3 and ROS 1 bags (rosbags' readers).
+- ``locations``: ``expand_bags``, which paths and URLs are bags (folders, globs, ``file://``,
+  ``s3://``, ``gs://`` through fsspec), each a picklable ``BagRef``; ``parse_storage_options``.
 - ``topics``: the node's input and output topics and what kind each topic is.
 - ``definitions``: message type names, ``.msg`` definitions and type hashes as rosbag2 stores them.
 - ``stamps``: ``builtin_interfaces/Time`` <-> integer nanoseconds.
