@@ -14,7 +14,9 @@ import contextlib
 import io
 import math
 import pickle
+import tempfile
 from fractions import Fraction
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -296,13 +298,16 @@ def pieces(rng, msgs, make, k, warm, tail):
     return out
 
 
-def printed(args, report, run, states) -> tuple[str, list, list]:
-    """What the CLI prints for one bag and its paper rows, from results."""
-    o = cli.Output("text", None, False)
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(io.StringIO()):
-        cli.bag_sections(args, o, "bag", report, run, states)
-    return buf.getvalue(), o.paper, o.paper_re
+def printed(args, report, run, states, fmt: str = "text") -> tuple:
+    """What the CLI prints for one bag in ``fmt`` and writes with --out (every file's bytes; no
+    figures), with its paper rows, from results."""
+    with tempfile.TemporaryDirectory() as d:
+        o = cli.Output(fmt, Path(d), False)
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(io.StringIO()):
+            cli.bag_sections(args, o, "bag", report, run, states)
+        files = {p.name: p.read_bytes() for p in sorted(Path(d).iterdir())}
+    return buf.getvalue(), o.md, o.csv_parts, files, o.paper, o.paper_re
 
 
 def cli_args(*argv):
@@ -313,9 +318,11 @@ def cli_args(*argv):
 
 
 def assert_same_results(args, report, merged_run, whole_run, merged_states=None, whole_states=None):
-    a, b = printed(args, report, merged_run, merged_states), printed(args, report, whole_run, whole_states)
-    assert a[0] == b[0]
-    assert repr(a[1:]) == repr(b[1:])
+    for fmt in ("text", "markdown", "csv"):
+        a, b = printed(args, report, merged_run, merged_states, fmt), printed(args, report, whole_run, whole_states, fmt)
+        assert a[0] == b[0] and a[1] == b[1] and a[2] == b[2] and a[3] == b[3]
+        assert repr(a[4:]) == repr(b[4:])
+        assert a[3] and (a[0] or a[2])                # something was printed and written
     if whole_run is not None and whole_run.binned is not None:
         assert_same_binned(merged_run.binned, whole_run.binned)
         assert merged_run.counts == whole_run.counts

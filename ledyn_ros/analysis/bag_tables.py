@@ -656,7 +656,15 @@ class RunAnalysis:
     is counted or accumulated. A sample is owned when the first output message of its stamp is.
     ``order`` ((bag index, first owned chunk)) decides which part's value is "first" on a merge.
     ``rows(source, stamps, q, qd, qdd, inertial, coriolis, gravity, total, err, loads)`` is called
-    once per processed block with the owned samples (source "recorded", then "recomputed")."""
+    once per processed block with the owned samples (source "recorded", then "recomputed").
+
+    The context a part needs for its result to be the unsplit run's share: before its range, the
+    payload message in effect and the input states the owned outputs are stamped with (for
+    ``joint_states`` also the state before, for q̈); after it, the outputs of its owned samples
+    (the node writes them right after their state: one chunk is plenty). Joint order comes from
+    ``metadata["joint_names"]`` (else the first message the part sees: give the metadata). Not
+    exact across a split: outputs stamped 0 (matched to the latest state when the sample is
+    finished) and an input stamp recorded twice (the later one is kept) depend on where a part ends."""
 
     def __init__(self, metadata: dict | None = None, bin_width: float = 0.25,
                  recompute: Recompute | None = None, sink=None, order: tuple = (0, 0), rows=None):

@@ -249,6 +249,9 @@ class StatesAnalysis:
     own is counted (rejections included) or accumulated; a sample is owned when its JointState
     message is. ``rows(source="states", stamps, q, qd, qdd, inertial, coriolis, gravity, total,
     err, loads)`` is called once per computed block with the owned samples.
+    The context a part needs: before its range, at least W//2 + 1 accepted states per topic (the
+    q̈ window's half and the last stamp, for gaps) and the payload in effect; after it, W//2 states
+    per topic. Whether a topic has velocities is decided by the first message a part sees.
 
     A recorded payload is taken in its ``header.frame_id`` as the node takes it: a frame fixed to
     the last moving link (``bag_tables.payload_frames``; the empty frame_id is the last link's
