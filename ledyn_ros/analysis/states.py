@@ -41,8 +41,8 @@ NAME_CACHE = 32                # name lists whose joint order is kept (a bag has
 class EffortErrors:
     """Measured minus computed joint force per joint, by speed bin and over all; fixed memory.
 
-    Per bin: count, the exact sums of d and d² (Python ints of value·2**1074, see
-    ``bag_tables.exact_sums``; mean and RMS are rounded once, correctly, when a row is made), a
+    Per bin: count, the exact sums of d and d² (``bag_tables.ExactSums``: Python ints of
+    value·2**1074; mean and RMS are rounded once, correctly, when a row is made), a
     histogram of |d|, max |d| and the speed range — so ``merge`` is exact and order-independent."""
 
     def __init__(self, n: int, bin_width: float):
