@@ -100,3 +100,12 @@ def test_the_last_links_frame_and_an_empty_frame_id_are_the_same(frame):
     q, qd, qdd = (np.random.default_rng(5).uniform(-1, 1, (5, UR5.n)) for _ in range(3))
     want = split_torques(UR5.with_payload(1.7, com=COM, inertia=I), q, qd, qdd).total
     assert np.array_equal(split_torques(states.model_for(p), q, qd, qdd).total, want)
+
+
+def test_payload_reasons_are_the_nodes():
+    from ledyn_ros.dynamics import PayloadError
+    from ledyn_ros.ros.conversions import Reason, payload_reason
+    for fld, want in (("mass", "payload_mass"), ("com", "payload_non_finite"), ("payload_model", "payload_model"),
+                      ("inertia", "payload_inertia"), ("frame", "payload_inertia"), (None, "payload_inertia")):
+        exc = PayloadError("x", field=fld)
+        assert exc.reason == want and payload_reason(exc) is Reason(want)

@@ -529,7 +529,7 @@ def payload_refusal(owner, payload) -> str | None:
     """The node's rejection reason for ``payload`` given ``owner`` (with ``frames`` and
     ``model_for``), or None when it is taken, in the node's order: ``payload_frame`` for a frame
     not fixed to the last moving link, ``payload_non_finite``, ``payload_mass`` (negative), else
-    the reason of the PayloadError the model raises (``conversions.payload_reason``'s names)."""
+    the reason of the PayloadError the model raises (``PayloadError.reason``, the node's names)."""
     from ..dynamics import PayloadError
     mass, com, inertia = payload[:3]
     frame = payload[3] if len(payload) > 3 else ""
@@ -542,8 +542,7 @@ def payload_refusal(owner, payload) -> str | None:
     try:
         owner.model_for(payload)
     except PayloadError as exc:
-        return {"mass": "payload_mass", "com": "payload_non_finite",
-                "payload_model": "payload_model"}.get(exc.field, "payload_inertia")
+        return exc.reason
     return None
 
 

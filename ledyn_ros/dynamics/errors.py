@@ -35,6 +35,13 @@ class PayloadError(LedynError):
         self.field = field
         super().__init__(f"payload {field}: {message}" if field else f"payload: {message}")
 
+    @property
+    def reason(self) -> str:
+        """The rejection reason the node counts it under (``conversions.Reason``'s value) and the
+        offline analysis too: payload_mass, payload_non_finite, payload_model or payload_inertia."""
+        return {"mass": "payload_mass", "com": "payload_non_finite",
+                "payload_model": "payload_model"}.get(self.field, "payload_inertia")
+
 
 class StateError(LedynError):
     """Joint positions/velocities/accelerations of the wrong shape or with NaN/inf."""

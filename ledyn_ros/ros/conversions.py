@@ -211,8 +211,7 @@ def payload_arrays(msg, frames) -> tuple[float, np.ndarray, np.ndarray]:
 
 def payload_reason(exc: PayloadError) -> Reason:
     """The rejection reason of a PayloadError raised by ``RobotModel.with_payload``."""
-    return {"mass": Reason.PAYLOAD_MASS, "inertia": Reason.PAYLOAD_INERTIA, "com": Reason.PAYLOAD_NON_FINITE,
-            "payload_model": Reason.PAYLOAD_MODEL}.get(exc.field, Reason.PAYLOAD_INERTIA)
+    return Reason(exc.reason)
 
 
 # ---- outputs --------------------------------------------------------------------------------
