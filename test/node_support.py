@@ -39,7 +39,7 @@ JS_OUTPUTS = ("total", "inertial", "coriolis", "gravity", "coriolis_error")
 OUTPUTS = JS_OUTPUTS + ("effort_command",)
 TOL = 1e-9
 START_TIMEOUT = 60.0          # 2 shared cores: a cold rclpy start can take several seconds
-ANSWER_TIMEOUT = 10.0
+ANSWER_TIMEOUT = 30.0         # a hang guard, not a timing: a busy machine can stall the node seconds
 
 
 def unique_ns() -> str:
@@ -192,7 +192,7 @@ class Client:
         status = status or (self.diagnostics[-1] if self.diagnostics else None)
         return {kv.key: kv.value for kv in status.values} if status is not None else {}
 
-    def wait_diag(self, pred, timeout: float = ANSWER_TIMEOUT, since: int | None = None) -> dict:
+    def wait_diag(self, pred, timeout: float = START_TIMEOUT, since: int | None = None) -> dict:
         """The first diagnostics values received from now on (or from message index ``since``, e.g.
         ``len(client.diagnostics)`` taken before a burst) for which ``pred(values)`` holds."""
         start = len(self.diagnostics) if since is None else since

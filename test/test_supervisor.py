@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import importlib
+import os
 import signal
 import sys
 import time
@@ -14,7 +15,7 @@ from pathlib import Path
 import psutil
 
 from ledyn_ros.executables import EXECUTABLES
-from ledyn_ros.experiments.supervisor import Supervisor, command
+from ledyn_ros.experiments.supervisor import Supervisor, command, interrupt_on_signals, interrupts_deferred
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -100,3 +101,31 @@ def test_stop_reaches_a_grandchild_that_left_the_process_group(tmp_path):
     assert codes == {"stubborn": -signal.SIGKILL}         # SIGINT and SIGTERM were ignored
     assert alive([grandchild]) == []
     sup.close()
+
+
+def test_a_signal_inside_interrupts_deferred_waits_for_the_block_end():
+    """ledyn_live's monitor once died with pybind11's RuntimeError when Ctrl-C landed while rclpy
+    converted a message; inside interrupts_deferred the signal is raised after the block instead."""
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    try:
+        interrupt_on_signals()
+        reached = []
+        try:
+            with interrupts_deferred():
+                os.kill(os.getpid(), signal.SIGINT)
+                for _ in range(1000):          # the handler runs between bytecodes: give it many
+                    reached.append(1)
+            raise AssertionError("no KeyboardInterrupt at the end of the block")
+        except KeyboardInterrupt as exc:
+            assert len(reached) == 1000, "the interrupt cut the block short"
+            assert str(signal.SIGINT.value) in str(exc)
+        try:                                   # outside a block: at once, as before
+            os.kill(os.getpid(), signal.SIGTERM)
+            for _ in range(1000):
+                pass
+            raise AssertionError("SIGTERM did not interrupt")
+        except KeyboardInterrupt:
+            pass
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)

@@ -36,7 +36,7 @@ from ..analysis.tracking import TrackingRun, table_text, write_outputs
 from ..bags.stamps import stamp_ns
 from ..dynamics import load_model, split_torques
 from ..sim.trajectory import SinusoidTrajectory
-from .supervisor import Supervisor, command, interrupt_on_signals
+from .supervisor import Supervisor, command, interrupt_on_signals, interrupts_deferred
 
 RUNS = {"all": ["inertial", "coriolis", "gravity"], "no_coriolis": ["inertial", "gravity"]}
 GAP_S = 0.03                        # a gap in a sim's stamps longer than this is a disturbance
@@ -165,7 +165,8 @@ class _Driver:
     def spin(self, seconds: float, until=None):
         end = time.monotonic() + seconds
         while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=max(0.0, min(0.01, end - time.monotonic())))
+            with interrupts_deferred():      # see supervisor.interrupts_deferred
+                self.executor.spin_once(timeout_sec=max(0.0, min(0.01, end - time.monotonic())))
             if until is not None and until():
                 return True
         return False

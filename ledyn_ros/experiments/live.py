@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
-from .supervisor import Supervisor, command, interrupt_on_signals, parsed_args
+from .supervisor import Supervisor, command, interrupt_on_signals, interrupts_deferred, parsed_args
 
 NODE = "inverse_dynamics"
 SIM = "sim_arm"
@@ -137,7 +137,8 @@ class Monitor:
     def spin(self, seconds: float):
         end = time.monotonic() + seconds
         while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
+            with interrupts_deferred():      # Ctrl-C raised inside a message's conversion is no interrupt
+                self.executor.spin_once(timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
 
     def status_line(self, elapsed: float) -> str:
         sim, node = self.diag.get("sim", {}), self.diag.get("node", {})

@@ -17,6 +17,7 @@ import signal
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,17 +43,46 @@ def parsed_args(parse, argv):
         return 2 if e.code else 0
 
 
+_deferring = 0                     # depth of interrupts_deferred() blocks
+_pending: int | None = None        # a signal that arrived inside one
+
+
+def _interrupt(signum, frame):
+    global _pending
+    if _deferring:
+        _pending = signum
+        return
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def interrupt_on_signals(ignore: bool = False) -> None:
-    """A driver's signals: SIGTERM and SIGHUP behave like Ctrl-C (KeyboardInterrupt: unwind, stopping
-    every child on the way out); ``ignore``: SIGINT, SIGTERM and SIGHUP ignored (during that bounded
-    cleanup, which a second Ctrl-C must not cut short)."""
-    def interrupt(signum, frame):
-        raise KeyboardInterrupt(f"signal {signum}")
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP) if ignore else (signal.SIGTERM, signal.SIGHUP):
+    """A driver's signals: SIGINT (Ctrl-C), SIGTERM and SIGHUP raise KeyboardInterrupt (unwind,
+    stopping every child on the way out), except inside :func:`interrupts_deferred`, where the signal
+    waits for the block's end; ``ignore``: all three ignored (during that bounded cleanup, which a
+    second Ctrl-C must not cut short)."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         try:
-            signal.signal(sig, signal.SIG_IGN if ignore else interrupt)
+            signal.signal(sig, signal.SIG_IGN if ignore else _interrupt)
         except (ValueError, OSError):
             pass                                 # not the main thread: the caller handles it
+
+
+@contextmanager
+def interrupts_deferred():
+    """A signal handled by :func:`interrupt_on_signals` that arrives inside the block raises
+    KeyboardInterrupt when the block ends, not where it arrived. Wrap calls into C++ that call back
+    into Python: rclpy's executor converts each message it takes by calling the message class, and a
+    KeyboardInterrupt raised there comes out of pybind11 as a RuntimeError ("Unable to convert call
+    argument '0' to Python object") instead of an interrupt."""
+    global _deferring, _pending
+    _deferring += 1
+    try:
+        yield
+    finally:
+        _deferring -= 1
+        if not _deferring and _pending is not None:
+            signum, _pending = _pending, None
+            raise KeyboardInterrupt(f"signal {signum}")
 
 
 def command(name: str, *args: str) -> list[str]:
