@@ -131,6 +131,27 @@ def test_compiled_kernels_are_called_past_numba_type_dispatch():
     assert jit.direct(not_compiled) is not_compiled  # nothing to bypass: returned as it is
 
 
+def test_typing_memo_serves_the_repeated_float_operations_and_is_removed(rng):
+    """jit.float_typing_memo: while a kernel compiles, numba's signature of each float operation is
+    found once and reused for the other ~10³; the machine code is the same (bit for bit the
+    Python kernel) and numba's own resolver is back afterwards."""
+    import math
+
+    from numba.core.typing.context import BaseContext
+    original = BaseContext.resolve_function_type
+    model = MODELS["puma560"]
+    kern = _trace_total(model)                        # a kernel of its own, compiled here in memory
+    ns = {"sin": math.sin, "cos": math.cos}
+    exec(kern.source, ns)
+    fn = numba.njit(ns[kern.name])
+    args = (*random_args(model, rng, 1)[0].tolist(), *payload_vector(model))
+    with jit.float_typing_memo() as stats:
+        got = fn(*args)                               # numba compiles on the first call
+    assert BaseContext.resolve_function_type is original
+    assert stats["misses"] <= 12 and stats["hits"] > kern.n_ops / 2, stats
+    assert got == kern.scalar(*args)
+
+
 @pytest.mark.parametrize("name", ["puma560", "stanford+body"])
 def test_compiled_batch_equals_the_one_state_kernels_bit_for_bit(name, rng, monkeypatch):
     """The batch in machine code (jit.batch_wanted: LEDYN_JIT=always here) on two threads, inputs

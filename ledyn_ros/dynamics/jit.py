@@ -34,13 +34,16 @@ in memory (``status`` says what was refused) and nothing from the folder is impo
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib.util
 import math
+import operator
 import os
 import stat
 import sys
 import tempfile
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -172,10 +175,56 @@ def compile_source(name: str, source: str, n_args: int, warm: tuple | None = Non
             ns = {"sin": math.sin, "cos": math.cos, "np": np}
             exec(compile(source, f"<ledyn jit {name}>", "exec"), ns)
             fn, where = numba.njit(nogil=batch)(ns[name]), f"not cached ({why})"
-        fn(*(warm if batch else [0.0] * n_args))       # numba compiles (or loads) on the first call
+        with float_typing_memo():
+            fn(*(warm if batch else [0.0] * n_args))   # numba compiles (or loads) on the first call
         return (fn if batch else direct(fn)), f"compiled by numba {numba.__version__}, {where}"
     except Exception as exc:  # noqa: BLE001 - any failure leaves the Python kernel in use
         return None, f"numba could not compile it: {type(exc).__name__}: {exc}"
+
+
+@contextlib.contextmanager
+def float_typing_memo():
+    """While a kernel compiles: numba's signature for each of + - * -x sin cos on float64 found once
+    and reused. numba types every operation of a kernel anew, through all its templates (~0.5 ms
+    each: two fifths of a compile), and a kernel is ~10³ of those few operations on float64, so
+    the first answer for (typing context, operation, argument types) is the answer for all of them
+    (it is numba's own, computed the first time; nothing else is memoised, and the hook is removed
+    afterwards). Where numba's internals are not what this expects, compiling goes on without it."""
+    try:
+        from numba.core import types
+        from numba.core.typing.context import BaseContext
+        original = BaseContext.resolve_function_type
+    except (ImportError, AttributeError):
+        yield None
+        return
+    keys = {operator.add, operator.sub, operator.mul, operator.neg, math.sin, math.cos}
+    memo: dict = {}
+    stats = {"hits": 0, "misses": 0}
+
+    def resolve(self, func, args, kws):
+        if (kws or not isinstance(func, types.Function) or getattr(func, "typing_key", None) not in keys
+                or not all(a is types.float64 for a in args)):
+            return original(self, func, args, kws)
+        key = (id(self), func, tuple(args))
+        sig = memo.get(key)
+        if sig is None:
+            stats["misses"] += 1
+            sig = original(self, func, args, kws)
+            if sig is not None:
+                memo[key] = sig
+        else:
+            stats["hits"] += 1
+        return sig
+
+    with _MEMO_LOCK:
+        BaseContext.resolve_function_type = resolve
+        try:
+            yield stats
+        finally:
+            BaseContext.resolve_function_type = original
+
+
+_MEMO_LOCK = threading.Lock()
 
 
 def direct(dispatcher):
