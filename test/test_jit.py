@@ -133,12 +133,12 @@ def test_compiled_kernels_are_called_past_numba_type_dispatch():
 
 def test_typing_memo_serves_the_repeated_float_operations_and_is_removed(rng):
     """jit.float_typing_memo: while a kernel compiles, numba's signature of each float operation is
-    found once and reused for the other ~10³; the machine code is the same (bit for bit the
-    Python kernel) and numba's own resolver is back afterwards."""
+    found once and reused for the other ~10³ (typing and lowering); the machine code is the same (bit
+    for bit the Python kernel) and numba's own method is back afterwards."""
     import math
 
-    from numba.core.typing.context import BaseContext
-    original = BaseContext.resolve_function_type
+    from numba.core import types
+    original = types.Function.get_call_type
     model = MODELS["puma560"]
     kern = _trace_total(model)                        # a kernel of its own, compiled here in memory
     ns = {"sin": math.sin, "cos": math.cos}
@@ -147,8 +147,8 @@ def test_typing_memo_serves_the_repeated_float_operations_and_is_removed(rng):
     args = (*random_args(model, rng, 1)[0].tolist(), *payload_vector(model))
     with jit.float_typing_memo() as stats:
         got = fn(*args)                               # numba compiles on the first call
-    assert BaseContext.resolve_function_type is original
-    assert stats["misses"] <= 12 and stats["hits"] > kern.n_ops / 2, stats
+    assert types.Function.get_call_type is original
+    assert stats["misses"] <= 12 and stats["hits"] > kern.n_ops, stats
     assert got == kern.scalar(*args)
 
 

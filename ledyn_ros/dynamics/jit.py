@@ -185,15 +185,16 @@ def compile_source(name: str, source: str, n_args: int, warm: tuple | None = Non
 @contextlib.contextmanager
 def float_typing_memo():
     """While a kernel compiles: numba's signature for each of + - * -x sin cos on float64 found once
-    and reused. numba types every operation of a kernel anew, through all its templates (~0.5 ms
-    each: two fifths of a compile), and a kernel is ~10³ of those few operations on float64, so
-    the first answer for (typing context, operation, argument types) is the answer for all of them
-    (it is numba's own, computed the first time; nothing else is memoised, and the hook is removed
-    afterwards). Where numba's internals are not what this expects, compiling goes on without it."""
+    and reused. numba types every operation of a kernel anew through all its templates (~0.5 ms
+    each), once in type inference and once more in lowering, and a kernel is ~10³ of those few
+    operations on float64, so the first answer for (typing context, operation, argument types) is
+    the answer for all of them. It is numba's own answer (``types.Function.get_call_type``,
+    computed the first time, with its side effects); nothing else is memoised, and the hook is
+    removed afterwards. Where numba's internals are not what this expects, compiling goes on
+    without it."""
     try:
         from numba.core import types
-        from numba.core.typing.context import BaseContext
-        original = BaseContext.resolve_function_type
+        original = types.Function.get_call_type
     except (ImportError, AttributeError):
         yield None
         return
@@ -201,15 +202,14 @@ def float_typing_memo():
     memo: dict = {}
     stats = {"hits": 0, "misses": 0}
 
-    def resolve(self, func, args, kws):
-        if (kws or not isinstance(func, types.Function) or getattr(func, "typing_key", None) not in keys
-                or not all(a is types.float64 for a in args)):
-            return original(self, func, args, kws)
-        key = (id(self), func, tuple(args))
+    def get_call_type(self, context, args, kws):
+        if kws or getattr(self, "typing_key", None) not in keys or not all(a is types.float64 for a in args):
+            return original(self, context, args, kws)
+        key = (id(context), self, tuple(args))
         sig = memo.get(key)
         if sig is None:
             stats["misses"] += 1
-            sig = original(self, func, args, kws)
+            sig = original(self, context, args, kws)
             if sig is not None:
                 memo[key] = sig
         else:
@@ -217,11 +217,11 @@ def float_typing_memo():
         return sig
 
     with _MEMO_LOCK:
-        BaseContext.resolve_function_type = resolve
+        types.Function.get_call_type = get_call_type
         try:
             yield stats
         finally:
-            BaseContext.resolve_function_type = original
+            types.Function.get_call_type = original
 
 
 _MEMO_LOCK = threading.Lock()
