@@ -5,7 +5,8 @@ each of its ~1000 float operations costs ~20 ns (the PUMA split: ~21 µs). numba
 source to machine code: ~1.3 µs for the split, ~1 µs for the total — the same operations in the
 same order, so the results are bit for bit those of the Python kernel (``test/test_jit.py``).
 
-Compiling costs ~1 s per kernel, so it is done only where it pays:
+Compiling costs ~1.5 ms of CPU per operation of a kernel, ~0.8 ms with ``float_typing_memo`` (the
+Panda's two one-state kernels, 2650 operations: ~2 s), so it is done only where it pays:
 
 - ``LEDYN_JIT=auto`` (default): a kernel is compiled at its ``AUTO_AFTER``-th one-state call (a
   loop), or when a caller asks for it (the node does, when it loads a model);
