@@ -15,7 +15,7 @@ One state: ``split_torques`` (three parts and total) against Pinocchio's rnea + 
 computeGeneralizedGravity, and ``inverse_dynamics`` against ``pin.rnea``, and the same two through
 ``OneState`` (floats in, the node's call), in alternating blocks; the figure is the median of the
 per-block ratios. Batch: ``split_torques`` on (N, n) arrays against a
-Python loop over Pinocchio's three calls (per state, best of 3 alternating rounds). The results
+Python loop over Pinocchio's three calls (per state, medians of 5 alternating rounds). The results
 agree (checked here before timing, 1e-9 relative). Writes benchmarks/results/trees.json.
 """
 from __future__ import annotations
@@ -107,13 +107,17 @@ def single(model, pm, pd, blocks, calls, what):
             "pinocchio_us": statistics.median(t_pin) * 1e6, "ratio": statistics.median(ratios)}
 
 
-def batch(model, pm, pd, N, loop_n):
+def batch(model, pm, pd, N, loop_n, rounds=5):
+    """``split_torques`` over N states (the compiled batch for N >= jit.AUTO_BATCH) against a Python
+    loop over Pinocchio's three calls (per state, over ``loop_n`` states), in alternating rounds;
+    medians of the per-round ratios, every round and its load average kept."""
     rng = np.random.default_rng(2)
     Q, QD, QDD = rng.uniform(-1, 1, size=(3, N, model.n))
     states = [pin_state(model, pm, Q[k], QD[k], QDD[k])[:3] for k in range(loop_n)]
-    split_torques(model, Q[:10], QD[:10], QDD[:10])
-    t_loop, t_batch = [], []
-    for _ in range(3):
+    split_torques(model, Q, QD, QDD)                      # compiles (or loads) the batch kernel
+    t_loop, t_batch, loads = [], [], []
+    for _ in range(rounds):
+        loads.append(float(Path("/proc/loadavg").read_text().split()[0]))
         t0 = time.perf_counter()
         for qp, v, a in states:
             pin_split(pm, pd, qp, v, a)
@@ -121,8 +125,10 @@ def batch(model, pm, pd, N, loop_n):
         t0 = time.perf_counter()
         split_torques(model, Q, QD, QDD)
         t_batch.append((time.perf_counter() - t0) / N)
-    return {"N": N, "ours_us_per_state": min(t_batch) * 1e6, "pinocchio_loop_us_per_state": min(t_loop) * 1e6,
-            "speedup": min(t_loop) / min(t_batch)}
+    med = statistics.median
+    return {"N": N, "ours_us_per_state": med(t_batch) * 1e6, "pinocchio_loop_us_per_state": med(t_loop) * 1e6,
+            "speedup": med([a / b for a, b in zip(t_loop, t_batch)]), "loadavg": loads,
+            "rounds": {"ours_us": [t * 1e6 for t in t_batch], "pinocchio_loop_us": [t * 1e6 for t in t_loop]}}
 
 
 def main():
