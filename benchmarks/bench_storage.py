@@ -7,8 +7,11 @@ rounds of this run, each measurement in a fresh process.
 
 The bag is bench_tables.py's synthetic 1 kHz node bag (7 messages per sample), generated in a
 temporary folder and uploaded to ``s3://bench/``. Per mode: wall seconds, messages, peak RSS; the
-figure is the median of the rounds' s3 / local ratios (moto serves from Python, so this is an upper
-bound of the client's own cost: a real S3 or MinIO serves faster, but over a real network).
+figure is the median of the rounds' s3 / local ratios (moto serves from Python on the same cores,
+so this is an upper bound of the client's own cost: a real S3 or MinIO serves faster, but over a
+real network). Then the client's CPU (process time, not wall: the server's work is not in it) of
+mcap's record reader over the file, locally, through the remote fsspec file alone and through
+``BagRef.open()``, medians of the rounds.
 Writes benchmarks/results/storage.json.
 """
 from __future__ import annotations
@@ -31,7 +34,26 @@ AWS_ENV = {"AWS_ACCESS_KEY_ID": "bench", "AWS_SECRET_ACCESS_KEY": "bench", "AWS_
            "AWS_EC2_METADATA_DISABLED": "true", "AWS_CONFIG_FILE": os.devnull, "AWS_SHARED_CREDENTIALS_FILE": os.devnull}
 
 
+def records(how: str, bag: str, endpoint: str) -> None:
+    """The client's CPU for one pass of mcap's record reader over the bag's file: a local file,
+    the remote fsspec file alone, or BagRef.open() (that file behind an io.BufferedReader)."""
+    from mcap.stream_reader import StreamReader
+
+    from ledyn_ros.bags.locations import BLOCK_SIZE, expand_bags
+    ref = expand_bags([bag], {"endpoint_url": endpoint} if bag.startswith("s3://") else {})[0]
+    openers = {"local": lambda: open(ref.data_url, "rb", buffering=1 << 20), "bagref": ref.open,
+               "fsspec": lambda: ref.filesystem().open(ref.data_url, "rb", block_size=BLOCK_SIZE,
+                                                       cache_type="readahead")}
+    t0 = time.process_time()
+    with openers[how]() as f:
+        n = sum(1 for _ in StreamReader(f, emit_chunks=False, validate_crcs=False).records)
+    print(json.dumps({"mode": f"records-{how}", "cpu_seconds": time.process_time() - t0, "records": n}))
+
+
 def child(mode: str, bag: str, endpoint: str) -> None:
+    if mode.startswith("records-"):
+        records(mode.split("-", 1)[1], bag, endpoint)
+        return
     from ledyn_ros.analysis import cli
     from ledyn_ros.bags.locations import expand_bags
     t0 = time.perf_counter()
@@ -107,6 +129,20 @@ def main() -> int:
                     f"{m} {got[m]['seconds']:6.1f} s ({got[m]['messages'] / got[m]['seconds']:7.0f} msg/s, "
                     f"peak RSS {got[m]['peak_rss_mb']:4.0f} MB)" for m in ("local", "s3"))
                     + f"  s3/local {got['s3']['seconds'] / got['local']['seconds']:.2f}x", flush=True)
+            cpu = {m: [] for m in ("local", "fsspec", "bagref")}
+            for k in range(a.rounds):
+                for how in (("local", "fsspec", "bagref") if k % 2 == 0 else ("bagref", "fsspec", "local")):
+                    p = subprocess.run([sys.executable, __file__, "--child", f"records-{how}",
+                                        where["local" if how == "local" else "s3"], endpoint],
+                                       capture_output=True, text=True, env=env)
+                    if p.returncode != 0:
+                        print(p.stderr[-3000:], file=sys.stderr)
+                        return 1
+                    cpu[how].append(json.loads(p.stdout.strip().splitlines()[-1])["cpu_seconds"])
+            print("record reader, client CPU (median of %d): " % a.rounds + "  ".join(
+                f"{m} {statistics.median(v):.2f} s" for m, v in cpu.items())
+                + f"  fsspec file alone / local {statistics.median(cpu['fsspec']) / statistics.median(cpu['local']):.2f}x"
+                + f"  BagRef.open() / local {statistics.median(cpu['bagref']) / statistics.median(cpu['local']):.2f}x")
         finally:
             server.terminate()
             server.wait(30)
@@ -116,7 +152,8 @@ def main() -> int:
     out = HERE / "results" / "storage.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"minutes": a.minutes, "size_mb": size / 1e6, "rounds": a.rounds,
-                               "median_ratio_s3_to_local": ratio, "load_average": load, "runs": runs}, indent=2) + "\n")
+                               "median_ratio_s3_to_local": ratio, "load_average": load, "runs": runs,
+                               "record_reader_cpu_seconds": cpu}, indent=2) + "\n")
     print(f"results: {out}")
     return 0
 

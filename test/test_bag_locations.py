@@ -518,6 +518,9 @@ def test_gcs_tables_are_byte_identical_to_the_local_bags(gcs, fleet, tmp_path, c
     assert rc == 0, err
     same_tables(tmp_path / "local", tmp_path / "gs", str(fleet), "gs://fleet/2026")
     assert "== gs://fleet/2026/robot2/arm_db3 ==" in out
+    opts = {"endpoint_url": gcs, "token": "anon"}
+    assert [r.url for r in expand_bags(["gs://fleet/2026/*/arm_*"], opts)] == \
+        ["gs://fleet/2026/robot1/arm_mcap", "gs://fleet/2026/robot2/arm_db3"]
     rc, _, err = tables(["gs://no-such-bucket/x/", "--storage-options", f"endpoint_url={gcs}",
                          "--storage-options", "token=anon"], tmp_path / "missing", capsys)
     assert rc == 1 and "ledyn_tables: gs://no-such-bucket/x/: no such bucket 'no-such-bucket'" in err, err
@@ -573,4 +576,4 @@ def test_s3_mcap_memory_stays_bounded_by_the_block_size(s3, aws_env, tmp_path):
     r = json.loads(out.stdout.strip().splitlines()[-1])
     assert r["count"] == n and r["complete"] and r["size"] == r["data_size"] == path.stat().st_size
     assert r["held"] > r["size"] > 12 * BLOCK_SIZE                   # the control sees a whole bag
-    assert r["streamed"] < 5 * BLOCK_SIZE, f"peak {r['streamed'] / 2**20:.1f} MiB streaming a 48 MiB bag"
+    assert r["streamed"] < 6 * BLOCK_SIZE, f"peak {r['streamed'] / 2**20:.1f} MiB streaming a 48 MiB bag"

@@ -21,13 +21,15 @@ Which paths are bags (the same rule locally and in object storage, where a "fold
 
 The result is sorted by URL, without repeats. A ``BagRef`` holds the URL and the storage options,
 never an open handle, so it pickles (for a Dask worker). Remote MCAP is read in place through a
-seekable fsspec file (``BLOCK_SIZE`` read-ahead: memory per open bag is about that plus the largest
-record read); a remote SQLite3 or ROS 1 bag is copied to a temporary folder first (``local_path``),
-as those readers need a real file, and the copy is removed afterwards.
+seekable fsspec file (``BLOCK_SIZE`` read-ahead, a ``BUFFER_SIZE`` ``io.BufferedReader`` in front:
+memory per open bag is a few blocks plus the largest record read, whatever the bag's size); a
+remote SQLite3 or ROS 1 bag is copied to a temporary folder first (``local_path``), as those
+readers need a real file, and the copy is removed afterwards.
 """
 from __future__ import annotations
 
 import contextlib
+import io
 import posixpath
 import re
 import shutil
@@ -39,6 +41,7 @@ from typing import Iterable, Iterator
 from .reader import BagError, rosbag2_info
 
 BLOCK_SIZE = 4 * 2**20          # fsspec read-ahead of a remote bag's data file
+BUFFER_SIZE = 2**20             # and the io.BufferedReader in front of it
 DATA_SUFFIXES = {".mcap": "mcap", ".db3": "sqlite3", ".bag": "ros1"}
 HEAD = {b"#ROSBAG V2.0": "ros1", b"SQLite format 3\x00": "sqlite3"}
 GLOB_CHARS = re.compile(r"[*?\[]")
@@ -126,10 +129,12 @@ class BagRef:
         if self.is_local:
             return open(self.data_url, "rb")
         try:
-            return self.filesystem().open(self.data_url, "rb", block_size=BLOCK_SIZE,
-                                          cache_type="readahead")
+            raw = self.filesystem().open(self.data_url, "rb", block_size=BLOCK_SIZE, cache_type="readahead")
         except Exception as exc:  # noqa: BLE001 - every storage error becomes one clear message
             raise BagError(f"{self.data_url}: cannot open: {describe(exc)}") from None
+        # the many small reads of a record reader are served from C, not through fsspec's Python
+        # read path (measured: half the client's CPU of a stream over the fsspec file alone)
+        return io.BufferedReader(raw, buffer_size=BUFFER_SIZE)
 
     @contextlib.contextmanager
     def local_path(self) -> Iterator[Path]:
