@@ -11,9 +11,25 @@ unfinished bag (no summary after a SIGKILL) or a truncated one is read up to its
 a chunk whose CRC or compression is broken is skipped and the reading goes on after it. Messages
 are decoded with ``rosbags`` from the schema text stored in the bag (types registered from the
 bag itself, so a custom message type needs nothing installed).
+
+A finished bag can also be read by ranges of whole chunks (what ``analysis.fleet`` splits a large
+bag into): ``read_summary(f)`` reads the MCAP summary (chunk indexes: byte offsets, message start/end
+times, per-channel message counts from the message index offsets; schemas, channels, metadata) and
+``stream.chunk_messages(summary, spans, owned)`` reads those chunks from a seekable file object,
+yielding ``(chunk ordinal, owned, RawMessage)``. A damaged chunk is skipped and counted exactly as
+the sequential read does (same ordinal, same reason), and only owned chunks count in the report.
+A bag without a usable summary (unfinished, truncated, messages outside chunks) gives None: it is
+read sequentially.
+
+    with open(path, "rb") as f:
+        summary = read_summary(f)                 # BagSummary or None
+    stream = BagStream(path)
+    for ordinal, owned, m in stream.chunk_messages(summary, summary.chunks[10:20], owned=range(12, 18)):
+        ...
 """
 from __future__ import annotations
 
+import io
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,7 +37,7 @@ from typing import Callable, Iterable, Iterator, NamedTuple
 
 import yaml
 from mcap.exceptions import McapError
-from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
+from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -140,7 +156,77 @@ def resolve_mcap(path) -> Path:
     return p
 
 
-class BagStream:
+class _Decoding:
+    """Decoding of RawMessages from the schemas and channels a stream has seen (shared by the
+    sequential and the chunk-range streams)."""
+
+    schemas: dict[int, Schema]
+    channels: dict[int, Channel]
+
+    def _init_decoding(self) -> None:
+        self._store = None
+        self._registered: set[str] = set()
+        self._decoders: dict[str, Callable] = {}
+
+    def topics(self) -> dict[str, str]:
+        """topic -> type name of the channels seen so far."""
+        return {c.topic: (self.schemas[c.schema_id].name if c.schema_id in self.schemas else "")
+                for c in self.channels.values()}
+
+    def _count(self, ch: Channel, log_time: int) -> None:
+        rep = self.report
+        rep.messages += 1
+        rep.per_topic[ch.topic] = rep.per_topic.get(ch.topic, 0) + 1
+        if rep.first_ns is None or log_time < rep.first_ns:
+            rep.first_ns = log_time
+        if rep.last_ns is None or log_time > rep.last_ns:
+            rep.last_ns = log_time
+
+    def _raw(self, ch: Channel, r: Message) -> RawMessage:
+        sc = self.schemas.get(ch.schema_id)
+        return RawMessage(ch.topic, sc.name if sc else "", r.log_time, r.publish_time, r.data, r.channel_id)
+
+    # -- decoding -----------------------------------------------------------------------------
+    def decode(self, m: RawMessage):
+        """The message as a rosbags object (fields as in ROS; float arrays are numpy arrays)."""
+        fn = self._decoders.get(m.type_name)
+        if fn is None:
+            fn = self._decoder_for(m)
+        return fn(m.data)
+
+    def _decoder_for(self, m: RawMessage):
+        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+        if self._store is None:
+            self._store = get_typestore(Stores.EMPTY)
+        ch = self.channels[m.channel_id]
+        sc = self.schemas.get(ch.schema_id)
+        if sc is None or sc.encoding != "ros2msg":
+            raise BagError(f"{m.topic}: no ros2msg schema to decode {m.type_name!r}")
+        if m.type_name not in self._registered:
+            types = _types_from_concatenated(sc.name, sc.data.decode("utf-8"), get_types_from_msg)
+            self._store.register({k: v for k, v in types.items() if k not in self._store.fielddefs})
+            self._registered.add(m.type_name)
+        store, name = self._store, m.type_name
+
+        def fn(data: bytes):
+            return store.deserialize_cdr(data, name)
+        self._decoders[m.type_name] = fn
+        return fn
+
+
+def open_chunk(record: Chunk) -> tuple[list | None, str | None]:
+    """(the records inside ``record``, None) or (None, why it is skipped): refused unread (too
+    large a declared size) or damaged (CRC, compression). The one rule of both reads."""
+    why = chunk_refused(record)
+    if why:
+        return None, why
+    try:
+        return breakup_chunk(record, validate_crc=True), None
+    except Exception as exc:  # noqa: BLE001 - damaged: skip it, keep going
+        return None, f"{type(exc).__name__}: {exc}"
+
+
+class BagStream(_Decoding):
     """One pass over one bag. ``messages()`` may be called once."""
 
     def __init__(self, path, progress: Callable[[int], None] | None = None):
@@ -153,9 +239,7 @@ class BagStream:
         self.channels: dict[int, Channel] = {}
         self.profile = ""
         self._progress = progress
-        self._store = None
-        self._registered: set[str] = set()
-        self._decoders: dict[str, Callable] = {}
+        self._init_decoding()
         try:
             self.report.size_bytes = ref.data_size if ref is not None else os.path.getsize(self.path)
             with self._open() as f:
@@ -187,17 +271,10 @@ class BagStream:
                     break
                 if isinstance(record, Chunk):
                     rep.chunks += 1
-                    why = chunk_refused(record)
+                    inner, why = open_chunk(record)
                     if why:
                         rep.bad_chunks += 1
                         rep.skipped.append(f"chunk {rep.chunks} at {record.message_start_time} ns: {why}")
-                        continue
-                    try:
-                        inner = breakup_chunk(record, validate_crc=True)
-                    except Exception as exc:  # noqa: BLE001 - damaged: skip it, keep going
-                        rep.bad_chunks += 1
-                        rep.skipped.append(f"chunk {rep.chunks} at {record.message_start_time} ns: "
-                                           f"{type(exc).__name__}: {exc}")
                         continue
                     for r in inner:
                         out = self._handle(r, wanted)
@@ -221,18 +298,10 @@ class BagStream:
             ch = self.channels.get(r.channel_id)
             if ch is None:
                 return None
-            rep = self.report
-            rep.messages += 1
-            rep.per_topic[ch.topic] = rep.per_topic.get(ch.topic, 0) + 1
-            if rep.first_ns is None or r.log_time < rep.first_ns:
-                rep.first_ns = r.log_time
-            if rep.last_ns is None or r.log_time > rep.last_ns:
-                rep.last_ns = r.log_time
+            self._count(ch, r.log_time)
             if wanted is not None and ch.topic not in wanted:
                 return None
-            sc = self.schemas.get(ch.schema_id)
-            return RawMessage(ch.topic, sc.name if sc else "", r.log_time, r.publish_time, r.data,
-                              r.channel_id)
+            return self._raw(ch, r)
         if isinstance(r, Schema):
             self.schemas.setdefault(r.id, r)
         elif isinstance(r, Channel):
@@ -243,37 +312,182 @@ class BagStream:
             self.profile = getattr(r, "profile", "")
         return None
 
-    def topics(self) -> dict[str, str]:
-        """topic -> type name of the channels seen so far."""
-        return {c.topic: (self.schemas[c.schema_id].name if c.schema_id in self.schemas else "")
-                for c in self.channels.values()}
 
-    # -- decoding -----------------------------------------------------------------------------
-    def decode(self, m: RawMessage):
-        """The message as a rosbags object (fields as in ROS; float arrays are numpy arrays)."""
-        fn = self._decoders.get(m.type_name)
-        if fn is None:
-            fn = self._decoder_for(m)
-        return fn(m.data)
+# ----------------------------------------------------------------------------------------------
+# Chunk ranges of a finished bag
+# ----------------------------------------------------------------------------------------------
 
-    def _decoder_for(self, m: RawMessage):
-        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-        if self._store is None:
-            self._store = get_typestore(Stores.EMPTY)
-        ch = self.channels[m.channel_id]
-        sc = self.schemas.get(ch.schema_id)
-        if sc is None or sc.encoding != "ros2msg":
-            raise BagError(f"{m.topic}: no ros2msg schema to decode {m.type_name!r}")
-        if m.type_name not in self._registered:
-            types = _types_from_concatenated(sc.name, sc.data.decode("utf-8"), get_types_from_msg)
-            self._store.register({k: v for k, v in types.items() if k not in self._store.fielddefs})
-            self._registered.add(m.type_name)
-        store, name = self._store, m.type_name
+MESSAGE_INDEX_HEAD = 15       # opcode 1 + record length 8 + channel id 2 + array length 4
+MESSAGE_INDEX_ENTRY = 16      # log time 8 + offset 8
 
-        def fn(data: bytes):
-            return store.deserialize_cdr(data, name)
-        self._decoders[m.type_name] = fn
-        return fn
+
+@dataclass(frozen=True)
+class ChunkSpan:
+    """One chunk of a bag, from its chunk index: ``ordinal`` is its number in file order (1 =
+    first, as the sequential read counts), ``counts`` the messages per channel id (from the sizes
+    of its message index records), None when they cannot be told."""
+    ordinal: int
+    offset: int
+    length: int
+    start_ns: int
+    end_ns: int
+    counts: tuple[tuple[int, int], ...] | None
+
+    def count(self, channel_id: int) -> int:
+        return dict(self.counts or ()).get(channel_id, 0)
+
+
+@dataclass
+class BagSummary:
+    """What the planner and a chunk-range read need of a finished MCAP file (small, picklable)."""
+    size: int
+    chunks: list[ChunkSpan]
+    schemas: dict[int, Schema]
+    channels: dict[int, Channel]
+    metadata: list[tuple[int, str, dict]]          # (record offset, name, key/values), file order
+    profile: str = ""
+
+    def type_of(self, channel_id: int) -> str:
+        ch = self.channels.get(channel_id)
+        sc = self.schemas.get(ch.schema_id) if ch is not None else None
+        return sc.name if sc is not None else ""
+
+
+def _message_counts(ci) -> tuple[tuple[int, int], ...] | None:
+    """Messages per channel of a chunk from its index's message index offsets (each record is
+    15 + 16·count bytes, written one after another after the chunk); None when they do not fit."""
+    items = sorted(ci.message_index_offsets.items(), key=lambda kv: kv[1])
+    if not items:
+        return ()
+    end = items[0][1] + ci.message_index_length
+    out = []
+    for k, (cid, off) in enumerate(items):
+        nxt = items[k + 1][1] if k + 1 < len(items) else end
+        body = nxt - off - MESSAGE_INDEX_HEAD
+        if body < 0 or body % MESSAGE_INDEX_ENTRY:
+            return None
+        out.append((int(cid), body // MESSAGE_INDEX_ENTRY))
+    return tuple(sorted(out))
+
+
+def read_summary(f) -> BagSummary | None:
+    """The summary of the MCAP file open (binary, seekable) as ``f``; None when it has no usable
+    one: no footer or summary (unfinished, truncated), no chunk index, chunk indexes that do not
+    fit the file, or messages the chunk indexes do not account for (statistics against the
+    message index sizes). Never raises for a damaged file."""
+    from mcap.reader import FOOTER_SIZE, SeekingReader
+    try:
+        f.seek(0, io.SEEK_END)
+        size = f.tell()
+        f.seek(0)
+        summary = SeekingReader(f, record_size_limit=RECORD_LIMIT).get_summary()
+        f.seek(-(FOOTER_SIZE + len(MCAP_MAGIC)), io.SEEK_END)     # the footer: where the summary starts
+        footer = next(StreamReader(f, skip_magic=True, record_size_limit=RECORD_LIMIT).records)
+    except Exception:  # noqa: BLE001 - no footer / damaged summary: read it sequentially
+        return None
+    if summary is None or not summary.chunk_indexes or not isinstance(footer, Footer):
+        return None
+    data_end = footer.summary_start or size
+    indexes = sorted(summary.chunk_indexes, key=lambda ci: ci.chunk_start_offset)
+    chunks, pos = [], len(MCAP_MAGIC)
+    for k, ci in enumerate(indexes):
+        if ci.chunk_start_offset < pos or ci.chunk_length > RECORD_LIMIT \
+                or ci.chunk_start_offset + ci.chunk_length > data_end:
+            return None
+        pos = ci.chunk_start_offset + ci.chunk_length
+        chunks.append(ChunkSpan(k + 1, ci.chunk_start_offset, ci.chunk_length, ci.message_start_time,
+                                ci.message_end_time, _message_counts(ci)))
+    stats = summary.statistics
+    if stats is None or any(c.counts is None for c in chunks) \
+            or sum(n for c in chunks for _, n in c.counts) != stats.message_count:
+        return None
+    metadata = []
+    try:
+        for mi in sorted(summary.metadata_indexes, key=lambda m: m.offset):
+            f.seek(mi.offset)
+            rec = next(StreamReader(f, skip_magic=True, record_size_limit=RECORD_LIMIT).records)
+            if isinstance(rec, Metadata):
+                metadata.append((mi.offset, rec.name, dict(rec.metadata)))
+        f.seek(len(MCAP_MAGIC))
+        head = next(StreamReader(f, skip_magic=True, record_size_limit=RECORD_LIMIT).records)
+    except Exception:  # noqa: BLE001 - an index that points at no record: not usable
+        return None
+    profile = head.profile if isinstance(head, Header) else ""
+    return BagSummary(size, chunks, dict(summary.schemas), dict(summary.channels), metadata, profile)
+
+
+class ChunkStream(_Decoding):
+    """A read of some whole chunks of a finished bag (``read_summary``), like ``BagStream``:
+    ``report`` counts only the owned chunks (messages, per topic, first/last stamps, damaged chunks
+    by their file ordinal), so the reports of ranges that cover the bag once add up to the
+    sequential read's; ``metadata`` holds the metadata records before the chunk being read, then
+    all of them once the read is over (as a sequential read sees them)."""
+
+    def __init__(self, path, summary: BagSummary, progress: Callable[[int], None] | None = None):
+        self.path = Path(str(path))
+        self.summary = summary
+        self.report = ReadReport(self.path, size_bytes=summary.size)
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.schemas = dict(summary.schemas)
+        self.channels = dict(summary.channels)
+        self.profile = summary.profile
+        self._progress = progress
+        self._init_decoding()
+
+    def messages(self, f, spans: Iterable[ChunkSpan], owned, topics: Iterable[str] | None = None
+                 ) -> Iterator[tuple[int, bool, RawMessage]]:
+        """(chunk ordinal, owned, message) of the chunks ``spans`` read from ``f`` in file order;
+        ``owned``: the ordinals whose messages and damage count in the report."""
+        wanted = set(topics) if topics is not None else None
+        rep = self.report
+        done = 0
+        for span in spans:
+            self._metadata_before(span.offset)
+            own = span.ordinal in owned
+            record, why = None, None
+            try:
+                f.seek(span.offset)
+                data = f.read(span.length)
+                record = next(StreamReader(io.BytesIO(data), skip_magic=True, emit_chunks=True,
+                                           validate_crcs=False, record_size_limit=RECORD_LIMIT).records)
+            except Exception as exc:  # noqa: BLE001 - the index points at damage: skip the chunk
+                why = f"{type(exc).__name__}: {exc}"
+            if why is None and not isinstance(record, Chunk):
+                why = f"the chunk index points at a {type(record).__name__} record, not a chunk"
+            inner = None
+            if why is None:
+                inner, why = open_chunk(record)
+            if own:
+                rep.chunks += 1
+                if why:
+                    rep.bad_chunks += 1
+                    start = record.message_start_time if isinstance(record, Chunk) else span.start_ns
+                    rep.skipped.append(f"chunk {span.ordinal} at {start} ns: {why}")
+            for r in inner or ():
+                if isinstance(r, Message):
+                    ch = self.channels.get(r.channel_id)
+                    if ch is None:
+                        continue
+                    if own:
+                        self._count(ch, r.log_time)
+                    if wanted is None or ch.topic in wanted:
+                        yield span.ordinal, own, self._raw(ch, r)
+                elif isinstance(r, Schema):
+                    self.schemas.setdefault(r.id, r)
+                elif isinstance(r, Channel):
+                    self.channels.setdefault(r.id, r)
+            if own:
+                done += span.length
+                if self._progress is not None:
+                    self._progress(done)
+        self._metadata_before(self.summary.size)
+        rep.complete = True                # the file has its footer and summary
+        rep.bytes_read = rep.size_bytes
+
+    def _metadata_before(self, offset: int) -> None:
+        for off, name, data in self.summary.metadata:
+            if off < offset:
+                self.metadata[name] = data
 
 
 def _types_from_concatenated(name: str, text: str, get_types_from_msg) -> dict:
