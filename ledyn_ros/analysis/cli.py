@@ -16,6 +16,13 @@ that model from the recorded states: beside the recorded split (recomputation), 
 Output: terminal text (or ``--format markdown|csv``); with ``--out DIR`` also tables.md, CSVs and
 PNG figures; ``--rrd FILE`` a Rerun recording of the recorded split (needs rerun-sdk);
 ``--parquet DIR`` every sample, per joint, as Parquet partitioned by bag (``analysis/parquet.py``).
+
+Many bags, or large ones: ``--workers N`` runs the analysis on a local Dask cluster of N worker
+processes, ``--scheduler ADDRESS`` on an existing one (reached within 10 s, else an error naming
+it; never a silent fallback). The bags are cut into tasks (a large MCAP bag into ranges of whole
+chunks of about ``--task-bytes``, 64 MiB by default) whose results merge exactly: the tables are
+byte-identical to the one-process run, whoever runs them (doc/fleet.md). One progress bar covers
+all tasks (``--no-progress``: none).
 Exit status: 0 when every bag gave something, 1 when a bag could not be read at all (not a bag,
 or nothing whole in it) or a BAG argument named none (nothing matched, no such bucket or key,
 access denied), 2 on bad arguments. A truncated or damaged bag is read as far as it can
@@ -31,15 +38,13 @@ from pathlib import Path
 from ..bags.locations import bag_name, expand_bags, parse_storage_options
 from ..bags.reader import BagError
 from ..bags.sources import open_bag
-from ..bags.topics import DECODED, OUTPUT_KINDS, PAYLOAD, topic_kind
-from ..dynamics import PAYLOAD_MODELS, LedynError, load_model
-from . import acceleration, paper
+from ..dynamics import PAYLOAD_MODELS, LedynError
+from . import acceleration, fleet, paper
 from .bag_tables import (Recompute, RunAnalysis, format_binned, format_limits, paper_limits,
                          paper_table, rows_csv, speed_limits)
 from .states import StatesAnalysis, format_effort
 
 PROGRESS_MIN_BYTES = 8 * 2**20
-JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
 
 
 def analyse_bag(path, bin_width=0.25, recompute: Recompute | None = None, sink=None,
@@ -48,7 +53,8 @@ def analyse_bag(path, bin_width=0.25, recompute: Recompute | None = None, sink=N
     """One streaming pass over one bag: (stream, RunAnalysis); ``states`` (a StatesAnalysis) is fed
     the ``sensor_msgs/JointState`` topics (``joint_states_topics``, default every one that is not
     an output of the node) and the payload; ``rows`` is the RunAnalysis' per-sample hook (Parquet).
-    Raises BagError for a file that is not a bag."""
+    Raises BagError for a file that is not a bag. (The live objects, for callers that want them;
+    ``ledyn_tables`` itself runs ``fleet`` tasks.)"""
     bar = None
 
     def tick(pos):
@@ -56,60 +62,26 @@ def analyse_bag(path, bin_width=0.25, recompute: Recompute | None = None, sink=N
             bar.update(pos - bar.n)
 
     stream = open_bag(path, progress=tick)
-    if progress is not False and stream.report.size_bytes >= PROGRESS_MIN_BYTES:
-        from tqdm import tqdm
-        bar = tqdm(total=stream.report.size_bytes, unit="B", unit_scale=True, desc=bag_name(path),
-                   disable=None if progress is None else not progress, leave=False, file=sys.stderr)
+    bar = progress_bar(stream.report.size_bytes, bag_name(path), progress)
     run = RunAnalysis(bin_width=bin_width, recompute=recompute, sink=sink, rows=rows)
-    wanted = {t.strip("/") for t in joint_states_topics} if joint_states_topics else None
-    routes: dict[str, tuple] = {}
-    meta_seen = False
+    topics = tuple(joint_states_topics) if joint_states_topics else None
     try:
-        for m in stream.messages():
-            if not meta_seen and "ledyn_ros" in stream.metadata:
-                run.set_metadata(stream.metadata["ledyn_ros"])
-                meta_seen = True
-            route = routes.get(m.topic)
-            if route is None:
-                route = routes[m.topic] = _route(m, states, wanted)
-            kind, to_states = route
-            if kind is None and not to_states:
-                continue
-            try:
-                msg = stream.decode(m)
-            except Exception:  # noqa: BLE001 - an undecodable message is counted, not fatal
-                run.rejected_names += 1
-                if states is not None and to_states:
-                    states.rejected["malformed"] += 1
-                continue
-            if kind is not None:
-                run.feed(kind, msg)
-            if to_states:
-                states.feed_payload(msg) if kind == PAYLOAD else states.feed_state(m.topic, msg)
-        if "ledyn_ros" in stream.metadata:
-            run.set_metadata(stream.metadata["ledyn_ros"])
-        run.finish()
-        if states is not None:
-            states.finish()
+        fleet.feed(stream, ((True, m) for m in stream.messages()), run, states,
+                   fleet.Options(bin_width=bin_width, joint_states_topics=topics))
     finally:
         if bar is not None:
             bar.close()
     return stream, run
 
 
-def _route(m, states, wanted) -> tuple:
-    """(kind for the RunAnalysis or None, whether the states analysis takes it) of a topic."""
-    kind = topic_kind(m.topic)
-    kind = kind if kind in DECODED else None
-    if states is None:
-        return kind, False
-    if kind == PAYLOAD:
-        return kind, True
-    if m.type_name != JOINT_STATE_TYPE:
-        return kind, False
-    if wanted is not None:
-        return kind, m.topic.strip("/") in wanted
-    return kind, topic_kind(m.topic) not in OUTPUT_KINDS
+def progress_bar(total: int, desc: str, progress: bool | None):
+    """A tqdm bar over ``total`` bytes on stderr (None: ``progress`` False or under 8 MiB; shown
+    only on a terminal unless ``progress`` is True)."""
+    if progress is False or total < PROGRESS_MIN_BYTES:
+        return None
+    from tqdm import tqdm
+    return tqdm(total=total, unit="B", unit_scale=True, desc=desc, disable=None if progress is None else False,
+                leave=False, file=sys.stderr)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -172,6 +144,13 @@ def build_parser() -> argparse.ArgumentParser:
                     "DIR/bag=<name>/part-*.parquet; DIR may be s3://... or gs://... (with --force: the "
                     "partitions of these bags replaced)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ap.add_argument("--workers", type=int, metavar="N",
+                    help="run on a local Dask cluster of N worker processes (default: this process, no Dask)")
+    ap.add_argument("--scheduler", metavar="ADDRESS",
+                    help="run on the Dask cluster of this scheduler (e.g. tcp://10.0.0.5:8786)")
+    ap.add_argument("--task-bytes", type=int, default=fleet.TARGET_BYTES, metavar="BYTES",
+                    help="split an MCAP bag larger than this into ranges of whole chunks of about this "
+                         "size (default 64 MiB; small values are for tests)")
     return ap
 
 
@@ -191,12 +170,20 @@ def check_args(ap, args) -> None:
         ap.error(f"{', '.join(needs_model)} need --model")
     if (args.root or args.tip) and not str(args.model).lower().endswith((".urdf", ".xml")):
         ap.error("--root/--tip choose a chain in a URDF; --model is not a .urdf file")
+    if args.workers is not None and args.workers < 1:
+        ap.error(f"--workers must be >= 1, got {args.workers}")
+    if args.workers is not None and args.scheduler:
+        ap.error("--workers starts a local cluster, --scheduler uses an existing one: give one of them")
+    if args.rrd and (args.workers is not None or args.scheduler):
+        ap.error("--rrd writes the recording from this process: it cannot be used with --workers or "
+                 "--scheduler (run without them)")
+    if not args.task_bytes > 0:
+        ap.error(f"--task-bytes must be > 0, got {args.task_bytes}")
 
 
 def load_given_model(args):
     """The --model (with --root/--tip); raises LedynError/OSError."""
-    options = {k: getattr(args, k) for k in ("root", "tip") if getattr(args, k)}
-    return load_model(args.model, **options)
+    return fleet.cached_model(args.model, args.root, args.tip)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -319,35 +306,39 @@ def states_sections(args, o: Output, states, name: str, bag) -> list[str]:
     return sections
 
 
-def analyse_one(args, o: Output, k: int, bag) -> bool:
-    """Analyse one bag and print/collect its sections; False when it could not be read."""
-    recompute = Recompute(args.model, args.payload_model, model=args.loaded_model) if args.model else None
-    part = None
-    if args.parquet:
-        from .parquet import PartWriter          # pyarrow, imported only when asked
-        part = PartWriter(args.parquet, bag_name(bag), storage_options=args.storage_options)
-    states = None
-    if args.model:
-        states = StatesAnalysis(args.loaded_model, args.payload_model, payload=args.payload,
-                                method=args.qdd_method, window=args.qdd_window, max_gap=args.max_gap,
-                                bin_width=args.bin_width, rows=part)
+def analyse_all(args, o: Output) -> int:
+    """Plan the tasks of every bag, run them (here or on Dask), print each bag's sections in bag
+    order from its merged results; the number of bags that could not be read."""
+    options = fleet.Options.from_args(args)
+    errors: dict[int, str] = {}
+    target = None if args.rrd else args.task_bytes      # --rrd: one task per bag, in this process
+    tasks = fleet.plan(args.refs, target, options=options, errors=errors)
+    bar = progress_bar(sum(t.owned_bytes for t in tasks), "bags",
+                       False if args.no_progress else (True if args.workers or args.scheduler else None))
+
+    def tick(done):
+        if bar is not None:
+            bar.update(done - bar.n)
     try:
-        stream, run = analyse_bag(bag, args.bin_width, recompute, rerun_sink(args, k),
-                                  progress=False if args.no_progress else None, states=states,
-                                  joint_states_topics=args.joint_states_topic, rows=part)
-        if part is not None and part.close() is not None:
-            o.written.append(part.path)
-    except BagError as exc:
-        print(f"ledyn_tables: {exc}", file=sys.stderr)
-        return False
-    except LedynError as exc:
-        print(f"ledyn_tables: {bag}: {exc}", file=sys.stderr)
-        return False
+        if args.rrd:
+            results = (fleet.run_task(t, options, progress=tick, sink=rerun_sink(args, t.index)) for t in tasks)
+        else:
+            results = fleet.run_tasks(tasks, options, workers=args.workers, scheduler=args.scheduler,
+                                      progress=tick)
+        merged = fleet.merged(results)
     finally:
-        if part is not None:
-            part.abort()                  # after close(): nothing left to remove; else the unfinished part goes
-    return bag_sections(args, o, bag, stream.report, run.result(),
-                        states.result() if states is not None else None)
+        if bar is not None:
+            bar.close()
+    failures = 0
+    for k, ref in enumerate(args.refs):
+        r = merged.get(k)
+        if k in errors or r.error:
+            print(f"ledyn_tables: {errors[k] if k in errors else r.error}", file=sys.stderr)
+            failures += 1
+            continue
+        o.written.extend(Path(p) for p in r.written)
+        failures += not bag_sections(args, o, ref, r.report, r.run, r.states)
+    return failures
 
 
 def bag_sections(args, o: Output, bag, rep, run, states) -> bool:
@@ -435,7 +426,11 @@ def main(argv=None) -> int:
             print(f"ledyn_tables: {exc}", file=sys.stderr)
             return 2
     o = Output(args.format, out, not args.no_figures)
-    failures = len(bag_errors) + sum(not analyse_one(args, o, k, ref) for k, ref in enumerate(args.refs))
+    try:
+        failures = len(bag_errors) + analyse_all(args, o)
+    except fleet.FleetError as exc:
+        print(f"ledyn_tables: {exc}", file=sys.stderr)
+        return 2
     paper_sections(args, o)
     if o.fmt == "csv":
         sys.stdout.write("\n".join(o.csv_parts))
