@@ -17,6 +17,8 @@ EXECUTABLES = runpy.run_path(str(Path(__file__).resolve().parent / PACKAGE / "ex
 # The ROS packages (rclpy, the message packages, ament_index_python) are package.xml's alone: they
 # come from a ROS install or, in the venv, from the ros-jazzy-* wheels of requirements.lock.
 RUNTIME_DEPENDENCIES = {
+    "dask": None,                            # ledyn_tables --workers/--scheduler (analysis/fleet.py)
+    "distributed": None,                     # its LocalCluster, Client; the dask scheduler/worker CLI
     "fsspec": None,                          # bags in object storage (ledyn_ros/bags/locations.py)
     "lxml": "python3-lxml",                  # URDF parsing
     "matplotlib": "python3-matplotlib",      # figures

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 import robot_bags as rb
-from ledyn_ros.analysis import bag_tables, cli, paper
+from ledyn_ros.analysis import bag_tables, cli, fleet, paper
 from ledyn_ros.analysis.bag_tables import (BinnedErrors, PaperPoints, Recompute, RunAnalysis,
                                            exact_ratio, exact_sums, format_binned)
 from ledyn_ros.analysis.states import EffortErrors, StatesAnalysis, format_effort
@@ -259,11 +259,10 @@ def decoded(bag, states_topics=True):
     """The messages of a bag as analyse_bag routes them: (kind, to_states, topic, msg)."""
     stream = open_bag(bag)
     routes, out = {}, []
-    marker = object()
     for m in stream.messages():
         r = routes.get(m.topic)
         if r is None:
-            r = routes[m.topic] = cli._route(m, marker if states_topics else None, None)
+            r = routes[m.topic] = fleet.route(m.topic, m.type_name, bool(states_topics), None)
         if r[0] is None and not r[1]:
             continue
         out.append((r[0], r[1], m.topic, stream.decode(m)))

@@ -424,7 +424,7 @@ class ChunkStream(_Decoding):
     all of them once the read is over (as a sequential read sees them)."""
 
     def __init__(self, path, summary: BagSummary, progress: Callable[[int], None] | None = None):
-        self.path = Path(str(path))
+        self.path = path                   # as the sequential read names it: a Path, or a URL
         self.summary = summary
         self.report = ReadReport(self.path, size_bytes=summary.size)
         self.metadata: dict[str, dict[str, str]] = {}
