@@ -8,6 +8,7 @@ an unreachable scheduler is an error naming it; bad values exit 2."""
 from __future__ import annotations
 
 import os
+import shlex
 import signal
 import socket
 import subprocess
@@ -18,6 +19,7 @@ import numpy as np
 import pytest
 
 import robot_bags as rb
+from test_doc_commands import doc_block
 from ledyn_ros.analysis import cli, fleet
 from ledyn_ros.bags.reader import BagStream, ChunkStream, read_summary, resolve_mcap
 from ledyn_ros.dynamics import load_model, split_torques
@@ -254,37 +256,36 @@ def stop(procs) -> None:
 
 
 def test_tables_are_identical_on_a_dask_scheduler_and_two_dask_workers(bags, tmp_path, reference):
+    """doc/fleet.md's block, as written: a ``dask scheduler``, two ``dask worker`` processes (all on
+    127.0.0.1; a free port for 8786, the test's bags for bags/fleet), the wait, ledyn_tables."""
     assert Path(DASK).is_file(), "the dask CLI is in the venv"
     port = free_port()
-    address = f"tcp://127.0.0.1:{port}"
+    block = doc_block("doc/fleet.md", "dask scheduler")
+    procs, ran = [], None
     logs = tmp_path / "logs"
     logs.mkdir()
-    procs = []
     try:
-        procs.append(subprocess.Popen([DASK, "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                                       "--no-dashboard", "--no-show"],
-                                      stdout=subprocess.DEVNULL, stderr=open(logs / "scheduler", "w"),
-                                      start_new_session=True))
-        for k in range(2):
-            procs.append(subprocess.Popen([DASK, "worker", address, "--host", "127.0.0.1", "--nthreads", "1",
-                                           "--no-dashboard", "--name", f"w{k}"],
-                                          stdout=subprocess.DEVNULL, stderr=open(logs / f"worker{k}", "w"),
-                                          start_new_session=True))
-        from distributed import Client
-        with Client(address, timeout=120) as c:
-            c.wait_for_workers(2, timeout=300)                       # a hang guard, not a timing
-            info = c.scheduler_info()
-            assert all(w.startswith("tcp://127.0.0.1:") for w in info["workers"])
-        got = tables(bags, tmp_path, "dask", "--task-bytes", str(TASK_BYTES), "--scheduler", address)
-        assert got[0] == 0, got[3]
-        assert got[1:] == reference["text"][1:]
-        with Client(address, timeout=120) as c:
-            served = c.run_on_scheduler(lambda dask_scheduler: sorted(
-                ts.key for ts in dask_scheduler.tasks.values()) if dask_scheduler.tasks else [])
-        # the tasks went through this scheduler (released once gathered: none left behind)
-        assert served == []
-        log = (logs / "scheduler").read_text()
-        assert "Receive client connection" in log
+        for k, cmd in enumerate(block.commands):
+            cmd = cmd.replace("8786", str(port)).replace(".venv/bin/", str(Path(PY).parent) + "/")
+            words = shlex.split(cmd.rstrip("& "))
+            if "ledyn_tables" in words[0]:
+                words = [PY, "-m", "ledyn_ros.analysis.cli"] + [w for w in words[1:] if w != "bags/fleet"] \
+                    + [str(b) for b in bags] + ["--model", "puma560", "--no-figures", "--task-bytes",
+                                                str(TASK_BYTES), "--out", str(tmp_path / "out_dask")]
+            if cmd.endswith("&"):
+                assert "--host" in words and words[words.index("--host") + 1] == "127.0.0.1"
+                procs.append(subprocess.Popen(words, stdout=subprocess.DEVNULL, stderr=open(logs / str(k), "w"),
+                                              start_new_session=True, cwd=ROOT))
+            else:
+                ran = subprocess.run(words, capture_output=True, text=True, cwd=ROOT, timeout=900)
+                assert ran.returncode == 0, ran.stderr
+        assert [p.poll() for p in procs] == [None, None, None], "scheduler and workers still up"
+        files = {str(f.relative_to(tmp_path / "out_dask")): f.read_bytes()
+                 for f in sorted((tmp_path / "out_dask").rglob("*")) if f.is_file()}
+        assert (ran.stdout, files) == reference["text"][1:3]
+        assert ran.stderr.replace(str(tmp_path / "out_dask"), "OUT") == reference["text"][3]
+        assert "Receive client connection" in (logs / "0").read_text()          # it went through this scheduler
+        assert sum("Registered to:" in (logs / str(k)).read_text() for k in (1, 2)) == 2
     finally:
         stop(procs)
     assert all(p.returncode is not None for p in procs)
