@@ -1,7 +1,8 @@
-"""Outputs nobody subscribes to: the node skips publishing (and rendering) them, yet a subscriber that
-arrives later gets every sample from then on, and the node's own bag has them all along.
+"""Outputs nobody subscribes to: the node skips publishing and rendering them (and, with none of the
+five after ``~/total`` read, the split itself), yet a subscriber that arrives later gets every
+sample from then on, and the node's own bag has them all along.
 
-The node checks ``get_subscription_count()`` per output and sample (``_send``), so this is about
+The node asks ``get_subscription_count()`` per output and sample (``_compute``); this tests the
 behaviour only: a client subscribed to ``~/total`` alone at first, then to the five other outputs.
 """
 import signal
