@@ -237,6 +237,42 @@ def test_the_readme_query_gives_tables_2_to_4(tmp_path, monkeypatch, capsys):
     assert got == want
 
 
+def js_node_bag(folder: Path, rng):
+    """A joint_states-driven run of the node, 1 kHz, small chunks: the states analysis (``--model``)
+    has a JointState topic to read, and the bag splits into many tasks."""
+    rec = BagRecorder(str(folder), prefix="js", chunk_size=16384)
+    rec.add_metadata("ledyn_ros", {"model": "puma560", "payload_model": "rigid_body",
+                                   "state_source": "joint_states", "joint_names": ",".join(NAMES)})
+    t, q, qd, qdd = rb.sinusoid(6, 3000)
+    loads = np.where(np.arange(len(t)) < 1700, 0.0, LOAD)
+    s = split_torques(MODEL, q, qd, qdd)
+    record_split_run(rec, NAMES, t, q, qd, qdd, s, loads=loads, state_source="joint_states",
+                     state_order=[1, 0, 3, 2, 5, 4])
+    assert rec.close(), rec.error
+    return rec.path
+
+
+def test_the_same_table_from_one_task_from_chunk_ranges_and_from_two_workers(tmp_path, capsys):
+    bag = js_node_bag(tmp_path / "bags", np.random.default_rng(5))
+    common = [bag, "--model", "puma560", "--payload-model", "rigid_body"]
+    whole, split, dask2 = tmp_path / "whole", tmp_path / "split", tmp_path / "dask2"
+    assert run_cli([*common, "--parquet", whole], capsys) == 0
+    assert run_cli([*common, "--parquet", split, "--task-bytes", "60000"], capsys) == 0
+    assert run_cli([*common, "--parquet", dask2, "--task-bytes", "60000", "--workers", "2"], capsys) == 0
+    parts = sorted(p.relative_to(split).as_posix() for p in split.rglob("*.parquet"))
+    assert [p.relative_to(whole).as_posix() for p in whole.rglob("*.parquet")] == \
+        [f"bag={bag.name}/part-00000000.parquet"]
+    assert len(parts) >= 4 and all(p.startswith(f"bag={bag.name}/part-") for p in parts)
+    assert sorted(p.relative_to(dask2).as_posix() for p in dask2.rglob("*.parquet")) == parts
+    one = table(whole)
+    assert set(one["source"].to_pylist()) == {"recorded", "recomputed", "states"}
+    for other in (split, dask2):
+        t = table(other)
+        assert t.num_rows == one.num_rows and t.equals(one), other.name
+    q = "SELECT source, count(*), min(error_pct), max(error_pct), max(stamp) FROM PARTS GROUP BY 1 ORDER BY 1"
+    assert sql(q, whole) == sql(q, split) == sql(q, dask2)
+
+
 def test_one_partition_per_bag_and_the_folder_rules(node, robot, tmp_path, capsys):
     root = tmp_path / "samples"
     node_bag_, robot_bag = node[0], robot[0]
@@ -438,3 +474,17 @@ def test_a_writer_killed_before_its_upload_leaves_nothing_in_the_bucket(lake):
         assert fs.find("lake/killed") == []
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def test_two_workers_write_their_parts_to_s3(lake, tmp_path, capsys, loopback_only):
+    endpoint, fs = lake
+    bag = js_node_bag(tmp_path / "bags", np.random.default_rng(6))
+    common = [bag, "--model", "puma560", "--task-bytes", "60000"]
+    assert run_cli([*common, "--parquet", tmp_path / "local"], capsys) == 0
+    assert run_cli([*common, "--workers", "2", "--parquet", "s3://lake/fleet",
+                    "--storage-options", f"endpoint_url={endpoint}"], capsys) == 0
+    fs.invalidate_cache()
+    local = sorted(p.relative_to(tmp_path / "local").as_posix() for p in (tmp_path / "local").rglob("*.parquet"))
+    assert sorted(p[len("lake/fleet/"):] for p in fs.find("lake/fleet")) == local and len(local) >= 4
+    got = ds.dataset("lake/fleet", filesystem=fs, format="parquet", partitioning="hive").to_table()
+    assert got.num_rows == table(tmp_path / "local").num_rows
