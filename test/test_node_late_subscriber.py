@@ -20,8 +20,8 @@ from std_msgs.msg import Float64MultiArray
 from ledyn_ros.bags.stamps import stamp_ns
 from ledyn_ros.dynamics import load_model
 from ledyn_ros.ros import qos
-from node_support import (JS_OUTPUTS, OUTPUTS, START_TIMEOUT, NodeProcess, Stamps, check_outputs, expected,
-                          init_rclpy, shutdown_rclpy, stamp_origin, unique_ns)
+from node_support import (ANSWER_TIMEOUT, JS_OUTPUTS, OUTPUTS, START_TIMEOUT, NodeProcess, Stamps,
+                          check_outputs, expected, init_rclpy, shutdown_rclpy, stamp_origin, unique_ns)
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -102,7 +102,7 @@ def test_outputs_subscribed_late_get_every_sample_from_then_on(ros, tmp_path, rn
         for _ in range(5):
             q, qd, t = rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6), stamps.fresh()
             client.publish(q, qd, t)
-            assert client.spin_until(lambda: t in client.stamps_of("total"), 10), proc.log()
+            assert client.spin_until(lambda: t in client.stamps_of("total"), ANSWER_TIMEOUT), proc.log()
             np.testing.assert_allclose(client.got["total"][-1].effort, expected(MODEL, q, qd, np.zeros(6))["total"],
                                        rtol=0, atol=1e-9)
             early.append((t, q, qd))
@@ -125,7 +125,7 @@ def test_outputs_subscribed_late_get_every_sample_from_then_on(ros, tmp_path, rn
             n_cmd = len(client.got["effort_command"])
             client.publish(q, qd, t)
             assert client.spin_until(lambda: all(t in client.stamps_of(n) for n in JS_OUTPUTS)
-                                     and len(client.got["effort_command"]) > n_cmd, 10), proc.log()
+                                     and len(client.got["effort_command"]) > n_cmd, ANSWER_TIMEOUT), proc.log()
             outs = {n: next(m for m in client.got[n] if stamp_ns(m.header.stamp) == t) for n in JS_OUTPUTS}
             outs["effort_command"] = client.got["effort_command"][n_cmd]
             check_outputs(outs, MODEL, q, qd, np.zeros(6), NAMES)
