@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+NOOPS = 2000                   # empty tasks timed for the scheduler overhead per task
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
@@ -76,8 +77,8 @@ def one_round(tasks, options, workers: int) -> dict:
         sent = [len(pickle.dumps(t)) for t in tasks]
         back = [len(pickle.dumps(r)) for r in results]
         t2 = time.perf_counter()
-        client.gather(client.map(noop, range(2000), pure=False))
-        per_noop = (time.perf_counter() - t2) / 2000
+        client.gather(client.map(noop, range(NOOPS), pure=False))
+        per_noop = (time.perf_counter() - t2) / NOOPS
     r = next(iter(merged.values()))
     return {"workers": workers, "wall_s": wall, "startup_s": startup, "tasks": len(tasks),
             "messages": r.report.messages, "samples": r.run.samples,
@@ -99,6 +100,8 @@ def main() -> int:
     ap.add_argument("--tasks", type=int, help="run only the first K tasks of the plan (a time budget on a "
                     "loaded machine; each task is as in a full run: its warm-up, tail and payload context)")
     ap.add_argument("--json", help="also save the results here")
+    ap.add_argument("--plan-only", action="store_true", help="print the plan's figures (tasks, context read, "
+                    "bytes of a pickled task) and exit")
     ap.add_argument("--make-bag", metavar="DIR", help="only write a synthetic bag of the node into DIR")
     ap.add_argument("--minutes", type=float, default=1.0, help="with --make-bag: its length (default 1)")
     args = ap.parse_args()
@@ -117,11 +120,17 @@ def main() -> int:
     if args.tasks:
         tasks = tasks[:args.tasks]
     owned = [t.owned_bytes for t in tasks]
+    owned_chunks = [sum(c.length for c in t.spans if t.owned and t.owned[0] <= c.ordinal < t.owned[1])
+                    for t in tasks]
     read = [sum(c.length for c in t.spans) for t in tasks]
+    sent = [len(pickle.dumps(t)) for t in tasks]
     print(f"{args.bag}: {refs[0].size / 2**20:.0f} MiB, {planned} tasks (planned in {plan_s:.2f} s), running "
           f"{len(tasks)} ({sum(t.owned_bytes for t in tasks) / 2**20:.0f} MiB), "
-          f"owned {statistics.median(owned) / 2**20:.1f} MiB median, read "
-          f"{sum(read) / sum(owned):.3f}x the owned bytes (warm-up and tail)", flush=True)
+          f"owned {statistics.median(owned) / 2**20:.1f} MiB of the file median ({statistics.median(owned_chunks) / 2**20:.1f}"
+          f" MiB of chunks), chunks read {sum(read) / sum(owned_chunks):.3f}x the owned ones (warm-up and tail), "
+          f"a pickled task {statistics.median(sent) / 1e3:.0f} kB median ({max(sent) / 1e3:.0f} max)", flush=True)
+    if args.plan_only:
+        return 0
     rounds = []
     for k in range(args.rounds):
         for w in (1, 2):
@@ -138,7 +147,7 @@ def main() -> int:
     summary = {
         "bag": args.bag, "bag_bytes": refs[0].size, "tasks_planned": planned, "tasks_run": len(tasks),
         "owned_bytes_run": sum(t.owned_bytes for t in tasks), "plan_s": plan_s,
-        "owned_bytes_median": statistics.median(owned), "read_over_owned": sum(read) / sum(owned),
+        "owned_bytes_median": statistics.median(owned), "chunks_read_over_owned": sum(read) / sum(owned_chunks),
         "median_wall_s": med, "speedup_2_over_1": med[1] / med[2], "median_worker_cpu_s": cpu,
         "messages": last["messages"], "samples": last["samples"], "tables_identical": same,
         "task_bytes_sent_median": last["task_bytes_sent_median"], "result_bytes_median": last["result_bytes_median"],
