@@ -120,9 +120,9 @@ def main() -> int:
     if args.tasks:
         tasks = tasks[:args.tasks]
     owned = [t.owned_bytes for t in tasks]
-    owned_chunks = [sum(c.length for c in t.spans if t.owned and t.owned[0] <= c.ordinal < t.owned[1])
-                    for t in tasks]
-    read = [sum(c.length for c in t.spans) for t in tasks]
+    owned_chunks = [sum(c.length for c in t.spans if t.owned[0] <= c.ordinal < t.owned[1]) if t.owned
+                    else t.owned_bytes for t in tasks]          # a whole bag: read once, all owned
+    read = [sum(c.length for c in t.spans) if t.owned else t.owned_bytes for t in tasks]
     sent = [len(pickle.dumps(t)) for t in tasks]
     print(f"{args.bag}: {refs[0].size / 2**20:.0f} MiB, {planned} tasks (planned in {plan_s:.2f} s), running "
           f"{len(tasks)} ({sum(t.owned_bytes for t in tasks) / 2**20:.0f} MiB), "
