@@ -334,6 +334,9 @@ def test_an_unreachable_scheduler_is_an_error_naming_it(bags, tmp_path):
     assert p.returncode == 2
     assert address in p.stderr and "cannot connect within 10 s" in p.stderr
     assert p.stdout == ""                                          # no fallback to a local run
+    p = subprocess.run([PY, "-m", "ledyn_ros.analysis.cli", str(node), "--no-progress", "--scheduler", "nohost"],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 2 and "--scheduler nohost: not a scheduler address" in p.stderr and not p.stdout
 
 
 @pytest.mark.parametrize("bad", [["--workers", "0"], ["--workers", "-1"], ["--workers", "two"],

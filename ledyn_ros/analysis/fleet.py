@@ -446,6 +446,8 @@ def _run_dask(tasks, options, workers, scheduler, progress, connect_timeout) -> 
                 cluster.close()
             where = f"--scheduler {scheduler}" if scheduler else "the local cluster"
             raise FleetError(f"{where}: cannot connect within {connect_timeout:g} s: {exc}") from None
+        except ValueError as exc:             # distributed's parse of the address
+            raise FleetError(f"--scheduler {scheduler}: not a scheduler address: {exc}") from None
     try:
         futures = client.map(run_task, tasks, options=options, pure=False,
                              key=[f"ledyn-task-{k}-{t.order[0]}-{t.order[1]}" for k, t in enumerate(tasks)])
