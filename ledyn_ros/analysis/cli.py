@@ -313,8 +313,7 @@ def analyse_all(args, o: Output) -> int:
     errors: dict[int, str] = {}
     target = None if args.rrd else args.task_bytes      # --rrd: one task per bag, in this process
     tasks = fleet.plan(args.refs, target, options=options, errors=errors)
-    bar = progress_bar(sum(t.owned_bytes for t in tasks), "bags",
-                       False if args.no_progress else (True if args.workers or args.scheduler else None))
+    bar = progress_bar(sum(t.owned_bytes for t in tasks), "bags", False if args.no_progress else None)
 
     def tick(done):
         if bar is not None:
