@@ -57,13 +57,13 @@ def one_round(tasks, options, workers: int) -> dict:
     from ledyn_ros.analysis import fleet
     t0 = time.perf_counter()
     with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None, silence_logs=40) as cluster, Client(cluster) as client:
+                      dashboard_address=None, silence_logs=fleet.WORKER_LOG_LEVEL) as cluster, Client(cluster) as client:
         startup = time.perf_counter() - t0
         cpu0 = client.run(cpu_seconds)
         psutil.cpu_percent(None)
         load0 = os.getloadavg()
         t1 = time.perf_counter()
-        futures = client.map(fleet.run_task, tasks, options=options, pure=False)
+        futures = client.map(fleet.run_task, tasks, options=options, pure=False, retries=fleet.TASK_RETRIES)
         results = []
         from distributed import as_completed
         for fut in as_completed(futures):

@@ -102,6 +102,16 @@ class Options:
         return acceleration.window_of(self.qdd_method, self.qdd_window)
 
 
+# A local cluster's workers log only what is fatal: closing a cluster races the workers' heartbeats
+# against the scheduler's exit, and distributed logs the lost heartbeat as an ERROR with a
+# traceback after every result is in. What a task raises still reaches the client.
+WORKER_LOG_LEVEL = logging.CRITICAL
+# A task that raised is run again this many times before the run fails: a worker killed under a
+# running task is rescheduled by Dask anyway (KilledWorker after 3 deaths); a task cancelled on a
+# worker being replaced can come back as a RuntimeError from distributed's event loop instead.
+TASK_RETRIES = 2
+
+
 @functools.lru_cache(maxsize=8)
 def cached_model(name: str, root: str | None = None, tip: str | None = None):
     """The model ``name`` (with ``root``/``tip``), loaded once per process; raises LedynError/OSError."""
@@ -439,7 +449,7 @@ def _run_dask(tasks, options, workers, scheduler, progress, connect_timeout) -> 
             else:
                 cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                        host="127.0.0.1", dashboard_address=None,
-                                       silence_logs=logging.ERROR)
+                                       silence_logs=WORKER_LOG_LEVEL)
                 client = Client(cluster, timeout=connect_timeout)
         except (OSError, TimeoutError) as exc:
             if cluster is not None:
@@ -449,7 +459,7 @@ def _run_dask(tasks, options, workers, scheduler, progress, connect_timeout) -> 
         except ValueError as exc:             # distributed's parse of the address
             raise FleetError(f"--scheduler {scheduler}: not a scheduler address: {exc}") from None
     try:
-        futures = client.map(run_task, tasks, options=options, pure=False,
+        futures = client.map(run_task, tasks, options=options, pure=False, retries=TASK_RETRIES,
                              key=[f"ledyn-task-{k}-{t.order[0]}-{t.order[1]}" for k, t in enumerate(tasks)])
         done = 0
         for fut in as_completed(futures):

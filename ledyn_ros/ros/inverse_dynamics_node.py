@@ -289,11 +289,11 @@ class InverseDynamicsNode(Node):
         if cfg["rerun"]:
             self._start_rerun(cfg["rerun"])
         arm = self._arm
+        self._warn_inertial_feedback()      # before "ready:", the last line of the start-up
         self.get_logger().info(
             f"ready: model {arm.bare.name if arm else '(waiting for robot_description)'}, "
             f"state from {self._state_source}, payload model {self._payload_model}, "
             f"command = {' + '.join(self._terms)}")
-        self._warn_inertial_feedback()
 
     # ---- parameters -------------------------------------------------------------------------
     def _check_parameters(self, params) -> SetParametersResult:
