@@ -52,12 +52,11 @@ def noop(x):
 
 def one_round(tasks, options, workers: int) -> dict:
     import psutil
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     from ledyn_ros.analysis import fleet
     t0 = time.perf_counter()
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None, silence_logs=fleet.WORKER_LOG_LEVEL) as cluster, Client(cluster) as client:
+    with fleet.local_cluster(workers) as cluster, Client(cluster) as client:
         startup = time.perf_counter() - t0
         cpu0 = client.run(cpu_seconds)
         psutil.cpu_percent(None)

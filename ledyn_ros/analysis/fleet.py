@@ -112,6 +112,14 @@ WORKER_LOG_LEVEL = logging.CRITICAL
 TASK_RETRIES = 2
 
 
+
+def local_cluster(workers: int):
+    """The ``--workers`` cluster: ``workers`` processes of one thread each on 127.0.0.1, no
+    dashboard, workers logging only what is fatal (``WORKER_LOG_LEVEL``)."""
+    from distributed import LocalCluster
+    return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                        dashboard_address=None, silence_logs=WORKER_LOG_LEVEL)
+
 @functools.lru_cache(maxsize=8)
 def cached_model(name: str, root: str | None = None, tip: str | None = None):
     """The model ``name`` (with ``root``/``tip``), loaded once per process; raises LedynError/OSError."""
@@ -440,16 +448,14 @@ def run_tasks(tasks: list[Task], options: Options, workers: int | None = None,
 
 def _run_dask(tasks, options, workers, scheduler, progress, connect_timeout) -> Iterator[TaskResult]:
     import dask
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import Client, as_completed
     cluster = None
     with dask.config.set({"distributed.comm.timeouts.connect": f"{connect_timeout}s"}):
         try:
             if scheduler is not None:
                 client = Client(scheduler, timeout=connect_timeout)
             else:
-                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                       host="127.0.0.1", dashboard_address=None,
-                                       silence_logs=WORKER_LOG_LEVEL)
+                cluster = local_cluster(workers)
                 client = Client(cluster, timeout=connect_timeout)
         except (OSError, TimeoutError) as exc:
             if cluster is not None:
