@@ -577,3 +577,56 @@ def test_s3_mcap_memory_stays_bounded_by_the_block_size(s3, aws_env, tmp_path):
     assert r["count"] == n and r["complete"] and r["size"] == r["data_size"] == path.stat().st_size
     assert r["held"] > r["size"] > 12 * BLOCK_SIZE                   # the control sees a whole bag
     assert r["streamed"] < 6 * BLOCK_SIZE, f"peak {r['streamed'] / 2**20:.1f} MiB streaming a 48 MiB bag"
+
+
+STORAGE_CASES = {          # a bag folder's files -> its storage (ledyn_ros.bags.storage's rule)
+    "only_mcap": ({"only_mcap_0.mcap": b"\x89MCAP0\r\n"}, "mcap"),
+    "only_db3": ({"only_db3_0.db3": b"SQLite format 3\x00"}, "sqlite3"),
+    "files_win": ({"metadata.yaml": b"rosbag2_bagfile_information: {storage_identifier: sqlite3}\n",
+                   "files_win_0.mcap": b"\x89MCAP0\r\n"}, "mcap"),
+    "mixed_by_metadata": ({"metadata.yaml": b"rosbag2_bagfile_information: {storage_identifier: sqlite3}\n",
+                           "mixed_by_metadata_0.mcap": b"\x89MCAP0\r\n",
+                           "mixed_by_metadata_0.db3": b"SQLite format 3\x00"}, "sqlite3"),
+    "mixed_no_metadata": ({"mixed_no_metadata_0.mcap": b"\x89MCAP0\r\n",
+                           "mixed_no_metadata_0.db3": b"SQLite format 3\x00"}, "mcap"),
+    "metadata_only": ({"metadata.yaml": b"rosbag2_bagfile_information: {storage_identifier: sqlite3}\n"},
+                      "sqlite3"),        # no data file: opening it says so (the bag's own error)
+    "no_data": ({"notes.txt": b"x"}, None),
+}
+
+
+def test_a_bags_storage_is_told_by_one_rule_locally_and_remotely(tmp_path):
+    """The same folders, on disk and in fsspec's in-memory filesystem (a remote one to the rule):
+    each gets the same storage both ways; a folder without a data file is an error naming it."""
+    import fsspec
+
+    from ledyn_ros.bags.storage import storage_of
+    mem = fsspec.filesystem("memory")
+    root = f"/storage_rule_{os.getpid()}"
+    try:
+        for name, (files, expected) in STORAGE_CASES.items():
+            for fname, data in files.items():
+                (tmp_path / name).mkdir(exist_ok=True)
+                (tmp_path / name / fname).write_bytes(data)
+                mem.pipe(f"{root}/{name}/{fname}", data)
+            local_dir, remote_dir = tmp_path / name, f"memory://{root}/{name}"
+            if expected is None:
+                with pytest.raises(BagError, match=r"no_data: a folder without an \.mcap or \.db3 file"):
+                    storage_of(local_dir)
+                with pytest.raises(BagError, match="no_data"):
+                    expand_bags([remote_dir])
+                continue
+            assert storage_of(local_dir) == expected, name
+            (local,) = expand_bags([local_dir])
+            (remote,) = expand_bags([remote_dir])
+            assert (local.storage, remote.storage) == (expected, expected), name
+            assert Path(local.data_url).name == remote.data_url.rsplit("/", 1)[-1], name   # "" == "" too
+        # loose files, told by their first bytes locally and (without a known suffix) remotely
+        for fname, expected in (("a.bin", "sqlite3"), ("b.bin", "mcap")):
+            data = b"SQLite format 3\x00" if expected == "sqlite3" else b"\x89MCAP0\r\n"
+            (tmp_path / fname).write_bytes(data)
+            mem.pipe(f"{root}/{fname}", data)
+            assert expand_bags([tmp_path / fname])[0].storage == expected
+            assert expand_bags([f"memory://{root}/{fname}"])[0].storage == expected
+    finally:
+        mem.rm(root, recursive=True)

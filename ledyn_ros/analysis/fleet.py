@@ -44,13 +44,14 @@ from __future__ import annotations
 import functools
 import os
 import logging
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
 from ..bags.locations import bag_name
 from ..bags.reader import BagError, BagSummary, ChunkSpan, ChunkStream, read_summary, resolve_mcap
-from ..bags.sources import open_bag, storage_of
+from ..bags.sources import open_bag
+from ..bags.storage import storage_of
 from ..bags.topics import DECODED, OUTPUT_KINDS, PAYLOAD, topic_kind
 from ..dynamics import LedynError, load_model
 from . import acceleration

@@ -5,6 +5,8 @@
 - ``sources``: ``open_bag``, the same stream over rosbag2 SQLite3 and ROS 1 bags (rosbags' readers).
 - ``locations``: ``expand_bags``, which paths and URLs are bags (folders, globs, ``file://``,
   ``s3://``, ``gs://`` through fsspec), each a picklable ``BagRef``; ``parse_storage_options``.
+- ``storage``: ``storage_of``, which storage a bag is in (MCAP, SQLite3, ROS 1), by one rule for
+  local paths and object storage.
 - ``topics``: the node's input and output topics and what kind each topic is.
 - ``definitions``: message type names, ``.msg`` definitions and type hashes as rosbag2 stores them.
 - ``stamps``: ``builtin_interfaces/Time`` <-> integer nanoseconds.

@@ -39,11 +39,10 @@ from pathlib import Path
 from typing import Iterable, Iterator
 
 from .reader import BagError, rosbag2_info
+from .storage import HEAD_BYTES, storage_of, storage_of_folder, storage_of_head, suffix_storage
 
 BLOCK_SIZE = 4 * 2**20          # fsspec read-ahead of a remote bag's data file
 BUFFER_SIZE = 2**20             # and the io.BufferedReader in front of it
-DATA_SUFFIXES = {".mcap": "mcap", ".db3": "sqlite3", ".bag": "ros1"}
-HEAD = {b"#ROSBAG V2.0": "ros1", b"SQLite format 3\x00": "sqlite3"}
 GLOB_CHARS = re.compile(r"[*?\[]")
 ERROR_TEXT_LIMIT = 300
 
@@ -217,7 +216,7 @@ def _expand_one(item: str, options: dict) -> list[BagRef]:
         for m, info in sorted(matches.items()):
             if info.get("type") == "directory":
                 refs += _expand_path(fs, m, options, strict=False)
-            elif posixpath.splitext(m)[1].lower() in DATA_SUFFIXES:     # a matched file: a bag by its name
+            elif suffix_storage(m):     # a matched file: a bag by its name
                 refs.append(_file_ref(fs, m, int(info.get("size") or 0), options))
         if not refs:
             raise BagError(f"{shown}: matched {len(matches)} path(s), no bag among them")
@@ -269,7 +268,7 @@ def _bags_in_tree(fs, root: str, files: dict[str, int], options: dict) -> list[B
     outer = sorted(d for d in bag_dirs if not in_bag(d))       # the outermost bag folders only
     refs = [_dir_ref(fs, d, by_dir[d], options) for d in outer]
     for f, size in sorted(files.items()):
-        if posixpath.splitext(f)[1].lower() in DATA_SUFFIXES and not in_bag(f):
+        if suffix_storage(f) and not in_bag(f):
             refs.append(_file_ref(fs, f, size, options))
     return refs
 
@@ -285,11 +284,8 @@ def _dir_ref(fs, d: str, entries: dict[str, int], options: dict) -> BagRef:
     url = _url(fs, d)
     names = sorted(entries)
     try:
-        if _is_local(fs):
-            from .sources import storage_of
-            storage = storage_of(d)
-        else:
-            storage = _remote_dir_storage(fs, d, names)
+        storage = storage_of(d) if _is_local(fs) else storage_of_folder(
+            names, lambda: _remote_identifier(fs, d, names), _url(fs, d))
     except BagError:
         storage = "mcap"            # no data file: open() says so, for this bag only
     suffix = ".mcap" if storage == "mcap" else ".db3"
@@ -300,22 +296,16 @@ def _dir_ref(fs, d: str, entries: dict[str, int], options: dict) -> BagRef:
                   files=tuple(_url(fs, posixpath.join(d, e)) for e in names), options=options)
 
 
-def _remote_dir_storage(fs, d: str, names: list[str]) -> str:
-    kinds = {DATA_SUFFIXES.get(posixpath.splitext(n)[1].lower()) for n in names} - {None, "ros1"}
-    if len(kinds) == 1:
-        return kinds.pop()
-    ident = ""
-    if "metadata.yaml" in names:
-        with contextlib.suppress(Exception):
-            import yaml
-            with fs.open(posixpath.join(d, "metadata.yaml"), "rb") as f:
-                info = (yaml.safe_load(f.read(1 << 20)) or {}).get("rosbag2_bagfile_information", {})
-            ident = str(info.get("storage_identifier", "")).lower() if isinstance(info, dict) else ""
-    if ident in ("mcap", "sqlite3"):
-        return ident
-    if not kinds:
-        raise BagError(f"{_url(fs, d)}: a folder without an .mcap or .db3 file is not a rosbag2 bag")
-    return "mcap"
+def _remote_identifier(fs, d: str, names: list[str]) -> str:
+    """metadata.yaml's ``storage_identifier`` of a remote bag folder, "" when it cannot be read."""
+    if "metadata.yaml" not in names:
+        return ""
+    with contextlib.suppress(Exception):
+        import yaml
+        with fs.open(posixpath.join(d, "metadata.yaml"), "rb") as f:
+            info = (yaml.safe_load(f.read(1 << 20)) or {}).get("rosbag2_bagfile_information", {})
+        return str(info.get("storage_identifier", "")) if isinstance(info, dict) else ""
+    return ""
 
 
 def _data_file(fs, d: str, names: list[str], suffix: str) -> str | None:
@@ -330,10 +320,9 @@ def _data_file(fs, d: str, names: list[str], suffix: str) -> str | None:
 def _file_ref(fs, path: str, size: int, options: dict) -> BagRef:
     url = _url(fs, path)
     if _is_local(fs):
-        from .sources import storage_of
         storage = storage_of(path)
     else:
-        storage = DATA_SUFFIXES.get(posixpath.splitext(path)[1].lower()) or _remote_head_storage(fs, path)
+        storage = suffix_storage(path) or _remote_head_storage(fs, path)
     return BagRef(url=url, name=posixpath.basename(path), storage=storage, size=size, data_url=url,
                   data_size=size, files=(url,), options=options)
 
@@ -341,10 +330,10 @@ def _file_ref(fs, path: str, size: int, options: dict) -> BagRef:
 def _remote_head_storage(fs, path: str) -> str:
     try:
         with fs.open(path, "rb", block_size=64, cache_type="none") as f:
-            head = f.read(16)
+            head = f.read(HEAD_BYTES)
     except Exception as exc:  # noqa: BLE001
         raise BagError(f"{_url(fs, path)}: cannot read: {describe(exc)}") from None
-    return next((s for magic, s in HEAD.items() if head.startswith(magic)), "mcap")
+    return storage_of_head(head)
 
 
 def _unique_names(refs: list[BagRef]) -> list[BagRef]:

@@ -19,36 +19,8 @@ import tempfile
 from pathlib import Path
 from typing import Iterable, Iterator
 
-from .reader import BagError, BagStream, RawMessage, ReadReport, rosbag2_info
-
-ROS1_MAGIC = b"#ROSBAG V2.0"
-SQLITE_MAGIC = b"SQLite format 3\x00"
-
-
-def storage_of(path) -> str:
-    """'mcap', 'sqlite3' or 'ros1' for a bag folder or file; raises BagError when it is none."""
-    p = Path(path)
-    if p.is_dir():
-        ident = str(rosbag2_info(p).get("storage_identifier", "")).lower()
-        if ident in ("mcap", "sqlite3"):
-            return ident
-        if any(p.glob("*.mcap")):
-            return "mcap"
-        if any(p.glob("*.db3")):
-            return "sqlite3"
-        raise BagError(f"{p}: a folder without an .mcap or .db3 file is not a rosbag2 bag")
-    if not p.exists():
-        raise BagError(f"{p}: no such file or folder")
-    try:
-        with open(p, "rb") as f:
-            head = f.read(16)
-    except OSError as exc:
-        raise BagError(f"{p}: cannot read: {exc.strerror or exc}") from None
-    if head.startswith(ROS1_MAGIC):
-        return "ros1"
-    if head.startswith(SQLITE_MAGIC):
-        return "sqlite3"
-    return "mcap"          # BagStream checks the magic and names what it found instead
+from .reader import BagError, BagStream, RawMessage, ReadReport
+from .storage import storage_of
 
 
 def open_bag(path, progress=None):
