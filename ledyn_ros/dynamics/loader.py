@@ -161,32 +161,16 @@ def resolve_model_path(name_or_path: str | os.PathLike) -> Path:
                      source=str(name_or_path))
 
 
-BOM = "\ufeff"
-
-
-def urdf_text(source) -> bytes | None:
-    """The document of ``source`` if it is URDF text -- a string or bytes whose first character
-    after blanks and a byte-order mark is '<' -- as UTF-8 bytes from that '<' on; else None (a
-    name or a path)."""
-    if isinstance(source, bytes):
-        source = source.decode("utf-8", errors="replace")
-    if not isinstance(source, str):
-        return None
-    text = source.lstrip().lstrip(BOM).lstrip()
-    return text.encode("utf-8") if text.startswith("<") else None
-
-
 def load_model(name_or_path, **urdf_options) -> RobotModel:
     """Load a model by name (``"puma560"``), from a YAML or URDF path, or from a URDF string.
 
     URDF options (``root``, ``tip``) are passed to :func:`ledyn_ros.dynamics.urdf_model.model_from_urdf`.
     """
+    from .urdf_model import model_from_urdf, urdf_text
     if isinstance(name_or_path, bytes) or urdf_text(name_or_path) is not None:
-        from .urdf_model import model_from_urdf
         return model_from_urdf(name_or_path, **urdf_options)
     path = resolve_model_path(name_or_path)
     if path.suffix in (".urdf", ".xml"):
-        from .urdf_model import model_from_urdf
         return model_from_urdf(path, **urdf_options)
     return model_from_dict(read_model_yaml(path), source=str(path))
 

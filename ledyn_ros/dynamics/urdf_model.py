@@ -69,7 +69,6 @@ import numpy as np
 from lxml import etree
 
 from .errors import ModelError, ModelWarning
-from .loader import urdf_text
 from .model import PRISMATIC, REVOLUTE, Joint, Link, RobotModel, check_inertial, triangle_excess
 from .transforms import axis_motion, inverse
 
@@ -111,8 +110,23 @@ class _Where:
 # ---- reading and checking the XML ---------------------------------------------------------------
 
 
+BOM = "\ufeff"
+
+
+def urdf_text(source) -> bytes | None:
+    """The document of ``source`` if it is URDF text -- a string or bytes whose first character
+    after blanks and a byte-order mark is '<' -- as UTF-8 bytes from that '<' on; else None (a
+    name or a path)."""
+    if isinstance(source, bytes):
+        source = source.decode("utf-8", errors="replace")
+    if not isinstance(source, str):
+        return None
+    text = source.lstrip().lstrip(BOM).lstrip()
+    return text.encode("utf-8") if text.startswith("<") else None
+
+
 def _read(source) -> tuple[bytes, str]:
-    """The document's bytes and its name (see ``loader.urdf_text``: a string is a document or a path)."""
+    """The document's bytes and its name (see ``urdf_text``: a string is a document or a path)."""
     text = urdf_text(source)
     if text is not None:
         return text, STRING_SOURCE

@@ -33,10 +33,9 @@ from ledyn_ros.bags.stamps import NS_PER_S, sec_nanosec
 from ledyn_ros.dynamics import LedynError, OneState, PayloadError, load_model
 from ledyn_ros.dynamics.errors import ModelWarning
 from ledyn_ros.dynamics.held import HeldChain, paper_payload_as_rigid
-from ledyn_ros.dynamics.loader import urdf_text
 from ledyn_ros.dynamics.metric import coriolis_error_list
 from ledyn_ros.dynamics.urdf_export import payload_message_frames
-from ledyn_ros.dynamics.urdf_model import model_from_urdf
+from ledyn_ros.dynamics.urdf_model import model_from_urdf, urdf_text
 
 from . import qos
 from .params import FROM_DESCRIPTION, INVERSE_DYNAMICS, command_terms
