@@ -5,7 +5,8 @@ Coriolis/centripetal forces, its Tables 2-4 and Figs 1-3, and Table 1's executio
 
 with f2 the joint forces of eq. (2) and f1 the same without the Coriolis/centripetal term, at the
 report's operating points: every q_i = 0.4 (rad, or m for the Stanford arm's prismatic joint 3),
-q̇_i = q̈_i = v for v = 0.5 … 3.0, and loads of 0, 1 and 2 kg (Tables 2, 3, 4).
+q̇_i = q̈_i = v for v = 0.5 … 3.0, and loads of 0, 1 and 2 kg (Tables 2, 3, 4), as
+``ledyn_ros.dynamics.report_points`` defines them (imported here under the same names).
 """
 from __future__ import annotations
 
@@ -20,21 +21,12 @@ import numpy as np
 from ..dynamics import load_model, split_torques
 from ..dynamics.lagrange_euler import P_i, P_ij, P_ijk, delta_matrices
 from ..dynamics.metric import coriolis_error_pct
+from ..dynamics.report_points import (ARM_TITLES, ARMS, LOADS_BY_TABLE, OPERATING_V, Q_OP,  # noqa: F401
+                                      operating_state)
 from .figures import save_figure
 
-Q_OP = 0.4
-OPERATING_V = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
-LOADS_BY_TABLE = {2: 0.0, 3: 1.0, 4: 2.0}
-ARMS = ("stanford", "puma560")
-ARM_TITLES = {"stanford": "Stanford", "puma560": "PUMA 560"}
 COLUMNS = ["table", "load_kg", "arm", "v"] + [f"E{i}" for i in range(1, 7)]
 TABLE1_PUBLISHED_S = {"I": 0.208, "II": 0.147}     # report Table 1, SUN workstation, FORTRAN
-
-
-def operating_state(model, v: float):
-    """(q, q̇, q̈) of the report's operating point with speed v: q_i = 0.4, q̇_i = q̈_i = v."""
-    n = model.n
-    return np.full(n, Q_OP), np.full(n, float(v)), np.full(n, float(v))
 
 
 def published_rows() -> list[dict]:

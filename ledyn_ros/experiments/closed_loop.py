@@ -35,6 +35,7 @@ import numpy as np
 from ..analysis.tracking import TrackingRun, table_text, write_outputs
 from ..bags.stamps import stamp_ns
 from ..dynamics import load_model, split_torques
+from ..dynamics.report_points import LOADS
 from ..sim.trajectory import SinusoidTrajectory
 from .supervisor import Supervisor, command, interrupt_on_signals, interrupts_deferred
 
@@ -53,7 +54,7 @@ class ExperimentError(RuntimeError):
 class Config:
     model: str = "puma560"
     speeds: tuple = (0.5, 1.0, 2.0, 3.0)
-    payloads: tuple = (0.0, 1.0, 2.0)
+    payloads: tuple = LOADS              # the report's loads (Tables 2-4)
     seconds: float = 6.0                 # per operating point, fades included
     ramp: float = 1.0                    # fade-in / fade-out, s
     settle: float = 0.5                  # rest at home between operating points, s

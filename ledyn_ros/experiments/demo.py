@@ -26,9 +26,9 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
+from ..dynamics.report_points import ARMS, LOADS, OPERATING_V
 from .supervisor import ChildTimeout, Supervisor, command, interrupt_on_signals, parsed_args
 
-ARMS = ("stanford", "puma560")
 TIME_BUDGET_S = 165.0              # the whole demo stays under three minutes
 CLOSED_LOOP_MIN_S = 30.0
 NETNS_RUN = Path(__file__).resolve().parents[2] / "scripts" / "netns-run"
@@ -177,8 +177,8 @@ def run_demo(out_dir: Path, arms=ARMS, speeds=None, loads=None, bag_root: Path |
              with_sim: bool = True, closed_loop: bool = True, log=print,
              children: Supervisor | None = None) -> DemoResult:
     from ..analysis import paper
-    speeds = tuple(paper.OPERATING_V if speeds is None else speeds)
-    loads = tuple(sorted(set(paper.LOADS_BY_TABLE.values())) if loads is None else loads)
+    speeds = tuple(OPERATING_V if speeds is None else speeds)
+    loads = tuple(LOADS if loads is None else loads)
     t0 = time.monotonic()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

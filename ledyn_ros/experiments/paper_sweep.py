@@ -22,11 +22,9 @@ import numpy as np
 
 from ..bags.stamps import stamp_ns
 from ..dynamics import LedynError, load_model, split_torques
+from ..dynamics.report_points import LOADS, OPERATING_V, operating_state
 from .supervisor import parsed_args
 
-OPERATING_V = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)   # the report's speeds (= ledyn_ros.analysis.paper)
-LOADS = (0.0, 1.0, 2.0)                         # Tables 2, 3, 4
-Q_OP = 0.4
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
 
@@ -218,8 +216,7 @@ class PaperSweep:
 
     def point(self, v: float, expected_model) -> Sample:
         from ..ros.conversions import reference_msg
-        n = self.model.n
-        q, qd = np.full(n, Q_OP), np.full(n, float(v))
+        q, qd, _ = operating_state(self.model, v)
         for attempt in range(2):                  # one resend, with a new stamp, if nothing came back
             stamp = self._stamp()                 # time_from_start 0: the answer has the header stamp
             self.pub_ref.publish(reference_msg(self.model.joint_names, q, qd, qd, stamp))

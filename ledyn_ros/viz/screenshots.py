@@ -71,15 +71,15 @@ def live_recording(path: Path, seconds: float = 12.0, rate: float = 200.0):
 
 def sweep_recording(path: Path):
     """The report's sweep as the node logs it from reference points: one marker per point."""
-    from ..analysis.paper import OPERATING_V
+    from ..dynamics.report_points import LOADS, OPERATING_V, operating_state
     model = load_model("stanford")
     sink = RerunSink(f"save:{path}", model.joint_names, model=model, markers=True,
                      recording_name="stanford /inverse_dynamics sweep (screenshots)")
     k = 0
-    for mass in (0.0, 1.0, 2.0):
+    for mass in LOADS:
         loaded = model.with_payload(mass, payload_model="paper") if mass else model
         for v in OPERATING_V:
-            q, qv = np.full(model.n, 0.4), np.full(model.n, v)
+            q, qv, _ = operating_state(model, v)
             s = split_torques(loaded, q, qv, qv)
             stamp = T0 + k * 8_000_000                  # the demo's points come a few ms apart
             sink.log_sample(stamp, s.inertial, s.coriolis, s.gravity, s.total, coriolis_error_pct(s), q, qv)
