@@ -42,27 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from ledyn_ros.analysis.paper import table1_timing  # noqa: E402
 from ledyn_ros.dynamics import OneState, inverse_dynamics, jit, load_model, split_torques  # noqa: E402
 from ledyn_ros.dynamics.newton_euler import kernels  # noqa: E402
-from ledyn_ros.dynamics.urdf_export import to_urdf  # noqa: E402
-
-
-def pin_setup(model):
-    pm = pin.buildModelFromXML(to_urdf(model))
-    pm.gravity.linear[:] = model.gravity
-    return pm, pm.createData()
-
-
-def pin_split(pm, pd, q, qd, qdd):
-    G = pin.computeGeneralizedGravity(pm, pd, q)
-    nle = pin.nonLinearEffects(pm, pd, q, qd)
-    tau = pin.rnea(pm, pd, q, qd, qdd)
-    return tau - nle, nle - G, G, tau
-
-
-def per_call(fn, n):
-    t0 = time.perf_counter()
-    for _ in range(n):
-        fn()
-    return (time.perf_counter() - t0) / n
+from peers import per_call, pin_setup, pin_split, pin_state, robot_text  # noqa: E402
 
 
 def single_state(arm, blocks, calls, total_only=False, python_kernels=False):
@@ -139,14 +119,6 @@ def skew_chain_urdf(n: int) -> str:
     return f'<robot name="skew{n}">' + "".join(links + joints) + "</robot>"
 
 
-def robot_text(rel: str) -> str:
-    """A URDF of the pinned example-robot-data wheel."""
-    import importlib.metadata
-    robots = importlib.metadata.distribution("example-robot-data").locate_file(
-        "cmeel.prefix/share/example-robot-data/robots")
-    return (Path(robots) / rel).read_text()
-
-
 def arm_model(arm: str):
     """The report's arms by name; "panda" (the 7-joint arm of the pinned example-robot-data,
     link0 to link8); "pr2" (the whole PR2 tree of example-robot-data: 20 joints -- torso, head,
@@ -172,7 +144,6 @@ def pin_for(arm, model):
     if arm != "pr2":
         pm, pd = pin_setup(model)
         return pm, pd, lambda q, qd, qdd: (q, qd, qdd), list(range(model.n))
-    from bench_trees import pin_state
     pm = pin.buildModelFromXML(robot_text("pr2_description/urdf/pr2.urdf"), mimic=True)
     order = [pm.joints[pm.getJointId(nm)].idx_v for nm in model.joint_names]
     return pm, pm.createData(), lambda q, qd, qdd: pin_state(model, pm, q, qd, qdd)[:3], order
@@ -319,6 +290,8 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")
     ap.add_argument("--arms", help="comma-separated arms instead of all (report arms, panda, chain<n>)")
+    ap.add_argument("--out", help="write the results here (default: benchmarks/results/core.json, "
+                                  "core_quick.json with --quick)")
     args = ap.parse_args()
     chosen = args.arms.split(",") if args.arms else None
     # one-state blocks of ~0.2-2 ms, each shorter than a time slice: on a loaded machine a preemption
@@ -367,7 +340,8 @@ def main():
     print("\nTable 1 analogue (Stanford, one state): "
           f"I {t['I'] * 1e6:.1f} µs, II {t['II'] * 1e6:.1f} µs, II/I {t['II'] / t['I']:.2f} "
           f"(report: 0.208 s, 0.147 s, 0.71); compiled NE split {t['NE'] * 1e6:.1f} µs")
-    out = Path(__file__).resolve().parent / "results" / ("core_quick.json" if args.quick else "core.json")
+    out = Path(args.out) if args.out else (
+        Path(__file__).resolve().parent / "results" / ("core_quick.json" if args.quick else "core.json"))
     out.write_text(json.dumps(res, indent=2) + "\n")
     print(f"\nwrote {out}")
 

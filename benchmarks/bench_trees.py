@@ -21,7 +21,6 @@ agree (checked here before timing, 1e-9 relative). Writes benchmarks/results/tre
 from __future__ import annotations
 
 import argparse
-import importlib.metadata
 import json
 import platform
 import statistics
@@ -36,10 +35,8 @@ import pinocchio as pin
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from ledyn_ros.dynamics import OneState, inverse_dynamics, load_model, split_torques  # noqa: E402
 from ledyn_ros.dynamics.errors import ModelWarning  # noqa: E402
-from bench_core import per_call, pin_split  # noqa: E402  (same Pinocchio calls and timer as the core's)
+from peers import ROBOTS, per_call, pin_split, pin_state  # noqa: E402  (the same peer calls and timer as bench_core's)
 
-ROBOTS = Path(importlib.metadata.distribution("example-robot-data").locate_file(
-    "cmeel.prefix/share/example-robot-data/robots"))
 CASES = {
     "panda arm (7 joints, fingers folded)": ("panda_description/urdf/panda.urdf", "panda_hand_tcp"),
     "pr2 tree (20 joints, 30 with mimic)": ("pr2_description/urdf/pr2.urdf", None),
@@ -59,20 +56,6 @@ def setup(rel, tip):
     names = [pm.names[j] for j in range(1, pm.njoints) if pm.joints[j].nv == 1]
     assert sorted(names) == sorted(model.joint_names), (names, model.joint_names)
     return model, pm, pm.createData()
-
-
-def pin_state(model, pm, q, qd, qdd):
-    """Pinocchio's (q, v, a) for one state of ``model`` (by name; continuous joints as cos, sin)."""
-    qp, v, a = pin.neutral(pm), np.zeros(pm.nv), np.zeros(pm.nv)
-    for i, nm in enumerate(model.joint_names):
-        jm = pm.joints[pm.getJointId(nm)]
-        if jm.nq == 2:
-            qp[jm.idx_q:jm.idx_q + 2] = np.cos(q[i]), np.sin(q[i])
-        else:
-            qp[jm.idx_q] = q[i]
-        v[jm.idx_v], a[jm.idx_v] = qd[i], qdd[i]
-    order = [pm.joints[pm.getJointId(nm)].idx_v for nm in model.joint_names]
-    return qp, v, a, order
 
 
 def check(model, pm, pd, rng):
