@@ -147,18 +147,21 @@ class Client:
         assert self.spin_until(ready, timeout), "node did not connect" + (f":\n{process.log()}" if process else "")
 
     def warm_up(self, publish, stamps, timeout: float = START_TIMEOUT):
-        """Publish ``publish(t_ns)`` every 0.2 s until the node answers one.
+        """Publish ``publish(t_ns)`` every 0.2 s until the node answers one on all five of its
+        per-state outputs.
 
         Our side can see the node's reader before the node's reader has matched our writer, and a
-        sample sent in between is dropped; after one answer both sides are matched.
+        sample sent in between is dropped; likewise the node can see our ``~/total`` reader before
+        the others, and it computes and writes the other outputs only for readers it sees (a
+        sample then has ``~/total`` alone). After one answer on every output both sides are matched.
         """
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             t = stamps.fresh()
             publish(t)
-            if self.spin_until(lambda: self.answered(t), 0.2):
+            if self.spin_until(lambda: self.answered_on_all(t), 0.2):
                 return t
-        raise AssertionError("the node never answered a warm-up message")
+        raise AssertionError("the node never answered a warm-up message on all its outputs")
 
     def outputs_at(self, t_ns: int) -> dict | None:
         """All six outputs stamped ``t_ns`` (effort_command paired by arrival order), or None."""
@@ -186,7 +189,12 @@ class Client:
         return result
 
     def answered(self, t_ns: int) -> bool:
+        """An answer stamped ``t_ns`` on any output."""
         return any(stamp_ns(m.header.stamp) == t_ns for name in JS_OUTPUTS for m in self.got[name])
+
+    def answered_on_all(self, t_ns: int) -> bool:
+        """An answer stamped ``t_ns`` on every per-state output."""
+        return all(any(stamp_ns(m.header.stamp) == t_ns for m in self.got[name]) for name in JS_OUTPUTS)
 
     def diag_values(self, status=None) -> dict:
         status = status or (self.diagnostics[-1] if self.diagnostics else None)
