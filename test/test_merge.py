@@ -9,7 +9,6 @@ as a fleet task feeds its warm-up and tail. The exact float sums are checked aga
 """
 from __future__ import annotations
 
-import argparse
 import contextlib
 import io
 import math
@@ -22,9 +21,9 @@ import numpy as np
 import pytest
 
 import robot_bags as rb
-from ledyn_ros.analysis import bag_tables, cli, fleet, paper
-from ledyn_ros.analysis.bag_tables import (BinnedErrors, PaperPoints, Recompute, RunAnalysis,
-                                           exact_ratio, exact_sums, format_binned)
+from ledyn_ros.analysis import cli, fleet, mergeable, paper
+from ledyn_ros.analysis.bag_tables import BinnedErrors, PaperPoints, Recompute, RunAnalysis, format_binned
+from ledyn_ros.analysis.mergeable import exact_ratio, exact_sums
 from ledyn_ros.analysis.states import EffortErrors, StatesAnalysis, format_effort
 from ledyn_ros.bags.reader import ReadReport
 from ledyn_ros.bags.sources import open_bag
@@ -111,15 +110,15 @@ def test_exact_running_sums_do_not_overflow_over_many_blocks():
     holds (2**19): the running sum folds into Python ints in time and stays exact."""
     v = math.ldexp((1 << 53) - 1, -53 + 46)        # frexp exponent 46: 46 + 1073 = 1119, 15 mod 16
     assert (np.frexp(v)[1] + 1073) % 16 == 15
-    acc = bag_tables.ExactSums(2)
+    acc = mergeable.ExactSums(2)
     block = np.tile([v, -v], (4096, 1))
-    hi, lo = bag_tables.exact_parts(block)
+    hi, lo = mergeable.exact_parts(block)
     for _ in range(1000):                          # 4 096 000 rows: 2**64 in one int64 without folding
         acc.add_parts(hi[0], lo[0], len(block))
     got = acc.values()
     assert Fraction(got[0], 2 ** 1074) == 4_096_000 * Fraction(v) and got[1] == -got[0]
     with pytest.raises(ValueError, match="at most"):
-        bag_tables.exact_parts(np.zeros((2 ** 19 + 1, 1)))
+        mergeable.exact_parts(np.zeros((2 ** 19 + 1, 1)))
 
 
 def test_exact_sums_of_a_split_are_the_sum_of_the_whole():

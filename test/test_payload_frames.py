@@ -14,7 +14,8 @@ import pytest
 import robot_bags as rb
 from urdf_reference import description, payload_on, pin_parts, rel_err
 from ledyn_ros.analysis import cli
-from ledyn_ros.analysis.bag_tables import Recompute, RunAnalysis, payload_frames
+from ledyn_ros.analysis.bag_tables import Recompute, RunAnalysis
+from ledyn_ros.analysis.payloads import payload_frames
 from ledyn_ros.analysis.states import StatesAnalysis
 from ledyn_ros.bags.stamps import sec_nanosec
 from ledyn_ros.dynamics import load_model, split_torques

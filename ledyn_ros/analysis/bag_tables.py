@@ -23,9 +23,6 @@ from the *recorded* parts, and accumulates:
 from __future__ import annotations
 
 import copy
-import csv
-import io
-import math
 from collections import Counter, OrderedDict
 from dataclasses import dataclass, field
 
@@ -35,156 +32,14 @@ from ..bags.stamps import stamp_ns
 from ..bags.topics import NEEDED, OUTPUT_KINDS
 from ..dynamics.metric import coriolis_error_pct
 from . import paper
+from .mergeable import HIST_BINS, changes, first_by_order, hist_index, hist_quantile, merge_sequences, pack_hist, same_fields, sum_counts, unpack_hist
+from .payloads import NO_PAYLOAD, carrying, payload_frames, payload_of, payload_refusal
+from .formatting import cell, text_table
 
 OP_TOL = 1e-9                  # how exactly a state must sit on an operating point
-HIST_LO, HIST_DECADES, HIST_PER_DECADE = -6.0, 12, 200
-HIST_BINS = HIST_DECADES * HIST_PER_DECADE
 STATE_WINDOW = 4096            # states kept for the join (about 4 s at 1 kHz)
 OUTPUT_WINDOW = 64             # samples whose outputs may still be arriving
 BLOCK = 4096                   # samples per vectorised block
-
-
-# ----------------------------------------------------------------------------------------------
-# Exact sums and "first by order": what makes partial results merge exactly
-# ----------------------------------------------------------------------------------------------
-#
-# A result from part of a bag merges with the others' exactly and in any order (issue 11): counts,
-# histograms, min and max are exact already; float sums are kept as Python ints of value·2**1074
-# (every finite double is an integer multiple of 2**-1074, so these sums are exact integers) and
-# rounded once, correctly, when a row is made; a "first value" keeps the one whose ``order`` key
-# (bag index, first owned chunk; given by the caller) is the smallest.
-
-EXACT_SHIFT = 1074             # value·2**1074 is an integer for every finite double
-_E_OFFSET = 1073               # frexp exponents of finite nonzero doubles: -1073 … 1024
-_E_CLASS = 16                  # exponents summed together (shifted into one integer)
-_E_CLASSES = (1024 + _E_OFFSET) // _E_CLASS + 1
-_ROWS = 1 << 19                # rows per pass: no int64 partial sum below can overflow
-
-
-def exact_parts(x: np.ndarray, group: np.ndarray | None = None, groups: int = 1) -> tuple:
-    """(hi, lo), int64 arrays (groups, n, classes): the exact column sums of the finite (N, n)
-    array ``x`` (at most 2**19 rows) per group, in pieces that ``ExactSums`` turns into integers.
-
-    x = M·2**(e-53) with M a 53-bit integer (``np.frexp``), split in a high (27-bit) and a low
-    (26-bit) half; within a class of 16 exponents each half times 2**(e mod 16) fits 43 bits and
-    is summed per (group, column, class) in int64 (``np.add.at``), exactly."""
-    x = np.asarray(x, dtype=float)
-    if x.ndim == 1:
-        x = x[:, None]
-    N, n = x.shape
-    if N > _ROWS:
-        raise ValueError(f"exact_parts takes at most {_ROWS} rows, got {N}")
-    g = np.zeros(N, np.int64) if group is None else np.asarray(group, np.int64)
-    m, e = np.frexp(x)
-    ei = e.astype(np.int64) + _E_OFFSET
-    sub = (ei % _E_CLASS).ravel()
-    M = (m * 2.0 ** 53).astype(np.int64).ravel()                      # exact: |M| < 2**53
-    key = ((g[:, None] * n + np.arange(n)[None, :]) * _E_CLASSES + ei // _E_CLASS).ravel()
-    hi = np.zeros(groups * n * _E_CLASSES, np.int64)
-    lo = np.zeros(groups * n * _E_CLASSES, np.int64)
-    np.add.at(hi, key, (M >> 26) << sub)
-    np.add.at(lo, key, (M & ((1 << 26) - 1)) << sub)
-    return hi.reshape(groups, n, _E_CLASSES), lo.reshape(groups, n, _E_CLASSES)
-
-
-class ExactSums:
-    """Exact running sums of n columns of floats: int64 pieces per exponent class while adding
-    (vectorised), folded into Python ints of sum·2**1074 before they could overflow and whenever
-    the value is read, merged or pickled."""
-
-    def __init__(self, n: int):
-        self.n = n
-        self.ints = [0] * n
-        self._hi = np.zeros((n, _E_CLASSES), np.int64)
-        self._lo = np.zeros((n, _E_CLASSES), np.int64)
-        self._rows = 0
-
-    def add(self, x: np.ndarray) -> None:
-        for r0 in range(0, len(x), _ROWS):
-            part = x[r0:r0 + _ROWS]
-            hi, lo = exact_parts(part)
-            self.add_parts(hi[0], lo[0], len(part))
-
-    def add_parts(self, hi: np.ndarray, lo: np.ndarray, rows: int) -> None:
-        """Add ``exact_parts`` pieces (n, classes) of ``rows`` rows."""
-        if self._rows + rows > _ROWS:         # below 2**19 rows of 43-bit terms: no int64 overflow
-            self._fold()
-        self._hi += hi
-        self._lo += lo
-        self._rows += rows
-
-    def _fold(self) -> None:
-        for k in np.flatnonzero(self._hi | self._lo).tolist():
-            j, cls = divmod(k, _E_CLASSES)
-            v = (int(self._hi.flat[k]) << 26) + int(self._lo.flat[k])
-            shift = cls * _E_CLASS - _E_OFFSET - 53 + EXACT_SHIFT
-            self.ints[j] += v << shift if shift >= 0 else v >> -shift    # exact: a multiple there
-        self._hi[:] = 0
-        self._lo[:] = 0
-        self._rows = 0
-
-    def values(self) -> list[int]:
-        """The sums, each as the Python int sum·2**1074."""
-        self._fold()
-        return list(self.ints)
-
-    def merged(self, other: "ExactSums") -> "ExactSums":
-        out = ExactSums(self.n)
-        out.ints = [a + b for a, b in zip(self.values(), other.values())]
-        return out
-
-    def __getstate__(self):
-        return self.n, self.values()
-
-    def __setstate__(self, state):
-        self.__init__(state[0])
-        self.ints = list(state[1])
-
-
-def exact_sums(x: np.ndarray) -> list[int]:
-    """The exact column sums of the finite (N, n) array ``x``, as Python ints of sum·2**1074."""
-    x = np.asarray(x, dtype=float)
-    acc = ExactSums(x.shape[1] if x.ndim == 2 else 1)
-    acc.add(x if x.ndim == 2 else x[:, None])
-    return acc.values()
-
-
-def exact_ratio(total: int, count: int) -> float:
-    """(total·2**-1074) / count, correctly rounded (Python's int division rounds correctly)."""
-    return total / (count << EXACT_SHIFT)
-
-
-def first_by_order(a, b):
-    """Of two (order, value) pairs (value None: absent), the present one with the smaller order;
-    on equal orders the smaller ``repr`` of the value, so that the choice never depends on the
-    merge order."""
-    if a is None or a[1] is None:
-        return b
-    if b is None or b[1] is None:
-        return a
-    return min(a, b, key=lambda p: (p[0], repr(p[1])))
-
-
-def merge_sequences(a: tuple, b: tuple) -> tuple:
-    """Two sequences of (key, item), each sorted by key, as one sorted by key (a stable union)."""
-    return tuple(sorted(a + b, key=lambda p: p[0]))
-
-
-def changes(seq) -> list:
-    """The items of a (key, item) sequence in key order, each run of equal items once (the payload
-    masses in the order they were sent, each change once)."""
-    out: list = []
-    for _, x in seq:
-        if not out or out[-1] != x:
-            out.append(x)
-    return out
-
-
-def _same(a, b, *names) -> None:
-    for nm in names:
-        if getattr(a, nm) != getattr(b, nm):
-            raise ValueError(f"cannot merge results of different {nm}: {getattr(a, nm)!r} and "
-                             f"{getattr(b, nm)!r}")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -211,39 +66,6 @@ class _Bin:
         self.hist = unpack_hist(packed)
 
 
-def pack_hist(h: np.ndarray) -> tuple:
-    """A histogram as it is pickled (a part's result travels from a worker): its nonzero cells,
-    positions and counts in the smallest integer types that hold them."""
-    nz = np.flatnonzero(h)
-    vals = h.ravel()[nz]
-    small = np.uint16 if vals.size == 0 or vals.max() < 2 ** 16 else np.uint32 if vals.max() < 2 ** 32 else np.int64
-    return h.shape, nz.astype(np.uint16 if h.size <= 2 ** 16 else np.uint32), vals.astype(small)
-
-
-def unpack_hist(packed) -> np.ndarray:
-    shape, nz, vals = packed
-    h = np.zeros(shape, np.int64)
-    h.ravel()[nz.astype(np.int64)] = vals
-    return h
-
-
-def _hist_index(err: np.ndarray) -> np.ndarray:
-    with np.errstate(divide="ignore", invalid="ignore"):
-        k = np.floor((np.log10(err) - HIST_LO) * HIST_PER_DECADE) + 1
-    k = np.where(np.isfinite(k), k, np.where(err > 0, HIST_BINS + 1, 0))
-    return np.clip(k, 0, HIST_BINS + 1).astype(np.int64)
-
-
-def _hist_quantile(hist_j: np.ndarray, count: int, emax: float, p: float) -> float:
-    rank = max(1, math.ceil(p * count))
-    k = int(np.searchsorted(np.cumsum(hist_j), rank))
-    if k <= 0:
-        return 0.0 if emax <= 10 ** HIST_LO else 10 ** HIST_LO
-    if k >= HIST_BINS + 1:
-        return emax
-    return min(emax, 10 ** (HIST_LO + (k - 0.5) / HIST_PER_DECADE))
-
-
 class BinnedErrors:
     """Error per joint binned by (load, speed); fixed memory per bin. ``merge`` is exact and
     order-independent (counts, histograms, max, min)."""
@@ -257,7 +79,7 @@ class BinnedErrors:
 
     def merge(self, other: "BinnedErrors") -> "BinnedErrors":
         """A new BinnedErrors holding both's samples."""
-        _same(self, other, "n", "bin_width")
+        same_fields(self, other, "n", "bin_width")
         out = BinnedErrors(self.n, self.bin_width)
         for key in sorted(set(self.bins) | set(other.bins)):
             a, b = self.bins.get(key), other.bins.get(key)
@@ -272,7 +94,7 @@ class BinnedErrors:
         if len(speed) == 0:
             return
         b = np.floor(speed / self.bin_width).astype(np.int64)
-        idx = _hist_index(err)                                   # (N, n)
+        idx = hist_index(err)                                   # (N, n)
         flat = idx + (np.arange(self.n) * (HIST_BINS + 2))[None, :]
         keys = np.stack([loads, b.astype(float)], axis=1)
         uniq, inv = np.unique(keys, axis=0, return_inverse=True)
@@ -300,8 +122,8 @@ class BinnedErrors:
             row = {"load_kg": load, "speed_lo": bi * self.bin_width, "speed_hi": (bi + 1) * self.bin_width,
                    "speed_min": b.smin, "speed_max": b.smax, "count": b.count}
             for j in range(self.n):
-                row[f"median{j + 1}"] = _hist_quantile(b.hist[j], b.count, float(b.emax[j]), 0.5)
-                row[f"p95_{j + 1}"] = _hist_quantile(b.hist[j], b.count, float(b.emax[j]), 0.95)
+                row[f"median{j + 1}"] = hist_quantile(b.hist[j], b.count, float(b.emax[j]), 0.5)
+                row[f"p95_{j + 1}"] = hist_quantile(b.hist[j], b.count, float(b.emax[j]), 0.95)
                 row[f"max{j + 1}"] = float(b.emax[j])
             out.append(row)
         return out
@@ -340,7 +162,7 @@ class PaperPoints:
     def merge(self, other: "PaperPoints") -> "PaperPoints":
         """A new PaperPoints holding both's samples; each point's value is the one of the smaller
         order (on equal orders the smaller error bytes, so the merge order never matters)."""
-        _same(self, other, "n")
+        same_fields(self, other, "n")
         out = PaperPoints(self.n, min(self.order, other.order))
         for key in sorted(set(self.points) | set(other.points)):
             a, b = self.points.get(key), other.points.get(key)
@@ -497,64 +319,10 @@ class RecomputeResult:
     max_diff: dict
 
     def merge(self, other: "RecomputeResult") -> "RecomputeResult":
-        _same(self, other, "model_name", "payload_model", "method")
+        same_fields(self, other, "model_name", "payload_model", "method")
         return RecomputeResult(self.model_name, self.payload_model, self.method, self.samples + other.samples,
                                self.skipped + other.skipped,
                                {k: np.maximum(v, other.max_diff[k]) for k, v in self.max_diff.items()})
-
-
-# ----------------------------------------------------------------------------------------------
-# Payload messages, as the node takes them
-# ----------------------------------------------------------------------------------------------
-
-def payload_frames(model) -> tuple:
-    """The ``header.frame_id`` values a payload message may have for ``model``, as the node
-    accepts them: a URDF model's frames fixed to its last moving link (``payload_frames``); for a
-    YAML model its last link and the hand frame of its URDF export. The empty frame_id (what
-    recorders that do not set one leave) is read offline as the last link's frame."""
-    from ..dynamics.urdf_export import payload_message_frames
-    return ("", *payload_message_frames(model))
-
-
-def carrying(model, payload_model: str, payload):
-    """``model.carrying`` for a payload (mass, com, inertia 9[, frame]) as the node calls it."""
-    mass, com, inertia = payload[:3]
-    frame = payload[3] if len(payload) > 3 else ""
-    return model.carrying(payload_model, mass, com=tuple(com),
-                          inertia=np.array(inertia, dtype=float).reshape(3, 3),
-                          frame=frame if (frame and model.frames) else None)
-
-
-def payload_refusal(owner, payload) -> str | None:
-    """The node's rejection reason for ``payload`` given ``owner`` (with ``frames`` and
-    ``model_for``), or None when it is taken, in the node's order: ``payload_frame`` for a frame
-    not fixed to the last moving link, ``payload_non_finite``, ``payload_mass`` (negative), else
-    the reason of the PayloadError the model raises (``PayloadError.reason``, the node's names)."""
-    from ..dynamics import PayloadError
-    mass, com, inertia = payload[:3]
-    frame = payload[3] if len(payload) > 3 else ""
-    if frame not in owner.frames:
-        return "payload_frame"
-    if not all(map(math.isfinite, (mass, *com, *inertia))):
-        return "payload_non_finite"
-    if mass < 0:
-        return "payload_mass"
-    try:
-        owner.model_for(payload)
-    except PayloadError as exc:
-        return exc.reason
-    return None
-
-
-def payload_of(msg) -> tuple:
-    """(mass, com, inertia as 9 floats, frame_id) of a geometry_msgs/InertiaStamped."""
-    i = msg.inertia
-    return (float(i.m), (float(i.com.x), float(i.com.y), float(i.com.z)),
-            (float(i.ixx), float(i.ixy), float(i.ixz), float(i.ixy), float(i.iyy), float(i.iyz),
-             float(i.ixz), float(i.iyz), float(i.izz)), str(msg.header.frame_id))
-
-
-NO_PAYLOAD = (0.0, (0.0, 0.0, 0.0), (0.0,) * 9, "")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -622,9 +390,9 @@ class RunResult:
         return bool(self.points and self.points.samples and self.points.samples == self.samples)
 
     def merge(self, other: "RunResult") -> "RunResult":
-        _same(self, other, "bin_width")
+        same_fields(self, other, "bin_width")
         if self.n is not None and other.n is not None:
-            _same(self, other, "n")
+            same_fields(self, other, "n")
 
         def both(a, b):
             return a.merge(b) if a is not None and b is not None else copy.deepcopy(a if a is not None else b)
@@ -633,16 +401,12 @@ class RunResult:
             n=self.n if self.n is not None else other.n,
             meta={k: first_by_order(self.meta.get(k), other.meta.get(k)) for k in _RUN_META},
             counts={k: self.counts[k] + other.counts[k] for k in _RUN_COUNTS},
-            payload_rejected=_sum_counts(self.payload_rejected, other.payload_rejected),
+            payload_rejected=sum_counts(self.payload_rejected, other.payload_rejected),
             payloads=merge_sequences(self.payloads, other.payloads),
             max_recorded_error_diff=max(self.max_recorded_error_diff, other.max_recorded_error_diff),
             binned=both(self.binned, other.binned), points=both(self.points, other.points),
             binned_re=both(self.binned_re, other.binned_re), points_re=both(self.points_re, other.points_re),
             recompute=both(self.recompute, other.recompute))
-
-
-def _sum_counts(a: dict, b: dict) -> dict:
-    return {k: a.get(k, 0) + b.get(k, 0) for k in sorted(set(a) | set(b))}
 
 
 class RunAnalysis:
@@ -918,7 +682,7 @@ class RunAnalysis:
             order=o, bin_width=self.bin_width, n=self.n,
             meta={k: (o, v) for k, v in meta.items()},
             counts={k: getattr(self, k) for k in _RUN_COUNTS},
-            payload_rejected=_sum_counts(self.payload_rejected, {}),
+            payload_rejected=sum_counts(self.payload_rejected, {}),
             payloads=tuple(((o, i), m) for i, m in enumerate(self.payloads_seen)),
             max_recorded_error_diff=self.max_recorded_error_diff,
             binned=copy.deepcopy(self.binned), points=copy.deepcopy(self.points),
@@ -940,36 +704,15 @@ class RunAnalysis:
 # Formatting
 # ----------------------------------------------------------------------------------------------
 
-def _f(x) -> str:
-    if x is None:
-        return "-"
-    if isinstance(x, float):
-        if not np.isfinite(x):
-            return "inf"
-        return f"{x:.3g}" if abs(x) < 1000 else f"{x:.0f}"
-    return str(x)
-
-
-def _table(header, body, fmt: str) -> str:
-    if fmt == "markdown":
-        lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-        lines += ["| " + " | ".join(r) + " |" for r in body]
-        return "\n".join(lines) + "\n"
-    widths = [max(len(h), *(len(r[k]) for r in body)) if body else len(h) for k, h in enumerate(header)]
-    lines = ["  ".join(h.rjust(w) for h, w in zip(header, widths))]
-    lines += ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in body]
-    return "\n".join(lines) + "\n"
-
-
 def format_binned(rows, n: int, fmt: str = "text", title: str = "") -> str:
     """Median / p95 / max of the error (%) per joint, one line per (load, speed bin)."""
     header = ["load kg", "speed rad/s", "samples"] + [f"E{j} med/p95/max" for j in range(1, n + 1)]
     body = []
     for r in rows:
         body.append([f"{r['load_kg']:g}", f"{r['speed_lo']:.3g}-{r['speed_hi']:.3g}", str(r["count"])]
-                    + [f"{_f(r[f'median{j}'])}/{_f(r[f'p95_{j}'])}/{_f(r[f'max{j}'])}" for j in range(1, n + 1)])
+                    + [f"{cell(r[f'median{j}'])}/{cell(r[f'p95_{j}'])}/{cell(r[f'max{j}'])}" for j in range(1, n + 1)])
     head = (f"**{title}**\n\n" if fmt == "markdown" else f"{title}\n") if title else ""
-    return head + _table(header, body, fmt)
+    return head + text_table(header, body, fmt)
 
 
 def format_limits(limits, fmt: str = "text", title: str = "") -> str:
@@ -984,28 +727,15 @@ def format_limits(limits, fmt: str = "text", title: str = "") -> str:
         cells = []
         for r in sorted(rs, key=lambda r: r["joint"]):
             if r["limit"] is None:
-                cells.append(f"< {_f(r['first_above'])}")
+                cells.append(f"< {cell(r['first_above'])}")
             elif r["all_below"]:
-                cells.append(f">= {_f(r['limit'])}")
+                cells.append(f">= {cell(r['limit'])}")
             else:
-                cells.append(_f(r["limit"]))
+                cells.append(cell(r["limit"]))
         body.append(([arm] if any(k[0] for k in groups) else []) + [f"{load:g}"] + cells)
     head = (f"**{title}**\n\n" if fmt == "markdown" else f"{title}\n") if title else ""
     note = ("(rad/s; '< v': already above at the lowest speed v; '>= v': never above in the run)\n")
-    return head + _table(header, body, fmt) + ("\n" if fmt == "markdown" else "") + note
-
-
-def rows_csv(rows, columns=None) -> str:
-    if not rows:
-        return ""
-    cols = columns or list(rows[0].keys())
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n", extrasaction="ignore")
-    w.writeheader()
-    for r in rows:
-        w.writerow({k: ("" if r.get(k) is None else (repr(r[k]) if isinstance(r[k], float) else r[k]))
-                    for k in cols})
-    return buf.getvalue()
+    return head + text_table(header, body, fmt) + ("\n" if fmt == "markdown" else "") + note
 
 
 def paper_table(rows, fmt: str = "text") -> str:
@@ -1017,8 +747,8 @@ def paper_table(rows, fmt: str = "text") -> str:
     if other:
         n = max(int(k[1:]) for k in other[0] if k.startswith("E") and k[1:].isdigit())
         header = ["arm", "load kg", "v"] + [f"E{j}" for j in range(1, n + 1)]
-        body = [[r["arm"], f"{r['load_kg']:g}", f"{r['v']:g}"] + [_f(r[f"E{j}"]) for j in range(1, n + 1)]
+        body = [[r["arm"], f"{r['load_kg']:g}", f"{r['v']:g}"] + [cell(r[f"E{j}"]) for j in range(1, n + 1)]
                 for r in other]
         out += ("\n" if out else "") + "Operating points of the report (no published values for these):\n"
-        out += _table(header, body, fmt)
+        out += text_table(header, body, fmt)
     return out

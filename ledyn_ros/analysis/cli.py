@@ -40,8 +40,8 @@ from ..bags.reader import BagError
 from ..bags.sources import open_bag
 from ..dynamics import PAYLOAD_MODELS, LedynError
 from . import acceleration, fleet, paper
-from .bag_tables import (Recompute, RunAnalysis, format_binned, format_limits, paper_limits,
-                         paper_table, rows_csv, speed_limits)
+from .bag_tables import Recompute, RunAnalysis, format_binned, format_limits, paper_limits, paper_table, speed_limits
+from .formatting import rows_csv
 from .states import StatesAnalysis, format_effort
 
 PROGRESS_MIN_BYTES = 8 * 2**20

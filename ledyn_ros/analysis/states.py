@@ -30,9 +30,11 @@ from ..bags.stamps import NS_PER_S, stamp_ns
 from ..dynamics import split_torques
 from ..dynamics.metric import coriolis_error_pct
 from . import acceleration
-from .bag_tables import (HIST_BINS, NO_PAYLOAD, BinnedErrors, ExactSums, _f, _hist_index, _hist_quantile,
-                         _sum_counts, _table, carrying, changes, exact_parts, exact_ratio, merge_sequences,
-                         pack_hist, payload_frames, payload_of, payload_refusal, unpack_hist)
+from .bag_tables import BinnedErrors
+from .formatting import cell, text_table
+from .mergeable import (HIST_BINS, ExactSums, changes, exact_parts, exact_ratio, hist_index, hist_quantile,
+                        merge_sequences, pack_hist, sum_counts, unpack_hist)
+from .payloads import NO_PAYLOAD, carrying, payload_frames, payload_of, payload_refusal
 
 BLOCK = 4096
 NAME_CACHE = 32                # name lists whose joint order is kept (a bag has a few; hostile ones many)
@@ -41,7 +43,7 @@ NAME_CACHE = 32                # name lists whose joint order is kept (a bag has
 class EffortErrors:
     """Measured minus computed joint force per joint, by speed bin and over all; fixed memory.
 
-    Per bin: count, the exact sums of d and d² (``bag_tables.ExactSums``: Python ints of
+    Per bin: count, the exact sums of d and d² (``mergeable.ExactSums``: Python ints of
     value·2**1074; mean and RMS are rounded once, correctly, when a row is made), a
     histogram of |d|, max |d| and the speed range — so ``merge`` is exact and order-independent."""
 
@@ -55,7 +57,7 @@ class EffortErrors:
         return [np.zeros(n, np.int64), ExactSums(n), ExactSums(n), np.zeros((n, HIST_BINS + 2), np.int64),
                 np.zeros(n), math.inf, -math.inf]
 
-    def __getstate__(self):              # histograms pickled sparse (bag_tables.pack_hist)
+    def __getstate__(self):              # histograms pickled sparse (mergeable.pack_hist)
         def packed(a):
             return None if a is None else [*a[:3], pack_hist(a[3]), *a[4:]]
         return self.n, self.bin_width, {k: packed(a) for k, a in self.bins.items()}, packed(self.total)
@@ -82,7 +84,7 @@ class EffortErrors:
         b = np.floor(speed / self.bin_width).astype(np.int64)
         ok = np.isfinite(diff)
         z = np.where(ok, diff, 0.0)
-        idx = np.where(ok, _hist_index(np.abs(z)), -1)
+        idx = np.where(ok, hist_index(np.abs(z)), -1)
         uniq, inv = np.unique(b, return_inverse=True)
         inv = inv.reshape(-1)
         sums = self._sums(z, inv, len(uniq))
@@ -143,7 +145,7 @@ class EffortErrors:
             row[f"count{j + 1}"] = c
             row[f"mean{j + 1}"] = exact_ratio(sums[j], c) if c else None
             row[f"rms{j + 1}"] = math.sqrt(exact_ratio(squares[j], c)) if c else None
-            row[f"p95_{j + 1}"] = _hist_quantile(a[3][j], c, float(a[4][j]), 0.95) if c else None
+            row[f"p95_{j + 1}"] = hist_quantile(a[3][j], c, float(a[4][j]), 0.95) if c else None
             row[f"max{j + 1}"] = float(a[4][j]) if c else None
         return row
 
@@ -220,9 +222,9 @@ class StatesResult:
             order=min(self.order, other.order), n=self.n, how=self.how, payload_model=self.payload_model,
             max_gap_ns=self.max_gap_ns, velocity_estimated=self.velocity_estimated or other.velocity_estimated,
             binned=self.binned.merge(other.binned), effort=self.effort.merge(other.effort),
-            rejected=_sum_counts(self.rejected, other.rejected),
+            rejected=sum_counts(self.rejected, other.rejected),
             topics=merge_sequences(self.topics, other.topics),
-            per_topic_counts=_sum_counts(self.per_topic_counts, other.per_topic_counts),
+            per_topic_counts=sum_counts(self.per_topic_counts, other.per_topic_counts),
             payloads=merge_sequences(self.payloads, other.payloads),
             accepted=self.accepted + other.accepted, samples=self.samples + other.samples,
             gaps=self.gaps + other.gaps, edge=self.edge + other.edge)
@@ -254,7 +256,7 @@ class StatesAnalysis:
     per topic. Whether a topic has velocities is decided by the first message a part sees.
 
     A recorded payload is taken in its ``header.frame_id`` as the node takes it: a frame fixed to
-    the last moving link (``bag_tables.payload_frames``; the empty frame_id is the last link's
+    the last moving link (``payloads.payload_frames``; the empty frame_id is the last link's
     frame); one in another frame, or one the model refuses, is counted by the node's reason and
     the previous payload stays in effect."""
 
@@ -444,7 +446,7 @@ class StatesAnalysis:
         return StatesResult(
             order=o, n=self.n, how=how, payload_model=self.payload_model, max_gap_ns=self.max_gap_ns,
             velocity_estimated=self.velocity_estimated, binned=copy.deepcopy(self.binned),
-            effort=copy.deepcopy(self.effort), rejected=_sum_counts(self.rejected, {}),
+            effort=copy.deepcopy(self.effort), rejected=sum_counts(self.rejected, {}),
             topics=tuple(((o, i), t) for i, t in enumerate(self.per_topic)),
             per_topic_counts=dict(self.per_topic),
             payloads=tuple(((o, i), m) for i, m in enumerate(self.payloads_seen)),
@@ -462,7 +464,7 @@ def format_effort(rows, n: int, fmt: str = "text", title: str = "") -> str:
     for r in rows:
         speed = "all" if r["speed_lo"] is None else f"{r['speed_lo']:.3g}-{r['speed_hi']:.3g}"
         count = max(r[f"count{j}"] for j in range(1, n + 1))
-        body.append([speed, str(count)] + [f"{_f(r[f'rms{j}'])}/{_f(r[f'p95_{j}'])}/{_f(r[f'mean{j}'])}"
+        body.append([speed, str(count)] + [f"{cell(r[f'rms{j}'])}/{cell(r[f'p95_{j}'])}/{cell(r[f'mean{j}'])}"
                                            for j in range(1, n + 1)])
     head = (f"**{title}**\n\n" if fmt == "markdown" else f"{title}\n") if title else ""
-    return head + _table(header, body, fmt) + "(N or N·m; measured effort minus the computed total)\n"
+    return head + text_table(header, body, fmt) + "(N or N·m; measured effort minus the computed total)\n"
