@@ -171,3 +171,15 @@ def test_the_default_command_never_sums_the_inertial_part_of_an_estimated_accele
     assert command_terms("joint_states", ()) == ("coriolis", "gravity")
     assert command_terms("reference", ()) == ("inertial", "coriolis", "gravity")
     assert command_terms("joint_states", ("inertial", "gravity")) == ("inertial", "gravity")   # asked for
+
+
+def test_a_whole_number_for_a_double_says_how_to_write_it(ros_context):
+    """``-p diagnostics_period:=60`` is an integer to rclpy, which refuses it for a double: start-up
+    stops naming the parameter and what to write instead; other type mistakes get no such hint."""
+    make = _nodes()["inverse_dynamics"]
+    with pytest.raises(StartupError, match=r"parameter 'diagnostics_period': .*INTEGER.*"
+                                           r"\(a double is written with a decimal point: diagnostics_period:=60\.0\)"):
+        make(context=ros_context, parameter_overrides=[Parameter("diagnostics_period", value=60)])
+    with pytest.raises(StartupError, match="parameter 'diagnostics_period'") as info:
+        make(context=ros_context, parameter_overrides=[Parameter("diagnostics_period", value="sixty")])
+    assert "decimal point" not in str(info.value)

@@ -158,7 +158,7 @@ class Spec:
                     value = []
             except (rclpy.exceptions.InvalidParameterValueException,
                     rclpy.exceptions.InvalidParameterTypeException) as exc:
-                raise StartupError(f"parameter '{spec.name}': {exc}") from None
+                raise StartupError(f"parameter '{spec.name}': {exc}{_type_hint(spec, exc)}") from None
             if spec.kind == "numbers":
                 value = numbers(spec.name, value)
             elif spec.kind == "strings":
@@ -189,6 +189,15 @@ class Spec:
             rows += [f"| `{p.name}` | {_TYPE_TEXT[p.kind]} | {_default_text(p)} | {_values_text(p)} | "
                      f"{'read-only' if p.read_only else 'settable'} | {p.description} |" for p in self.params]
         return "\n".join(rows)
+
+
+def _type_hint(spec: Param, exc: Exception) -> str:
+    """What to write instead, for the type mistake ROS users make most: a whole number given to a
+    double parameter (``-p diagnostics_period:=60``), which rclpy types as an integer and refuses."""
+    given = re.search(r"to '(-?\d+)' of type 'INTEGER'", str(exc))
+    if spec.kind == "double" and given:
+        return f" (a double is written with a decimal point: {spec.name}:={given.group(1)}.0)"
+    return ""
 
 
 _TYPE_TEXT = {"numbers": "double or double[]", "strings": "string[]", "bool": "bool", "integer": "integer",
