@@ -21,7 +21,7 @@ import pytest
 import robot_bags as rb
 from test_doc_commands import doc_block
 from ledyn_ros.analysis import cli, fleet
-from ledyn_ros.bags.reader import BagStream, ChunkStream, read_summary, resolve_mcap
+from ledyn_ros.bags.reader import BagError, BagStream, ChunkStream, read_summary, resolve_mcap
 from ledyn_ros.dynamics import load_model, split_torques
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -167,6 +167,51 @@ def test_plan_cuts_large_bags_into_ranges_of_whole_chunks(bags):
     # the cut does not depend on who runs it, and a small bag is one whole task
     assert fleet.plan([node, robot], TASK_BYTES) == fleet.plan([node, robot], TASK_BYTES)
     assert [t.owned for t in fleet.plan([node], None)] == [None]
+
+
+def test_planning_reads_remote_bags_at_once_and_plans_the_same(bags, tmp_path, monkeypatch):
+    """Remote bags (here fsspec's in-memory filesystem) are looked at up to PLAN_THREADS at once —
+    two of them meet at a barrier, which a one-at-a-time planner never passes — and the plan, the
+    errors and their order are those of the one-thread planner, and of the same bags on disk."""
+    import dataclasses
+    import threading
+
+    import fsspec
+
+    from ledyn_ros.bags.locations import expand_bags
+    node, robot = bags
+    mem, root = fsspec.filesystem("memory"), f"/plan_{os.getpid()}"
+    for name, bag in (("a_node", node), ("b_robot", robot)):
+        for f in Path(bag).iterdir():
+            mem.pipe(f"{root}/{name}/{f.name.replace(Path(bag).name, name)}", f.read_bytes())
+    try:
+        remote = expand_bags([f"memory://{root}/"])
+        assert [r.is_local for r in remote] == [False, False]
+        listed = remote[1]                       # a bag listed, then deleted before it was planned
+        gone = dataclasses.replace(listed, url=listed.url + "_gone", name="gone", data_url=listed.data_url + "_gone")
+        refs = [remote[0], gone, remote[1], remote[0]]
+        one_errors, many_errors = {}, {}
+        one = fleet.plan(refs, TASK_BYTES, errors=one_errors, threads=1)
+        meet, look, names, arrivals = threading.Barrier(2, timeout=20), fleet._look, set(), []
+
+        def looked_at_once(bag, target):
+            names.add(threading.current_thread().name)
+            arrivals.append(bag)
+            if len(arrivals) <= 2:
+                meet.wait()              # the first two bags are inside _look together, or this raises
+            return look(bag, target)
+        monkeypatch.setattr(fleet, "_look", looked_at_once)
+        many = fleet.plan(refs, TASK_BYTES, errors=many_errors, threads=8)
+        assert all(n.startswith("ledyn-plan") for n in names) and len(names) >= 2, names
+        assert many == one and len(many) > 3 * len(refs)
+        assert many_errors == one_errors and list(one_errors) == [1] and "b_robot.mcap_gone: cannot open" in one_errors[1]
+        with pytest.raises(BagError, match="b_robot.mcap_gone"):
+            fleet.plan(refs, TASK_BYTES, threads=8)
+        local = fleet.plan([node, robot], TASK_BYTES)
+        assert [(t.index, t.owned, t.byte_span, t.spans) for t in local] == \
+               [(t.index, t.owned, t.byte_span, t.spans) for t in fleet.plan(remote, TASK_BYTES)]
+    finally:
+        mem.rm(root, recursive=True)
 
 
 def test_chunk_ranges_read_what_the_sequential_read_reads(bags):

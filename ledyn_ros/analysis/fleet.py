@@ -42,8 +42,9 @@ that dies is replaced and its tasks rerun by Dask's scheduler (up to its ``allow
 from __future__ import annotations
 
 import functools
-import os
 import logging
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
@@ -62,6 +63,7 @@ TARGET_BYTES = 64 * 2**20      # owned bytes per task of a large MCAP bag (fixed
 CONNECT_TIMEOUT = 10           # seconds to reach a --scheduler before giving up
 JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
 PAYLOAD_CHUNKS = 64            # chunks with payload messages looked at before a range, newest first
+PLAN_THREADS = 16              # bags whose summaries are read at once while planning (I/O bound)
 
 log = logging.getLogger(__name__)
 
@@ -207,34 +209,59 @@ def open_file(bag):
 
 def plan(refs: Iterable, target_bytes: int | None = TARGET_BYTES, warmup: int = STATE_WINDOW,
          tail: int = 4 * OUTPUT_WINDOW, options: Options | None = None,
-         errors: dict | None = None) -> list[Task]:
+         errors: dict | None = None, threads: int = PLAN_THREADS) -> list[Task]:
     """The tasks of the bags ``refs`` (BagRefs or paths), in bag order then chunk order; see the
     module doc. ``target_bytes`` None: one task per bag. ``options``: the analysed channels (their
     JointState topics) and the q̈ window, which widens warm-up and tail. A bag that is not one
     raises BagError naming it, or with ``errors`` (a dict) is left out with its message put
-    there under its index."""
+    there under its index. With remote bags among them, up to ``threads`` bags are looked at
+    (storage, size, summary) at once: a remote bag's summary takes several requests, each a round
+    trip (benchmarks/bench_plan.py: 0.47 s a bag one at a time 40 ms from the bucket, 0.05 s with
+    16 threads), while local bags are read faster by one thread. The tasks are the same whatever
+    ``threads`` is."""
     options = options or Options()
     w = options.window + 1 if options.model else 0
     warmup, tail = max(warmup, w), max(tail, w)
-    tasks: list[Task] = []
-    for index, bag in enumerate(refs):
+    refs = list(refs)
+
+    def look(bag):
         try:
-            storage = _storage(bag)
-            size = _size(bag)
-            summary = None
-            if storage == "mcap" and target_bytes is not None and size > target_bytes:
-                with open_file(bag) as f:
-                    summary = read_summary(f)
+            return _look(bag, target_bytes), None
         except (BagError, OSError) as exc:
+            return None, exc
+    if threads > 1 and sum(1 for b in refs if _remote(b)) > 1:
+        with ThreadPoolExecutor(max_workers=min(threads, len(refs)), thread_name_prefix="ledyn-plan") as pool:
+            looked = list(pool.map(look, refs))
+    else:
+        looked = map(look, refs)
+    tasks: list[Task] = []
+    for index, (bag, (seen, exc)) in enumerate(zip(refs, looked)):
+        if exc is not None:
             if errors is None:
                 raise BagError(str(exc)) from None
             errors[index] = str(exc) if isinstance(exc, BagError) else f"{bag_label(bag)}: cannot read: {exc}"
             continue
+        size, summary = seen
         if summary is None:
             tasks.append(Task(bag, index, size))
             continue
         tasks.extend(_split(bag, index, summary, target_bytes, warmup, tail, options))
     return tasks
+
+
+def _remote(bag) -> bool:
+    return getattr(bag, "is_local", True) is False
+
+
+def _look(bag, target_bytes: int | None) -> tuple[int, BagSummary | None]:
+    """(size, summary) of a bag: the summary only of an MCAP bag larger than ``target_bytes`` (None
+    when it has none usable: one task, read sequentially)."""
+    storage = _storage(bag)
+    size = _size(bag)
+    if storage == "mcap" and target_bytes is not None and size > target_bytes:
+        with open_file(bag) as f:
+            return size, read_summary(f)
+    return size, None
 
 
 def _split(bag, index: int, summary: BagSummary, target: int, warmup: int, tail: int,
