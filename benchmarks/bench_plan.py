@@ -1,20 +1,24 @@
 #!/usr/bin/env python3
 """What planning a fleet run costs on the client: ``fleet.plan`` over many bags in object storage,
-reading their summaries one at a time (``threads=1``) against ``fleet.PLAN_THREADS`` at once, in
-alternating rounds of this run; and the same bags on local disk.
+against the planner before, in alternating rounds of this run; and the same bags on local disk.
 
     scripts/netns-run .venv/bin/python benchmarks/bench_plan.py [--bags 48] [--rounds 5] [--rtt-ms 40]
 
-The bags are copies of bench_tables.py's synthetic 1 kHz node bag (a few seconds long), uploaded to
-an S3-compatible server on loopback (moto's server, a process of its own) as
-``s3://plan/robotNN/run/``; the task size is set below the bag's size, so every bag's summary is
-read (what a large bag costs). Per mode: the plan's wall seconds, medians of the rounds, and the
-median of the rounds' threads=1 / threads=N ratios. Every plan is checked to be the same tasks.
+Five ways in turn, every round: the local bags (one thread, PLAN_THREADS threads), and from the
+bucket the planner before (one bag at a time, each summary read through the streaming read-ahead:
+the baseline), one bag at a time with summary blocks (``BagRef.open(summary_only=True)``), and
+PLAN_THREADS bags at once. The bags are copies of bench_tables.py's synthetic 1 kHz node bag (30 s
+long: 13 MB, past a few read blocks), uploaded to an S3-compatible server on loopback (moto's
+server, a process of its own) as ``s3://plan/robotNN/run/``; the task size is set below the bag's
+size, so every bag's summary is read (what a large bag costs). Per way: the plan's wall time a
+bag, medians of the rounds, and the medians of the rounds' ratios. Every plan is checked to be
+the same tasks.
+
 moto answers on the same two cores in a few ms a request, its own CPU; a real bucket answers in
-tens of ms over a network. ``--rtt-ms R`` puts a relay on loopback between the client and moto
-that holds every piece of data it forwards for R/2 ms each way (the round trip of a bucket R ms
-away; this machine's kernel has no netem), so the serial planner waits as it would on one.
-Writes benchmarks/results/plan.json.
+tens of ms over a network. ``--rtt-ms R`` puts a relay on loopback between the client and moto,
+a delay line of R/2 ms each way (the round trip of a bucket R ms away, at loopback's bandwidth;
+this machine's kernel has no netem), so the planner waits as it would on one.
+Writes benchmarks/results/plan.json (plan_rtt<R>ms.json with --rtt-ms).
 """
 from __future__ import annotations
 
@@ -35,21 +39,38 @@ sys.path.insert(0, str(HERE))
 
 
 def start_relay(target: str, rtt_ms: float) -> str:
-    """A TCP relay on 127.0.0.1 to ``target`` (http://host:port) in a thread of its own: every piece
-    of data is forwarded rtt_ms/2 later in each direction (the order kept). Its endpoint URL."""
+    """A TCP relay on 127.0.0.1 to ``target`` (http://host:port) in a thread of its own: a delay
+    line of rtt_ms/2 in each direction — every piece of data goes out rtt_ms/2 after it came in,
+    the order kept and the pieces pipelined (latency alone; loopback's bandwidth). Its URL."""
     host, port = target.removeprefix("http://").split(":")
     delay = rtt_ms / 2000.0
     ready, box = threading.Event(), {}
 
     async def pipe(reader, writer):
+        loop = asyncio.get_running_loop()
+        line: asyncio.Queue = asyncio.Queue()
+
+        async def take():
+            try:
+                while data := await reader.read(1 << 16):
+                    line.put_nowait((loop.time() + delay, data))
+            except (ConnectionError, OSError):
+                pass
+            line.put_nowait((loop.time() + delay, b""))
+
+        taker = asyncio.ensure_future(take())
         try:
-            while data := await reader.read(1 << 16):
-                await asyncio.sleep(delay)
+            while True:
+                due, data = await line.get()
+                await asyncio.sleep(max(0.0, due - loop.time()))
+                if not data:
+                    break
                 writer.write(data)
                 await writer.drain()
         except (ConnectionError, OSError):
             pass
         finally:
+            taker.cancel()
             writer.close()
 
     async def handle(creader, cwriter):
@@ -70,7 +91,7 @@ def start_relay(target: str, rtt_ms: float) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--bags", type=int, default=48, help="copies of the bag (default 48)")
-    ap.add_argument("--seconds", type=float, default=3.0, help="length of the bag (default 3 s)")
+    ap.add_argument("--seconds", type=float, default=30.0, help="length of the bag (default 30 s: 13 MB, 13 chunks)")
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--rtt-ms", type=float, default=0.0, help="round trip to the bucket, through a relay (default 0: none)")
     a = ap.parse_args()
@@ -104,34 +125,46 @@ def main() -> int:
                   f"s3 endpoint {opts['endpoint_url']} (round trip {a.rtt_ms:g} ms added); "
                   f"threads 1 against {fleet.PLAN_THREADS}", flush=True)
             runs, plans = [], {}
-            modes = [("local", 1), ("local", fleet.PLAN_THREADS), ("s3", 1), ("s3", fleet.PLAN_THREADS)]
+            n = fleet.PLAN_THREADS
+            # the planner before (one bag at a time, each summary read through the streaming
+            # read-ahead) is the baseline: fleet.open_file told to ignore summary_only
+            opener = fleet.open_file
+            modes = {"local": ("local", 1, opener), f"local_{n}": ("local", n, opener),
+                     "s3_before": ("s3", 1, lambda bag, summary_only=False: opener(bag)),
+                     "s3_1": ("s3", 1, opener), f"s3_{n}": ("s3", n, opener)}
             for k in range(a.rounds):
                 got = {}
-                for place, threads in (modes if k % 2 == 0 else modes[::-1]):
-                    t0 = time.perf_counter()
-                    tasks = fleet.plan(where[place], target, threads=threads)
-                    got[f"{place}_{threads}"] = time.perf_counter() - t0
-                    shape = [(t.index, t.owned, t.byte_span) for t in tasks]
-                    assert plans.setdefault(place, shape) == shape, f"{place}: the plan changed"
+                for m in (list(modes) if k % 2 == 0 else list(modes)[::-1]):
+                    place, threads, fleet.open_file = modes[m]
+                    try:
+                        t0 = time.perf_counter()
+                        tasks = fleet.plan(where[place], target, threads=threads)
+                        got[m] = time.perf_counter() - t0
+                    finally:
+                        fleet.open_file = opener
+                    shape = [(t.index, t.owned, t.byte_span, t.spans) for t in tasks]
+                    assert plans.setdefault(place, shape) == shape, f"{m}: the plan changed"
                 runs.append(got)
                 print(f"round {k + 1}: " + "  ".join(f"{m} {v:6.3f} s" for m, v in got.items())
-                      + f"  s3 1/{fleet.PLAN_THREADS}: {got['s3_1'] / got[f's3_{fleet.PLAN_THREADS}']:.1f}x",
-                      flush=True)
-            assert [i for i, _, _ in plans["s3"]] == [i for i, _, _ in plans["local"]]
+                      + f"  s3 before/{n} threads: {got['s3_before'] / got[f's3_{n}']:.1f}x", flush=True)
+            assert [x[0] for x in plans["s3"]] == [x[0] for x in plans["local"]]
         finally:
             server.terminate()
             server.wait(30)
-    n = fleet.PLAN_THREADS
     med = {m: statistics.median(r[m] for r in runs) for m in runs[0]}
-    ratio = {p: statistics.median(r[f"{p}_1"] / r[f"{p}_{n}"] for r in runs) for p in ("local", "s3")}
+    ratio = {"s3_before_to_now": statistics.median(r["s3_before"] / r[f"s3_{n}"] for r in runs),
+             "s3_before_to_blocks": statistics.median(r["s3_before"] / r["s3_1"] for r in runs),
+             "s3_1_to_threads": statistics.median(r["s3_1"] / r[f"s3_{n}"] for r in runs),
+             "local_1_to_threads": statistics.median(r["local"] / r[f"local_{n}"] for r in runs)}
     load = os.getloadavg()[0]
-    print(f"medians of {a.rounds} rounds: " + "  ".join(f"{m} {v:.3f} s" for m, v in med.items())
-          + f"; per bag from s3: {med['s3_1'] / a.bags * 1e3:.1f} ms serial, {med[f's3_{n}'] / a.bags * 1e3:.1f} ms "
-          f"with {n} threads; threads 1/{n}: s3 {ratio['s3']:.1f}x, local {ratio['local']:.1f}x "
-          f"(load average {load:.1f} on {os.cpu_count()} cores)")
+    per = {m: v / a.bags * 1e3 for m, v in med.items()}
+    print(f"medians of {a.rounds} rounds, ms a bag: " + "  ".join(f"{m} {v:.1f}" for m, v in per.items())
+          + f"; from s3: before / now {ratio['s3_before_to_now']:.1f}x (summary blocks "
+          f"{ratio['s3_before_to_blocks']:.1f}x, then {n} threads {ratio['s3_1_to_threads']:.1f}x); local one thread / "
+          f"{n}: {ratio['local_1_to_threads']:.1f}x (load average {load:.1f} on {os.cpu_count()} cores)")
     out = HERE / "results" / ("plan.json" if not a.rtt_ms else f"plan_rtt{a.rtt_ms:g}ms.json")
     out.write_text(json.dumps({"bags": a.bags, "rtt_ms": a.rtt_ms, "bag_bytes": size, "task_bytes": target, "threads": n,
-                               "rounds": runs, "medians_s": med, "median_ratio_serial_to_threads": ratio,
+                               "rounds": runs, "medians_s": med, "median_ratios": ratio,
                                "tasks": len(plans["s3"]), "load_average": load}, indent=2) + "\n")
     print(f"results: {out}")
     return 0

@@ -376,6 +376,26 @@ def test_s3_mcap_is_read_in_place_with_random_access_to_its_chunks(s3, fleet, lo
     assert a == b and len(a) > 1000
 
 
+def test_s3_summary_only_reads_the_same_summary_in_a_few_blocks(s3, fleet, loopback_only):
+    """What planning opens (``summary_only``): the summary equals the local file's, and it took
+    one request per block the readers touched (the file's head, its end), each block once."""
+    from ledyn_ros.bags.locations import SUMMARY_BLOCK
+    from ledyn_ros.bags.reader import read_summary
+    local = next(r for r in expand_bags([fleet / "robot1"]) if r.name.startswith("run_"))
+    remote = next(r for r in expand_bags(["s3://fleet/2026/robot1/"], {"endpoint_url": s3})
+                  if r.name.startswith("run_"))
+    with local.open() as f:
+        want = read_summary(f)
+    with remote.open(summary_only=True) as f:
+        got = read_summary(f)
+        cache = f.raw.cache
+    assert got == want and got is not None and len(got.chunks) >= 4
+    blocks = -(-remote.data_size // SUMMARY_BLOCK)
+    assert cache.name == "blockcache" and cache.miss_count <= min(blocks, 3), (cache.miss_count, blocks)
+    with remote.open() as f:                          # what a task streams through: read-ahead
+        assert f.raw.cache.name == "readahead"
+
+
 def test_s3_sqlite3_and_ros1_come_through_a_temporary_copy_that_is_removed(s3, fleet, tmp_path, monkeypatch,
                                                                          loopback_only):
     import tempfile

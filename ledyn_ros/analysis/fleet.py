@@ -200,11 +200,12 @@ def _report_path(bag):
     return resolve_mcap(bag.url) if bag.is_local else bag.data_url
 
 
-def open_file(bag):
-    """A seekable binary file of an MCAP bag: ``BagRef.open()``, else the local .mcap opened."""
+def open_file(bag, summary_only: bool = False):
+    """A seekable binary file of an MCAP bag: ``BagRef.open()``, else the local .mcap opened
+    (``summary_only``: see ``BagRef.open``)."""
     if isinstance(bag, (str, os.PathLike)):
         return open(resolve_mcap(bag), "rb")
-    return bag.open()
+    return bag.open(summary_only)
 
 
 def plan(refs: Iterable, target_bytes: int | None = TARGET_BYTES, warmup: int = STATE_WINDOW,
@@ -215,10 +216,9 @@ def plan(refs: Iterable, target_bytes: int | None = TARGET_BYTES, warmup: int = 
     JointState topics) and the q̈ window, which widens warm-up and tail. A bag that is not one
     raises BagError naming it, or with ``errors`` (a dict) is left out with its message put
     there under its index. With remote bags among them, up to ``threads`` bags are looked at
-    (storage, size, summary) at once: a remote bag's summary takes several requests, each a round
-    trip (benchmarks/bench_plan.py: 0.47 s a bag one at a time 40 ms from the bucket, 0.05 s with
-    16 threads), while local bags are read faster by one thread. The tasks are the same whatever
-    ``threads`` is."""
+    (storage, size, summary) at once, as a remote bag's summary takes a few requests, each a round
+    trip (doc/fleet.md, benchmarks/bench_plan.py); local bags are read as fast by one thread. The
+    tasks are the same whatever ``threads`` is."""
     options = options or Options()
     w = options.window + 1 if options.model else 0
     warmup, tail = max(warmup, w), max(tail, w)
@@ -259,7 +259,7 @@ def _look(bag, target_bytes: int | None) -> tuple[int, BagSummary | None]:
     storage = _storage(bag)
     size = _size(bag)
     if storage == "mcap" and target_bytes is not None and size > target_bytes:
-        with open_file(bag) as f:
+        with open_file(bag, summary_only=True) as f:
             return size, read_summary(f)
     return size, None
 

@@ -43,6 +43,8 @@ from .storage import HEAD_BYTES, storage_of, storage_of_folder, storage_of_head,
 
 BLOCK_SIZE = 4 * 2**20          # fsspec read-ahead of a remote bag's data file
 BUFFER_SIZE = 2**20             # and the io.BufferedReader in front of it
+SUMMARY_BLOCK = 2**20           # blocks of a remote file when only its summary is read (planning) ...
+SUMMARY_BUFFER = 64 * 2**10     # ... and the buffer in front: its reads from the head stay in block 0
 GLOB_CHARS = re.compile(r"[*?\[]")
 ERROR_TEXT_LIMIT = 300
 
@@ -121,19 +123,25 @@ class BagRef:
         """The fsspec filesystem of a remote bag (fsspec caches it per options)."""
         return _filesystem(self.url, self.options)
 
-    def open(self):
-        """The data file, opened for binary reading, seekable; the caller closes it. Raises BagError."""
+    def open(self, summary_only: bool = False):
+        """The data file, opened for binary reading, seekable; the caller closes it. Raises BagError.
+        A remote file reads ahead ``BLOCK_SIZE`` bytes a request behind a ``BUFFER_SIZE`` buffer, for
+        streaming through its chunks; ``summary_only``: for the few records around the summary,
+        blocks of ``SUMMARY_BLOCK`` kept by position (the file's head, its summary and footer, its
+        metadata: each block fetched once, however often the readers go back to it)."""
         if not self.data_url:
             raise BagError(f"{self.url}: a folder without an .mcap or .db3 file is not a rosbag2 bag")
         if self.is_local:
             return open(self.data_url, "rb")
         try:
-            raw = self.filesystem().open(self.data_url, "rb", block_size=BLOCK_SIZE, cache_type="readahead")
+            raw = (self.filesystem().open(self.data_url, "rb", block_size=SUMMARY_BLOCK, cache_type="blockcache")
+                   if summary_only else
+                   self.filesystem().open(self.data_url, "rb", block_size=BLOCK_SIZE, cache_type="readahead"))
         except Exception as exc:  # noqa: BLE001 - every storage error becomes one clear message
             raise BagError(f"{self.data_url}: cannot open: {describe(exc)}") from None
         # the many small reads of a record reader are served from C, not through fsspec's Python
         # read path (measured: half the client's CPU of a stream over the fsspec file alone)
-        return io.BufferedReader(raw, buffer_size=BUFFER_SIZE)
+        return io.BufferedReader(raw, buffer_size=SUMMARY_BUFFER if summary_only else BUFFER_SIZE)
 
     @contextlib.contextmanager
     def local_path(self) -> Iterator[Path]:
