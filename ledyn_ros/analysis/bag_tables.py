@@ -32,9 +32,10 @@ from ..bags.stamps import stamp_ns
 from ..bags.topics import NEEDED, OUTPUT_KINDS
 from ..dynamics.metric import coriolis_error_pct
 from . import paper
-from .mergeable import HIST_BINS, changes, first_by_order, hist_index, hist_quantile, merge_sequences, pack_hist, same_fields, sum_counts, unpack_hist
+from .formatting import cell, heading, text_table
+from .mergeable import (HIST_BINS, changes, first_by_order, hist_index, hist_quantile, merge_sequences, pack_hist,
+                        same_fields, sum_counts, unpack_hist)
 from .payloads import NO_PAYLOAD, carrying, payload_frames, payload_of, payload_refusal
-from .formatting import cell, text_table
 
 OP_TOL = 1e-9                  # how exactly a state must sit on an operating point
 STATE_WINDOW = 4096            # states kept for the join (about 4 s at 1 kHz)
@@ -711,7 +712,7 @@ def format_binned(rows, n: int, fmt: str = "text", title: str = "") -> str:
     for r in rows:
         body.append([f"{r['load_kg']:g}", f"{r['speed_lo']:.3g}-{r['speed_hi']:.3g}", str(r["count"])]
                     + [f"{cell(r[f'median{j}'])}/{cell(r[f'p95_{j}'])}/{cell(r[f'max{j}'])}" for j in range(1, n + 1)])
-    head = (f"**{title}**\n\n" if fmt == "markdown" else f"{title}\n") if title else ""
+    head = heading(title, fmt)
     return head + text_table(header, body, fmt)
 
 
@@ -733,7 +734,7 @@ def format_limits(limits, fmt: str = "text", title: str = "") -> str:
             else:
                 cells.append(cell(r["limit"]))
         body.append(([arm] if any(k[0] for k in groups) else []) + [f"{load:g}"] + cells)
-    head = (f"**{title}**\n\n" if fmt == "markdown" else f"{title}\n") if title else ""
+    head = heading(title, fmt)
     note = ("(rad/s; '< v': already above at the lowest speed v; '>= v': never above in the run)\n")
     return head + text_table(header, body, fmt) + ("\n" if fmt == "markdown" else "") + note
 

@@ -17,6 +17,13 @@ def cell(x) -> str:
     return str(x)
 
 
+def heading(title: str, fmt: str) -> str:
+    """A table's title line as ``fmt`` shows it (markdown: bold, then a blank line); "" for none."""
+    if not title:
+        return ""
+    return f"**{title}**\n\n" if fmt == "markdown" else f"{title}\n"
+
+
 def text_table(header, body, fmt: str) -> str:
     """Rows of cells as aligned text (``fmt`` \"text\") or a markdown table."""
     if fmt == "markdown":

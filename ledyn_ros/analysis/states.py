@@ -31,7 +31,7 @@ from ..dynamics import split_torques
 from ..dynamics.metric import coriolis_error_pct
 from . import acceleration
 from .bag_tables import BinnedErrors
-from .formatting import cell, text_table
+from .formatting import cell, heading, text_table
 from .mergeable import (HIST_BINS, ExactSums, changes, exact_parts, exact_ratio, hist_index, hist_quantile,
                         merge_sequences, pack_hist, sum_counts, unpack_hist)
 from .payloads import NO_PAYLOAD, carrying, payload_frames, payload_of, payload_refusal
@@ -466,5 +466,5 @@ def format_effort(rows, n: int, fmt: str = "text", title: str = "") -> str:
         count = max(r[f"count{j}"] for j in range(1, n + 1))
         body.append([speed, str(count)] + [f"{cell(r[f'rms{j}'])}/{cell(r[f'p95_{j}'])}/{cell(r[f'mean{j}'])}"
                                            for j in range(1, n + 1)])
-    head = (f"**{title}**\n\n" if fmt == "markdown" else f"{title}\n") if title else ""
+    head = heading(title, fmt)
     return head + text_table(header, body, fmt) + "(N or N·m; measured effort minus the computed total)\n"
