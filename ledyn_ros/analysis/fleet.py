@@ -104,6 +104,11 @@ class Options:
     def window(self) -> int:
         return acceleration.window_of(self.qdd_method, self.qdd_window)
 
+    @property
+    def wanted(self) -> set[str] | None:
+        """The JointState topics the states analysis takes, without slashes (None: every one)."""
+        return {t.strip("/") for t in self.joint_states_topics} if self.joint_states_topics else None
+
 
 # A local cluster's workers log only what is fatal: closing a cluster races the workers' heartbeats
 # against the scheduler's exit, and distributed logs the lost heartbeat as an ERROR with a
@@ -115,13 +120,13 @@ WORKER_LOG_LEVEL = logging.CRITICAL
 TASK_RETRIES = 2
 
 
-
 def local_cluster(workers: int):
     """The ``--workers`` cluster: ``workers`` processes of one thread each on 127.0.0.1, no
     dashboard, workers logging only what is fatal (``WORKER_LOG_LEVEL``)."""
     from distributed import LocalCluster
     return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                         dashboard_address=None, silence_logs=WORKER_LOG_LEVEL)
+
 
 @functools.lru_cache(maxsize=8)
 def cached_model(name: str, root: str | None = None, tip: str | None = None):
@@ -267,7 +272,7 @@ def _look(bag, target_bytes: int | None) -> tuple[int, BagSummary | None]:
 def _split(bag, index: int, summary: BagSummary, target: int, warmup: int, tail: int,
            options: Options) -> list[Task]:
     chunks = summary.chunks
-    wanted = {t.strip("/") for t in options.joint_states_topics} if options.joint_states_topics else None
+    wanted = options.wanted
     analysed, payload_ids = set(), set()
     for cid, ch in summary.channels.items():
         kind, to_states = route(ch.topic, summary.type_of(cid), bool(options.model), wanted)
@@ -385,7 +390,7 @@ def run_task(task: Task, options: Options, progress: Callable[[int], None] | Non
 
 def feed(stream, items, run, states, options: Options) -> None:
     """Route, decode and feed ``(owned, RawMessage)`` in file order; then finish both analyses."""
-    wanted = {t.strip("/") for t in options.joint_states_topics} if options.joint_states_topics else None
+    wanted = options.wanted
     routes: dict[str, tuple] = {}
     meta_seen = False
     for owned, m in items:
