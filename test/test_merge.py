@@ -310,9 +310,7 @@ def printed(args, report, run, states, fmt: str = "text") -> tuple:
 
 def cli_args(*argv):
     ap = cli.build_parser()
-    args = ap.parse_args(["bag", *argv])
-    args.loaded_model = PUMA if args.model else None
-    return args
+    return ap.parse_args(["bag", *argv])
 
 
 def assert_same_results(args, report, merged_run, whole_run, merged_states=None, whole_states=None):

@@ -400,10 +400,9 @@ def main(argv=None) -> int:
         args.storage_options = parse_storage_options(args.storage_options)
     except ValueError as exc:
         ap.error(f"--storage-options {exc}")
-    args.loaded_model = None
     if args.model:
         try:
-            args.loaded_model = load_given_model(args)
+            load_given_model(args)       # refused here, once, before any bag; and cached for the tasks run here
         except (LedynError, OSError) as exc:
             print(f"ledyn_tables: --model {args.model}: {exc}", file=sys.stderr)
             return 2
