@@ -15,17 +15,17 @@ bag itself, so a custom message type needs nothing installed).
 A finished bag can also be read by ranges of whole chunks (what ``analysis.fleet`` splits a large
 bag into): ``read_summary(f)`` reads the MCAP summary (chunk indexes: byte offsets, message start/end
 times, per-channel message counts from the message index offsets; schemas, channels, metadata) and
-``stream.chunk_messages(summary, spans, owned)`` reads those chunks from a seekable file object,
-yielding ``(chunk ordinal, owned, RawMessage)``. A damaged chunk is skipped and counted exactly as
+``ChunkStream(path, summary).messages(f, spans, owned)`` reads those chunks from a seekable file
+object, yielding ``(chunk ordinal, owned, RawMessage)``. A damaged chunk is skipped and counted exactly as
 the sequential read does (same ordinal, same reason), and only owned chunks count in the report.
 A bag without a usable summary (unfinished, truncated, messages outside chunks) gives None: it is
 read sequentially.
 
     with open(path, "rb") as f:
         summary = read_summary(f)                 # BagSummary or None
-    stream = BagStream(path)
-    for ordinal, owned, m in stream.chunk_messages(summary, summary.chunks[10:20], owned=range(12, 18)):
-        ...
+        stream = ChunkStream(path, summary)
+        for ordinal, owned, m in stream.messages(f, summary.chunks[10:20], owned=range(12, 18)):
+            ...
 """
 from __future__ import annotations
 

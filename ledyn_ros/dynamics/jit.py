@@ -183,6 +183,9 @@ def compile_source(name: str, source: str, n_args: int, warm: tuple | None = Non
         return None, f"numba could not compile it: {type(exc).__name__}: {exc}"
 
 
+_MEMO_LOCK = threading.Lock()      # one hook at a time (compiles from two threads)
+
+
 @contextlib.contextmanager
 def float_typing_memo():
     """While a kernel compiles: numba's signature for each of + - * -x sin cos on float64 found once
@@ -223,9 +226,6 @@ def float_typing_memo():
             yield stats
         finally:
             types.Function.get_call_type = original
-
-
-_MEMO_LOCK = threading.Lock()
 
 
 def direct(dispatcher):
