@@ -1,0 +1,673 @@
+"""The payload the hand carries, estimated online from the joint torques the arm reports.
+
+A rigid body fixed to the payload link (the last moving link; on a tree the link a payload frame is
+fixed to) adds to the joint forces of eq. (2) a term linear in its ten inertial parameters
+
+    π = (m, m·cx, m·cy, m·cz, Ixx, Iyy, Izz, Ixy, Ixz, Iyz)          (inertia about the frame origin)
+
+in a frame fixed to that link:  τ_payload = Y(q, q̇, q̈)·π  (``PayloadRegressor``). Y comes from the
+core's own kinematics (``dynamics/newton_euler.py``, the forward pass of its module docstring, on
+symbols): with V = (ω, v) and A = (α, a) the payload link's spatial velocity and acceleration in
+its joint frame (gravity in A as A_0 = (0, −g)) and a_c = a + ω × v the classical acceleration of
+the frame origin, the body's wrench  F = I·A + V ×* I·V  (the RNEA's link wrench) is
+
+    n = Ī α + ω × (Ī ω) + h × a_c,        f = m a_c + α × h + ω × (ω × h)        (h = m·c),
+
+linear in (m, h, Ī): one column of Φ(V, A) per parameter. The backward pass τ_i = S_iᵀ(F_i +
+Σ X_jᵀ F_j) with that wrench alone (the transpose of the link's Jacobian) turns each column into
+one column of Y. The trace is compiled like the core's kernels (``symbolic.py``, ``jit.py``): the
+structural zeros of the arm fold away, so Y costs about as much as one RNEA pass.
+
+A payload frame P other than the joint frame (a tool frame, ``payload_message_frames``) enters
+through the pseudo-inertia (the report's ^lJ after eq. 5): J_B = T J_P Tᵀ for T the pose of P in
+B, linear in π, so Y_P = Y_joint · M(T) with M a constant 10×10 matrix.
+
+Estimation (:class:`PayloadEstimator`): the residual r = τ_measured − τ(q, q̇, q̈) − τ_friction(q, q̇)
+of the model without payload (q̈ from a centred quadratic fit of q̇ on the stamps of a short window,
+so a fixed delay of half the window) is fitted by recursive least squares with exponential
+forgetting, kept in information form with a leak to a weak prior (so directions the motion does
+not excite neither wind up nor drift), weighted by each joint's residual variance. The published
+estimate is projected to a physically consistent body: m ≥ 0 and the 4×4 pseudo-inertia positive
+semi-definite (Wensing, Kim & Slotine 2017, "Linear matrix inequalities for physically consistent
+inertial parameter identification: a statistical perspective on the mass distribution", IEEE RA-L
+3(1)), here by clipping its eigenvalues (the nearest such matrix in the Frobenius norm). A pick-up
+or put-down is detected by a CUSUM of the normalised residual energy (Page 1954); states idle /
+converging / holding, with hysteresis on what is published.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ledyn_ros.dynamics import newton_euler as ne
+from ledyn_ros.dynamics.newton_euler import (ZERO6, _add, _cross, _joint_forces, _joint_step, _mv,
+                                             _on_coordinates, _parents, _scale, _symbols, _vadd6, _X,
+                                             _crm, _scale6, _const_vec)
+from ledyn_ros.dynamics.symbolic import Kernel
+
+from .reasons import KEYS, Refused
+
+PARAMETERS = ("m", "hx", "hy", "hz", "ixx", "iyy", "izz", "ixy", "ixz", "iyz")   # π, as payload_vector
+_INERTIA_UNITS = {"ixx": ((0, 0),), "iyy": ((1, 1),), "izz": ((2, 2),), "ixy": ((0, 1), (1, 0)),
+                  "ixz": ((0, 2), (2, 0)), "iyz": ((1, 2), (2, 1))}
+
+
+# ---- π <-> pseudo-inertia, and a change of frame -------------------------------------------------
+def pseudo_of(pi) -> np.ndarray:
+    """The pseudo-inertia J = ∫ [r; 1][r; 1]ᵀ dm (4×4) of π (inertia about the frame origin):
+    top-left ½ tr(Ī)·1 − Ī, last column (h, m) (the report's ^lJ, after eq. 5)."""
+    m, hx, hy, hz, ixx, iyy, izz, ixy, ixz, iyz = (float(x) for x in pi)
+    I = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+    J = np.empty((4, 4))
+    J[:3, :3] = 0.5 * np.trace(I) * np.eye(3) - I
+    J[:3, 3] = J[3, :3] = (hx, hy, hz)
+    J[3, 3] = m
+    return J
+
+
+def pi_of(J) -> np.ndarray:
+    """π back from a pseudo-inertia: Ī = tr(Σ)·1 − Σ for Σ its top-left block."""
+    J = 0.5 * (np.asarray(J, dtype=float) + np.asarray(J, dtype=float).T)
+    S = J[:3, :3]
+    I = np.trace(S) * np.eye(3) - S
+    return np.array([J[3, 3], J[0, 3], J[1, 3], J[2, 3], I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]])
+
+
+def frame_change(T) -> np.ndarray:
+    """M (10×10) with π_B = M π_P, for T (4×4) the pose of frame P in frame B: J_B = T J_P Tᵀ."""
+    T = np.asarray(T, dtype=float)
+    return np.column_stack([pi_of(T @ pseudo_of(e) @ T.T) for e in np.eye(10)])
+
+
+def pi_from_body(mass: float, com, inertia_com) -> np.ndarray:
+    """π of a body (mass, COM, inertia about the COM), all in the same frame (parallel axis)."""
+    c = np.asarray(com, dtype=float)
+    I = np.asarray(inertia_com, dtype=float) + mass * (np.dot(c, c) * np.eye(3) - np.outer(c, c))
+    return np.array([mass, *(mass * c), I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]])
+
+
+def body_from_pi(pi) -> tuple[float, np.ndarray, np.ndarray]:
+    """(mass, COM, inertia about the COM) of π; a massless π gives COM 0 and Ī as the inertia."""
+    pi = np.asarray(pi, dtype=float)
+    m = float(pi[0])
+    ixx, iyy, izz, ixy, ixz, iyz = pi[4:]
+    I = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+    if m <= 0.0:
+        return max(m, 0.0), np.zeros(3), I
+    c = pi[1:4] / m
+    return m, c, I - m * (np.dot(c, c) * np.eye(3) - np.outer(c, c))
+
+
+def consistent(pi, floor: float = 1e-9) -> np.ndarray:
+    """π projected to a physically consistent body (Wensing, Kim & Slotine 2017): its pseudo-inertia's
+    eigenvalues clipped at ``floor``·(its largest, at least 1), which makes m ≥ 0, the inertia about the
+    COM positive semi-definite and its principal moments satisfy the triangle inequality. The
+    nearest consistent π in the Frobenius norm of J; a consistent π comes back unchanged."""
+    J = pseudo_of(pi)
+    lam, U = np.linalg.eigh(J)
+    lo = floor * max(float(lam[-1]), 0.0)
+    if lam[0] >= lo:
+        return np.asarray(pi, dtype=float).copy()
+    return pi_of((U * np.maximum(lam, lo)) @ U.T)
+
+
+# ---- the regressor ---------------------------------------------------------------------------------
+def _wrench_columns(V, A):
+    """Φ(V, A): the wrench (n, f) of a unit of each parameter of π on a body with spatial velocity V
+    and acceleration A (its joint frame), in PARAMETERS order (see the module docstring)."""
+    w, v = V
+    al, a = A
+    ac = _add(a, _cross(w, v))                      # classical acceleration of the frame origin
+    zero = (0.0, 0.0, 0.0)
+    cols = [(zero, ac)]                             # m
+    for e in ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)):      # h = e
+        cols.append((_cross(e, ac), _add(_cross(al, e), _cross(w, _cross(w, e)))))
+    for name in PARAMETERS[4:]:                     # Ī with ones at these entries
+        E = [[0.0] * 3 for _ in range(3)]
+        for r, c in _INERTIA_UNITS[name]:
+            E[r][c] = 1.0
+        cols.append((_add(_mv(E, al), _cross(w, _mv(E, w))), zero))
+    return cols
+
+
+def _trace_regressor(model, k: int) -> Kernel:
+    """Y of a body fixed to link ``k`` (π in joint k's frame) on symbols: outputs n×10, row major.
+    Inputs are the core's: q, qd, qdd and the ten payload symbols, which Y does not use (pass 0)."""
+    g, q, qd, qdd, _ = _symbols(model)
+    parents = _parents(model)
+    base = (ZERO6, ((0.0, 0.0, 0.0), _scale(-1.0, _const_vec(model.gravity))))   # V_0, A_0 = (0, −g)
+    V, A, frames, twists = [], [], [], []
+    for i, parent in enumerate(parents):
+        Vp, Ap = (V[parent], A[parent]) if parent >= 0 else base
+        E, p, S = _joint_step(model, i, parent, q[i])
+        frames.append((E, p))
+        twists.append(S)
+        Sqd = _scale6(qd[i], S)
+        V.append(_vadd6(_X(E, p, Vp), Sqd))
+        A.append(_vadd6(_vadd6(_X(E, p, Ap), _scale6(qdd[i], S)), _crm(V[i], Sqd)))
+    cols = []
+    for F_k in _wrench_columns(V[k], A[k]):
+        F = [ZERO6] * len(parents)
+        F[k] = F_k
+        cols.append(_on_coordinates(model, _joint_forces(F, frames, twists, parents)))
+    out = [cols[c][i] for i in range(model.n) for c in range(len(PARAMETERS))]
+    return Kernel(g, out, name=ne._kernel_name("payload_regressor", model))
+
+
+class PayloadRegressor:
+    """Y(q, q̇, q̈) (n×10) of a payload fixed to ``model``'s last moving link, π given in ``frame``
+    (any of ``model.payload_frames``; None: the last link's own frame, as ``with_payload``).
+
+        Y = PayloadRegressor(model, frame).at(q, qd, qdd)     # numpy (n, 10)
+        Y @ pi == inverse_dynamics(model.carrying("rigid_body", m, c, I, frame), ...) − inverse_dynamics(model, ...)
+    """
+
+    def __init__(self, model, frame: str | None = None):
+        self.model = model.without_payload()
+        self.frame = frame
+        self.n = model.n
+        k, T_link = self.model.frame_pose(frame)
+        self.link = k
+        # the frame's pose in joint k's frame (the kernel's): the link frame is that frame moved by post
+        self.pose = np.asarray(self.model.joints[k].post, dtype=float) @ T_link
+        self.M = frame_change(self.pose)
+        self.identity_frame = bool(np.allclose(self.pose, np.eye(4), rtol=0.0, atol=0.0))
+        key = f"payload_regressor_{k}"
+        self.kernel = self.model.derived(key, lambda: ne._kernel(key, lambda m: _trace_regressor(m, k), self.model))
+        self._zeros = (0.0,) * len(PARAMETERS)
+
+    def compile(self) -> str:
+        """The kernel in machine code now (numba, ``dynamics/jit.py``); returns its status."""
+        self.kernel.compiled()
+        return self.kernel.jit_status
+
+    def joint_frame(self, q, qd, qdd) -> np.ndarray:
+        """Y for π in joint k's frame (the kernel's own), (n, 10)."""
+        flat = self.kernel.one(*q, *qd, *qdd, *self._zeros)
+        return np.array(flat, dtype=float).reshape(self.n, len(PARAMETERS))
+
+    def at(self, q, qd, qdd) -> np.ndarray:
+        """Y for π in ``frame``, (n, 10); q, q̇, q̈ sequences of n finite floats."""
+        Y = self.joint_frame(q, qd, qdd)
+        return Y if self.identity_frame else Y @ self.M
+
+    def batch(self, q, qd, qdd) -> np.ndarray:
+        """Y of N states (q, q̇, q̈ arrays (N, n), finite) for π in ``frame``: (N, n, 10)."""
+        flat = batch_outputs(self.kernel, self._zeros, q, qd, qdd)[0]
+        Y = flat.reshape(len(flat), self.n, len(PARAMETERS))
+        return Y if self.identity_frame else Y @ self.M
+
+
+def batch_outputs(kern: Kernel, consts, q, qd, qdd) -> np.ndarray:
+    """A kernel's outputs for N states, (groups, N, size), in this thread: its compiled batch
+    (``Kernel.batch_compiled``, bit for bit its one-state code) unless LEDYN_JIT=off or numba is
+    missing, else its numpy form. Unlike the core's batch call this never waits for a large N: the
+    estimator evaluates blocks of a few tens of states, where numpy's per-operation cost dominates."""
+    from ledyn_ros.dynamics import jit
+    q, qd, qdd = (np.ascontiguousarray(x, dtype=float) for x in (q, qd, qdd))
+    N, n = q.shape
+    size = len(kern._results) // kern.groups
+    out = np.empty((kern.groups, N, size))
+    fn = kern.batch_compiled(3, n) if jit.mode() != "off" else None
+    if fn is not None:
+        fn(q, qd, qdd, np.asarray(consts, dtype=float), out, 0, N)
+        return out
+    res = kern.array(*np.concatenate((q, qd, qdd), axis=1).T, *consts)
+    for k, v in enumerate(res if kern.groups == 1 else [v for part in res for v in part]):
+        out[k // size, :, k % size] = v
+    return out
+
+
+
+
+# ---- the estimator -----------------------------------------------------------------------------
+IDLE, CONVERGING, HOLDING = "idle", "converging", "holding"
+STATES = (IDLE, CONVERGING, HOLDING)
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """The estimator's settings (the node's parameters of the same names, ``ros/params.py``)."""
+    window: int = 21                 # samples of the centred q̈ fit (odd, >= 3): a delay of window // 2
+    block: int = 50                  # samples evaluated together (vectorised): a further delay of up to this
+    max_gap: float = 0.1             # s: a longer gap between stamps restarts the window
+    clock_reset_step: float = 1.0    # s: a stamp this much before the last restarts the timeline (0: never)
+    forgetting_time: float = 10.0    # s: time constant of the exponential forgetting
+    min_mass: float = 0.1            # kg: a converged estimate lighter than this is no payload
+    sigma_mass: float = 0.005        # kg: converged once σ(m) <= max(this, sigma_mass_rel · m) ...
+    sigma_mass_rel: float = 0.004
+    sigma_com: float = 0.002         # m: ... and σ(COM) <= this (with a payload)
+    settle_time: float = 0.5         # s: converged this long before an estimate is published
+    republish_mass: float = 0.02     # relative: a held payload is published again when its mass moves
+    republish_com: float = 0.005     # m: ... more than this fraction, or its COM more than this
+    noise_floor: float = 0.01        # N·m: the least residual σ of a joint
+    noise_time: float = 3.0          # s: time constant of the residual variance estimate
+    noise_warmup: float = 1.0        # s of fitting after a (re)start before the residual measures the noise
+    cusum_drift: float = 3.0         # the CUSUM's allowance: a change must raise the mean normalised
+    cusum_threshold: float = 150.0   # residual energy by more than this; alarm at this sum
+    cusum_clip: float = 25.0         # a sample adds at most this (an outlier alone never alarms)
+    prior_mass: float = 20.0         # kg, σ of the weak prior (mass) ...
+    prior_moment: float = 2.0        # kg·m (h = m·c) ...
+    prior_inertia: float = 1.0       # kg·m² (about the frame origin); its leak holds unexcited directions
+
+    def checked(self) -> "EstimatorConfig":
+        """Itself, or ValueError naming the first bad setting."""
+        if int(self.window) != self.window or self.window < 3 or self.window % 2 == 0:
+            raise ValueError(f"window must be odd and >= 3, got {self.window}")
+        if int(self.block) != self.block or self.block < 1:
+            raise ValueError(f"block must be >= 1, got {self.block}")
+        for name in ("forgetting_time", "sigma_mass", "sigma_com", "noise_floor", "noise_time",
+                     "cusum_threshold", "cusum_clip", "prior_mass", "prior_moment", "prior_inertia", "max_gap"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be > 0, got {v}")
+        for name in ("min_mass", "sigma_mass_rel", "settle_time", "republish_mass", "republish_com",
+                     "cusum_drift", "clock_reset_step", "noise_warmup"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be >= 0, got {v}")
+        return self
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A payload: mass (kg), COM (m) and inertia about the COM (kg·m²) in ``frame``, with the σ of
+    mass and COM (the largest σ of its three coordinates; inf without mass), at ``stamp_ns`` (of the
+    state it is fitted up to: the window's and the block's delay behind the newest)."""
+    mass: float
+    com: np.ndarray
+    inertia: np.ndarray
+    frame: str
+    sigma_mass: float
+    sigma_com: float
+    stamp_ns: int
+
+    @property
+    def empty(self) -> bool:
+        return self.mass == 0.0
+
+
+class _Matcher:
+    """Where the model's joints sit in a message's name list (any order, extras ignored), cached
+    for the last name list seen (a stream's list is fixed)."""
+
+    def __init__(self, joint_names):
+        self.joint_names = tuple(joint_names)
+        self._key, self._idx = None, None
+
+    def index(self, names) -> tuple:
+        if names is self._key:
+            return self._idx
+        key = tuple(names)
+        if key == self._key:
+            return self._idx
+        if not key:
+            raise Refused("missing_joint", "message has no joint names")
+        pos = {}
+        for i, nm in enumerate(key):
+            if nm in pos:
+                raise Refused("duplicate_joint", f"joint '{nm}' appears twice")
+            pos[nm] = i
+        missing = [nm for nm in self.joint_names if nm not in pos]
+        if missing:
+            unknown = [nm for nm in key if nm not in self.joint_names]
+            if unknown:
+                raise Refused("unknown_joint", f"unknown joint(s) {unknown}, missing {missing}")
+            raise Refused("missing_joint", f"missing joint(s) {missing}")
+        self._key, self._idx = key, tuple(pos[nm] for nm in self.joint_names)
+        return self._idx
+
+
+def _pick(values, idx, n_names: int, field: str, empty: str) -> list:
+    """The entries ``idx`` of one array field as floats, checked for length and finiteness; raises
+    Refused naming the field. Plain floats: for a few joints several times cheaper than numpy."""
+    if values is None or len(values) == 0:
+        raise Refused(empty, f"{field} is empty")
+    if len(values) != n_names:
+        raise Refused("length_mismatch", f"{field} has {len(values)} entries for {n_names} names")
+    every = values.tolist() if hasattr(values, "tolist") else values
+    try:
+        out = [float(every[i]) for i in idx]
+    except (TypeError, ValueError):
+        raise Refused("non_finite", f"{field} holds something that is no number") from None
+    if not all(map(math.isfinite, out)):
+        raise Refused("non_finite", f"{field} contains NaN or inf")
+    return out
+
+
+def centred_acceleration(t_ns, qd, window: int) -> np.ndarray:
+    """q̈ at samples h .. N−h−1 (h = window // 2) from the quadratic least-squares fit of q̇ to
+    the ``window`` samples centred on each, on their actual stamps (the Savitzky–Golay fit of
+    ``analysis/acceleration.py``, mirrored here: the ROS layer never imports the analysis)."""
+    t = np.asarray(t_ns, dtype=np.int64)
+    h = window // 2
+    N = len(t)
+    if N < window:
+        return np.empty((0, qd.shape[1]))
+    centres = np.arange(h, N - h)
+    idx = centres[:, None] + np.arange(-h, h + 1)[None, :]
+    tau = (t[idx] - t[centres][:, None]) * 1e-9
+    scale = np.abs(tau).max(axis=1)
+    s = tau / scale[:, None]
+    V = np.stack((np.ones_like(s), s, s * s), axis=2)                  # (M, W, 3)
+    coef = np.linalg.solve(np.einsum("mwi,mwj->mij", V, V), np.einsum("mwi,mwn->min", V, qd[idx]))
+    return coef[:, 1] / scale[:, None]
+
+
+def _lindley(x, g0: float) -> np.ndarray:
+    """g_k = max(0, g_{k−1} + x_k) from g_0 for every k at once: the partial sums less their running
+    minimum (and 0)."""
+    T = g0 + np.cumsum(x)
+    return T - np.minimum(np.minimum.accumulate(T), 0.0)
+
+
+class PayloadEstimator:
+    """The payload of ``model`` (a RobotModel; any payload it has is ignored) estimated from joint
+    states with effort, fed one at a time, π in ``frame`` (one of
+    ``urdf_export.payload_message_frames(model)``; None: the first). ``friction``: a callable
+    (q, q̇) -> joint forces of the model's friction, on arrays (N, n) -> (N, n) (subtracted from the
+    measured effort), or None. ``joint_names``: the names in messages, model order (default: the
+    model's).
+
+        est = PayloadEstimator(load_model("puma560"))
+        out = est.feed(stamp_ns, names, position, velocity, effort)   # an Estimate to publish, or None
+        est.state, est.estimate(), est.counts, est.residual_rms
+
+    Samples are evaluated in blocks of ``config.block`` (vectorised, compiled kernels): ``feed``
+    returns what the block it completes gives; ``flush()`` evaluates a partial block.
+    """
+
+    def __init__(self, model, frame: str | None = None, friction=None, config: EstimatorConfig | None = None,
+                 joint_names=None):
+        from ledyn_ros.dynamics.newton_euler import kernels
+        from ledyn_ros.dynamics.urdf_export import payload_message_frames
+        self.config = cfg = (config or EstimatorConfig()).checked()
+        self.model = model.without_payload()
+        self.n = n = self.model.n
+        frames = payload_message_frames(self.model)
+        self.frame = frames[0] if frame is None or frame == "" else frame
+        if self.frame not in frames:
+            raise ValueError(f"frame '{self.frame}' is not fixed to the last moving link; accepted: "
+                             f"{', '.join(frames)}")
+        self.regressor = PayloadRegressor(self.model, self.frame if self.model.frames else None)
+        k = kernels(self.model)
+        self._total, self._pay = k.total, k.payload
+        self.friction = friction
+        names = list(joint_names) if joint_names else list(self.model.joint_names)
+        if len(names) != n:
+            raise ValueError(f"{len(names)} joint names for the {n} joints of '{self.model.name}'")
+        self.joint_names = tuple(names)
+        self._matcher = _Matcher(names)
+        self.counts = {key: 0 for key in KEYS}
+        self.last_refusal = None
+        self.received = self.used = self.changes = self.published = 0
+        self.clock_resets = self.window_restarts = 0
+        p = np.array([cfg.prior_mass] + [cfg.prior_moment] * 3 + [cfg.prior_inertia] * 6)
+        self._prior = np.diag(1.0 / (p * p))
+        self._var = np.ones(n)                   # residual variance per joint (N·m)², until measured
+        self._var_seen = 0.0                     # s of residual the variance has seen
+        self.published_estimate: Estimate | None = None
+        self.last_detection_ns = None
+        self.detections: list = []               # stamps of the changes detected
+        self.reset()
+
+    # ---- plumbing -----------------------------------------------------------------------------
+    def compile(self) -> str:
+        """The batch kernels (the model's total and the regressor) in machine code now (numba, disk
+        cache: seconds the first time); returns the status."""
+        from ledyn_ros.dynamics import jit
+        if jit.mode() == "off":
+            return "off (LEDYN_JIT=off)"
+        self._total.batch_compiled(3, self.n)
+        self.regressor.kernel.batch_compiled(3, self.n)
+        return self.status
+
+    @property
+    def status(self) -> str:
+        return self.regressor.kernel.batch_jit_status
+
+    def reset(self):
+        """Forget the fit and the timeline (a new run): state converging; what was published stays."""
+        self._last_t = None
+        self._clear_window()
+        self._reset_fit()
+        self._cusum = 0.0
+        self.state = CONVERGING
+        self._converged_since = None
+
+    def _clear_window(self):
+        self._t, self._q, self._qd, self._tau = [], [], [], []
+        self._fresh = 0                           # samples appended since the last evaluation
+
+    def _reset_fit(self):
+        self._R = self._prior.copy()
+        self._b = np.zeros(len(PARAMETERS))
+        self._theta = np.zeros(len(PARAMETERS))
+        self._cov = np.linalg.inv(self._R)
+        self._fit_t = None                        # stamp the information is as of
+        self._fit_time = 0.0
+
+    # ---- one joint state ----------------------------------------------------------------------
+    def feed(self, stamp_ns: int, names, position, velocity, effort):
+        """Take one joint state (integer stamp; names; position, velocity, effort sequences in the
+        names' order); returns the :class:`Estimate` to publish now (converged, beyond the
+        hysteresis of the last one; mass 0 for an empty hand), else None. Bad input is counted in
+        ``counts`` by reason and changes nothing (``last_refusal`` says what was wrong)."""
+        self.received += 1
+        try:
+            idx = self._matcher.index(names)
+            nn = len(names)
+            q = _pick(position, idx, nn, "position", "empty_position")
+            qd = _pick(velocity, idx, nn, "velocity", "empty_velocity")
+            tau = _pick(effort, idx, nn, "effort", "empty_effort")
+            t = int(stamp_ns)
+            last = self._last_t
+            out = None
+            if last is not None and t <= last:
+                step = self.config.clock_reset_step
+                if t == last:
+                    raise Refused("stamp_repeated", f"stamp {t} ns repeats the last one")
+                if not (step > 0 and last - t >= step * 1e9):
+                    raise Refused("stamp_backwards", f"stamp {t} ns is before the last {last} ns")
+                self.clock_resets += 1          # a new timeline: the window starts again
+                out = self._restart_window()
+            elif last is not None and (t - last) > self.config.max_gap * 1e9:
+                self.window_restarts += 1
+                out = self._restart_window()
+        except Refused as r:
+            self.counts[r.reason] += 1
+            self.last_refusal = r
+            return None
+        self._last_t = t
+        self._t.append(t)
+        self._q.append(q)
+        self._qd.append(qd)
+        self._tau.append(tau)
+        self._fresh += 1
+        if self._fresh >= self.config.block:
+            return self._evaluate() or out
+        return out
+
+    def flush(self):
+        """Evaluate the samples waiting for a full block (their centred windows permitting)."""
+        return self._evaluate() if self._fresh else None
+
+    def _restart_window(self):
+        out = self.flush()
+        self._clear_window()
+        return out
+
+    def _evaluate(self):
+        """The samples whose centred window is complete: q̈, the model's torques, Y, then the fit."""
+        W, h = self.config.window, self.config.window // 2
+        self._fresh = 0
+        if len(self._t) < W:
+            return None
+        t = np.array(self._t, dtype=np.int64)
+        qd_all = np.array(self._qd)
+        qdd = centred_acceleration(t, qd_all, W)
+        keep = 2 * h                                  # the next evaluation's left context and centres to be
+        c = slice(h, len(t) - h)
+        tc, q, qd, tau = t[c], np.array(self._q[c]), qd_all[c], np.array(self._tau[c])
+        self._t, self._q, self._qd, self._tau = (x[-keep:] for x in (self._t, self._q, self._qd, self._tau))
+        ok = np.isfinite(qdd).all(axis=1)
+        if not ok.all():
+            self.counts["non_finite_acceleration"] += int((~ok).sum())
+            self.last_refusal = Refused("non_finite_acceleration", "q̇ over the window gives no finite q̈")
+            tc, q, qd, qdd, tau = tc[ok], q[ok], qd[ok], qdd[ok], tau[ok]
+            if len(tc) == 0:
+                return None
+        tau_model = batch_outputs(self._total, self._pay, q, qd, qdd)[0]
+        r = tau - tau_model
+        if self.friction is not None:
+            r = r - np.asarray(self.friction(q, qd), dtype=float).reshape(r.shape)
+        Y = self.regressor.batch(q, qd, qdd)
+        good = np.isfinite(r).all(axis=1) & np.isfinite(Y).all(axis=(1, 2))
+        if not good.all():                            # torques that overflow: never into the fit
+            self.counts["non_finite"] += int((~good).sum())
+            self.last_refusal = Refused("non_finite", "the model's torques overflow to inf/NaN")
+            tc, r, Y = tc[good], r[good], Y[good]
+            if len(tc) == 0:
+                return None
+        self.used += len(tc)
+        return self.update(tc, Y, r)
+
+    # ---- the fit, the change detection, the state ------------------------------------------------
+    def update(self, t_ns, Y, r):
+        """States at stamps ``t_ns`` (N,) with their regressors Y (N, n, 10) and residuals r (N, n)
+        of the model without payload: change detection, the fit, the state. Returns what
+        :meth:`feed` does."""
+        cfg = self.config
+        e = r - Y @ self._theta                       # what the current estimate leaves
+        w = 1.0 / self._var
+        start = 0
+        g = np.zeros(len(t_ns))
+        if self.state != CONVERGING:                  # one-sided CUSUM of the mean normalised residual energy
+            # each joint's residual against its predicted variance: the noise and what the fit's own
+            # uncertainty leaves (the innovation variance of the RLS): a direction the motion
+            # excites only now, and which the fit has not pinned down, is no change
+            pred = self._var[None, :] + np.einsum("kni,ij,knj->kn", Y, self._cov, Y)
+            stat = np.minimum((e * e / pred).sum(axis=1) / self.n, cfg.cusum_clip)
+            g = _lindley(stat - 1.0 - cfg.cusum_drift, self._cusum)
+            alarm = np.flatnonzero(g > cfg.cusum_threshold)
+            if len(alarm):
+                k = int(alarm[0])
+                self._change(int(t_ns[k]))
+                start = k + 1
+                g = np.zeros(len(t_ns))
+            else:
+                self._cusum = float(g[-1])
+        t_ns, Y, r, e, g = t_ns[start:], Y[start:], r[start:], e[start:], g[start:]
+        if len(t_ns) == 0:
+            return None
+        self.last_residual = e[-1]
+        # the residual variance (the weights, the detection's scale): frozen while a change is suspected
+        t_end = int(t_ns[-1])
+        span = 0.0 if self._fit_t is None else max((t_end - self._fit_t) * 1e-9, 0.0)
+        quiet = g == 0.0
+        if self._fit_time >= cfg.noise_warmup and quiet.any() and span > 0:
+            a = 1.0 - math.exp(-span / cfg.noise_time) if self._var_seen >= cfg.noise_time \
+                else span / (self._var_seen + span)
+            self._var = np.maximum((1.0 - a) * self._var + a * (e[quiet] ** 2).mean(axis=0), cfg.noise_floor ** 2)
+            self._var_seen += span
+        # recursive least squares with exponential forgetting (information form, leaking to the prior)
+        if self._fit_t is None:
+            self._fit_t = int(t_ns[0])
+            span = 0.0
+        lam = math.exp(-span / cfg.forgetting_time)
+        decay = np.exp(-(t_end - t_ns) * 1e-9 / cfg.forgetting_time)      # each state's weight now
+        Yw = Y * (w[None, :, None] * decay[:, None, None])
+        self._R = lam * self._R + np.einsum("kni,knj->ij", Yw, Y) + (1.0 - lam) * self._prior
+        self._b = lam * self._b + np.einsum("kni,kn->i", Yw, r)
+        self._fit_t = t_end
+        self._fit_time += span
+        try:
+            L = np.linalg.cholesky(self._R)
+        except np.linalg.LinAlgError:               # cannot happen with the prior in it; stay safe
+            self._reset_fit()
+            return None
+        Linv = np.linalg.inv(L)
+        self._cov = Linv.T @ Linv
+        self._theta = self._cov @ self._b
+        return self._decide(t_end)
+
+    def _change(self, t_ns: int):
+        """A pick-up or put-down: the fit starts again (the published payload stays until a new
+        estimate has converged)."""
+        self.changes += 1
+        self.last_detection_ns = t_ns
+        self.detections.append(t_ns)
+        self._cusum = 0.0
+        self._reset_fit()
+        self.state = CONVERGING
+        self._converged_since = None
+
+    def sigmas(self) -> tuple[float, float]:
+        """(σ of the mass, largest σ of the COM's coordinates; inf without mass) of the fit."""
+        theta, cov = self._theta, self._cov
+        sm = math.sqrt(max(cov[0, 0], 0.0))
+        m = theta[0]
+        if m <= 1e-6:
+            return sm, math.inf
+        c = theta[1:4] / m
+        G = np.hstack((-c[:, None] / m, np.eye(3) / m))     # ∂c/∂(m, h)
+        C = G @ cov[:4, :4] @ G.T
+        return sm, math.sqrt(max(float(np.max(np.diag(C))), 0.0))
+
+    @property
+    def theta(self) -> np.ndarray:
+        """The fit's π as it stands (not projected), in ``frame``."""
+        return self._theta.copy()
+
+    def estimate(self) -> Estimate:
+        """The current fit as a physically consistent body (projected; see :func:`consistent`)."""
+        m, c, I = body_from_pi(consistent(self._theta))
+        sm, sc = self.sigmas()
+        return Estimate(m, c, 0.5 * (I + I.T), self.frame, sm, sc, int(self._fit_t or 0))
+
+    def converged(self) -> bool:
+        """σ(m) within max(sigma_mass, sigma_mass_rel·m) and, with a payload, σ(COM) within sigma_com."""
+        cfg = self.config
+        m = float(self._theta[0])
+        sm, sc = self.sigmas()
+        if sm > max(cfg.sigma_mass, cfg.sigma_mass_rel * abs(m)):
+            return False
+        return m < cfg.min_mass or sc <= cfg.sigma_com
+
+    def _decide(self, t_ns: int):
+        cfg = self.config
+        if not self.converged():
+            self._converged_since = None
+            return None
+        if self._converged_since is None:
+            self._converged_since = t_ns
+        if (t_ns - self._converged_since) * 1e-9 < cfg.settle_time:
+            return None
+        est = self.estimate()
+        pub = self.published_estimate
+        # hysteresis: a payload once held is let go only below half min_mass (or on a detected change)
+        holding = est.mass >= (0.5 * cfg.min_mass if self.state == HOLDING else cfg.min_mass)
+        self.state = HOLDING if holding else IDLE
+        if not holding:
+            if pub is not None and pub.empty:
+                return None
+            return self._publish(Estimate(0.0, np.zeros(3), np.zeros((3, 3)), self.frame, est.sigma_mass,
+                                          est.sigma_com, t_ns))
+        if pub is not None and not pub.empty:
+            moved_m = abs(est.mass - pub.mass) > max(cfg.republish_mass * pub.mass, 3.0 * est.sigma_mass)
+            moved_c = float(np.max(np.abs(est.com - pub.com))) > max(cfg.republish_com, 3.0 * est.sigma_com)
+            if not (moved_m or moved_c):
+                return None
+        return self._publish(est)
+
+    def _publish(self, est: Estimate) -> Estimate:
+        self.published_estimate = est
+        self.published += 1
+        return est
+
+    @property
+    def residual_rms(self) -> float:
+        """RMS over the joints of the residual's σ (N·m) as the detection weighs it."""
+        return float(math.sqrt(float(np.mean(self._var))))
