@@ -18,7 +18,7 @@ DOCS = [ROOT / "README.md", *sorted((ROOT / "doc").glob("*.md"))]
 # where each table must be: (file, node, brief)
 EXPECTED_BLOCKS = {("doc/node.md", "inverse_dynamics", False), ("README.md", "inverse_dynamics", True),
                    ("doc/sim.md", "sim_arm", False), ("doc/sim.md", "trajectory_publisher", False),
-                   ("doc/bags.md", "recorder", False)}
+                   ("doc/bags.md", "recorder", False), ("doc/payload.md", "payload_estimator", False)}
 
 
 def test_every_parameter_has_a_description_and_every_number_a_range():
@@ -85,13 +85,15 @@ def test_a_spec_refuses_a_name_twice():
 # ---- each node declares exactly its spec ------------------------------------------------------
 def _nodes():
     from ledyn_ros.ros.inverse_dynamics_node import InverseDynamicsNode
+    from ledyn_ros.ros.payload_estimator_node import PayloadEstimatorNode
     from ledyn_ros.ros.recorder_node import RecorderNode
     from ledyn_ros.ros.sim_arm_node import SimArmNode
     from ledyn_ros.ros.trajectory_publisher import TrajectoryPublisher
     return {"inverse_dynamics": lambda **kw: InverseDynamicsNode(**kw),
             "sim_arm": lambda **kw: SimArmNode(**kw),
             "trajectory_publisher": lambda **kw: TrajectoryPublisher(**kw),
-            "recorder": lambda **kw: RecorderNode(["joint_states"], {}, **kw)}
+            "recorder": lambda **kw: RecorderNode(["joint_states"], {}, **kw),
+            "payload_estimator": lambda **kw: PayloadEstimatorNode(**kw)}
 
 
 @pytest.fixture(scope="module")
@@ -127,7 +129,8 @@ def test_each_node_declares_its_spec_and_refuses_through_it(ros_context, node_na
     bad = {"inverse_dynamics": Parameter("rerun", value="nowhere"),
            "sim_arm": Parameter("timestep", value=0.0),
            "trajectory_publisher": Parameter("home", value="x"),
-           "recorder": Parameter("chunk_size", value=10)}[node_name]
+           "recorder": Parameter("chunk_size", value=10),
+           "payload_estimator": Parameter("window", value=20)}[node_name]
     with pytest.raises(StartupError, match=f"parameter '{bad.name}'"):
         make(context=ros_context, parameter_overrides=extra + [bad])
 

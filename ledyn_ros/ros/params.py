@@ -450,7 +450,63 @@ RECORDER = Spec("recorder", (
           "(--chunk-seconds).", range=(0.01, 3600.0), read_only=True),
 ))
 
-SPECS = {s.node: s for s in (INVERSE_DYNAMICS, SIM_ARM, TRAJECTORY_PUBLISHER, RECORDER)}
+# ---- payload_estimator (issue 25; ledyn_ros/estimation/payload.py's EstimatorConfig) ----------
+_ID = INVERSE_DYNAMICS.by_name
+PAYLOAD_ESTIMATOR = Spec("payload_estimator", (
+    replace(_ID["model"], description="Robot model, as inverse_dynamics takes it: a name from config/, a YAML "
+            "or URDF path, or 'robot_description' (the robot_description parameter, else the topic)."),
+    replace(_ID["robot_description"], description="URDF text used when model is 'robot_description' (at most "
+            "10 MB); empty: wait for the robot_description topic (std_msgs/String, transient-local).",
+            read_only=True),
+    replace(_ID["root_link"], description="URDF models: the link the robot is fixed to; empty: the URDF's root."),
+    replace(_ID["tip_link"], description="URDF models: the last link of the chain (root_link to tip_link); "
+            "moving joints off it are held at 0. Empty: the whole tree below root_link."),
+    _ID["gravity"], _ID["inertia_tolerance"], _ID["joint_names"],
+    Param("frame", "", "The frame the payload is estimated and published in (header.frame_id): one fixed to "
+          "the last moving link (a URDF tool frame, or a YAML model's last link / its hand frame); empty: "
+          "the last moving link's own frame.", read_only=True),
+    Param("window", 21, "Samples of the centred quadratic fit of q̇ that gives q̈ (odd): the estimate runs "
+          "window // 2 samples behind.", range=(3, 1001), read_only=True,
+          check=lambda v: None if v % 2 else f"window must be odd, got {v}"),
+    Param("block", 50, "Samples evaluated together (vectorised; at 1 kHz 50 ms): a further delay of up to "
+          "this many samples.", range=(1, 10000), read_only=True),
+    Param("max_gap", 0.1, "A gap between joint_states stamps longer than this (s) restarts the q̈ window.",
+          range=(0.0, 3600.0), low_open=True, read_only=True),
+    Param("clock_reset_step", 1.0, "A stamp at least this much (s) before the last is a clock reset (the "
+          "window restarts, counted as clock_reset); smaller steps back are rejected (stamp_backwards). "
+          "0 = never.", range=(0.0, 1e6), read_only=True),
+    Param("forgetting_time", 10.0, "Time constant of the least squares' exponential forgetting, s.",
+          range=(0.0, 1e6), low_open=True, read_only=True),
+    Param("min_mass", 0.1, "A converged estimate lighter than this (kg) is no payload: the hand is empty "
+          "(mass 0 published). A payload held is let go below half of it, or on a detected change.",
+          range=(0.0, 1e4), read_only=True),
+    Param("sigma_mass", 0.005, "Converged once σ of the mass is at most max(sigma_mass, sigma_mass_rel · "
+          "mass), kg ...", range=(0.0, 1e4), low_open=True, read_only=True),
+    Param("sigma_mass_rel", 0.004, "... (relative part) ...", range=(0.0, 1.0), read_only=True),
+    Param("sigma_com", 0.002, "... and, with a payload, σ of each COM coordinate at most this, m.",
+          range=(0.0, 10.0), low_open=True, read_only=True),
+    Param("settle_time", 0.5, "Converged this long (s) before an estimate is published.",
+          range=(0.0, 3600.0), read_only=True),
+    Param("republish_mass", 0.02, "A held payload is published again when its mass moves by more than this "
+          "fraction (and 3 σ) ...", range=(0.0, 10.0), read_only=True),
+    Param("republish_com", 0.005, "... or its COM by more than this (m, and 3 σ).", range=(0.0, 10.0),
+          read_only=True),
+    Param("cusum_drift", 3.0, "Change detection (CUSUM of the residual energy normalised by its predicted "
+          "variance, 1 without change): a change must raise it above 1 + cusum_drift ...",
+          range=(0.0, 1e6), read_only=True),
+    Param("cusum_threshold", 150.0, "... and the excess sum to this for an alarm (a pick-up or put-down).",
+          range=(0.0, 1e9), low_open=True, read_only=True),
+    Param("noise_floor", 0.01, "The least residual σ of a joint taken, N·m.", range=(0.0, 1e6), low_open=True,
+          read_only=True),
+    Param("joint_states_depth", qos.JOINT_STATES_DEPTH, "History depth of the joint_states reader (sensor-data "
+          "QoS).", range=(1, 10000), read_only=True),
+    Param("diagnostics_period", 1.0, "Period of the /diagnostics status, s.", range=(0.05, 60.0),
+          read_only=True),
+    WARN_PERIOD,
+    EXECUTOR,
+))
+
+SPECS = {s.node: s for s in (INVERSE_DYNAMICS, SIM_ARM, TRAJECTORY_PUBLISHER, RECORDER, PAYLOAD_ESTIMATOR)}
 
 # ---- the tables in the docs ---------------------------------------------------------------------
 # <!-- parameters NODE [brief] --> ... <!-- end parameters -->: the table of SPECS[NODE] in between
