@@ -39,15 +39,51 @@ def arm(name):
     return load_model(name), None, None
 
 
-def feed_all(est, t, q, qd, tau):
+def feed_all(est, t, q, qd, tau, history=None):
+    """Feed the stream; the messages published (stamp fed, Estimate) and the CPU per sample.
+    ``history``: a list that gets (stamp, fit π, state) after every block (not timed then)."""
     names = tuple(est.joint_names)
     pubs = []
     c0 = time.process_time()
+    block = est.config.block
     for k in range(len(t)):
         e = est.feed(int(t[k]), names, q[k], qd[k], tau[k])
         if e is not None:
             pubs.append((int(t[k]), e))
+        if history is not None and k % block == block - 1:
+            history.append((int(t[k]), est.theta, est.state))
     return pubs, (time.process_time() - c0) / len(t)
+
+
+def figure(name, t0, history, pubs, detections, truth_t, truth, path):
+    """Mass and COM of the fit against time, what was published, the changes detected."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    ts = np.array([(s - t0) * 1e-9 for s, _, _ in history])
+    th = np.array([p for _, p, _ in history])
+    m = th[:, 0]
+    com = np.where(m[:, None] > 0.05, th[:, 1:4] / np.maximum(m, 1e-9)[:, None], np.nan)
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
+    ax1.plot((truth_t - t0) * 1e-9, truth, color="0.6", lw=3, label="held (truth)")
+    ax1.plot(ts, m, lw=1, label="fit")
+    ax1.step([(s - t0) * 1e-9 for s, _ in pubs] + [ts[-1]], [e.mass for _, e in pubs] + [pubs[-1][1].mass],
+             where="post", color="C3", label="published on payload")
+    for d in detections:
+        ax1.axvline((d - t0) * 1e-9, color="C2", ls="--", lw=1)
+    ax1.set_ylabel("mass, kg")
+    ax1.legend(loc="upper right", fontsize=8)
+    ax1.set_title(f"{name}: payload estimated from joint torques (dashed: change detected)")
+    for i, lab in enumerate("xyz"):
+        ax2.plot(ts, 1e3 * com[:, i], lw=1, label=f"COM {lab} (fit)")
+        ax2.axhline(1e3 * synthetic.COM[i], color=f"C{i}", ls=":", lw=1)
+    ax2.set_ylim(-60, 110)
+    ax2.set_ylabel("COM, mm (dotted: truth)")
+    ax2.set_xlabel("time, s")
+    ax2.legend(loc="upper right", fontsize=8, ncol=3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def baseline(model, q, qd, qdd):
@@ -60,13 +96,16 @@ def baseline(model, q, qd, qdd):
     return (time.process_time() - c0) / len(rows)
 
 
-def goals(name, noise, seed):
+def goals(name, noise, seed, figure_path=None):
     model, frame, home = arm(name)
     t, q, qd, tau, truth = synthetic.pick_and_place(model, MASS, BEFORE, HOLD, AFTER, noise=noise, frame=frame,
                                                     home=home, seed=seed)
     est = PayloadEstimator(model, frame=frame)
     est.compile()
-    pubs, _ = feed_all(est, t, q, qd, tau)
+    history = [] if figure_path else None
+    pubs, _ = feed_all(est, t, q, qd, tau, history)
+    if figure_path:
+        figure(name, int(t[0]), history, pubs, est.detections, t, truth, figure_path)
     t_pick, t_drop = synthetic.T0_NS + int(BEFORE * 1e9), synthetic.T0_NS + int((BEFORE + HOLD) * 1e9)
     held = [(s, e) for s, e in pubs if not e.empty and t_pick <= s <= t_drop]
     det = est.detections
@@ -111,11 +150,12 @@ def main(argv=None) -> int:
     ap.add_argument("--noise", type=float, default=0.3, help="torque noise σ, N·m")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", help="write the results as JSON here")
+    ap.add_argument("--figure", help="the first arm's estimate against time, as PNG here")
     args = ap.parse_args(argv)
     results = {"load_average": os.getloadavg(), "cpus": os.cpu_count(), "arms": {}}
     print(f"load average {results['load_average'][0]:.2f} on {results['cpus']} cores")
-    for name in args.arms.split(","):
-        g, data = goals(name, args.noise, args.seed)
+    for i, name in enumerate(args.arms.split(",")):
+        g, data = goals(name, args.noise, args.seed, args.figure if i == 0 else None)
         c = cpu(*data, rounds=args.rounds)
         results["arms"][name] = {"goals": g, "cpu": c}
         print(f"{name}: pick-up detected after {g['pick_detected_after_s']:.3f} s, put-down after "
