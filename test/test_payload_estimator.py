@@ -275,3 +275,70 @@ def test_bad_settings_are_refused_naming_them():
             EstimatorConfig(**bad).checked()
     with pytest.raises(ValueError, match="not fixed"):
         PayloadEstimator(UR5, frame="world")
+
+
+# ---- more of what a cell meets ------------------------------------------------------------------------
+Z = ((0.0, 0.0, 0.0), np.zeros((3, 3)))
+
+
+def test_a_payload_swapped_for_another_is_detected_and_the_new_one_published():
+    model = MODELS["puma560"]
+    other = (1.0, (0.0, 0.05, 0.03), np.eye(3) * 1e-3)
+    t, q, qd, tau, _ = ps.stream(model, [(10.0, 0.0, *Z), (15.0, 2.0, ps.COM, ps.INERTIA), (15.0, *other)],
+                                 noise=0.3, seed=2)
+    est = PayloadEstimator(model)
+    pubs = run(est, t, q, qd, tau)
+    t_swap = ps.T0_NS + 25 * 10**9
+    assert len(est.detections) == 2 and t_swap <= est.detections[1] <= t_swap + 2e9
+    assert [round(e.mass, 1) for _, e in pubs] == [0.0, 2.0, 1.0]
+    last = pubs[-1][1]
+    assert abs(last.mass - 1.0) <= 0.02 and np.abs(last.com - other[1]).max() <= 0.01
+
+
+def test_a_light_payload_is_found_too_and_its_put_down_seen():
+    model = MODELS["puma560"]
+    t, q, qd, tau, _ = ps.stream(model, [(10.0, 0.0, *Z), (15.0, 0.2, ps.COM, ps.INERTIA), (10.0, 0.0, *Z)],
+                                 noise=0.3, seed=2)
+    est = PayloadEstimator(model)
+    pubs = run(est, t, q, qd, tau)
+    assert len(est.detections) == 2, est.detections
+    assert [round(e.mass, 1) for _, e in pubs] == [0.0, 0.2, 0.0]
+    held = pubs[1][1]
+    assert abs(held.mass - 0.2) <= 0.2 * 0.02 and np.abs(held.com - ps.COM).max() <= 0.01
+
+
+def test_torque_spikes_neither_alarm_nor_pull_the_estimate():
+    model = MODELS["puma560"]
+    t, q, qd, tau, _ = ps.stream(model, [(30.0, 1.0, ps.COM, ps.INERTIA)], noise=0.3, seed=2)
+    rng = np.random.default_rng(5)
+    hit = rng.random(len(t)) < 0.002                      # one state in 500: 20 N·m on every joint
+    tau[hit] += rng.choice([-20.0, 20.0], size=(int(hit.sum()), model.n))
+    est = PayloadEstimator(model)
+    pubs = run(est, t, q, qd, tau)
+    assert est.detections == [] and len(pubs) == 1
+    assert abs(pubs[0][1].mass - 1.0) <= 0.02 and np.abs(pubs[0][1].com - ps.COM).max() <= 0.01
+
+
+def test_joint_states_in_another_order_with_extra_joints_give_the_same_fit():
+    model = MODELS["puma560"]
+    t, q, qd, tau, _ = ps.stream(model, [(6.0, 1.0, ps.COM, ps.INERTIA)], noise=0.2, seed=1)
+    names = tuple(model.joint_names)
+    perm = [3, 0, 5, 1, 4, 2]
+    shuffled = tuple(names[i] for i in perm) + ("gripper_finger",)
+    a, b = PayloadEstimator(model), PayloadEstimator(model)
+    for k in range(len(t)):
+        a.feed(int(t[k]), names, q[k], qd[k], tau[k])
+        b.feed(int(t[k]), shuffled, np.append(q[k][perm], 0.01), np.append(qd[k][perm], 0.0),
+               np.append(tau[k][perm], 3.0))
+    assert np.array_equal(a.theta, b.theta) and sum(b.counts.values()) == 0
+
+
+def test_the_centred_acceleration_is_the_offline_analysis_savgol_fit():
+    from ledyn_ros.analysis.acceleration import estimate
+    from ledyn_ros.estimation.payload import centred_acceleration
+    rng = np.random.default_rng(0)
+    t = (np.cumsum(rng.uniform(0.8e6, 1.2e6, 200))).astype(np.int64)       # jittered stamps
+    qd = rng.normal(size=(200, 3))
+    for W in (5, 11, 21):
+        _, want = estimate(t, np.zeros_like(qd), qd, method="savgol", window=W)
+        assert np.allclose(centred_acceleration(t, qd, W), want, rtol=1e-12, atol=1e-9)

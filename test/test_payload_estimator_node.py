@@ -120,9 +120,11 @@ def test_the_node_publishes_a_converged_payload_and_inverse_dynamics_takes_it(ce
     com = np.array([p.inertia.com.x, p.inertia.com.y, p.inertia.com.z])
     assert abs(p.inertia.m - 2.0) <= 0.04 and np.abs(com - ps.COM).max() <= 0.01, (p.inertia.m, com)
     assert len(w.payloads) == 1                            # one converged estimate, no flapping
-    assert w.spin_until(lambda: w.last("payload_estimator").get("state") == "holding", 30), w.last("payload_estimator")
+    assert w.spin_until(lambda: w.last("payload_estimator").get("state") == "holding", 30), \
+        w.last("payload_estimator")
     d = w.last("payload_estimator")
-    assert d["published_mass_kg"] == repr(p.inertia.m) and float(d["sigma_mass_kg"]) < 0.02 and float(d["residual_rms_nm"]) < 0.6
+    assert d["published_mass_kg"] == repr(p.inertia.m) and float(d["sigma_mass_kg"]) < 0.02
+    assert 0.2 < float(d["residual_rms_nm"]) < 0.6            # the stream's 0.3 N·m of noise
     # inverse_dynamics allows the estimator and carries what it published
     assert w.spin_until(lambda: w.last("inverse_dynamics").get("payload_mass_kg") == repr(p.inertia.m), 30), \
         (w.last("inverse_dynamics"), node.log())

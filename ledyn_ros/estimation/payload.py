@@ -224,6 +224,7 @@ def batch_outputs(kern: Kernel, consts, q, qd, qdd) -> np.ndarray:
 
 # ---- the estimator -----------------------------------------------------------------------------
 IDLE, CONVERGING, HOLDING = "idle", "converging", "holding"
+HUBER_K = 3.0            # σ: the fit's Huber threshold on a normalised residual
 STATES = (IDLE, CONVERGING, HOLDING)
 
 
@@ -238,7 +239,8 @@ class EstimatorConfig:
     min_mass: float = 0.1            # kg: a converged estimate lighter than this is no payload
     sigma_mass: float = 0.005        # kg: converged once σ(m) <= max(this, sigma_mass_rel · m) ...
     sigma_mass_rel: float = 0.004
-    sigma_com: float = 0.002         # m: ... and σ(COM) <= this (with a payload)
+    sigma_com: float = 0.002         # m: ... and σ(COM) <= max(this, sigma_moment / m) (with a payload)
+    sigma_moment: float = 0.001      # kg·m: a light payload's COM matters as m·c
     settle_time: float = 0.5         # s: converged this long before an estimate is published
     republish_mass: float = 0.02     # relative: a held payload is published again when its mass moves
     republish_com: float = 0.005     # m: ... more than this fraction, or its COM more than this
@@ -258,7 +260,7 @@ class EstimatorConfig:
             raise ValueError(f"window must be odd and >= 3, got {self.window}")
         if int(self.block) != self.block or self.block < 1:
             raise ValueError(f"block must be >= 1, got {self.block}")
-        for name in ("forgetting_time", "sigma_mass", "sigma_com", "noise_floor", "noise_time",
+        for name in ("forgetting_time", "sigma_mass", "sigma_com", "sigma_moment", "noise_floor", "noise_time",
                      "cusum_threshold", "cusum_clip", "prior_mass", "prior_moment", "prior_inertia", "max_gap"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -540,15 +542,12 @@ class PayloadEstimator:
         of the model without payload: change detection, the fit, the state. Returns what
         :meth:`feed` does."""
         cfg = self.config
-        e = r - Y @ self._theta                       # what the current estimate leaves
-        w = 1.0 / self._var
+        e, pred = self._innovations(Y, r)
         start = 0
         g = np.zeros(len(t_ns))
-        if self.state != CONVERGING:                  # one-sided CUSUM of the mean normalised residual energy
-            # each joint's residual against its predicted variance: the noise and what the fit's own
-            # uncertainty leaves (the innovation variance of the RLS): a direction the motion
-            # excites only now, and which the fit has not pinned down, is no change
-            pred = self._var[None, :] + np.einsum("kni,ij,knj->kn", Y, self._cov, Y)
+        # one-sided CUSUM of the mean normalised residual energy; while converging from the fit's
+        # second warm-up on too, so that a change during convergence is not missed
+        if self.state != CONVERGING or self._fit_time >= 2.0 * cfg.noise_warmup:
             stat = np.minimum((e * e / pred).sum(axis=1) / self.n, cfg.cusum_clip)
             g = _lindley(stat - 1.0 - cfg.cusum_drift, self._cusum)
             alarm = np.flatnonzero(g > cfg.cusum_threshold)
@@ -557,9 +556,10 @@ class PayloadEstimator:
                 self._change(int(t_ns[k]))
                 start = k + 1
                 g = np.zeros(len(t_ns))
+                e, pred = self._innovations(Y, r)
             else:
                 self._cusum = float(g[-1])
-        t_ns, Y, r, e, g = t_ns[start:], Y[start:], r[start:], e[start:], g[start:]
+        t_ns, Y, r, e, pred, g = t_ns[start:], Y[start:], r[start:], e[start:], pred[start:], g[start:]
         if len(t_ns) == 0:
             return None
         self.last_residual = e[-1]
@@ -570,7 +570,8 @@ class PayloadEstimator:
         if self._fit_time >= cfg.noise_warmup and quiet.any() and span > 0:
             a = 1.0 - math.exp(-span / cfg.noise_time) if self._var_seen >= cfg.noise_time \
                 else span / (self._var_seen + span)
-            self._var = np.maximum((1.0 - a) * self._var + a * (e[quiet] ** 2).mean(axis=0), cfg.noise_floor ** 2)
+            e2 = np.minimum(e[quiet] ** 2, HUBER_K ** 2 * pred[quiet])          # an outlier counts as 3 σ
+            self._var = np.maximum((1.0 - a) * self._var + a * e2.mean(axis=0), cfg.noise_floor ** 2)
             self._var_seen += span
         # recursive least squares with exponential forgetting (information form, leaking to the prior)
         if self._fit_t is None:
@@ -578,7 +579,11 @@ class PayloadEstimator:
             span = 0.0
         lam = math.exp(-span / cfg.forgetting_time)
         decay = np.exp(-(t_end - t_ns) * 1e-9 / cfg.forgetting_time)      # each state's weight now
-        Yw = Y * (w[None, :, None] * decay[:, None, None])
+        # Huber weights on the normalised innovation: beyond 3 σ a residual counts as 3 σ, so an
+        # outlier (a torque spike) pulls the fit no more than a large honest residual
+        z = np.abs(e) / np.sqrt(pred)
+        robust = np.where(z <= HUBER_K, 1.0, HUBER_K / np.maximum(z, 1e-300))
+        Yw = Y * ((robust / self._var[None, :]) * decay[:, None])[:, :, None]
         self._R = lam * self._R + np.einsum("kni,knj->ij", Yw, Y) + (1.0 - lam) * self._prior
         self._b = lam * self._b + np.einsum("kni,kn->i", Yw, r)
         self._fit_t = t_end
@@ -592,6 +597,13 @@ class PayloadEstimator:
         self._cov = Linv.T @ Linv
         self._theta = self._cov @ self._b
         return self._decide(t_end)
+
+    def _innovations(self, Y, r):
+        """What the current fit leaves of r, (N, n), and its predicted variance: the measured noise
+        plus the fit's own uncertainty along each Y (the RLS innovation variance)."""
+        e = r - Y @ self._theta
+        pred = self._var[None, :] + np.einsum("kni,ij,knj->kn", Y, self._cov, Y)
+        return e, pred
 
     def _change(self, t_ns: int):
         """A pick-up or put-down: the fit starts again (the published payload stays until a new
@@ -628,16 +640,19 @@ class PayloadEstimator:
         return Estimate(m, c, 0.5 * (I + I.T), self.frame, sm, sc, int(self._fit_t or 0))
 
     def converged(self) -> bool:
-        """σ(m) within max(sigma_mass, sigma_mass_rel·m) and, with a payload, σ(COM) within sigma_com."""
+        """σ(m) within max(sigma_mass, sigma_mass_rel·m) and, with a payload, σ(COM) within
+        max(sigma_com, sigma_moment / m)."""
         cfg = self.config
         m = float(self._theta[0])
         sm, sc = self.sigmas()
         if sm > max(cfg.sigma_mass, cfg.sigma_mass_rel * abs(m)):
             return False
-        return m < cfg.min_mass or sc <= cfg.sigma_com
+        return m < cfg.min_mass or sc <= max(cfg.sigma_com, cfg.sigma_moment / m)
 
     def _decide(self, t_ns: int):
         cfg = self.config
+        if self._cusum > 0.0:          # a change suspected: the fit may already hold some of it; wait
+            return None
         if not self.converged():
             self._converged_since = None
             return None

@@ -483,8 +483,10 @@ PAYLOAD_ESTIMATOR = Spec("payload_estimator", (
     Param("sigma_mass", 0.005, "Converged once σ of the mass is at most max(sigma_mass, sigma_mass_rel · "
           "mass), kg ...", range=(0.0, 1e4), low_open=True, read_only=True),
     Param("sigma_mass_rel", 0.004, "... (relative part) ...", range=(0.0, 1.0), read_only=True),
-    Param("sigma_com", 0.002, "... and, with a payload, σ of each COM coordinate at most this, m.",
-          range=(0.0, 10.0), low_open=True, read_only=True),
+    Param("sigma_com", 0.002, "... and, with a payload, σ of each COM coordinate at most max(sigma_com, "
+          "sigma_moment / mass), m ...", range=(0.0, 10.0), low_open=True, read_only=True),
+    Param("sigma_moment", 0.001, "... (a light payload's COM matters as mass · COM), kg·m.", range=(0.0, 10.0),
+          low_open=True, read_only=True),
     Param("settle_time", 0.5, "Converged this long (s) before an estimate is published.",
           range=(0.0, 3600.0), read_only=True),
     Param("republish_mass", 0.02, "A held payload is published again when its mass moves by more than this "

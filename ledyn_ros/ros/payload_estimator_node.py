@@ -46,8 +46,8 @@ NODE_NAME = "payload_estimator"
 PARAMS = PAYLOAD_ESTIMATOR
 PAYLOAD_TOPIC = topics.PAYLOAD
 CONFIG_FIELDS = ("window", "block", "max_gap", "clock_reset_step", "forgetting_time", "min_mass", "sigma_mass",
-                 "sigma_mass_rel", "sigma_com", "settle_time", "republish_mass", "republish_com", "cusum_drift",
-                 "cusum_threshold", "noise_floor")
+                 "sigma_mass_rel", "sigma_com", "sigma_moment", "settle_time", "republish_mass", "republish_com",
+                 "cusum_drift", "cusum_threshold", "noise_floor")
 
 
 def friction_of(model):
@@ -110,7 +110,8 @@ class PayloadEstimatorNode(Node):
         if model_param == FROM_DESCRIPTION:
             if cfg["robot_description"]:
                 try:
-                    self._set_model(self._load(cfg["robot_description"], description=True), "robot_description parameter")
+                    self._set_model(self._load(cfg["robot_description"], description=True),
+                                    "robot_description parameter")
                 except (LedynError, ImportError, ValueError) as exc:
                     raise StartupError(f"parameter 'robot_description': {bounded(str(exc))}") from None
             else:
@@ -253,7 +254,8 @@ class PayloadEstimatorNode(Node):
                ("rejected_total", str(sum(counts.values())))]
         kv += [(f"rejected.{k}", str(v)) for k, v in counts.items()]
         if est is None:
-            level, message = DiagnosticStatus.ERROR, "no model: " + (self._model_error or "waiting for robot_description")
+            level = DiagnosticStatus.ERROR
+            message = "no model: " + (self._model_error or "waiting for robot_description")
         elif self._period_rejected:
             level, message = DiagnosticStatus.WARN, f"{self._period_rejected} joint state(s) not used"
         elif self._period_received == 0:
