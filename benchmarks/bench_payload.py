@@ -112,7 +112,7 @@ def goals(name, noise, seed, figure_path=None):
     out = {"detections": len(det),
            "pick_detected_after_s": next(((d - t_pick) * 1e-9 for d in det if d >= t_pick), None),
            "drop_detected_after_s": next(((d - t_drop) * 1e-9 for d in det if d >= t_drop), None),
-           "published": len(pubs), "extra_messages": len(pubs) - 3}
+           "published": len(pubs), "refinements": len(pubs) - 3}
     if held:
         s, e = held[0]
         out.update(published_after_pick_s=(s - t_pick) * 1e-9, mass_error_pct=100 * abs(e.mass - MASS) / MASS,
@@ -162,7 +162,7 @@ def main(argv=None) -> int:
               f"{g['drop_detected_after_s']:.3f} s; published {g.get('published_after_pick_s', float('nan')):.2f} s "
               f"after the pick-up, mass error {g.get('mass_error_pct', float('nan')):.3f} %, COM error "
               f"{g.get('com_error_mm', float('nan')):.2f} mm; {g['published']} messages "
-              f"({g['extra_messages']} extra); heaviest while empty {g['heaviest_published_while_empty_kg']} kg; "
+              f"({g['refinements']} refinements); heaviest while empty {g['heaviest_published_while_empty_kg']} kg; "
               f"nothing held: published {g['nothing_held']['published']}, "
               f"{g['nothing_held']['detections']} detections")
         print(f"{name}: CPU {c['estimator_us_per_sample']:.1f} µs/sample = {c['core_share_at_1khz_pct']:.1f} % of a "

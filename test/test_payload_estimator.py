@@ -136,6 +136,25 @@ def test_the_projection_makes_bodies_physical_and_leaves_physical_ones_alone():
 
 
 # ---- the estimator on synthetic streams ------------------------------------------------------------
+def phases(pubs, digits=1):
+    """The published messages grouped by consecutive masses (rounded): [(mass, [Estimate, ...])]."""
+    out = []
+    for _, e in pubs:
+        m = round(e.mass, digits)
+        if out and out[-1][0] == m:
+            out[-1][1].append(e)
+        else:
+            out.append((m, [e]))
+    return out
+
+
+def settled(group, mass, com, rel=0.02, dist=0.01, most=4):
+    """A payload published once, then refined at most ``most - 1`` times, every message accurate."""
+    assert 1 <= len(group) <= most, [(e.mass, e.com) for e in group]
+    for e in group:
+        assert abs(e.mass - mass) <= rel * mass and np.abs(e.com - np.asarray(com)).max() <= dist, (e.mass, e.com)
+
+
 def run(est, t, q, qd, tau):
     names = tuple(est.joint_names)
     out = []
@@ -163,12 +182,16 @@ def test_a_pick_up_and_a_put_down_are_detected_estimated_and_published_once_each
     # each change detected within 2 s (stamps of the state where the alarm is raised), nothing else
     assert len(est.detections) == 2, est.detections
     assert t_pick <= est.detections[0] <= t_pick + 2e9 and t_drop <= est.detections[1] <= t_drop + 2e9
-    # one message per change, and the first (empty hand) once converged: never flaps
-    assert [round(e.mass, 1) for _, e in pubs] == [0.0, 2.0, 0.0], [(s, e.mass) for s, e in pubs]
-    (s0, empty0), (s1, held), (s2, empty2) = pubs
+    # the empty hand once converged, the payload (then refinements of it, each with half the torque σ),
+    # the empty hand again: never flaps
+    ph = phases(pubs)
+    assert [m for m, _ in ph] == [0.0, 2.0, 0.0], [(s, e.mass) for s, e in pubs]
+    assert len(ph[0][1]) == 1 and len(ph[2][1]) == 1
+    (s0, empty0), (s1, held), (s2, empty2) = pubs[0], pubs[1], pubs[-1]
     assert s0 < t_pick and empty0.empty and s2 > t_drop and empty2.empty
     assert t_pick < s1 <= t_pick + 20e9
-    assert abs(held.mass - 2.0) <= 0.02 * 2.0 and np.abs(held.com - ps.COM).max() <= 0.01, (held.mass, held.com)
+    settled(ph[1][1], 2.0, ps.COM)
+    assert all(t_pick < s < t_drop for s, e in pubs[1:-1])
     assert held.frame == (case["frame"] or payload_message_frames(model)[0])
     check_inertial(held.mass, held.com, held.inertia + 1e-12 * np.eye(3), lambda f, m: pytest.fail(f"{f}: {m}"))
     # never a payload published while nothing is held
@@ -244,7 +267,7 @@ def test_bad_input_is_counted_by_reason_and_changes_nothing():
         assert est.counts[r] >= n_bad // len(reasons), (r, est.counts)
     assert est.last_refusal is not None and est.last_refusal.detail
     # what was refused changed nothing: the same fit as the clean stream's
-    assert np.array_equal(est.theta, clean.theta) and est.published == clean.published == 1
+    assert np.array_equal(est.theta, clean.theta) and est.published == clean.published >= 1
     assert est.clock_resets == 0
 
 
@@ -290,9 +313,10 @@ def test_a_payload_swapped_for_another_is_detected_and_the_new_one_published():
     pubs = run(est, t, q, qd, tau)
     t_swap = ps.T0_NS + 25 * 10**9
     assert len(est.detections) == 2 and t_swap <= est.detections[1] <= t_swap + 2e9
-    assert [round(e.mass, 1) for _, e in pubs] == [0.0, 2.0, 1.0]
-    last = pubs[-1][1]
-    assert abs(last.mass - 1.0) <= 0.02 and np.abs(last.com - other[1]).max() <= 0.01
+    ph = phases(pubs)
+    assert [m for m, _ in ph] == [0.0, 2.0, 1.0]
+    settled(ph[1][1], 2.0, ps.COM)
+    settled(ph[2][1], 1.0, other[1])
 
 
 def test_a_light_payload_is_found_too_and_its_put_down_seen():
@@ -302,9 +326,9 @@ def test_a_light_payload_is_found_too_and_its_put_down_seen():
     est = PayloadEstimator(model)
     pubs = run(est, t, q, qd, tau)
     assert len(est.detections) == 2, est.detections
-    assert [round(e.mass, 1) for _, e in pubs] == [0.0, 0.2, 0.0]
-    held = pubs[1][1]
-    assert abs(held.mass - 0.2) <= 0.2 * 0.02 and np.abs(held.com - ps.COM).max() <= 0.01
+    ph = phases(pubs)
+    assert [m for m, _ in ph] == [0.0, 0.2, 0.0]
+    settled(ph[1][1], 0.2, ps.COM)
 
 
 def test_torque_spikes_neither_alarm_nor_pull_the_estimate():
@@ -315,8 +339,8 @@ def test_torque_spikes_neither_alarm_nor_pull_the_estimate():
     tau[hit] += rng.choice([-20.0, 20.0], size=(int(hit.sum()), model.n))
     est = PayloadEstimator(model)
     pubs = run(est, t, q, qd, tau)
-    assert est.detections == [] and len(pubs) == 1
-    assert abs(pubs[0][1].mass - 1.0) <= 0.02 and np.abs(pubs[0][1].com - ps.COM).max() <= 0.01
+    assert est.detections == []
+    settled([e for _, e in pubs], 1.0, ps.COM)
 
 
 def test_joint_states_in_another_order_with_extra_joints_give_the_same_fit():

@@ -44,7 +44,8 @@ def test_the_estimator_finds_the_payload_mujoco_carries():
     assert len(est.detections) == 2, est.detections
     for d, k in zip(est.detections, (pick, drop)):
         assert t[k] <= d <= t[k] + 2e9
-    assert [round(e.mass, 1) for _, e in pubs] == [0.0, 2.0, 0.0]
-    held = pubs[1][1]
-    assert abs(held.mass - 2.0) <= 0.04 and np.abs(held.com - synthetic.COM).max() <= 0.01, (held.mass, held.com)
+    masses = [round(e.mass, 1) for _, e in pubs]
+    assert masses[0] == 0.0 and masses[-1] == 0.0 and set(masses[1:-1]) == {2.0} and len(masses) <= 6, masses
+    for _, held in pubs[1:-1]:          # the payload, then at most three refinements
+        assert abs(held.mass - 2.0) <= 0.04 and np.abs(held.com - synthetic.COM).max() <= 0.01, (held.mass, held.com)
     assert est.state == IDLE

@@ -596,6 +596,7 @@ class PayloadEstimator:
         Linv = np.linalg.inv(L)
         self._cov = Linv.T @ Linv
         self._theta = self._cov @ self._b
+        self._last_Y = Y
         return self._decide(t_end)
 
     def _innovations(self, Y, r):
@@ -673,13 +674,32 @@ class PayloadEstimator:
         if pub is not None and not pub.empty:
             moved_m = abs(est.mass - pub.mass) > max(cfg.republish_mass * pub.mass, 3.0 * est.sigma_mass)
             moved_c = float(np.max(np.abs(est.com - pub.com))) > max(cfg.republish_com, 3.0 * est.sigma_com)
-            if not (moved_m or moved_c):
+            if not (moved_m or moved_c or self._refined(est)):
                 return None
         return self._publish(est)
+
+    def _torque_sigma(self) -> float:
+        """The σ (N·m, RMS over the joints and the last block's states) of the payload's torques as
+        the fit knows them now: √ mean diag(Y Cov Yᵀ), everything (inertia too) along the motion."""
+        Y = self._last_Y
+        return math.sqrt(max(float(np.einsum("kni,ij,knj->", Y, self._cov, Y)) / (Y.shape[0] * Y.shape[1]), 0.0))
+
+    def _refined(self, est: Estimate) -> bool:
+        """A refinement worth publishing: the fit's torque σ is at most half what it was when the
+        payload was published, and the new estimate moves the torques (RMS along the last block's
+        states) by more than that earlier σ. Each refinement halves the σ, so they are few, then
+        none (the σ of a forgetting fit levels off): a convergence, never an oscillation."""
+        sig = self._torque_sigma()
+        if sig > 0.5 * self._published_sigma:
+            return False
+        d = pi_from_body(est.mass, est.com, est.inertia) - self._published_pi
+        return math.sqrt(float(np.mean((self._last_Y @ d) ** 2))) > self._published_sigma
 
     def _publish(self, est: Estimate) -> Estimate:
         self.published_estimate = est
         self.published += 1
+        self._published_pi = pi_from_body(est.mass, est.com, est.inertia)
+        self._published_sigma = self._torque_sigma()
         return est
 
     @property
