@@ -141,3 +141,35 @@ def test_the_node_publishes_a_converged_payload_and_inverse_dynamics_takes_it(ce
     for p_ in (estimator, node):
         rc, _ = p_.stop()
         assert rc == 0, p_.log()
+
+
+def test_the_model_can_come_from_robot_description_and_bad_start_up_values_stop_it():
+    from std_msgs.msg import String
+    from ledyn_ros.dynamics.urdf_export import to_urdf
+    init_rclpy()
+    ns = unique_ns()
+    estimator = NodeProcess("-p", "model:=robot_description", "-p", "diagnostics_period:=0.2", ns=ns,
+                            cmd=command("payload_estimator"))
+    w = Watcher(ns)
+    pub = w.node.create_publisher(String, f"{ns}/robot_description", qos.ROBOT_DESCRIPTION)
+    try:
+        assert w.spin_until(lambda: w.last("payload_estimator").get("state") == "(no model)", START), estimator.log()
+        pub.publish(String(data=to_urdf(MODEL)))
+        assert w.spin_until(lambda: w.last("payload_estimator").get("model") == "puma560", START), estimator.log()
+        d = w.last("payload_estimator")
+        # the URDF export's hand frame, where the YAML model's link_6 frame is
+        assert d["model_from"] == "robot_description topic" and d["frame"] == "link_6_frame"
+        assert d["state"] == "converging"
+        rc, _ = estimator.stop()
+        assert rc == 0, estimator.log()
+    finally:
+        w.close()
+        estimator.close()
+        shutdown_rclpy()
+    for bad, word in ((["-p", "window:=20"], "window"), (["-p", "frame:=world"], "parameter 'frame'"),
+                      (["-p", "model:=no_such_arm"], "model")):
+        p = NodeProcess(*bad, ns=unique_ns(), cmd=command("payload_estimator"))
+        try:
+            assert p.proc.wait(timeout=START) == 2 and word in p.log(), p.log()
+        finally:
+            p.close()

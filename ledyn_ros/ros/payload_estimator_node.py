@@ -110,19 +110,20 @@ class PayloadEstimatorNode(Node):
         if model_param == FROM_DESCRIPTION:
             if cfg["robot_description"]:
                 try:
-                    self._set_model(self._load(cfg["robot_description"], description=True),
-                                    "robot_description parameter")
+                    model = self._load(cfg["robot_description"], description=True)
                 except (LedynError, ImportError, ValueError) as exc:
                     raise StartupError(f"parameter 'robot_description': {bounded(str(exc))}") from None
+                self._set_model(model, "robot_description parameter")
             else:
                 self._description_sub = self.create_subscription(
                     String, FROM_DESCRIPTION, self._on_robot_description, qos.ROBOT_DESCRIPTION, raw=True)
                 self.get_logger().info("waiting for a URDF on the robot_description topic")
         else:
             try:
-                self._set_model(self._load(model_param), model_param)
+                model = self._load(model_param)
             except (LedynError, ImportError, OSError, ValueError) as exc:
                 raise StartupError(f"parameter 'model': {bounded(str(exc))}") from None
+            self._set_model(model, model_param)
         self._sub = self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_states,
                                              qos.joint_states(cfg["joint_states_depth"]), raw=True)
         self.add_on_set_parameters_callback(self._check_parameters)
@@ -156,8 +157,12 @@ class PayloadEstimatorNode(Node):
         return model
 
     def _set_model(self, model, origin: str):
-        est = PayloadEstimator(model, frame=self._frame or None, friction=friction_of(model),
-                               config=self._config, joint_names=self._joint_names or None)
+        try:
+            est = PayloadEstimator(model, frame=self._frame or None, friction=friction_of(model),
+                                   config=self._config, joint_names=self._joint_names or None)
+        except ValueError as exc:          # a frame or joint names that do not fit this model
+            which = "frame" if "frame" in str(exc) else "joint_names"
+            raise StartupError(f"parameter '{which}': {bounded(str(exc))}") from None
         status = est.compile()
         self._est, self._model_from, self._model_error = est, origin, ""
         self.get_logger().info(f"model '{model.name}' ({model.n} joints: {', '.join(est.joint_names)}) from "
