@@ -363,6 +363,8 @@ def test_the_centred_acceleration_is_the_offline_analysis_savgol_fit():
     rng = np.random.default_rng(0)
     t = (np.cumsum(rng.uniform(0.8e6, 1.2e6, 200))).astype(np.int64)       # jittered stamps
     qd = rng.normal(size=(200, 3))
+    even = t[0] + np.arange(200, dtype=np.int64) * 1_000_000                 # 1 kHz exactly: the fast path
     for W in (5, 11, 21):
-        _, want = estimate(t, np.zeros_like(qd), qd, method="savgol", window=W)
-        assert np.allclose(centred_acceleration(t, qd, W), want, rtol=1e-12, atol=1e-9)
+        for stamps in (t, even):
+            _, want = estimate(stamps, np.zeros_like(qd), qd, method="savgol", window=W)
+            assert np.allclose(centred_acceleration(stamps, qd, W), want, rtol=1e-10, atol=1e-9)

@@ -232,7 +232,7 @@ STATES = (IDLE, CONVERGING, HOLDING)
 class EstimatorConfig:
     """The estimator's settings (the node's parameters of the same names, ``ros/params.py``)."""
     window: int = 21                 # samples of the centred q̈ fit (odd, >= 3): a delay of window // 2
-    block: int = 50                  # samples evaluated together (vectorised): a further delay of up to this
+    block: int = 100                 # samples evaluated together (vectorised): a further delay of up to this
     max_gap: float = 0.1             # s: a longer gap between stamps restarts the window
     clock_reset_step: float = 1.0    # s: a stamp this much before the last restarts the timeline (0: never)
     forgetting_time: float = 10.0    # s: time constant of the exponential forgetting
@@ -348,14 +348,35 @@ def centred_acceleration(t_ns, qd, window: int) -> np.ndarray:
     N = len(t)
     if N < window:
         return np.empty((0, qd.shape[1]))
+    step = np.diff(t)
+    if step.min() == step.max():                 # evenly stamped: one set of weights for every centre
+        dt = float(step[0]) * 1e-9
+        w = _slope_weights(window) / (h * dt)
+        return np.lib.stride_tricks.sliding_window_view(np.asarray(qd, dtype=float), window, axis=0) @ w
     centres = np.arange(h, N - h)
     idx = centres[:, None] + np.arange(-h, h + 1)[None, :]
     tau = (t[idx] - t[centres][:, None]) * 1e-9
     scale = np.abs(tau).max(axis=1)
     s = tau / scale[:, None]
     V = np.stack((np.ones_like(s), s, s * s), axis=2)                  # (M, W, 3)
-    coef = np.linalg.solve(np.einsum("mwi,mwj->mij", V, V), np.einsum("mwi,mwn->min", V, qd[idx]))
+    Vt = V.transpose(0, 2, 1)
+    coef = np.linalg.solve(Vt @ V, Vt @ qd[idx])                      # (M, 3, n)
     return coef[:, 1] / scale[:, None]
+
+
+_WEIGHTS: dict = {}
+
+
+def _slope_weights(window: int) -> np.ndarray:
+    """The weights giving the slope at the centre (per unit of s = offset / half-window) of the
+    quadratic least-squares fit to ``window`` evenly spaced samples: row 1 of (VᵀV)⁻¹Vᵀ."""
+    w = _WEIGHTS.get(window)
+    if w is None:
+        h = window // 2
+        s = np.arange(-h, h + 1) / h
+        V = np.stack((np.ones_like(s), s, s * s), axis=1)
+        w = _WEIGHTS[window] = np.linalg.solve(V.T @ V, V.T)[1]
+    return w
 
 
 def _lindley(x, g0: float) -> np.ndarray:
@@ -584,8 +605,10 @@ class PayloadEstimator:
         z = np.abs(e) / np.sqrt(pred)
         robust = np.where(z <= HUBER_K, 1.0, HUBER_K / np.maximum(z, 1e-300))
         Yw = Y * ((robust / self._var[None, :]) * decay[:, None])[:, :, None]
-        self._R = lam * self._R + np.einsum("kni,knj->ij", Yw, Y) + (1.0 - lam) * self._prior
-        self._b = lam * self._b + np.einsum("kni,kn->i", Yw, r)
+        P = len(PARAMETERS)
+        Yw2 = Yw.reshape(-1, P)
+        self._R = lam * self._R + Yw2.T @ Y.reshape(-1, P) + (1.0 - lam) * self._prior
+        self._b = lam * self._b + Yw2.T @ r.reshape(-1)
         self._fit_t = t_end
         self._fit_time += span
         try:
@@ -603,7 +626,7 @@ class PayloadEstimator:
         """What the current fit leaves of r, (N, n), and its predicted variance: the measured noise
         plus the fit's own uncertainty along each Y (the RLS innovation variance)."""
         e = r - Y @ self._theta
-        pred = self._var[None, :] + np.einsum("kni,ij,knj->kn", Y, self._cov, Y)
+        pred = self._var[None, :] + ((Y @ self._cov) * Y).sum(axis=2)
         return e, pred
 
     def _change(self, t_ns: int):
@@ -682,7 +705,7 @@ class PayloadEstimator:
         """The σ (N·m, RMS over the joints and the last block's states) of the payload's torques as
         the fit knows them now: √ mean diag(Y Cov Yᵀ), everything (inertia too) along the motion."""
         Y = self._last_Y
-        return math.sqrt(max(float(np.einsum("kni,ij,knj->", Y, self._cov, Y)) / (Y.shape[0] * Y.shape[1]), 0.0))
+        return math.sqrt(max(float(((Y @ self._cov) * Y).sum()) / (Y.shape[0] * Y.shape[1]), 0.0))
 
     def _refined(self, est: Estimate) -> bool:
         """A refinement worth publishing: the fit's torque σ is at most half what it was when the

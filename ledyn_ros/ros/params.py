@@ -468,7 +468,7 @@ PAYLOAD_ESTIMATOR = Spec("payload_estimator", (
     Param("window", 21, "Samples of the centred quadratic fit of q̇ that gives q̈ (odd): the estimate runs "
           "window // 2 samples behind.", range=(3, 1001), read_only=True,
           check=lambda v: None if v % 2 else f"window must be odd, got {v}"),
-    Param("block", 50, "Samples evaluated together (vectorised; at 1 kHz 50 ms): a further delay of up to "
+    Param("block", 100, "Samples evaluated together (vectorised; at 1 kHz 0.1 s): a further delay of up to "
           "this many samples.", range=(1, 10000), read_only=True),
     Param("max_gap", 0.1, "A gap between joint_states stamps longer than this (s) restarts the q̈ window.",
           range=(0.0, 3600.0), low_open=True, read_only=True),
