@@ -19,6 +19,7 @@ class Reason(str, Enum):
     NON_FINITE = "non_finite"                # NaN or inf in a value the node uses
     STAMP_BACKWARDS = "stamp_backwards"
     STAMP_REPEATED = "stamp_repeated"        # joint_states: same stamp twice, no acceleration from it
+    STALE_JOINT = "stale_joint"              # joint_states in parts: a joint not updated within the skew bound
     STAMP_RANGE = "stamp_range"              # no ROS time: nanosec >= 1e9, or stamp + time_from_start past int32 s
     STAMP_FUTURE = "stamp_future"            # further ahead of the node's clock than stamp_future_limit
     NO_MODEL = "no_model"                    # waiting for robot_description
