@@ -54,6 +54,7 @@ node's order check, yielding what the node would answer.
 from __future__ import annotations
 
 import math
+from functools import partial
 from typing import Iterable, Iterator, NamedTuple
 
 from .reasons import Reason, Rejected
@@ -79,6 +80,9 @@ class Assembled(NamedTuple):
     velocity_given: bool
     held: tuple = ()
     stale: Rejected | None = None
+
+
+_assembled = partial(tuple.__new__, Assembled)     # an Assembled from a tuple, no Python frame on the way
 
 
 def continuous_joints(model) -> tuple:
@@ -168,7 +172,8 @@ class JointStateAssembler:
         self._n_pending = 0
         self._lo = self._hi = 0                   # stamps of the pending parts (first and newest)
         self._held: dict = {}
-        self._seen = False
+        self._busy = False                        # _n_pending or _held: the full path must clear them
+        self._seen = False                        # a model joint received (also: _full_t set)
 
     # ---- matching -------------------------------------------------------------------------------
     def _layout(self, names) -> tuple:
@@ -202,24 +207,40 @@ class JointStateAssembler:
     def add(self, t_ns: int, names, position, velocity=()) -> Assembled | None:
         """One message's values; an :class:`Assembled` state to answer, None (nothing to answer
         yet), or raises :class:`Rejected`."""
-        layout = self._layout(names)
-        if layout[0] == _FULL:
-            idx = layout[1]
-            n = len(names)
-            q = _pick(position, idx, n, "position")
-            if len(velocity):
-                qd = _pick(velocity, idx, n, "velocity")
-                given = True
-            else:
-                qd, given = [None] * self.n, False
-            held = self._held_pairs(layout[2], position, n) if layout[2] else ()
-            if self._n_pending or self._held:
-                held = self._flush_held(held)
-                self._clear_pending()
-            self._full_t = t_ns
-            self._seen = True
-            return Assembled(t_ns, q, qd, given, held)
-        return self._part(t_ns, layout, names, position, velocity)
+        layout = self._cache.get(tuple(names))
+        if layout is None:
+            layout = self._layout(names)
+        if layout[0] is not _FULL:
+            return self._part(t_ns, layout, names, position, velocity)
+        # every model joint: answered at once (the node's path before, as cheap: one cached index)
+        idx = layout[1]
+        n = len(names)
+        if len(position) == 0:
+            raise Rejected(Reason.EMPTY_POSITION, "position is empty")
+        if len(position) != n:
+            raise Rejected(Reason.LENGTH_MISMATCH, f"position has {len(position)} entries for {n} names")
+        every = position.tolist() if hasattr(position, "tolist") else [float(v) for v in position]
+        q = [every[i] for i in idx]
+        if not all(map(math.isfinite, q)):
+            raise Rejected(Reason.NON_FINITE, "position contains NaN or inf")
+        if len(velocity):
+            if len(velocity) != n:
+                raise Rejected(Reason.LENGTH_MISMATCH, f"velocity has {len(velocity)} entries for {n} names")
+            every_v = velocity.tolist() if hasattr(velocity, "tolist") else [float(v) for v in velocity]
+            qd = [every_v[i] for i in idx]
+            if not all(map(math.isfinite, qd)):
+                raise Rejected(Reason.NON_FINITE, "velocity contains NaN or inf")
+            given = True
+        else:
+            qd, given = [None] * self.n, False
+        held = layout[2]
+        if held:
+            held = tuple((nm, every[i]) for nm, i in held if math.isfinite(every[i]))
+        if self._busy:                    # parts pending, or held positions waiting for an answer
+            held = self._flush_held(held)
+            self._clear_pending()
+        self._full_t = t_ns
+        return _assembled((t_ns, q, qd, given, held, None))
 
     def _held_pairs(self, held_idx, position, n) -> tuple:
         every = _floats(position, n, "position")
@@ -237,18 +258,20 @@ class JointStateAssembler:
     def _clear_pending(self):
         self._pending = [False] * self.n
         self._n_pending = 0
+        self._busy = bool(self._held)
 
     def _expand(self):
         if self._full_t is not None:
             self._t = [self._full_t] * self.n
             self._full_t = None
+            self._seen = True
 
     def _part(self, t_ns: int, layout, names, position, velocity):
         kind, slots, idx, held_idx = layout
         n = len(names)
         if kind == _NONE:
             if not held_idx:
-                if not self._seen:
+                if not (self._seen or self._full_t is not None):
                     raise Rejected(Reason.UNKNOWN_JOINT, f"unknown joint(s) {_names_text(names)}, missing "
                                                          f"{_names_text(self.joint_names)}")
                 self.counts["ignored"] += 1
@@ -256,6 +279,7 @@ class JointStateAssembler:
             if len(position) == 0:
                 raise Rejected(Reason.EMPTY_POSITION, "position is empty")
             self._held.update(self._held_pairs(held_idx, position, n))
+            self._busy = bool(self._held) or self._busy
             return None
         self._expand()
         stamps = self._t
@@ -286,12 +310,13 @@ class JointStateAssembler:
                 self._n_pending += 1
         if held:
             self._held.update(held)
+        self._busy = True
         if self._n_pending < self.n:
             if stale is not None:
                 raise stale
             return None
         t_answer = self._hi
-        out = Assembled(t_answer, list(Q), list(QD), None not in QD, self._flush_held(()), stale)
+        out = _assembled((t_answer, list(Q), list(QD), None not in QD, self._flush_held(()), stale))
         self._clear_pending()
         return out
 
