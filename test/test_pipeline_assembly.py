@@ -501,3 +501,49 @@ def test_assembly_imports_nothing_of_ros():
             "if m in sys.modules]; print(bad); sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_hostile_streams_never_crash_never_an_old_or_bad_value(rng):
+    """Random parts: subsets of the joints (with unknown and held ones), duplicated names, arrays of
+    the wrong length, NaN/inf, empty arrays, stamps jittered, repeated, backwards, jumping. Only
+    Rejected is ever raised; every answer has finite positions, each from a part within max_skew
+    of the answer's stamp (the position encodes its part's stamp)."""
+    names = ["j0", "j1", "j2", "j3", "j4"]
+    bound = 3 * MS
+    asm = JointStateAssembler(names, held_names=["h0", "h1"], max_skew_s=bound * 1e-9)
+    pool = names + ["h0", "h1", "x0", "x1"]
+    t = T0
+    answers = 0
+    refused = {}
+    for k in range(6000):
+        t += int(rng.choice([0, 1, 2, 5, -1, -7, 40]) * MS * rng.random())
+        if rng.random() < 0.002:
+            t -= 10**9
+        size = int(rng.integers(0, len(pool) + 2))
+        msg_names = [str(x) for x in rng.choice(pool, size=size, replace=size > len(pool) or rng.random() < 0.05)]
+        stamp_code = (t - T0) / MS
+        position = [stamp_code] * len(msg_names)
+        if rng.random() < 0.03 and position:
+            position[int(rng.integers(len(position)))] = rng.choice([math.nan, math.inf])
+        if rng.random() < 0.03:
+            position = position[:-1] if position else [0.0]
+        velocity = [] if rng.random() < 0.5 else [1.0] * len(msg_names)
+        if rng.random() < 0.03:
+            velocity = velocity + [2.0]
+        try:
+            s = asm.add(t, tuple(msg_names), np.array(position), np.array(velocity))
+        except Rejected as r:
+            refused[r.reason] = refused.get(r.reason, 0) + 1
+            continue
+        if s is None:
+            continue
+        answers += 1
+        assert all(math.isfinite(x) for x in s.q)
+        assert all(x is None or math.isfinite(x) for x in s.qd)
+        assert all(math.isfinite(x) for _, x in s.held) and {nm for nm, _ in s.held} <= {"h0", "h1"}
+        for nm, code in zip(names, s.q):
+            src = T0 + round(code * MS)
+            assert s.t_ns - bound <= src <= s.t_ns, (nm, src, s.t_ns)
+    assert answers > 1000 and set(refused) == {Reason.STALE_JOINT, Reason.STAMP_REPEATED, Reason.DUPLICATE_JOINT,
+                                               Reason.LENGTH_MISMATCH, Reason.NON_FINITE, Reason.MISSING_JOINT,
+                                               Reason.EMPTY_POSITION}
