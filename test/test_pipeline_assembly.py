@@ -129,9 +129,7 @@ def test_full_message_refusals_are_todays(case, names, q, qd):
         JointStateAssembler(["a", "b", "c"]).add(T0, m.name, m.position, m.velocity)
     with pytest.raises(Rejected) as today:
         joint_state_lists(m, JointMatcher(["a", "b", "c"]))
-    assert ours.value.reason == today.value.reason
-    if case != "all unknown":            # (ours names the model's joints without brackets)
-        assert ours.value.detail == today.value.detail
+    assert (ours.value.reason, ours.value.detail) == (today.value.reason, today.value.detail)
 
 
 def test_a_message_without_velocity_is_positions_only_not_refused():
@@ -153,7 +151,8 @@ def test_ur5_three_publishers_one_stamp_one_answer_per_state(ur5, rng):
         rng.shuffle(group)
     asm = JointStateAssembler(names)
     answers, refused = feed(asm, [m for g in per_state for m in g])
-    assert refused == []
+    # the gripper's message before both arm parts of the first state: refused, as a wrong model would be
+    assert all(i < 2 and r.reason == Reason.UNKNOWN_JOINT for i, r in refused)
     assert [s.t_ns for _, s in answers] == t.tolist()                     # one answer per state
     last_arm_part = [3 * k + max(j for j, (_, m) in enumerate(g) if m.name[0] in names)
                      for k, g in enumerate(per_state)]
@@ -161,7 +160,7 @@ def test_ur5_three_publishers_one_stamp_one_answer_per_state(ur5, rng):
     for k, (_, s) in enumerate(answers):
         assert s.q == q[k].tolist()
         assert s.qd[:3] == qd[k, :3].tolist() and s.qd[3:] == [None] * 3 and not s.velocity_given
-    assert asm.counts["ignored"] == len(t)
+    assert asm.counts["ignored"] == len(t) - len(refused)
 
 
 def test_parts_2_ms_apart_answered_once_with_the_newest_stamp(ur5):
@@ -223,21 +222,64 @@ def test_messages_without_model_joints(ur5):
     names = list(ur5.joint_names)
     asm = JointStateAssembler(names)
     g = view(GRIPPER, [0.1, 0.2])
-    with pytest.raises(Rejected) as info:            # nothing of the model seen yet: a wrong model?
-        asm.add(T0, g.name, g.position, g.velocity)
-    assert info.value.reason == Reason.UNKNOWN_JOINT
-    a = view(names[:3], [0.0] * 3)
-    assert asm.add(T0, a.name, a.position, a.velocity) is None
-    assert asm.add(T0, g.name, g.position, g.velocity) is None and asm.counts["ignored"] == 1
+    a, b = view(names[:3], [0.0] * 3), view(names[3:], [0.0] * 3)
+    for t, m, got in ((T0, g, Reason.UNKNOWN_JOINT),       # no model joint named yet: a wrong model?
+                      (T0, a, None),
+                      (T0, g, Reason.UNKNOWN_JOINT),       # the wrist's joints never named yet
+                      (T0, b, T0),                         # the state
+                      (T0 + 1, g, None)):                  # every joint named: ignored
+        if isinstance(got, Reason):
+            with pytest.raises(Rejected) as info:
+                asm.add(t, m.name, m.position, m.velocity)
+            assert info.value.reason == got
+        else:
+            s = asm.add(t, m.name, m.position, m.velocity)
+            assert (s if s is None else s.t_ns) == got
+    assert asm.counts["ignored"] == 1
     with pytest.raises(Rejected) as info:
         asm.add(T0, (), np.zeros(0), np.zeros(0))
     assert info.value.reason == Reason.MISSING_JOINT
     bad = view(names[3:], [0.0, math.nan, 0.0])     # a bad part is refused whole
     with pytest.raises(Rejected) as info:
-        asm.add(T0, bad.name, bad.position, bad.velocity)
+        asm.add(T0 + 2, bad.name, bad.position, bad.velocity)
     assert info.value.reason == Reason.NON_FINITE
-    b = view(names[3:], [0.0] * 3)
-    assert asm.add(T0 + 1, b.name, b.position, b.velocity).t_ns == T0 + 1
+    assert asm.add(T0 + 2, a.name, a.position, a.velocity) is None
+    assert asm.add(T0 + 3, b.name, b.position, b.velocity).t_ns == T0 + 3
+
+
+def test_a_misspelt_joint_is_said_as_before_other_publishers_starting_cost_little(ur5):
+    names = list(ur5.joint_names)
+    wrong = names[:2] + ["elbow"] + names[3:]
+    m = view(wrong, np.zeros(6), np.zeros(6))
+    asm = JointStateAssembler(names)
+    for k in range(3):                                 # every message, today's reason and words
+        with pytest.raises(Rejected) as ours:
+            asm.add(T0 + k * PERIOD, m.name, m.position, m.velocity)
+        with pytest.raises(Rejected) as today:
+            joint_state_lists(m, JointMatcher(names))
+        assert (ours.value.reason, ours.value.detail) == (today.value.reason, today.value.detail)
+    # two drivers, each also publishing a joint outside the model: the first part of the first
+    # state is refused (the other driver's joints never named yet), then every state is answered
+    t, q, qd, _ = smooth(6, 20)
+    msgs = [(int(t[k]), view(names[:3] + [GRIPPER[0]], np.append(q[k, :3], 0.0), np.append(qd[k, :3], 0.0)))
+            for k in range(20)]
+    msgs = [x for k in range(20) for x in (msgs[k], (int(t[k]), view([GRIPPER[1]] + names[3:],
+                                                                      np.append(0.0, q[k, 3:]))))]
+    answers, refused = feed(JointStateAssembler(names), msgs)
+    assert [(i, r.reason) for i, r in refused] == [(0, Reason.UNKNOWN_JOINT)]
+    assert [s.t_ns for _, s in answers] == t[1:].tolist()
+
+
+def test_a_full_message_gives_up_a_pending_state_beyond_the_bound(ur5):
+    names = list(ur5.joint_names)
+    asm = JointStateAssembler(names)
+    a, full = view(names[:3], [0.0] * 3), view(names, [0.0] * 6, [0.0] * 6)
+    assert asm.add(T0, a.name, a.position, a.velocity) is None
+    s = asm.add(T0 + 2 * MS, full.name, full.position, full.velocity)     # within: it completes it
+    assert s.t_ns == T0 + 2 * MS and s.stale is None
+    assert asm.add(T0 + 5 * MS, a.name, a.position, a.velocity) is None
+    s = asm.add(T0 + 20 * MS, full.name, full.position, full.velocity)    # beyond: that state given up
+    assert s.t_ns == T0 + 20 * MS and s.stale.reason == Reason.STALE_JOINT and "wrist_1_joint" in s.stale.detail
 
 
 def test_a_clock_that_goes_back_starts_afresh(ur5):

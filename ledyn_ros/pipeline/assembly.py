@@ -34,8 +34,12 @@ Assembly (:class:`JointStateAssembler`), the rules:
   part stay pending; the new part starts the next state. So a joint that goes stale means no
   answer, one stale_joint per state given up, never an answer built on an old position.
 * Joints the model does not have are ignored; a message with no model joint gives None. Only
-  while no model joint has been received at all is such a message refused as today
-  (missing_joint for no names, unknown_joint otherwise): a wrong model or joint_names is said.
+  while some model joint has never been named by any message, a message that names joints the
+  model does not have (and no held joint) is refused as before, unknown_joint with the same detail:
+  a wrong model or joint_names (a misspelt joint is never named) is said, and a robot's other
+  publishers that have not started yet cost a few refusals at most. No names: missing_joint.
+* A message with every model joint also gives up a pending state further than ``max_skew`` from
+  it (``Assembled.stale``); one within it is completed by it.
 * ``held_names`` (a chain cut from a tree, root/tip: the tree's joints off the chain): their live
   positions, from any message, are collected (latest per name, finite ones only) and handed with
   the next answer as ``Assembled.held``, (name, position) pairs for ``HeldChain.hold`` -- the node's
@@ -173,7 +177,8 @@ class JointStateAssembler:
         self._lo = self._hi = 0                   # stamps of the pending parts (first and newest)
         self._held: dict = {}
         self._busy = False                        # _n_pending or _held: the full path must clear them
-        self._seen = False                        # a model joint received (also: _full_t set)
+        self._named = [False] * n                 # each model joint named by a message (refused or not)
+        self._all_named = False                   # all of them (also: _full_t set)
 
     # ---- matching -------------------------------------------------------------------------------
     def _layout(self, names) -> tuple:
@@ -198,10 +203,11 @@ class JointStateAssembler:
         present = [(self._slot[nm], i) for i, nm in enumerate(names) if nm in self._slot]
         if len(present) == self.n:
             return _FULL, tuple(pos[nm] for nm in self.joint_names), held
+        unknown = tuple(nm for nm in names if nm not in self._slot and nm not in self._held_set)
         if present:
             present.sort()
-            return _PART, tuple(s for s, _ in present), tuple(i for _, i in present), held
-        return _NONE, (), (), held
+            return _PART, tuple(s for s, _ in present), tuple(i for _, i in present), held, unknown
+        return _NONE, (), (), held, unknown
 
     # ---- one message ----------------------------------------------------------------------------
     def add(self, t_ns: int, names, position, velocity=()) -> Assembled | None:
@@ -236,11 +242,14 @@ class JointStateAssembler:
         held = layout[2]
         if held:
             held = tuple((nm, every[i]) for nm, i in held if math.isfinite(every[i]))
+        stale = None
         if self._busy:                    # parts pending, or held positions waiting for an answer
+            if self._n_pending and max(self._hi, t_ns) - min(self._lo, t_ns) > self._skew_ns:
+                stale = self._give_up(t_ns)
             held = self._flush_held(held)
             self._clear_pending()
         self._full_t = t_ns
-        return _assembled((t_ns, q, qd, given, held, None))
+        return _assembled((t_ns, q, qd, given, held, stale))
 
     def _held_pairs(self, held_idx, position, n) -> tuple:
         every = _floats(position, n, "position")
@@ -264,16 +273,25 @@ class JointStateAssembler:
         if self._full_t is not None:
             self._t = [self._full_t] * self.n
             self._full_t = None
-            self._seen = True
+            self._all_named = True
 
     def _part(self, t_ns: int, layout, names, position, velocity):
-        kind, slots, idx, held_idx = layout
+        kind, slots, idx, held_idx, unknown = layout
         n = len(names)
+        if not (self._all_named or self._full_t is not None):
+            # joints of the model no message has named yet, and names it does not have: a wrong
+            # model or joint_names, said as before (until every model joint has been named once:
+            # a robot's other publishers may simply not have started)
+            named = self._named
+            for s in slots:
+                named[s] = True
+            if all(named):
+                self._all_named = True
+            elif unknown and not held_idx:
+                missing = [nm for nm, f in zip(self.joint_names, named) if not f]
+                raise Rejected(Reason.UNKNOWN_JOINT, f"unknown joint(s) {list(unknown)}, missing {missing}")
         if kind == _NONE:
             if not held_idx:
-                if not (self._seen or self._full_t is not None):
-                    raise Rejected(Reason.UNKNOWN_JOINT, f"unknown joint(s) {_names_text(names)}, missing "
-                                                         f"{_names_text(self.joint_names)}")
                 self.counts["ignored"] += 1
                 return None
             if len(position) == 0:
@@ -290,7 +308,6 @@ class JointStateAssembler:
         qd = _pick(velocity, idx, n, "velocity") if len(velocity) else None
         held = self._held_pairs(held_idx, position, n) if held_idx else ()
         self.counts["parts"] += 1
-        self._seen = True
 
         stale = None
         pending = self._pending
