@@ -18,7 +18,7 @@ from ledyn_ros.pipeline.assembly import (DEFAULT_MAX_SKEW_S, ESTIMATED, FIRST, G
 from ledyn_ros.pipeline.reasons import Reason, Rejected
 from ledyn_ros.ros.conversions import AccelerationEstimator, JointMatcher, joint_state_lists
 
-from urdf_reference import description
+from urdf_reference import description, pin_parts, rel_err
 
 MS = 1_000_000
 T0 = 1_700_000_000 * 10**9
@@ -324,16 +324,18 @@ def test_pr2_arm_torso_head_left_arm_publishers_held_joints_live(pr2):
             assert held[left[0]] == 0.1 * ((k - 1) % 3)
             assert held["r_gripper_l_finger_joint"] == 0.02 * ((k - 1) % 20)
         assert s.qd[0] is None and s.qd[1:] == qd[k, 1:].tolist()
-    # the held positions change the torques as the chain folded at them does (HeldChain's rule)
+    # held as published, the torques are Pinocchio's for the chain with those joints locked there
+    # (mimic joints following): the gripper closing on the arm changes its gravity
     s = answers[-1][1]
     arm.hold(s.held)
     qd0 = [0.0] + s.qd[1:]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        folded = load_model(pr2.text, tip="r_gripper_palm_link", locked=arm.held())
-    ref = OneState(folded).total(s.q, qd0, [0.0] * len(names))
-    assert np.allclose(arm.total(s.q, qd0, [0.0] * len(names)), ref, rtol=1e-9, atol=1e-9)
-    assert not np.allclose(OneState(chain).total(s.q, qd0, [0.0] * len(names)), ref, rtol=1e-3)
+    zero = [0.0] * len(names)
+    folded = _load(pr2.text, tip="r_gripper_palm_link", locked=arm.held())
+    ref = pin_parts(pr2.text, names, np.array([s.q]), np.array([qd0]), np.array([zero]),
+                    held=folded.locked)["total"][0]
+    assert rel_err(np.array(arm.total(s.q, qd0, zero)), ref) < 1e-9
+    default = np.array(OneState(chain).total(s.q, qd0, zero))                     # the locked defaults
+    assert rel_err(default[1:], ref[1:]) > 1e-3
 
 
 def test_continuous_joints_crossing_pi_with_positions_only(pr2):
