@@ -591,3 +591,14 @@ def test_hostile_streams_never_crash_never_an_old_or_bad_value(rng):
     assert answers > 1000 and set(refused) == {Reason.STALE_JOINT, Reason.STAMP_REPEATED, Reason.DUPLICATE_JOINT,
                                                Reason.LENGTH_MISMATCH, Reason.NON_FINITE, Reason.MISSING_JOINT,
                                                Reason.EMPTY_POSITION}
+
+
+def test_offline_held_positions_of_unanswered_states_go_with_the_next_answer():
+    names, held = ["a", "b"], ["g"]
+    msgs = [(T0, ["a", "b", "g"], [0.0, 0.0, 0.5], []),              # first positions-only: no answer
+            (T0 + PERIOD, ["b", "a"], [0.0, 0.01], []),
+            (T0 + PERIOD + MS, ["g"], [0.7], [])]                    # held only, after the answer
+    msgs += [(T0 + 2 * PERIOD, ["a", "b"], [0.02, 0.0], [])]
+    out = list(offline_states(msgs, names, held_names=held, max_dt=0.5))
+    assert [type(x).__name__ for x in out] == ["NodeState", "NodeState"]
+    assert out[0].held == (("g", 0.5),) and out[1].held == (("g", 0.7),)

@@ -54,6 +54,25 @@ one. Given velocities are used as given.
 
 Offline (:func:`offline_states`): the same classes over a sequence of message values, with the
 node's order check, yielding what the node would answer.
+
+The node's Session, in place of its one-message joint step, in this order (``offline_states`` is
+the same sequence without the clock-reset detection of the order check)::
+
+    asm = JointStateAssembler(arm.names, arm.held.joint_names if arm.held else (), max_skew_s)
+    vel = VelocityEstimator(n, acceleration_cutoff_hz, acceleration_max_dt, continuous_joints(bare))
+    state = asm.add(t_ns or t_rx_ns, names, position, velocity)   # Rejected: refuse it (counted)
+    if state is None: return None                                 # waiting for the other parts
+    if state.stale: refuse(state.stale)                           # counted; this state is answered
+    if arm.held: arm.dynamics.hold(state.held)                    # not arm.held.pairs(names)
+    reset = order.check(state.t_ns, allow_repeat=False)           # (after check_future)
+    qd, how, vpend = vel.estimate(state.t_ns, state.q, state.qd, restart=reset)
+    if how == FIRST:                                              # taken, not answered
+        vel.commit(vpend); order.accept(state.t_ns); return None
+    qdd, estimated, apend = accel.estimate(state.t_ns, qd, restart=reset)
+    ...                                                           # limits, torques, outputs
+    on commit: accel.commit(apend); vel.commit(vpend); order.accept(state.t_ns)
+    how == ESTIMATED: count velocity_estimated (an info line at the first)
+    restart_timeline: asm.reset(); vel.reset()
 """
 from __future__ import annotations
 
@@ -446,8 +465,9 @@ class VelocityEstimator:
 # ---- offline ------------------------------------------------------------------------------------
 class NodeState(NamedTuple):
     """A state the node answers: stamp, q and q̇ in model order (floats), whether any q̇ was
-    estimated from positions, the held joints' positions to hold before it (see ``Assembled``),
-    and the index of the message that made it."""
+    estimated from positions, the held joints' positions to hold before it (see ``Assembled``;
+    also those of states since the last answer that were not answered, in order: hold them in
+    turn) and the index of the message that made it."""
     t_ns: int
     q: list
     qd: list
@@ -476,6 +496,7 @@ def offline_states(messages: Iterable, joint_names, held_names=(), max_skew_s: f
     asm = JointStateAssembler(joint_names, held_names, max_skew_s)
     vel = VelocityEstimator(asm.n, cutoff_hz, max_dt, continuous)
     last = None
+    held = ()                     # held positions of states not answered: the node holds them anyway
     for index, (t_ns, names, position, velocity) in enumerate(messages):
         try:
             state = asm.add(int(t_ns), names, position, velocity)
@@ -486,6 +507,7 @@ def offline_states(messages: Iterable, joint_names, held_names=(), max_skew_s: f
             continue
         if state.stale is not None:
             yield Refusal(index, state.stale.reason, state.stale.detail)
+        held += state.held
         t = state.t_ns
         if last is not None and t <= last:
             reason = Reason.STAMP_REPEATED if t == last else Reason.STAMP_BACKWARDS
@@ -496,4 +518,5 @@ def offline_states(messages: Iterable, joint_names, held_names=(), max_skew_s: f
         last = t
         if how == FIRST:
             continue
-        yield NodeState(t, state.q, qd, how == ESTIMATED, state.held, index)
+        yield NodeState(t, state.q, qd, how == ESTIMATED, held, index)
+        held = ()
