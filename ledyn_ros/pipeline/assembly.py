@@ -154,7 +154,7 @@ class JointStateAssembler:
     their phase, always have parts within it of each other, and the position it lets a part lag is
     q̇·5 ms at most (5 mrad at 1 rad/s). ros2_control's joint_state_broadcaster stamps all joints
     alike (skew 0). ``held_names``: joints off the model whose positions are collected (see
-    ``Assembled.held``). ``counts``: messages ignored (no model joint) and parts taken.
+    ``Assembled.held``). ``counts["ignored"]``: messages with no model joint after all were named.
     """
     CACHE_SIZE = 32
 
@@ -170,7 +170,7 @@ class JointStateAssembler:
         self._held_set = frozenset(self.held_names)
         self.max_skew_s = max_skew_s
         self._cache: dict[tuple, tuple] = {}
-        self.counts = {"ignored": 0, "parts": 0}
+        self.counts = {"ignored": 0}
         self.reset()
 
     @property
@@ -318,32 +318,56 @@ class JointStateAssembler:
             self._held.update(self._held_pairs(held_idx, position, n))
             self._busy = bool(self._held) or self._busy
             return None
-        self._expand()
+        if self._full_t is not None:
+            self._expand()
         stamps = self._t
-        if all(stamps[s] == t_ns for s in slots):
+        for s in slots:
+            if stamps[s] != t_ns:
+                break
+        else:
             raise Rejected(Reason.STAMP_REPEATED, f"stamp {t_ns} ns repeats the last one of joint(s) "
                                                   f"{_names_text(self.joint_names[s] for s in slots)}")
-        q = _pick(position, idx, n, "position")
+        if len(position) == 0:
+            raise Rejected(Reason.EMPTY_POSITION, "position is empty")
+        every = _floats(position, n, "position")
+        q = [every[i] for i in idx]
+        if not all(map(math.isfinite, q)):
+            raise Rejected(Reason.NON_FINITE, "position contains NaN or inf")
         qd = _pick(velocity, idx, n, "velocity") if len(velocity) else None
-        held = self._held_pairs(held_idx, position, n) if held_idx else ()
-        self.counts["parts"] += 1
+        held = tuple((nm, every[i]) for nm, i in held_idx if math.isfinite(every[i])) if held_idx else ()
 
         stale = None
         pending = self._pending
-        if self._n_pending and (max(self._hi, t_ns) - min(self._lo, t_ns) > self._skew_ns):
-            stale = self._give_up(t_ns)
         if self._n_pending:
-            self._lo, self._hi = min(self._lo, t_ns), max(self._hi, t_ns)
+            lo, hi = self._lo, self._hi
+            if (hi if hi > t_ns else t_ns) - (lo if lo < t_ns else t_ns) > self._skew_ns:
+                stale = self._give_up(t_ns)
+                lo, hi = self._lo, self._hi
+            if self._n_pending:
+                self._lo, self._hi = (lo if lo < t_ns else t_ns), (hi if hi > t_ns else t_ns)
+            else:
+                self._lo = self._hi = t_ns
         else:                                             # the part opens a new state
             self._lo = self._hi = t_ns
         Q, QD = self._q, self._qd
-        for k, s in enumerate(slots):
-            Q[s] = q[k]
-            QD[s] = qd[k] if qd is not None else None
-            stamps[s] = t_ns
-            if not pending[s]:
-                pending[s] = True
-                self._n_pending += 1
+        fresh = 0
+        if qd is None:
+            for s, v in zip(slots, q):
+                Q[s] = v
+                QD[s] = None
+                stamps[s] = t_ns
+                if not pending[s]:
+                    pending[s] = True
+                    fresh += 1
+        else:
+            for s, v, w in zip(slots, q, qd):
+                Q[s] = v
+                QD[s] = w
+                stamps[s] = t_ns
+                if not pending[s]:
+                    pending[s] = True
+                    fresh += 1
+        self._n_pending += fresh
         if held:
             self._held.update(held)
         self._busy = True
@@ -351,8 +375,7 @@ class JointStateAssembler:
             if stale is not None:
                 raise stale
             return None
-        t_answer = self._hi
-        out = _assembled((t_answer, list(Q), list(QD), None not in QD, self._flush_held(()), stale))
+        out = _assembled((self._hi, list(Q), list(QD), None not in QD, self._flush_held(()), stale))
         self._clear_pending()
         return out
 
@@ -445,13 +468,12 @@ class VelocityEstimator:
             return None, FIRST, (t_ns, u, None, None, None)
         for j in self._wrap:                   # the shortest turn from the previous (unwrapped) angle
             u[j] = u1[j] + _wrapped(u[j] - u1[j])
-        s1 = [(a - b) / dt1 for a, b in zip(u, u1)]
         if t2 is None or self._gap((t1 - t2) * 1e-9):
-            raw = s1
-        else:
+            raw = [(a - b) / dt1 for a, b in zip(u, u1)]
+        else:                                  # s1 + (s1 - s2)·h1/(h1 + h2)
             dt2 = (t1 - t2) * 1e-9
             w = dt1 / (dt1 + dt2)
-            raw = [a + (a - (b - c) / dt2) * w for a, b, c in zip(s1, u1, u2)]
+            raw = [(a - b) / dt1 + ((a - b) / dt1 - (b - c) / dt2) * w for a, b, c in zip(u, u1, u2)]
         if self.cutoff_hz > 0.0 and y is not None:
             alpha = dt1 / (dt1 + 1.0 / (2.0 * math.pi * self.cutoff_hz))
             raw = [p + alpha * (x - p) for x, p in zip(raw, y)]
