@@ -602,3 +602,52 @@ def test_offline_held_positions_of_unanswered_states_go_with_the_next_answer():
     out = list(offline_states(msgs, names, held_names=held, max_dt=0.5))
     assert [type(x).__name__ for x in out] == ["NodeState", "NodeState"]
     assert out[0].held == (("g", 0.5),) and out[1].held == (("g", 0.7),)
+
+
+def test_tiago_whole_tree_from_three_publishers():
+    """TIAGo's whole tree (48 joints) as a mobile manipulator publishes it: the base's wheels
+    (continuous, positions only, wrapped), the torso and head (with velocities) and the arm with
+    its hand (positions only, 1 ms later). One answer per state, and the total within 3 % of the
+    exact split (median, after the first 5)."""
+    tree = _load(description("tiago_description/robots/tiago.urdf"))
+    names = list(tree.joint_names)
+    cont = continuous_joints(tree)
+    assert [nm for nm, c in zip(names, cont) if c] == ["wheel_right_joint", "wheel_left_joint"]
+    wheels = [0, 1]
+    torso_head = [names.index(nm) for nm in ("torso_lift_joint", "head_1_joint", "head_2_joint")]
+    arm_hand = [j for j in range(len(names)) if j not in wheels + torso_head]
+    N = 120
+
+    def state(t_ns):
+        t = (np.asarray(t_ns) - T0) * 1e-9
+        w = 2 * np.pi * 0.3 * (1.0 + 0.01 * np.arange(len(names)))
+        ph = np.linspace(0.0, 3.0, len(names))
+        q = 0.3 + 0.4 * np.sin(w * t[:, None] + ph)
+        qd = 0.4 * w * np.cos(w * t[:, None] + ph)
+        qdd = -0.4 * w * w * np.sin(w * t[:, None] + ph)
+        q[:, wheels] = 3.0 + np.array([6.0, -6.0]) * t[:, None]
+        qd[:, wheels], qdd[:, wheels] = [6.0, -6.0], 0.0
+        return q, qd, qdd
+
+    t = T0 + np.arange(N, dtype=np.int64) * PERIOD
+    q, qd, _ = state(t)
+    qa, qda, qdda = state(t + MS)                    # the arm's part: 1 ms later, its own time
+    msgs = []
+    for k in range(N):
+        wrapped = (q[k, wheels] + np.pi) % (2 * np.pi) - np.pi
+        msgs.append((int(t[k]), view([names[j] for j in wheels], wrapped)))
+        msgs.append((int(t[k]), view([names[j] for j in torso_head], q[k, torso_head], qd[k, torso_head])))
+        msgs.append((int(t[k]) + MS, view([names[j] for j in arm_hand], qa[k, arm_hand])))
+    got = _run_node_steps(tree, msgs)
+    assert [g[0] for g in got] == (t[1:] + MS).tolist()               # all but the first positions-only
+    k = np.arange(1, N)
+    qx, qdx, qddx = state(t[k] + MS)                                  # exact at the answers' stamps
+    Q = np.array([g[1] for g in got])
+    lag = np.abs(np.angle(np.exp(1j * (Q[:, wheels] - qx[:, wheels]))))      # published 1 ms before
+    assert np.allclose(lag, 6.0 * 1e-3, atol=1e-9)
+    QD = np.array([g[2] for g in got])
+    assert np.allclose(QD[2:, wheels], [6.0, -6.0], atol=1e-6)        # unwrapped across ±π
+    exact = split_torques(tree, qx, qdx, qddx).total
+    ours = split_torques(tree, Q, QD, np.array([g[3] for g in got])).total
+    err = np.linalg.norm(ours - exact, axis=1) / np.linalg.norm(exact, axis=1)
+    assert np.median(err[5:]) < 0.03, np.median(err[5:])
