@@ -38,7 +38,14 @@ import numpy as np
 from ledyn_ros.dynamics import OneState, load_model, split_torques
 from ledyn_ros.pipeline.assembly import FIRST, JointStateAssembler, VelocityEstimator, continuous_joints
 from ledyn_ros.pipeline.reasons import Rejected
-from ledyn_ros.ros.conversions import AccelerationEstimator, JointMatcher, joint_state_lists
+try:                                # the node's step before this one, where issue 26 moves it
+    from ledyn_ros.pipeline.acceleration import AccelerationEstimator
+    from ledyn_ros.pipeline.joints import JointMatcher, state_lists
+
+    def joint_state_lists(msg, matcher):
+        return state_lists(msg.name, msg.position, msg.velocity, matcher)
+except ImportError:                 # until then: where it is on main
+    from ledyn_ros.ros.conversions import AccelerationEstimator, JointMatcher, joint_state_lists
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from peers import robot_text  # noqa: E402
