@@ -29,10 +29,11 @@ Assembly (:class:`JointStateAssembler`), the rules:
   as a repeated full message is by the node's order check; nothing of it is taken.
 * The parts of a state -- every message from the first after an answer to the one that completes
   it -- must lie within ``max_skew``. A part that arrives more than ``max_skew`` after (or before:
-  a clock that went back) the first of the pending state gives that state up: refused as
-  stale_joint, naming the joints not updated in time. Updates still within ``max_skew`` of the new
-  part stay pending; the new part starts the next state. So a joint that goes stale means no
-  answer, one stale_joint per state given up, never an answer built on an old position.
+  a clock that went back) the first of the pending state gives that state up: ``add`` raises
+  Rejected(stale_joint), naming the joints not updated in time, to be counted once for that state;
+  the part itself is taken, and with the updates still within ``max_skew`` of it starts the next
+  state. So a joint that goes stale means no answer, one stale_joint per state given up, never an
+  answer built on an old position.
 * Joints the model does not have are ignored; a message with no model joint gives None. Only
   while some model joint has never been named by any message, a message that names joints the
   model does not have (and no held joint) is refused as before, unknown_joint with the same detail:
@@ -65,7 +66,8 @@ the same sequence without the clock-reset detection of the order check)::
     if state.stale: refuse(state.stale)                           # counted; this state is answered
     if arm.held: arm.dynamics.hold(state.held)                    # not arm.held.pairs(names)
     reset = order.check(state.t_ns, allow_repeat=False)           # (after check_future)
-    qd, how, vpend = vel.estimate(state.t_ns, state.q, state.qd, restart=reset)
+    qd, how, vpend = vel.estimate(state.t_ns, state.q, state.qd, restart=reset)   # or, cheaper when
+    # state.velocity_given: state.qd, GIVEN, None (then vel.reset() once, at the first such state)
     if how == FIRST:                                              # taken, not answered
         vel.commit(vpend); order.accept(state.t_ns); return None
     qdd, estimated, apend = accel.estimate(state.t_ns, qd, restart=reset)
