@@ -509,14 +509,17 @@ class Refusal(NamedTuple):
 
 
 def offline_states(messages: Iterable, joint_names, held_names=(), max_skew_s: float = DEFAULT_MAX_SKEW_S,
-                   cutoff_hz: float = 0.0, max_dt: float = 0.0, continuous=()) -> Iterator:
+                   cutoff_hz: float = 0.0, max_dt: float = 0.5, continuous=()) -> Iterator:
     """What the node answers for ``messages``, (t_ns, names, position, velocity) values in arrival
     order (a bag's file order): :class:`NodeState` per answered state and :class:`Refusal` per
     refused message, in order. The same steps as the node: the assembler, the order check (an
     answered stamp must be after the last one: stamp_repeated / stamp_backwards, no clock-reset
     detection offline), then q̇ from positions where not given (``VelocityEstimator``, a state with
     ``FIRST`` is not answered: no item). q̈ is not computed here: the node's causal estimate of it
-    (``AccelerationEstimator``, the analysis's ``backward``) or an offline one goes on from q̇."""
+    (``AccelerationEstimator``, the analysis's ``backward``) or an offline one goes on from q̇.
+    The defaults are the node's (``joint_states_max_skew``, ``acceleration_cutoff_hz``,
+    ``acceleration_max_dt``); ``continuous``: :func:`continuous_joints` of the model, as the node
+    takes it (default: none unwrapped)."""
     asm = JointStateAssembler(joint_names, held_names, max_skew_s)
     vel = VelocityEstimator(asm.n, cutoff_hz, max_dt, continuous)
     last = None
