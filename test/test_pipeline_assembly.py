@@ -538,10 +538,21 @@ def test_offline_order_check_and_positions_only_first_state():
     assert abs(out[3].qd[0] - 2.0) < 1e-9
 
 
-def test_the_default_skew_bound():
+def test_the_skew_bound_default_and_set_at_run_time():
     assert DEFAULT_MAX_SKEW_S == 0.005 and JointStateAssembler(["a"]).max_skew_s == 0.005
-    with pytest.raises(ValueError):
-        JointStateAssembler(["a"], max_skew_s=-1.0)
+    for bad in (-1.0, math.nan, math.inf):
+        with pytest.raises(ValueError):
+            JointStateAssembler(["a"], max_skew_s=bad)
+    asm = JointStateAssembler(["a", "b"])
+    a, b = view(["a"], [0.0]), view(["b"], [0.0])
+    assert asm.add(T0, a.name, a.position) is None
+    assert asm.add(T0 + 4 * MS, b.name, b.position).t_ns == T0 + 4 * MS
+    asm.max_skew_s = 0.0                              # parts must now carry one stamp
+    assert asm.add(T0 + 10 * MS, a.name, a.position) is None
+    with pytest.raises(Rejected) as info:
+        asm.add(T0 + 11 * MS, b.name, b.position)
+    assert info.value.reason == Reason.STALE_JOINT and "(0 ms)" in info.value.detail
+    assert asm.add(T0 + 11 * MS, a.name, a.position).t_ns == T0 + 11 * MS
 
 
 def test_assembly_imports_nothing_of_ros():
