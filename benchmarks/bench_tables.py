@@ -37,7 +37,8 @@ def generate(bag_dir: Path, minutes: float) -> Path:
     from ledyn_ros.bags.stamps import NS_PER_S
     from ledyn_ros.dynamics import load_model, split_torques
     from ledyn_ros.ros.recording import BagRecorder
-    from ledyn_ros.ros.synthetic_run import record_split_run
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))   # test support, not the package's
+    from synthetic_run import record_split_run
 
     model = load_model("puma560")
     rec = BagRecorder(str(bag_dir), prefix=f"bench_{minutes:g}min", chunk_size=1024 * 1024)

@@ -104,7 +104,7 @@ def test_the_audit_hook_sees_a_connection_elsewhere():
 def recorded_run(folder: Path, n: int = 1200) -> Path:
     """A run as the node records it (split outputs, several chunks), load 0 then 1 kg."""
     from ledyn_ros.ros.recording import BagRecorder
-    from ledyn_ros.ros.synthetic_run import record_split_run
+    from synthetic_run import record_split_run
     rng = np.random.default_rng(11)
     rec = BagRecorder(str(folder), prefix="run", chunk_size=8192)
     rec.add_metadata("ledyn_ros", {"model": "puma560", "payload_model": "paper",

@@ -16,7 +16,7 @@ from sensor_msgs.msg import JointState
 from ledyn_ros.dynamics import load_model, split_torques
 from ledyn_ros.ros import replay
 from ledyn_ros.ros.recording import BagRecorder
-from ledyn_ros.ros.synthetic_run import record_split_run
+from synthetic_run import record_split_run
 
 
 def make_bag(tmp_path, n=60):

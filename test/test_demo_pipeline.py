@@ -128,7 +128,7 @@ def test_demo_small_end_to_end(tmp_path):
     assert figs and all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in figs)
 
     # the node's .rrd: one row per operating point on every torque series, values = the bag's
-    from ledyn_ros.viz import read_scalars
+    from rerun_support import read_scalars
     [rrd] = [Path(p) for p in info["rrd"]]
     data = read_scalars(rrd)
     assert len(data["/torque/joint_3/total"][0]) == n_points

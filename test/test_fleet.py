@@ -60,7 +60,7 @@ def node_bag(root: Path) -> Path:
     -> 2 kg early on (so late ranges find the payload in effect far before their warm-up), small
     chunks; the middle chunk damaged."""
     from ledyn_ros.ros.recording import BagRecorder
-    from ledyn_ros.ros.synthetic_run import record_split_run
+    from synthetic_run import record_split_run
     rec = BagRecorder(str(root), prefix="node", chunk_size=64 * 1024)
     rec.add_metadata("ledyn_ros", {"model": "puma560", "payload_model": "paper",
                                    "state_source": "joint_states", "joint_names": ",".join(MODEL.joint_names)})

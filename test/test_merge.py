@@ -30,7 +30,7 @@ from ledyn_ros.bags.sources import open_bag
 from ledyn_ros.bags.topics import PAYLOAD
 from ledyn_ros.dynamics import load_model, split_torques
 from ledyn_ros.ros.recording import BagRecorder
-from ledyn_ros.ros.synthetic_run import record_split_run
+from synthetic_run import record_split_run
 
 PUMA = load_model("puma560")
 SEEDS = range(6)

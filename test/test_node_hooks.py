@@ -101,7 +101,7 @@ def test_record_and_rerun_save(ros, tmp_path, rng):
             assert message.publish_time in totals          # publish time = the state's stamp
             assert wall_start <= message.log_time <= time.time_ns()   # log time = when it was published
 
-    from ledyn_ros.viz.rerun_sink import read_scalars
+    from rerun_support import read_scalars
     series = read_scalars(rrd)
     stamps_j1, totals_j1 = series[f"/torque/{NAMES[0]}/total"]
     for t, q, qd in sent:
@@ -193,7 +193,7 @@ def test_a_lost_viewer_shows_in_diagnostics_and_a_new_one_is_streamed_to(ros, tm
         first.stop()
         if second is not None:
             second.stop()
-    from ledyn_ros.viz.rerun_sink import read_entities, read_scalars
+    from rerun_support import read_entities, read_scalars
     t = read_scalars(second.path)[f"/torque/{NAMES[0]}/total"][0]
     assert set(after) & set(t), (after, t)
     ents = read_entities(second.path)

@@ -35,7 +35,7 @@ from ledyn_ros.analysis import cli, parquet
 from test_bag_locations import aws_env, loopback_only  # noqa: F401 - fixtures: dummy AWS keys; loopback only
 from ledyn_ros.dynamics import coriolis_error_pct, load_model, split_torques
 from ledyn_ros.ros.recording import BagRecorder
-from ledyn_ros.ros.synthetic_run import record_split_run
+from synthetic_run import record_split_run
 
 MODEL = load_model("puma560")
 NAMES = list(MODEL.joint_names)

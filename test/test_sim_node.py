@@ -236,7 +236,7 @@ def test_bad_startup_parameter_exits_naming_it(args, word):
 
 
 def test_rerun_save_records_the_sim(tmp_path):
-    from ledyn_ros.viz.rerun_sink import read_scalars
+    from rerun_support import read_scalars
     if not rclpy.ok():
         rclpy.init()
     rrd = tmp_path / "sim.rrd"

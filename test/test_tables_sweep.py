@@ -11,7 +11,7 @@ from ledyn_ros.analysis import bag_tables, cli, paper
 from ledyn_ros.bags.reader import BagError, BagStream, resolve_mcap
 from ledyn_ros.dynamics import coriolis_error_pct, load_model, split_torques
 from ledyn_ros.ros.recording import BagRecorder
-from ledyn_ros.ros.synthetic_run import record_split_run
+from synthetic_run import record_split_run
 
 REPEATS = 3
 
@@ -256,6 +256,6 @@ def test_cli_csv_on_the_terminal_and_an_rrd(sweeps, tmp_path, capsys):
     rows = list(csv.DictReader(io.StringIO("\n".join(body))))
     assert len(rows) == 18 and {r["arm"] for r in rows} == {"stanford"}
     assert rrd.is_file() and rrd.stat().st_size > 1000
-    from ledyn_ros.viz.rerun_sink import read_scalars
+    from rerun_support import read_scalars
     scalars = read_scalars(rrd)
     assert any("coriolis" in k for k in scalars)

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from ledyn_ros.dynamics import link_transforms, load_model, split_torques
-from ledyn_ros.viz import RerunSink, RerunSinkError, has_blueprint, parse_target, read_entities, read_scalars
+from ledyn_ros.viz import RerunSink, RerunSinkError, parse_target
 from ledyn_ros.viz import rerun_sink
-from rerun_support import SavingViewer, real_viewer, wait_rows
+from rerun_support import SavingViewer, has_blueprint, read_entities, read_scalars, real_viewer, wait_rows
 
 pytestmark = pytest.mark.timeout(120)   # a sink that hangs (spawn, connect) fails here
 
@@ -376,17 +376,35 @@ def test_joint_names_with_path_characters_are_escaped(tmp_path):
     assert sorted(keys) == ["/torque/arm\\/shoulder/total", "/torque/elbow\\ joint/total"]
 
 
-def test_telemetry_is_switched_off_before_rerun_loads():
-    env = dict(os.environ, FORCE_RERUN_ANALYTICS="1", TELEMETRY_ENABLED="true",
-               RERUN_TELEMETRY_ENDPOINT="http://203.0.113.1:4317")
-    code = ("import os, sys\n"
+def test_importing_the_sink_leaves_the_process_environment_as_it_was(tmp_path):
+    """No process-wide side effect: the environment after importing rerun (through the sink) and
+    making a sink is the one before, a user's own settings included."""
+    env = {k: v for k, v in os.environ.items() if k != "CI"}
+    env.update(FORCE_RERUN_ANALYTICS="1", TELEMETRY_ENABLED="true")
+    code = ("import json, os, sys\n"
+            "before = dict(os.environ)\n"
             "from ledyn_ros.viz import rerun_sink\n"
             "assert 'rerun' in sys.modules\n"
-            "print(os.environ.get('FORCE_RERUN_ANALYTICS'), os.environ['TELEMETRY_ENABLED'], os.environ['CI'],"
-            " os.environ.get('RERUN_TELEMETRY_ENDPOINT'))\n")
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60)
+            "rerun_sink.RerunSink('save:' + sys.argv[1], ['a']).close()\n"
+            "print(json.dumps(dict(os.environ) == before))\n")
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "env.rrd")], env=env, capture_output=True,
+                         text=True, timeout=60)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["None", "false", "1", "None"]
+    assert out.stdout.split() == ["true"]
+
+
+def test_a_viewer_process_gets_the_switches_in_its_own_environment(monkeypatch):
+    monkeypatch.setenv("FORCE_RERUN_ANALYTICS", "1")
+    monkeypatch.setenv("TELEMETRY_ENABLED", "true")
+    monkeypatch.setenv("OTEL_EXPORTER_OTLP_ENDPOINT", "http://203.0.113.1:4317")
+    monkeypatch.delenv("CI", raising=False)
+    before = dict(os.environ)
+    env = rerun_sink.viewer_env()
+    assert env["CI"] == "1" and env["TELEMETRY_ENABLED"] == "false" and env["RERUN_APP_ONLY"] == "true"
+    assert "FORCE_RERUN_ANALYTICS" not in env and "OTEL_EXPORTER_OTLP_ENDPOINT" not in env
+    assert env["PATH"] == os.environ["PATH"]                   # otherwise this process's environment
+    assert dict(os.environ) == before                          # which itself is left alone
+    assert rerun_sink.viewer_env({"A": "1", "FORCE_RERUN_ANALYTICS": "1"}) == {"A": "1", **rerun_sink.VIEWER_ENV}
 
 
 def test_rerun_is_imported_only_by_the_viz_package():
@@ -470,7 +488,7 @@ def test_samples_are_sent_in_the_background_while_logging(tmp_path):
 
 
 def test_blueprint_lays_out_one_plot_per_joint(tmp_path, puma):
-    from ledyn_ros.viz import blueprint_views
+    from rerun_support import blueprint_views
     path = tmp_path / "bp.rrd"
     with RerunSink(f"save:{path}", puma.joint_names, model=puma) as sink:
         sink.log_split(T0, split_torques(puma, *[np.full(6, 0.4)] * 3))
@@ -488,7 +506,7 @@ def test_blueprint_lays_out_one_plot_per_joint(tmp_path, puma):
 
 
 def test_units_follow_the_joint_type_and_the_sim_effort_has_its_own_plot(tmp_path):
-    from ledyn_ros.viz import blueprint_views
+    from rerun_support import blueprint_views
     m = load_model("stanford")                     # joint 3 is prismatic: N, m, m/s
     path = tmp_path / "units.rrd"
     with RerunSink(f"save:{path}", m.joint_names, model=m) as sink:
@@ -527,7 +545,7 @@ def test_error_plots_have_a_fixed_range_and_live_plots_a_window(tmp_path, puma):
 
 
 def test_a_joint_state_only_sink_gets_no_torque_tabs_once_it_logs(tmp_path):
-    from ledyn_ros.viz import blueprint_views
+    from rerun_support import blueprint_views
     m = load_model("planar2")
     path = tmp_path / "sim.rrd"
     with RerunSink(f"save:{path}", m.joint_names) as sink:
@@ -570,15 +588,22 @@ def test_spawn_starts_the_viewer_executable_and_streams_to_it(tmp_path, monkeypa
     real = real_viewer()
     out, argv = tmp_path / "spawned.rrd", tmp_path / "argv"
     shim = tmp_path / "rerun"
-    shim.write_text(f'#!/bin/sh\necho "$$ $*" >> {argv}\nexec {real} "$@" --save {out}\n')
+    envfile = tmp_path / "env"
+    shim.write_text(f'#!/bin/sh\necho "$$ $*" >> {argv}\nenv > {envfile}\nexec {real} "$@" --save {out}\n')
     shim.chmod(0o755)
     port = _free_port()
     monkeypatch.setattr(rerun_sink, "display_problem", lambda environ=None: None)  # no window here
     monkeypatch.setattr(rerun_sink, "viewer_executable", lambda: str(shim))
     monkeypatch.setattr(rerun_sink, "SPAWN_PORT", port)
+    monkeypatch.setenv("FORCE_RERUN_ANALYTICS", "1")           # a user's override: not for our viewer
+    monkeypatch.delenv("CI", raising=False)
     m = load_model("planar2")
     s = split_torques(m, [0.1, 0.2], [1.0, 1.0], [1.0, 1.0])
     sink = RerunSink("spawn", m.joint_names, recording_name="spawned")
+    child_env = dict(line.split("=", 1) for line in envfile.read_text().splitlines() if "=" in line)
+    assert child_env.get("CI") == "1" and child_env.get("TELEMETRY_ENABLED") == "false", child_env
+    assert "FORCE_RERUN_ANALYTICS" not in child_env
+    assert os.environ["FORCE_RERUN_ANALYTICS"] == "1" and "CI" not in os.environ     # ours unchanged
     viewer = None
     try:
         lines = [ln.split(" ", 1) for ln in argv.read_text().splitlines()]

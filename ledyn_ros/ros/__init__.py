@@ -8,6 +8,6 @@ parts of ledyn_ros that import rclpy or message types).
 - ``runtime``: start-up errors, SIGINT/SIGTERM handling and executors shared by the executables.
 - ``recording``: ``BagRecorder``, ROS 2 MCAP bags written with the ``mcap`` library (the format
   is ``ledyn_ros.bags``); ``recorder_node`` (``recorder``) records named topics; ``replay`` plays a
-  bag's inputs back; ``synthetic_run``: a computed run recorded as the node would (tests, benchmarks).
+  bag's inputs back (a computed run recorded as the node would is test support: test/synthetic_run.py).
 - ``sim_arm_node`` (``sim_arm``), ``trajectory_publisher``: the MuJoCo arm and its reference.
 """

@@ -8,10 +8,21 @@ parameters), so a run against the node is a test of the node by an independent l
     arm = SimArm(sm, kp=100.0, kd=20.0)
 
 ``trajectory`` holds the smooth reference trajectories (pure numpy) the trajectory publisher sends.
+MuJoCo is the ``sim`` extra (``pip install .[sim]``): the names below load it on first use, so
+``ledyn_ros.sim.trajectory`` (the trajectory publisher's, pure numpy) imports without it.
 """
-from .mjmodel import (INTEGRATORS, SimModel, build_sim_model, mujoco_urdf, payload_from_values)
-from .arm import SimArm, CommandRejected
-from .trajectory import SinusoidTrajectory, default_home
+from __future__ import annotations
 
-__all__ = ["INTEGRATORS", "SimModel", "build_sim_model", "mujoco_urdf", "payload_from_values",
-           "SimArm", "CommandRejected", "SinusoidTrajectory", "default_home"]
+import importlib
+
+_WHERE = {"INTEGRATORS": "mjmodel", "SimModel": "mjmodel", "build_sim_model": "mjmodel", "mujoco_urdf": "mjmodel",
+          "payload_from_values": "mjmodel", "SimArm": "arm", "CommandRejected": "arm",
+          "SinusoidTrajectory": "trajectory", "default_home": "trajectory"}
+
+__all__ = list(_WHERE)
+
+
+def __getattr__(name):
+    if name in _WHERE:
+        return getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

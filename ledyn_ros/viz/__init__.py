@@ -1,12 +1,11 @@
-"""Live plots: the only package that imports rerun (rerun-sdk 0.41, pinned).
+"""Live plots: the only package that imports rerun (rerun-sdk 0.41, pinned; the ``viz`` extra).
 
 ``from ledyn_ros.viz import RerunSink`` loads rerun on first use, so importing this package alone
 stays cheap for a node that runs without plots.
 """
 from __future__ import annotations
 
-_EXPORTS = ("RerunSink", "RerunSinkError", "parse_target", "connect_url", "make_blueprint", "read_scalars",
-            "read_entities", "has_blueprint", "blueprint_views")
+_EXPORTS = ("RerunSink", "RerunSinkError", "parse_target", "connect_url", "make_blueprint", "viewer_env")
 
 __all__ = list(_EXPORTS)
 

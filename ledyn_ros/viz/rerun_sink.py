@@ -32,7 +32,9 @@ import collections
 import ipaddress
 import os
 import re
+import shutil
 import socket
+import subprocess
 import sys
 import threading
 import time
@@ -44,22 +46,27 @@ import numpy as np
 
 from ..dynamics.errors import LedynError
 
-# No usage data leaves this machine. rerun-sdk 0.41: OpenTelemetry export runs only with
-# TELEMETRY_ENABLED=true, and the native analytics (re_analytics) switch off when CI is set unless
-# FORCE_RERUN_ANALYTICS is; a spawned viewer inherits this environment. Set before rerun loads.
-NO_TELEMETRY_ENV = {"TELEMETRY_ENABLED": "false", "CI": "1"}
-SCRUBBED_ENV = ("FORCE_RERUN_ANALYTICS", "RERUN_TELEMETRY_ENDPOINT", "OTEL_EXPORTER_OTLP_ENDPOINT")
+# Usage data. Importing this module changes nothing in the process environment. rerun-sdk 0.41 sends
+# nothing from this process by default: its OpenTelemetry export runs only when TELEMETRY_ENABLED=true
+# and an OTLP endpoint are set (rerun/_tracing.py), which is the user's to decide for their process.
+# The viewer (the rerun_cli binary) records usage analytics unless the user opted out with Rerun's
+# documented switch, `rerun analytics disable` (a per-user config file), or it runs with CI set
+# (re_analytics; FORCE_RERUN_ANALYTICS overrides that). A viewer this package starts (spawn_viewer,
+# the screenshots) gets viewer_env(): those switches in the child's environment only.
+VIEWER_ENV = {"TELEMETRY_ENABLED": "false", "CI": "1", "RERUN_APP_ONLY": "true"}
+VIEWER_ENV_UNSET = ("FORCE_RERUN_ANALYTICS", "RERUN_TELEMETRY_ENDPOINT", "OTEL_EXPORTER_OTLP_ENDPOINT",
+                    "OTEL_EXPORTER_OTLP_TRACES_ENDPOINT")
 
 
-def disable_telemetry(environ=os.environ) -> None:
-    """Switch off every kind of Rerun usage reporting in ``environ`` (idempotent)."""
-    for key in SCRUBBED_ENV:
-        environ.pop(key, None)
-    environ.update(NO_TELEMETRY_ENV)
+def viewer_env(environ=None) -> dict[str, str]:
+    """A copy of ``environ`` (default: this process's) for a Rerun viewer process this package
+    starts, with its usage reporting switched off. ``os.environ`` itself is never changed."""
+    env = {k: v for k, v in (os.environ if environ is None else environ).items() if k not in VIEWER_ENV_UNSET}
+    env.update(VIEWER_ENV)
+    return env
 
 
-disable_telemetry()
-import rerun as rr  # noqa: E402  (after the environment is made safe)
+import rerun as rr  # noqa: E402
 import rerun.blueprint as rrb  # noqa: E402
 
 RERUN_VERSION = "0.41.0"
@@ -236,6 +243,15 @@ def viewer_executable() -> str | None:
         return None
     exe = Path(rerun_cli.__file__).with_name("rerun")
     return str(exe) if exe.is_file() and os.access(exe, os.X_OK) else None
+
+
+def spawn_viewer(port: int, executable: str) -> subprocess.Popen:
+    """Start the Rerun viewer ``executable`` serving gRPC on 127.0.0.1:``port`` in a session of its own
+    (it outlives this process, as a viewer opened by hand would), its environment ``viewer_env()``."""
+    cmd = [executable, f"--port={port}", "--bind=127.0.0.1", "--memory-limit=75%",
+           "--server-memory-limit=1GiB", "--expect-data-soon", "--hide-welcome-screen"]
+    return subprocess.Popen(cmd, env=viewer_env(), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            start_new_session=True)
 
 
 def _entity_part(name: str) -> str:
@@ -503,6 +519,7 @@ class RerunSink:
         self._split_seen = False
         self._blueprint_split = True
         self.path = Path(self.where) if self.kind == "save" else None
+        self.viewer: subprocess.Popen | None = None     # the viewer process of a "spawn" sink
         self.url = self.where if self.kind == "connect" else (
             f"rerun+http://127.0.0.1:{SPAWN_PORT}/proxy" if self.kind == "spawn" else None)
 
@@ -557,19 +574,21 @@ class RerunSink:
                 raise RerunSinkError(f"'spawn' needs a display: {problem}. Use 'save:<path.rrd>' and "
                                      "open the file later, or 'connect' to a viewer started elsewhere.",
                                      field="target")
-            exe = viewer_executable()
+            exe = viewer_executable() or shutil.which("rerun")
             self.url = f"rerun+http://127.0.0.1:{SPAWN_PORT}/proxy"
+            if exe is None:
+                raise RerunSinkError("no Rerun viewer executable (rerun-sdk's rerun_cli/rerun, or rerun on "
+                                     "PATH); use 'save:<path.rrd>'", field="target")
             try:
-                # with this recording: rerun's own default (the global recording) is disabled here
-                rr.spawn(port=SPAWN_PORT, connect=False, executable_path=exe, hide_welcome_screen=True,
-                         recording=self.rec)
-            except (RuntimeError, OSError) as e:
-                raise RerunSinkError(f"cannot spawn the viewer {exe or 'rerun'}: {e}", field="target") from None
+                self.viewer = spawn_viewer(SPAWN_PORT, exe)
+            except OSError as e:
+                raise RerunSinkError(f"cannot spawn the viewer {exe}: {e}", field="target") from None
             deadline = time.monotonic() + 10.0
             while _listening(self.url, 0.5) is not None:
-                if time.monotonic() > deadline:
-                    raise RerunSinkError(f"the spawned viewer ({exe or 'rerun'}) does not listen at "
-                                         f"{self.url} (it could not open a window?); use "
+                code = self.viewer.poll()
+                if code is not None or time.monotonic() > deadline:
+                    why = f"exited with status {code}" if code is not None else f"does not listen at {self.url}"
+                    raise RerunSinkError(f"the spawned viewer ({exe}) {why} (it could not open a window?); use "
                                          "'save:<path.rrd>'", field="target")
                 time.sleep(0.1)
             self.rec.connect_grpc(self.url, default_blueprint=blueprint)
@@ -907,76 +926,5 @@ class RerunSink:
         self.close()
 
 
-# ----------------------------------------------------------------------------------- reading back
-
-def read_scalars(path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Every temporal scalar series in an .rrd: {entity path: (stamps_ns int64, values float)},
-    sorted by stamp. For tests and for checking a demo's recording."""
-    import pyarrow as pa
-    import pyarrow.compute as pc
-
-    out: dict[str, tuple[list, list]] = {}
-    reader = rr.chunk.RrdReader(str(path))
-    for chunk in reader.stream():
-        if chunk.is_static or TIMELINE not in chunk.timeline_names:
-            continue
-        batch = chunk.to_record_batch()
-        if "Scalars:scalars" not in batch.schema.names:
-            continue
-        t = batch.column(TIMELINE).cast(pa.int64()).to_numpy(zero_copy_only=False)
-        col = batch.column("Scalars:scalars")
-        vals = pc.list_flatten(col).to_numpy(zero_copy_only=False).astype(float)
-        if len(vals) != len(t):    # one scalar per row is what this sink writes
-            raise RerunSinkError(f"{chunk.entity_path}: {len(vals)} scalars for {len(t)} rows")
-        ts, vs = out.setdefault(chunk.entity_path, ([], []))
-        ts.append(t)
-        vs.append(vals)
-    result = {}
-    for ent, (ts, vs) in out.items():
-        t, v = np.concatenate(ts), np.concatenate(vs)
-        order = np.argsort(t, kind="stable")
-        result[ent] = (t[order], v[order])
-    return result
-
-
-def read_entities(path) -> dict[str, dict]:
-    """{entity path: {"static": bool, "rows": int, "components": set}} of an .rrd's recording."""
-    out: dict[str, dict] = {}
-    for chunk in rr.chunk.RrdReader(str(path)).stream():
-        e = out.setdefault(chunk.entity_path, {"static": False, "rows": 0, "components": set()})
-        e["static"] |= chunk.is_static
-        if not chunk.is_static:
-            e["rows"] += chunk.num_rows
-        e["components"] |= {n for n in chunk.to_record_batch().schema.names
-                            if ":" in n and not n.startswith("rerun.")}
-    return out
-
-
-def has_blueprint(path) -> bool:
-    """True when the .rrd carries a blueprint for its application."""
-    return bool(rr.chunk.RrdReader(str(path)).blueprints())
-
-
-def blueprint_views(path) -> set[tuple[str, str, str]]:
-    """{(view class, origin, name)} of every view in the .rrd's blueprints (the sink sends its
-    blueprint as the default and again when a joint-state prefix appears)."""
-    reader = rr.chunk.RrdReader(str(path))
-    views: dict[str, dict] = {}
-    for store in reader.blueprints():
-        for chunk in reader.stream(store=store):
-            if not chunk.entity_path.startswith("/view/"):
-                continue
-            batch = chunk.to_record_batch()
-            v = views.setdefault(f"{store.recording_id}{chunk.entity_path}", {})
-            for key, col in (("class", "ViewBlueprint:class_identifier"),
-                             ("origin", "ViewBlueprint:space_origin"), ("name", "ViewBlueprint:display_name")):
-                if col in batch.schema.names:
-                    vals = [x for x in batch.column(col).to_pylist() if x]
-                    if vals:
-                        v[key] = vals[-1][0] if isinstance(vals[-1], list) else vals[-1]
-    return {(v["class"], v.get("origin", ""), v.get("name", "")) for v in views.values() if v.get("class")}
-
-
 __all__ = ["RerunSink", "RerunSinkError", "parse_target", "connect_url", "make_blueprint", "blueprint_tab_names",
-           "read_scalars", "read_entities", "has_blueprint", "blueprint_views", "disable_telemetry",
-           "viewer_executable", "PARTS", "TIMELINE", "DEFAULT_URL", "TOLERANCE_PCT"]
+           "viewer_env", "spawn_viewer", "viewer_executable", "PARTS", "TIMELINE", "DEFAULT_URL", "TOLERANCE_PCT"]

@@ -30,7 +30,7 @@ import numpy as np
 from ..dynamics import load_model, split_torques
 from ..dynamics.metric import coriolis_error_pct
 from ..sim.trajectory import SinusoidTrajectory
-from .rerun_sink import RerunSink, viewer_executable
+from .rerun_sink import RerunSink, viewer_env, viewer_executable
 
 ROOT = Path(__file__).resolve().parents[2]
 NETNS_RUN = ROOT / "scripts" / "netns-run"
@@ -95,7 +95,7 @@ def slug(name: str) -> str:
 def screenshot(rrd: Path, blueprint: Path, png: Path, size: str) -> None:
     cmd = ["xvfb-run", "-a", "-s", "-screen 0 2000x1400x24", viewer_executable(), str(rrd), str(blueprint),
            "--window-size", size, "--screenshot-to", str(png)]
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=SCREENSHOT_TIMEOUT_S)
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=SCREENSHOT_TIMEOUT_S, env=viewer_env())
     if out.returncode != 0 or not png.is_file():
         raise RuntimeError(f"{' '.join(cmd)} failed ({out.returncode}):\n{out.stderr[-3000:]}")
 

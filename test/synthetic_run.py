@@ -4,14 +4,15 @@
     record_split_run(rec, model.joint_names, stamps_ns, q, qd, qdd, split_torques(model, q, qd, qdd))
     rec.close()
 
-For tests and benchmarks that need a bag of the node's topics (``ledyn_ros.bags.topics``) with
-known contents; the product's own writer is ``recording.BagRecorder``.
+Test support (tests import it as ``synthetic_run``; benchmarks put test/ on sys.path): a bag of the
+node's topics (``ledyn_ros.bags.topics``) with known contents, written through the product's own
+writer, ``ledyn_ros.ros.recording.BagRecorder``.
 """
 from __future__ import annotations
 
-from ..bags import topics
-from ..dynamics.metric import coriolis_error_pct
-from .recording import BagRecorder
+from ledyn_ros.bags import topics
+from ledyn_ros.dynamics.metric import coriolis_error_pct
+from ledyn_ros.ros.recording import BagRecorder
 
 
 def record_split_run(rec: BagRecorder, joint_names, stamps_ns, q, qd, qdd, split, loads=None,
@@ -33,8 +34,8 @@ def record_split_run(rec: BagRecorder, joint_names, stamps_ns, q, qd, qdd, split
     from std_msgs.msg import Float64MultiArray
     from trajectory_msgs.msg import JointTrajectory
 
-    from . import qos as node_qos
-    from .conversions import payload_msg, reference_msg, state_msg, time_msg
+    from ledyn_ros.ros import qos as node_qos
+    from ledyn_ros.ros.conversions import payload_msg, reference_msg, state_msg, time_msg
     names = list(joint_names)
     perm = list(range(len(names))) if state_order is None else [int(k) for k in state_order]
     in_names = [names[k] for k in perm]
