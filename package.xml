@@ -22,13 +22,9 @@
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
 
-  <!-- Python: setup.py RUNTIME_DEPENDENCIES (the same list, with these rosdep keys; -pip keys install
-       from PyPI). rosdep has no key for mcap, pyarrow, rerun-sdk and zstandard: they come with
-       `pip install` of this package (install_requires) or requirements.lock. -->
+  <!-- Python: setup.py INSTALL_REQUIRES, with these rosdep keys (-pip keys install from PyPI). rosdep
+       has no key for mcap and zstandard: they come with `pip install` of this package. -->
   <exec_depend>python3-lxml</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>python3-mujoco-pip</exec_depend>
-  <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-psutil</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
@@ -36,7 +32,17 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-yourdfpy-pip</exec_depend>
 
+  <!-- Optional, setup.py EXTRAS (pip install .[jit,viz,sim,figures,fleet,identify]), not declared here
+       so that rosdep installs the node without them; their rosdep keys, for a ROS install that wants
+       them: jit python3-numba, sim python3-mujoco-pip, figures python3-matplotlib, identify
+       python3-scipy (viz's rerun-sdk, the fleet's dask/distributed/fsspec/s3fs/gcsfs/pyarrow and
+       identify's cvxpy/clarabel: pip only). -->
+
+  <!-- The test extra's keys (the rest of it is pip only: requirements/test.lock). -->
+  <test_depend>python3-colcon-common-extensions</test_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-pytest-cov</test_depend>
+  <test_depend>python3-pytest-timeout</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -11,38 +11,77 @@ PACKAGE = "ledyn_ros"
 # read by path: the package is not importable before it is installed.
 EXECUTABLES = runpy.run_path(str(Path(__file__).resolve().parent / PACKAGE / "executables.py"))["EXECUTABLES"]
 
-# Every third-party Python distribution the package imports at run time (test/test_dependencies.py
-# checks the imports against this table) -> its rosdep key, declared in package.xml as <exec_depend>;
-# None: rosdep has no key for it (pip only: `pip install` of this package, or requirements.lock).
-# The ROS packages (rclpy, the message packages, ament_index_python) are package.xml's alone: they
-# come from a ROS install or, in the venv, from the ros-jazzy-* wheels of requirements.lock.
-RUNTIME_DEPENDENCIES = {
-    "dask": None,                            # ledyn_tables --workers/--scheduler (analysis/fleet.py)
-    "distributed": None,                     # its LocalCluster, Client; the dask scheduler/worker CLI
-    "fsspec": None,                          # bags in object storage (ledyn_ros/bags/locations.py)
-    "lxml": "python3-lxml",                  # URDF parsing
-    "matplotlib": "python3-matplotlib",      # figures
+# Dependencies by use. Every third-party Python distribution a module of ledyn_ros imports, with the
+# rosdep key package.xml declares for it (None: none is declared: rosdep has none, pip only);
+# test/test_dependencies.py checks the imports against these tables, package.xml against their keys,
+# and scripts/locks.py the two locks against both.
+# The ROS packages (rclpy, the message packages, ament_index_python) are package.xml's alone: they come
+# from a ROS install or, in a venv, from the ros-jazzy-* wheels of the locks.
+#
+# INSTALL_REQUIRES: what the node (ros/), the bag format (bags/), the core (dynamics/) and the offline
+# tables (ledyn_tables, ledyn_paper_tables without --figures) need. `pip install .` installs these alone.
+INSTALL_REQUIRES = {
+    "lxml": "python3-lxml",                  # URDF parsing (dynamics/urdf_model.py)
     "mcap": None,                            # bag files
-    "mujoco": "python3-mujoco-pip",          # the sim arm
-    "numba": "python3-numba",                # one-state kernels in machine code (without it: Python)
     "numpy": "python3-numpy",
-    "psutil": "python3-psutil",              # the demo's process supervision
-    "pyarrow": None,                         # reading .rrd recordings back
+    "psutil": "python3-psutil",              # the one process supervisor (experiments/supervisor.py)
     "pyyaml": "python3-yaml",                # models, metadata.yaml
-    "rerun-sdk": None,                       # Rerun plots
     "rosbags": "python3-rosbags-pip",        # bag read-back, message definitions
+    "setuptools": None,                      # ament_python's install (ROS's template); colcon brings it
     "tqdm": "python3-tqdm",                  # progress of ledyn_tables
     "yourdfpy": "python3-yourdfpy-pip",      # URDF models
     "zstandard": None,                       # bag chunk compression
 }
 
-# Distributions no module of the package imports but a library loads by name at run time:
-# distribution -> "library:key" of the registry entry that loads it (test/test_dependencies.py checks
-# that the library's registry names a module of that distribution under that key).
+# The extras: extra -> {distribution: rosdep key}. Each is imported only where EXTRA_CODE says, and only
+# when its feature is asked for; without it everything else works (test/test_dependencies.py runs the
+# core, the node and the tables with every extra made unimportable).
+EXTRAS = {
+    "jit": {"numba": "python3-numba"},                      # one-state kernels in machine code (else Python)
+    "viz": {"rerun-sdk": None},                             # Rerun plots (it requires pyarrow)
+    "sim": {"mujoco": "python3-mujoco-pip"},                # the sim arm, closed_loop
+    "figures": {"matplotlib": "python3-matplotlib"},        # --figures of the tables
+    "fleet": {                                              # many bags: workers, object storage, Parquet
+        "dask": None, "distributed": None,                  # ledyn_tables --workers/--scheduler
+        "fsspec": None,                                     # bags in object storage (bags/locations.py)
+        "s3fs": None, "gcsfs": None,                        # s3:// and gs:// (fsspec loads them by name)
+        "pyarrow": None,                                    # ledyn_tables --parquet
+    },
+    "identify": {"cvxpy": None, "clarabel": None, "scipy": "python3-scipy"},   # ledyn_ros/identify/
+    "test": {                                               # the suite and its independent checks
+        "pytest": "python3-pytest", "pytest-timeout": "python3-pytest-timeout",
+        "pytest-rerunfailures": None, "pytest-repeat": None, "pytest-cov": "python3-pytest-cov",
+        "pin": None, "example-robot-data": None,            # Pinocchio, its robots: a peer library
+        "moto[server]": None, "gcp-storage-emulator": None, # S3 and GCS stand-ins on loopback
+        "duckdb": None,                                     # reads the Parquet tables as a user would
+        "colcon-common-extensions": "python3-colcon-common-extensions",   # test_colcon_install
+        "mcap-ros2-support": None,                          # benchmarks/bench_tables.py: mcap's own decoder
+    },
+}
+
+# Where each extra may be imported (paths under ledyn_ros/, a folder ends in "/"): nowhere else.
+EXTRA_CODE = {
+    "jit": ("dynamics/jit.py",),
+    "viz": ("viz/",),
+    "sim": ("sim/mjmodel.py", "sim/arm.py", "ros/sim_arm_node.py", "experiments/closed_loop.py"),
+    "figures": ("analysis/figures.py", "analysis/paper.py", "analysis/paper_figures.py", "analysis/tracking.py"),
+    "fleet": ("analysis/fleet.py", "analysis/parquet.py", "bags/locations.py"),
+    "identify": ("identify/",),
+    "test": (),
+}
+
+# Distributions no module imports but a library loads by name: distribution -> "library:key" of the
+# registry entry that loads it (test/test_dependencies.py checks the library's registry).
 PLUGIN_DEPENDENCIES = {
     "gcsfs": "fsspec:gs",                    # gs:// bags
     "s3fs": "fsspec:s3",                     # s3:// bags
 }
+
+# The ROS packages of package.xml in a venv (no ROS install): these wheels and what they require.
+ROS_WHEELS = ("ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces")
+
+# What `make demo` installs beside INSTALL_REQUIRES (requirements/runtime.lock is their closure).
+DEMO_EXTRAS = ("jit", "viz", "sim", "figures")
 
 setup(
     name=PACKAGE,
@@ -55,12 +94,12 @@ setup(
         (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml") + glob("config/*.xml"))),
         (f"share/{PACKAGE}/launch", sorted(glob("launch/*.launch.py"))),
     ],
-    install_requires=["setuptools", *RUNTIME_DEPENDENCIES, *PLUGIN_DEPENDENCIES],
+    install_requires=sorted(INSTALL_REQUIRES),
+    extras_require={extra: sorted(table) for extra, table in EXTRAS.items()},
     zip_safe=False,
     maintainer="ledyn_ros developers",
     maintainer_email="ledyn@example.com",
     description="Split inverse dynamics (Lagrange-Euler, Zomaya & Morris 1988) for ROS 2 Jazzy",
     license="Apache-2.0",
-    tests_require=["pytest"],
     entry_points={"console_scripts": [f"{name} = {target}" for name, target in EXECUTABLES.items()]},
 )

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("RERUN_TELEMETRY_ENABLED", "false")   # never phone home
+# Rerun: viewers the tests start get ledyn_ros.viz.rerun_sink.viewer_env() (usage reporting off in
+# their environment only); the suite runs inside scripts/netns-run, where only loopback exists.
 
 
 @pytest.fixture

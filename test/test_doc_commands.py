@@ -30,6 +30,7 @@ import shlex
 import shutil
 import signal
 import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -234,10 +235,13 @@ def scratch(tmp_path_factory):
         if (ROOT / name).is_file():
             (dst / name).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(ROOT / name, dst / name)
-    venv = ROOT / ".venv"
-    if subprocess.run(["make", "-q", "venv"], cwd=ROOT).returncode != 0:    # make demo would rebuild it
-        pytest.fail(".venv is missing or older than requirements.lock/setup.py/...: run make venv (make test does)")
+    # The docs say .venv/bin/...: in the copy that is the suite's own venv (make test: .venv-test, which
+    # holds every extra a documented command may use, the fleet's and duckdb too).
+    venv = Path(sys.prefix) if sys.prefix != sys.base_prefix else ROOT / ".venv"
     (dst / ".venv").symlink_to(venv)
+    if subprocess.run(["make", "-q", "venv"], cwd=dst).returncode != 0:     # make demo would rebuild it
+        pytest.fail(f"{venv} is missing or older than requirements/*.lock, setup.py, ...: run make venv-test "
+                    "(make test does)")
     return dst
 
 

@@ -41,7 +41,7 @@ START_TIMEOUT = 120.0         # 2 busy cores: the node compiles its kernels at s
 
 
 def shell_env():
-    return dict(os.environ, PATH=f"{ROOT / '.venv' / 'bin'}{os.pathsep}{os.environ.get('PATH', '')}",
+    return dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}",
                 PYTHONUNBUFFERED="1")
 
 

@@ -12,6 +12,7 @@ the profile (so they can fail).
 import json
 import os
 import subprocess
+import sys
 import uuid
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -23,7 +24,7 @@ SCRIPT = ROOT / "scripts" / "netns-run"
 FALLBACK_CHECK = ROOT / "scripts" / "fallback-check"
 PROFILE = ROOT / "config" / "fastdds_loopback.xml"
 PROBE = ROOT / "test" / "loopback_probe.py"
-PYTHON = ROOT / ".venv" / "bin" / "python"
+PYTHON = Path(sys.executable)          # the suite's venv (make test: .venv-test)
 RUN_ENV = ("LEDYN_IN_NETNS", "LEDYN_NETNS_MODE", "ROS_DOMAIN_ID", "FASTRTPS_DEFAULT_PROFILES_FILE",
            "ROS_AUTOMATIC_DISCOVERY_RANGE")
 FAILING_UNSHARE = "#!/bin/sh\necho 'unshare: stand-in of the test: no namespaces' >&2\nexit 1\n"

@@ -29,10 +29,13 @@ readers need a real file, and the copy is removed afterwards.
 from __future__ import annotations
 
 import contextlib
+import glob as _glob
 import io
+import os
 import posixpath
 import re
 import shutil
+import stat
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -365,8 +368,46 @@ def _unique_names(refs: list[BagRef]) -> list[BagRef]:
 # ----------------------------------------------------------------------------------------------
 
 def _local_fs():
-    from fsspec.implementations.local import LocalFileSystem
+    """fsspec's local filesystem, or without fsspec (it is the ``fleet`` extra) the few listing calls
+    this module makes of it, from the standard library: local bags need no extra."""
+    try:
+        from fsspec.implementations.local import LocalFileSystem
+    except ImportError:
+        return _StdlibLocalFS()
     return LocalFileSystem()
+
+
+class _StdlibLocalFS:
+    """What ``_expand_one`` asks of a local filesystem (info, find, glob), by os and glob."""
+    protocol = ("file", "local")
+
+    @staticmethod
+    def _strip_protocol(url: str) -> str:
+        return os.path.normpath(url)
+
+    @staticmethod
+    def info(path: str) -> dict:
+        st = os.stat(path)                      # FileNotFoundError for a missing path, as fsspec's
+        return {"type": "directory" if stat.S_ISDIR(st.st_mode) else "file", "size": st.st_size}
+
+    def find(self, path: str, detail: bool = True) -> dict:
+        out = {}
+        for folder, _, names in os.walk(path):
+            for name in names:
+                full = os.path.join(folder, name)
+                with contextlib.suppress(OSError):      # gone while listed: not there
+                    out[full] = self.info(full)
+        return out
+
+    def glob(self, pattern: str, detail: bool = True) -> dict:
+        out = {}
+        for match in _glob.glob(pattern, recursive=True):
+            with contextlib.suppress(OSError):
+                out[os.path.normpath(match)] = self.info(match)
+        return out
+
+    def exists(self, path: str) -> bool:
+        return os.path.exists(path)
 
 
 def _is_local(fs) -> bool:
