@@ -4,10 +4,11 @@
     .venv-test/bin/python scripts/locks.py            # check: exit 1 naming what is missing or extra
     .venv-test/bin/python scripts/locks.py --write    # rewrite both locks (versions: the old locks')
 
-``requirements/runtime.lock``: the closure of ``install_requires`` and the extras ``make demo``
-installs (``DEMO_EXTRAS``), with the ROS wheels that provide package.xml's ``<exec_depend>`` Python
-modules (rclpy, the message packages). ``requirements/test.lock``: the closure of everything --
-install_requires, every extra (``test`` included) and the ROS wheels. Nothing else may be in a lock.
+``requirements/runtime.lock``: the closure of ``INSTALL_REQUIRES``, the extras ``make demo``
+installs (``DEMO_EXTRAS``), the ROS wheels (``ROS_WHEELS``: rclpy, the message packages, an RMW) and
+pyproject.toml's build requirements (make installs the package without build isolation).
+``requirements/test.lock``: the same with every extra (``test`` included). Nothing else may be in a
+lock, and each of package.xml's ROS packages must be provided by a wheel of it.
 
 The closure is computed from the installed distributions' metadata (``Requires-Dist`` with its
 markers and extras), so run this with an interpreter that has every locked package installed: the
@@ -30,12 +31,12 @@ from packaging.requirements import Requirement
 ROOT = Path(__file__).resolve().parents[1]
 LOCKS = {"runtime": ROOT / "requirements" / "runtime.lock", "test": ROOT / "requirements" / "test.lock"}
 HEADERS = {
-    "runtime": ("# make demo's venv (.venv): install_requires + the extras {extras} of setup.py, closed over their\n"
-                "# dependencies, and the ROS wheels of package.xml's exec_depends. Written by scripts/locks.py\n"
-                "# --write, checked by scripts/locks.py (test/test_dependencies.py runs it); pins from a working install.\n"),
-    "test": ("# make test's venv (.venv-test): install_requires + every extra of setup.py (test included), closed\n"
-             "# over their dependencies, and the ROS wheels of package.xml's exec_depends. Written by\n"
-             "# scripts/locks.py --write, checked by scripts/locks.py; pins from a working install.\n"),
+    "runtime": ("# make demo's venv (.venv): setup.py's INSTALL_REQUIRES, its extras {extras} and ROS_WHEELS,\n"
+                "# closed over their dependencies. Written by scripts/locks.py --write, checked by scripts/locks.py\n"
+                "# (test/test_dependencies.py runs it); the pins are those of a working install.\n"),
+    "test": ("# make test's venv (.venv-test): setup.py's INSTALL_REQUIRES, every extra (test included) and\n"
+             "# ROS_WHEELS, closed over their dependencies. Written by scripts/locks.py --write, checked by\n"
+             "# scripts/locks.py (test/test_dependencies.py runs it); the pins are those of a working install.\n"),
 }
 
 
@@ -167,7 +168,8 @@ def main(argv=None) -> int:
     for p in problems:
         print(p, file=sys.stderr)
     if not problems:
-        print("locks: " + ", ".join(f"{k} {len(read_lock(p))} packages" for k, p in LOCKS.items()) + ", as setup.py says")
+        sizes = ", ".join(f"{k} {len(read_lock(p))} packages" for k, p in LOCKS.items())
+        print(f"locks: {sizes}, as setup.py and package.xml say")
     return 1 if problems else 0
 
 

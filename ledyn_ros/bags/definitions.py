@@ -64,7 +64,8 @@ def _share_dirs(pkg: str) -> list[Path]:
     try:
         from ament_index_python.packages import get_package_share_directory
         found.append(Path(get_package_share_directory(pkg)))
-    except Exception:  # noqa: BLE001 - not indexed (no AMENT_PREFIX_PATH) is an ordinary case
+    except (ImportError, OSError, LookupError, ValueError):   # no ament_index_python, no AMENT_PREFIX_PATH
+        # (OSError), not indexed (PackageNotFoundError, a KeyError), a bad name (ValueError): ordinary cases
         pass
     try:
         import importlib.util

@@ -50,6 +50,10 @@ SUMMARY_BLOCK = 2**20           # blocks of a remote file when only its summary 
 SUMMARY_BUFFER = 64 * 2**10     # ... and the buffer in front: its reads from the head stay in block 0
 GLOB_CHARS = re.compile(r"[*?\[]")
 ERROR_TEXT_LIMIT = 300
+# The `except Exception` below are broad on purpose: the filesystem is whichever fsspec implementation
+# the URL names (s3fs, gcsfs, ... loaded by name), and their errors share no base class (OSError,
+# botocore's ClientError, aiohttp's ClientError, google-auth's errors, TypeError for an option it does
+# not take). Each becomes one BagError naming the bag, through describe().
 
 
 # ----------------------------------------------------------------------------------------------
@@ -140,7 +144,7 @@ class BagRef:
             raw = (self.filesystem().open(self.data_url, "rb", block_size=SUMMARY_BLOCK, cache_type="blockcache")
                    if summary_only else
                    self.filesystem().open(self.data_url, "rb", block_size=BLOCK_SIZE, cache_type="readahead"))
-        except Exception as exc:  # noqa: BLE001 - every storage error becomes one clear message
+        except Exception as exc:  # noqa: BLE001 - any fsspec implementation's error (see GLOB_CHARS' note)
             raise BagError(f"{self.data_url}: cannot open: {describe(exc)}") from None
         # the many small reads of a record reader are served from C, not through fsspec's Python
         # read path (measured: half the client's CPU of a stream over the fsspec file alone)
@@ -176,7 +180,7 @@ class BagRef:
             return dst
         except BagError:
             raise
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:  # noqa: BLE001 - any fsspec implementation's error (see GLOB_CHARS' note)
             raise BagError(f"{self.url}: cannot copy it to {folder}: {describe(exc)}") from None
 
 
@@ -219,7 +223,7 @@ def _expand_one(item: str, options: dict) -> list[BagRef]:
     if GLOB_CHARS.search(path):
         try:
             matches = fs.glob(path, detail=True)
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:  # noqa: BLE001 - any fsspec implementation's error (see GLOB_CHARS' note)
             raise BagError(f"{shown}: {_missing_or(fs, path, exc)}") from None
         if not matches:
             raise BagError(f"{shown}: nothing matched{_bucket_note(fs, path)}")
@@ -243,13 +247,13 @@ def _expand_path(fs, path: str, options: dict, strict: bool, shown: str | None =
         if _is_local(fs):
             raise BagError(f"{shown}: no such file or folder") from None
         raise BagError(f"{shown}: {_missing(fs, path)}") from None
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:  # noqa: BLE001 - any fsspec implementation's error (see GLOB_CHARS' note)
         raise BagError(f"{shown}: {_missing_or(fs, path, exc)}") from None
     if info.get("type") != "directory":
         return [_file_ref(fs, path, int(info.get("size") or 0), options)]
     try:
         listing = fs.find(path, detail=True)
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:  # noqa: BLE001 - any fsspec implementation's error (see GLOB_CHARS' note)
         raise BagError(f"{shown}: cannot list it: {describe(exc)}") from None
     root = path.rstrip("/")
     files = {k.rstrip("/"): int(v.get("size") or 0) for k, v in listing.items()
@@ -342,7 +346,7 @@ def _remote_head_storage(fs, path: str) -> str:
     try:
         with fs.open(path, "rb", block_size=64, cache_type="none") as f:
             head = f.read(HEAD_BYTES)
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:  # noqa: BLE001 - any fsspec implementation's error (see GLOB_CHARS' note)
         raise BagError(f"{_url(fs, path)}: cannot read: {describe(exc)}") from None
     return storage_of_head(head)
 
@@ -437,7 +441,7 @@ def _bucket(path: str) -> str:
 def _bucket_exists(fs, path: str) -> bool | None:
     try:
         return bool(fs.exists(_bucket(path)))
-    except Exception:  # noqa: BLE001 - unknown: say nothing about the bucket
+    except Exception:  # noqa: BLE001 - any fsspec implementation's error: unknown, say nothing about the bucket
         return None
 
 

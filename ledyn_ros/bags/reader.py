@@ -31,14 +31,24 @@ from __future__ import annotations
 
 import io
 import os
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Iterator, NamedTuple
 
 import yaml
+import zstandard
 from mcap.exceptions import McapError
 from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
+
+# What reading a damaged or hostile MCAP file raises: mcap's own errors (bad magic, CRC, end of file,
+# record limits), the struct, value (bad UTF-8 too) and overflow errors of its record parsing and of
+# seeks, StopIteration of a record stream that ends early, IndexError/KeyError of records that refer
+# to nothing, OSError and MemoryError of the file, and the decompressors' (zstandard.ZstdError; lz4
+# raises RuntimeError). A read that meets one of these stops or skips, counted; it never crashes.
+DAMAGE = (McapError, struct.error, ValueError, OverflowError, EOFError, StopIteration, IndexError, KeyError,
+          OSError, MemoryError, RuntimeError, zstandard.ZstdError)
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 RECORD_LIMIT = 512 * 2**20     # a record longer than this is damage, not data
@@ -222,7 +232,7 @@ def open_chunk(record: Chunk) -> tuple[list | None, str | None]:
         return None, why
     try:
         return breakup_chunk(record, validate_crc=True), None
-    except Exception as exc:  # noqa: BLE001 - damaged: skip it, keep going
+    except DAMAGE as exc:                         # damaged: skip it, keep going
         return None, f"{type(exc).__name__}: {exc}"
 
 
@@ -263,10 +273,7 @@ class BagStream(_Decoding):
                     record = next(records)
                 except StopIteration:
                     break
-                except (McapError, EOFError, ValueError, OSError, MemoryError) as exc:
-                    rep.error = _describe(exc, f.tell())
-                    break
-                except Exception as exc:  # noqa: BLE001 - any damage ends the read, never a crash
+                except DAMAGE as exc:                  # any damage ends the read, never a crash
                     rep.error = _describe(exc, f.tell())
                     break
                 if isinstance(record, Chunk):
@@ -383,7 +390,7 @@ def read_summary(f) -> BagSummary | None:
         summary = SeekingReader(f, record_size_limit=RECORD_LIMIT).get_summary()
         f.seek(-(FOOTER_SIZE + len(MCAP_MAGIC)), io.SEEK_END)     # the footer: where the summary starts
         footer = next(StreamReader(f, skip_magic=True, record_size_limit=RECORD_LIMIT).records)
-    except Exception:  # noqa: BLE001 - no footer / damaged summary: read it sequentially
+    except DAMAGE:                                # no footer / damaged summary: read it sequentially
         return None
     if summary is None or not summary.chunk_indexes or not isinstance(footer, Footer):
         return None
@@ -410,7 +417,7 @@ def read_summary(f) -> BagSummary | None:
                 metadata.append((mi.offset, rec.name, dict(rec.metadata)))
         f.seek(len(MCAP_MAGIC))
         head = next(StreamReader(f, skip_magic=True, record_size_limit=RECORD_LIMIT).records)
-    except Exception:  # noqa: BLE001 - an index that points at no record: not usable
+    except DAMAGE:                                # an index that points at no record: not usable
         return None
     profile = head.profile if isinstance(head, Header) else ""
     return BagSummary(size, chunks, dict(summary.schemas), dict(summary.channels), metadata, profile)
@@ -450,7 +457,7 @@ class ChunkStream(_Decoding):
                 data = f.read(span.length)
                 record = next(StreamReader(io.BytesIO(data), skip_magic=True, emit_chunks=True,
                                            validate_crcs=False, record_size_limit=RECORD_LIMIT).records)
-            except Exception as exc:  # noqa: BLE001 - the index points at damage: skip the chunk
+            except DAMAGE as exc:                 # the index points at damage: skip the chunk
                 why = f"{type(exc).__name__}: {exc}"
             if why is None and not isinstance(record, Chunk):
                 why = f"the chunk index points at a {type(record).__name__} record, not a chunk"

@@ -67,7 +67,9 @@ class RosbagsStream:
         try:
             self._reader = AnyReader([self.path], default_typestore=default)
             self._reader.open()
-        except Exception as exc:  # noqa: BLE001 - rosbags raises several kinds; all mean "unreadable"
+        except Exception as exc:  # noqa: BLE001 - broad on purpose: rosbags raises its own errors (AnyReaderError,
+            # ReaderError of rosbag1 and rosbag2, SerdeError, TypesysError) and lets those of its C layers
+            # through (apsw's SQLite, zstd, lz4), no common base; all mean "unreadable"
             raise BagError(f"{self.path}: not a readable {storage} bag: {type(exc).__name__}: {exc}") from None
         self.connections = {c.id: c for c in self._reader.connections}
 
@@ -88,7 +90,8 @@ class RosbagsStream:
                     yield RawMessage(conn.topic, conn.msgtype, t, t, data, conn.id)
             rep.complete = True
             rep.bytes_read = rep.size_bytes
-        except Exception as exc:  # noqa: BLE001 - a damaged storage ends the read, never a crash
+        except Exception as exc:  # noqa: BLE001 - broad on purpose, as in __init__: rosbags and its C layers
+            # (apsw, zstd, lz4) raise kinds with no common base; a damaged storage ends the read, never a crash
             rep.error = f"{type(exc).__name__}: {exc}"
         finally:
             self._close()
@@ -99,7 +102,8 @@ class RosbagsStream:
     def _close(self) -> None:
         try:
             self._reader.close()
-        except Exception:  # noqa: BLE001 - closing after a failure must not hide the failure
+        except Exception:  # noqa: BLE001 - broad on purpose: closing after any failure above (whatever rosbags
+            # or SQLite raised) must not replace the failure that is being reported
             pass
         tmp = getattr(self, "tmp", None)
         if tmp is not None:

@@ -179,7 +179,9 @@ def compile_source(name: str, source: str, n_args: int, warm: tuple | None = Non
         with float_typing_memo():
             fn(*(warm if batch else [0.0] * n_args))   # numba compiles (or loads) on the first call
         return (fn if batch else direct(fn)), f"compiled by numba {numba.__version__}, {where}"
-    except Exception as exc:  # noqa: BLE001 - any failure leaves the Python kernel in use
+    except Exception as exc:  # noqa: BLE001 - broad on purpose: numba and LLVM (a C layer) fail in many kinds
+        # (NumbaError's subclasses, but also internal AssertionError/KeyError/TypeError, OSError of its cache);
+        # any of them leaves the Python kernel in use, said in the status
         return None, f"numba could not compile it: {type(exc).__name__}: {exc}"
 
 
@@ -236,5 +238,6 @@ def direct(dispatcher):
     try:
         (sig,) = dispatcher.signatures
         return dispatcher.overloads[sig].entry_point
-    except Exception:  # noqa: BLE001 - numba internals of another version: keep its dispatcher
+    except (ValueError, KeyError, AttributeError, TypeError):  # not one signature, or numba internals of
+        # another version (no overloads / entry_point): keep its dispatcher
         return dispatcher

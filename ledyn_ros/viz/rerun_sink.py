@@ -737,7 +737,8 @@ class RerunSink:
                 self.flush()
                 if self.live:
                     self._mind_viewer()
-            except Exception as e:  # noqa: BLE001 - reported to the caller on its next call
+            except Exception as e:  # noqa: BLE001 - broad on purpose: the sender thread's end, whatever rerun's
+                # Rust layer raised; it must be reported (status, error), not end the thread unseen
                 self.error = f"{type(e).__name__}: {e}"
                 return
 
@@ -908,7 +909,8 @@ class RerunSink:
         self._thread.join(timeout=CLOSE_TIMEOUT_S)
         try:
             self.flush()
-        except Exception as e:  # noqa: BLE001 - close() never raises; what it lost is in close_error
+        except Exception as e:  # noqa: BLE001 - broad on purpose: close() never raises (it runs in shutdown
+            # paths), whatever rerun's Rust layer raised; what it lost is in close_error
             self.close_error = f"{type(e).__name__}: {e}"
         try:
             self.rec.flush(timeout_sec=CLOSE_TIMEOUT_S)
