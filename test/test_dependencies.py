@@ -195,6 +195,21 @@ def test_the_locks_are_the_closure_of_setup_py_and_package_xml():
     assert all(test[d] == v for d, v in runtime.items()), "one version of each package in both locks"
 
 
+def test_make_demo_installs_the_runtime_lock_and_make_test_the_test_lock(tmp_path):
+    """What the two make targets would run (make -n, in a copy of the Makefile's folder layout, so
+    nothing is built): make demo's venv from the runtime lock, make test's from the test lock."""
+    def dry(target, venv_var, venv):
+        out = subprocess.run(["make", "-n", "-B", target, f"{venv_var}={venv}"], cwd=ROOT, capture_output=True,
+                             text=True, timeout=60)
+        assert out.returncode == 0, out.stderr
+        return out.stdout
+    demo = dry("demo", "VENV", tmp_path / "demo")
+    test = dry("test", "TVENV", tmp_path / "test")
+    assert "-r requirements/runtime.lock" in demo and "test.lock" not in demo, demo
+    assert "-r requirements/test.lock" in test and "runtime.lock" not in test, test
+    assert re.search(r"-m ledyn_ros.experiments.demo", demo) and re.search(r"-m pytest .*\btest\s*$", test, re.M)
+
+
 def test_the_check_reports_what_it_must():
     imports = third_party_imports({"a.py": "import os\nimport numpy\ndef f():\n    import lxml.etree\n"
                                            "from rclpy.node import Node\nfrom . import sibling\n",
