@@ -4,7 +4,7 @@ import json
 import subprocess
 import sys
 
-import numba  # noqa: F401 - pinned in requirements.lock: the compiled path is tested, never skipped
+import numba  # noqa: F401 - the jit extra, pinned in requirements/test.lock: the compiled path is tested, never skipped
 import numpy as np
 import pytest
 

@@ -3,7 +3,7 @@ array calls bit for bit, the parts by name, the Lagrange-Euler terms to rounding
 kernels are machine code."""
 import dataclasses
 
-import numba  # noqa: F401 - pinned in requirements.lock: the compiled path is tested, never skipped
+import numba  # noqa: F401 - the jit extra, pinned in requirements/test.lock: the compiled path is tested, never skipped
 import numpy as np
 import pytest
 
