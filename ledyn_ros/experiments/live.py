@@ -146,6 +146,8 @@ class Monitor:
         self.err_sq, self.err_n, max_err, self.err_max = 0.0, 0, self.err_max, 0.0
         return (f"ledyn_live: {elapsed:5.1f} s | sim {sim.get('publish_rate_achieved_hz', '?')} Hz, "
                 f"real-time factor {sim.get('real_time_factor', '?')}, divergences {sim.get('divergences', '?')}"
+                f", slips {sim.get('slips', '?')}, sim time {sim.get('sim_time_s', '?')} s in "
+                f"{sim.get('wall_time_s', '?')} s"
                 f" | node computed {node.get('computed_total', '?')} of "
                 f"{node.get('received.' + node.get('state_source', 'reference'), '?')} "
                 f"{node.get('state_source', 'reference')}, rejected {node.get('rejected_total', '?')} | tracking error RMS {rms:.2e}, "

@@ -227,3 +227,85 @@ class JointStateReader:
             return np.array(v, dtype=np.float64) if len(v) else _EMPTY
         return JointStateView(msg.header.stamp.sec, msg.header.stamp.nanosec, tuple(msg.name),
                               arr(msg.position), arr(msg.velocity), arr(msg.effort), len(data))
+
+
+# ---- the sim arm's and the reference's outputs (issue 27: the live loop at 1 kHz) ----------------
+class JointStateWriter:
+    """sensor_msgs/JointState with ``name``, ``position``, ``velocity`` and ``effort`` (each of
+    ``len(names)``), as bytes: what ``conversions.state_msg`` builds, for ``sim_arm``'s
+    ``joint_states`` and ``~/tracking_error``. ``render(sec, nanosec, position, velocity, effort)``."""
+
+    def __init__(self, names, frame_id: str = ""):
+        n = len(names)
+        b = _Builder()
+        self._stamp_at = b.i32_u32(0, 0)
+        b.string(frame_id)
+        b.u32(n)
+        for nm in names:
+            b.string(nm)
+        self._pos_at = b.f64_seq(n)
+        self._vel_at = b.f64_seq(n)
+        self._eff_at = b.f64_seq(n)
+        self._values = struct.Struct(f"<{n}d")
+        self._buf = b.buf
+        self.n = n
+
+    def render(self, sec: int, nanosec: int, position, velocity, effort) -> bytes:
+        buf, v = self._buf, self._values
+        _STAMP.pack_into(buf, self._stamp_at, sec, nanosec)
+        v.pack_into(buf, self._pos_at, *position)
+        v.pack_into(buf, self._vel_at, *velocity)
+        v.pack_into(buf, self._eff_at, *effort)
+        return bytes(buf)
+
+
+class ClockWriter:
+    """rosgraph_msgs/Clock as bytes: ``render(sec, nanosec)``."""
+
+    def __init__(self):
+        self._buf = bytearray(ENCAPSULATION_LE + b"\x00" * 8)
+
+    def render(self, sec: int, nanosec: int) -> bytes:
+        _STAMP.pack_into(self._buf, _HEADER, sec, nanosec)
+        return bytes(self._buf)
+
+
+def read_clock(data: bytes) -> int:
+    """The time of a rosgraph_msgs/Clock's CDR (little or big endian), in ns; ValueError for bytes
+    that are no Clock."""
+    if len(data) < 12 or data[0] != 0 or data[1] not in (0, 1):
+        raise ValueError(f"{len(data)} bytes that are no rosgraph_msgs/Clock")
+    sec, nanosec = struct.unpack_from("<iI" if data[1] else ">iI", data, _HEADER)
+    return sec * NS_PER_S + nanosec
+
+
+class ReferenceWriter:
+    """trajectory_msgs/JointTrajectory of one point (positions, velocities, accelerations of
+    ``len(names)``, no effort, ``time_from_start`` 0), as bytes: what ``conversions.reference_msg``
+    builds. ``render(sec, nanosec, q, qd, qdd)``."""
+
+    def __init__(self, names, frame_id: str = ""):
+        n = len(names)
+        b = _Builder()
+        self._stamp_at = b.i32_u32(0, 0)
+        b.string(frame_id)
+        b.u32(n)
+        for nm in names:
+            b.string(nm)
+        b.u32(1)                                  # points: one JointTrajectoryPoint
+        self._q_at = b.f64_seq(n)
+        self._qd_at = b.f64_seq(n)
+        self._qdd_at = b.f64_seq(n)
+        b.f64_seq(0)                              # effort
+        b.i32_u32(0, 0)                           # time_from_start
+        self._values = struct.Struct(f"<{n}d")
+        self._buf = b.buf
+        self.n = n
+
+    def render(self, sec: int, nanosec: int, q, qd, qdd) -> bytes:
+        buf, v = self._buf, self._values
+        _STAMP.pack_into(buf, self._stamp_at, sec, nanosec)
+        v.pack_into(buf, self._q_at, *q)
+        v.pack_into(buf, self._qd_at, *qd)
+        v.pack_into(buf, self._qdd_at, *qdd)
+        return bytes(buf)

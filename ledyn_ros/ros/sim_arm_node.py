@@ -122,6 +122,7 @@ class SimArmNode(Node):
         self.divergences = 0
         self.achieved_rate = 0.0
         self._period = dict(t=time.monotonic(), pubs=0, sim=0.0, step_sum=0.0, step_max=0.0)
+        self._run_t0 = self._period["t"]
 
         self.pub_js = self.create_publisher(JointState, "joint_states", qos.OUTPUT)
         self.pub_err = self.create_publisher(JointState, "~/tracking_error", qos.OUTPUT)
@@ -260,6 +261,7 @@ class SimArmNode(Node):
             "divergences": str(self.divergences),
             "published": str(self.published),
             "sim_time_s": f"{self.arm.time:.3f}",
+            "wall_time_s": f"{now - self._run_t0:.3f}",          # since the loop started (steady clock)
             "payload_kg": f"{payload[0] if payload else 0.0}",
             "feedforward_active": str(bool(np.any(self.arm.feedforward_at(self.arm.time)))),
             "kp": str(np.round(self.arm.kp, 6).tolist()),
@@ -292,7 +294,7 @@ class SimArmNode(Node):
         # sim time 0 is now: stamps (start + slipped + sim time) then follow the ROS clock
         self.start_ns = self.get_clock().now().nanoseconds - int(round(self.arm.time * 1e9))
         wall_period = self.period / self.real_time_factor
-        next_tick = time.monotonic()
+        next_tick = self._run_t0 = time.monotonic()
         next_status = next_tick + self.status_period
         while not stop.stopped and rclpy.ok():
             now = time.monotonic()
