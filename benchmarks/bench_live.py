@@ -90,12 +90,12 @@ def tree(pid: int) -> list[int]:
 class Loop:
     """One ``ledyn_live`` child: its status lines, read on a thread."""
 
-    def __init__(self, args: list[str], seconds: float, domain: int | None, out: Path):
+    def __init__(self, args: list[str], seconds: float, domain: int | None, out: Path, tree_root: Path = ROOT):
         from ledyn_ros.experiments.supervisor import Supervisor, command
-        env = {"PYTHONUNBUFFERED": "1"}
+        env = {"PYTHONUNBUFFERED": "1", "PYTHONPATH": str(tree_root)}
         if domain is not None:
             env["ROS_DOMAIN_ID"] = str(domain)
-        self.sup = Supervisor(out)
+        self.sup = Supervisor(out, cwd=str(tree_root))     # python -c puts the cwd first on sys.path
         self.child = self.sup.start("ledyn_live", command("ledyn_live", "--duration", f"{seconds:g}",
                                                            "--out", str(out), *args),
                                     stdout=subprocess.PIPE, text=True, env=env)
@@ -145,13 +145,13 @@ def _sim(m: re.Match):
     return float(m.group(6)), float(m.group(7)), int(m.group(5))
 
 
-def one_run(name: str, args: list[str], seconds: float, k: int) -> dict:
+def one_run(name: str, args: list[str], seconds: float, k: int, variant: str = "new", tree_root: Path = ROOT) -> dict:
     n_loops = 2 if name == "two_loops" else 1
     base_domain = int(os.environ.get("ROS_DOMAIN_ID", "0"))
     with tempfile.TemporaryDirectory(prefix="bench_live_") as tmp:
         argv = [a.replace("{tmp}", tmp) for a in args]
         loops = [Loop(argv, seconds, None if j == 0 else (base_domain + 17 * j) % 101 + 1,
-                      Path(tmp) / f"loop{j}") for j in range(n_loops)]
+                      Path(tmp) / f"loop{j}", tree_root) for j in range(n_loops)]
         t_start = time.monotonic()
         while time.monotonic() - t_start < seconds and not all(lp.running() for lp in loops):
             time.sleep(0.1)
@@ -178,7 +178,7 @@ def one_run(name: str, args: list[str], seconds: float, k: int) -> dict:
         else:
             rtfs.append((s1 - s0) / (b - a))
             slips.append(sl1 - sl0)
-    return {"case": name, "round": k, "args": args, "seconds": seconds, "window_s": round(wall, 2),
+    return {"case": name, "variant": variant, "tree": str(tree_root), "round": k, "args": args, "seconds": seconds, "window_s": round(wall, 2),
             "rtf": min(rtfs), "rtf_each": rtfs, "slips": max(slips), "cpu": {r: round(v, 1) for r, v in
                                                                            sorted(per_role.items())},
             "cpu_total": round(sum(per_role.values()), 1), "exit": codes, "loadavg": load,
@@ -255,28 +255,30 @@ def median(xs):
 
 
 def summarize(runs: list[dict]) -> list[dict]:
-    by: dict[str, list[dict]] = {}
+    by: dict[tuple, list[dict]] = {}
     for r in runs:
-        by.setdefault(r["case"], []).append(r)
+        by.setdefault((r["case"], r.get("variant", "new")), []).append(r)
     rows = []
-    for name, rs in by.items():
+    for (name, variant), rs in by.items():
         roles = sorted({role for r in rs for role in r["cpu"]})
-        rows.append({"case": name, "runs": len(rs), "rtf": median([r["rtf"] for r in rs]),
+        rows.append({"case": name, "variant": variant, "runs": len(rs), "rtf": median([r["rtf"] for r in rs]),
                      "slips": median([r["slips"] for r in rs]),
                      "cpu": {role: median([r["cpu"].get(role, 0.0) for r in rs]) for role in roles},
                      "cpu_total": median([r["cpu_total"] for r in rs]),
+                     # CPU per second of sim time: what real time costs, whatever the load let the loop reach
+                     "cpu_total_per_rtf": median([r["cpu_total"] / r["rtf"] for r in rs if r["rtf"] > 0]),
                      "loadavg_1min": [round(r["loadavg"][0], 2) for r in rs]})
     return rows
 
 
 def table(rows: list[dict]) -> str:
     roles = ["sim_arm", "inverse_dynamics", "trajectory_publisher", "monitor"]
-    out = ["| case | RTF | slips | " + " | ".join(f"{r} %" for r in roles) + " | total % | load (1 min) |",
-           "|---|---|---|" + "---|" * len(roles) + "---|---|"]
+    out = ["| case | code | RTF | slips | " + " | ".join(f"{r} %" for r in roles) + " | total % | total % / RTF | load (1 min) |",
+           "|---|---|---|---|" + "---|" * len(roles) + "---|---|---|"]
     for r in rows:
-        out.append(f"| {r['case']} | {r['rtf']:.3f} | {r['slips']:g} | "
+        out.append(f"| {r['case']} | {r['variant']} | {r['rtf']:.3f} | {r['slips']:g} | "
                    + " | ".join(f"{r['cpu'].get(x, 0.0):.1f}" for x in roles)
-                   + f" | {r['cpu_total']:.1f} | {', '.join(map(str, r['loadavg_1min']))} |")
+                   + f" | {r['cpu_total']:.1f} | {r['cpu_total_per_rtf']:.1f} | {', '.join(map(str, r['loadavg_1min']))} |")
     return "\n".join(out)
 
 
@@ -290,6 +292,9 @@ def main(argv=None) -> int:
     ap.add_argument("--profile", type=Path, default=None, metavar="DIR",
                     help="instead: py-spy profiles of every process of one defaults run, into DIR")
     ap.add_argument("--native", action="store_true", help="with --profile: native frames too")
+    ap.add_argument("--compare", type=Path, default=None, metavar="TREE",
+                    help="also run every case with the package from TREE (a checkout of the baseline), "
+                         "alternating with this one within each round: same-run ratios")
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--no-write", action="store_true")
     a = ap.parse_args(argv)
@@ -306,14 +311,17 @@ def main(argv=None) -> int:
     if a.seconds < WARMUP_S + TAIL_S + 4:
         ap.error(f"--seconds must be at least {WARMUP_S + TAIL_S + 4:g}")
     runs = []
+    variants = [("new", ROOT)] + ([("base", a.compare.resolve())] if a.compare else [])
     for k in range(a.rounds):
         for name, args in todo.items():
-            r = one_run(name, args + a.extra, a.seconds, k)
-            runs.append(r)
-            print(f"round {k + 1}/{a.rounds} {name}: RTF {r['rtf']:.3f}, slips {r['slips']}, CPU {r['cpu']} "
-                  f"= {r['cpu_total']} %, exit {r['exit']}, load {r['loadavg'][0]:.2f}", flush=True)
-            for ln in r["tail"]:
-                print("   ", ln)
+            for variant, tree_root in (variants if k % 2 == 0 else variants[::-1]):
+                r = one_run(name, args + a.extra, a.seconds, k, variant, tree_root)
+                runs.append(r)
+                print(f"round {k + 1}/{a.rounds} {name} [{variant}]: RTF {r['rtf']:.3f}, slips {r['slips']}, "
+                      f"CPU {r['cpu']} = {r['cpu_total']} %, exit {r['exit']}, load {r['loadavg'][0]:.2f}",
+                      flush=True)
+                for ln in r["tail"]:
+                    print("   ", ln)
     rows = summarize(runs)
     print(table(rows))
     if not a.no_write:

@@ -72,8 +72,11 @@ def test_joint_state_equals_the_message_the_sim_built_before():
 
 def test_joint_state_wrong_length_raises():
     w = JointStateWriter(NAME_SETS[0])
-    with pytest.raises(struct.error):
-        w.render(0, 0, [1.0] * 5, [0.0] * 6, [0.0] * 6)
+    for bad in ([1.0] * 5, [1.0] * 7):
+        with pytest.raises(ValueError):
+            w.render(0, 0, bad, [0.0] * 6, [0.0] * 6)
+        with pytest.raises(ValueError):
+            ReferenceWriter(NAME_SETS[0]).render(0, 0, [0.0] * 6, [0.0] * 6, bad)
 
 
 @pytest.mark.parametrize("names", NAME_SETS)

@@ -90,8 +90,11 @@ def plan(model="puma560", speed_scale=2.0, record=False, bag_dir="bags", rerun="
 
 # ----------------------------------------------------------------------------------- the monitor
 class Monitor:
-    """ledyn_live's own rclpy node: publishes the payload, reads the node's and the sim's
-    diagnostics and the sim's tracking error for the status lines."""
+    """ledyn_live's own rclpy node: publishes the payload and reads the node's and the sim's
+    diagnostics for the status lines — the sim's tracking error too, which its diagnostics carry
+    (RMS and max of q_ref − q over the states of each period): taking ``~/tracking_error`` itself at
+    the publish rate cost this process a third of a core (issue 27). ``err_sq``, ``err_n`` and
+    ``err_max`` sum those periods up (reset them to start a new sum)."""
 
     def __init__(self, robot, payload_kg: float = 0.0, payload_com=(0.0, 0.0, 0.0), ns: str = ""):
         import rclpy
@@ -99,7 +102,6 @@ class Monitor:
         from geometry_msgs.msg import InertiaStamped
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
-        from sensor_msgs.msg import JointState
 
         from ..ros import qos
         from ..ros.conversions import payload_msg
@@ -115,7 +117,6 @@ class Monitor:
         self.diag: dict[str, dict] = {}
         self.err_sq, self.err_n, self.err_max = 0.0, 0, 0.0
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, qos.DIAGNOSTICS)
-        self.node.create_subscription(JointState, f"{ns}/{SIM}/tracking_error", self._on_error, qos.OUTPUT)
         self.pub_payload = None
         if payload_kg > 0:
             self.pub_payload = self.node.create_publisher(InertiaStamped, f"{ns}/payload", qos.PAYLOAD)
@@ -126,13 +127,22 @@ class Monitor:
         for st in msg.status:
             for who, name in self.names.items():
                 if st.name.startswith(f"{name}:"):
-                    self.diag[who] = {kv.key: kv.value for kv in st.values}
+                    values = self.diag[who] = {kv.key: kv.value for kv in st.values}
+                    if who == "sim":
+                        self._on_error(values)
 
-    def _on_error(self, msg):
-        for e in msg.position:
-            self.err_sq += e * e
-            self.err_n += 1
-            self.err_max = max(self.err_max, abs(e))
+    def _on_error(self, values: dict):
+        """One period of the sim's tracking error (its diagnostics) into the sums."""
+        try:
+            n = int(values.get("tracking_error_samples", "0"))
+            rms = float(values["tracking_error_rms_rad"]) if n else 0.0
+            peak = float(values.get("tracking_error_max_rad", "0"))
+        except (KeyError, ValueError):
+            return                           # a sim without these keys: no tracking error shown
+        if n and math.isfinite(rms) and math.isfinite(peak):
+            self.err_sq += rms * rms * n
+            self.err_n += n
+            self.err_max = max(self.err_max, peak)
 
     def spin(self, seconds: float):
         end = time.monotonic() + seconds

@@ -230,6 +230,12 @@ class JointStateReader:
 
 
 # ---- the sim arm's and the reference's outputs (issue 27: the live loop at 1 kHz) ----------------
+def _f64_view(buf: bytearray, at: int, n: int) -> np.ndarray:
+    """``n`` little-endian float64 at ``at`` of ``buf``, as a writable numpy view (the template's
+    size is fixed from here on: a bytearray with a view cannot be resized)."""
+    return np.frombuffer(buf, dtype="<f8", count=n, offset=at)
+
+
 class JointStateWriter:
     """sensor_msgs/JointState with ``name``, ``position``, ``velocity`` and ``effort`` (each of
     ``len(names)``), as bytes: what ``conversions.state_msg`` builds, for ``sim_arm``'s
@@ -243,20 +249,20 @@ class JointStateWriter:
         b.u32(n)
         for nm in names:
             b.string(nm)
-        self._pos_at = b.f64_seq(n)
-        self._vel_at = b.f64_seq(n)
-        self._eff_at = b.f64_seq(n)
-        self._values = struct.Struct(f"<{n}d")
+        at = (b.f64_seq(n), b.f64_seq(n), b.f64_seq(n))
         self._buf = b.buf
+        # the three arrays as float64 views into the template: numpy arrays are copied in whole
+        # (struct.pack of n Python floats took the sim ~4x longer)
+        self._pos, self._vel, self._eff = (_f64_view(self._buf, a, n) for a in at)
         self.n = n
 
     def render(self, sec: int, nanosec: int, position, velocity, effort) -> bytes:
-        buf, v = self._buf, self._values
-        _STAMP.pack_into(buf, self._stamp_at, sec, nanosec)
-        v.pack_into(buf, self._pos_at, *position)
-        v.pack_into(buf, self._vel_at, *velocity)
-        v.pack_into(buf, self._eff_at, *effort)
-        return bytes(buf)
+        """``ValueError`` if an array does not have ``n`` values."""
+        _STAMP.pack_into(self._buf, self._stamp_at, sec, nanosec)
+        self._pos[:] = position
+        self._vel[:] = velocity
+        self._eff[:] = effort
+        return bytes(self._buf)
 
 
 class ClockWriter:
@@ -293,19 +299,17 @@ class ReferenceWriter:
         for nm in names:
             b.string(nm)
         b.u32(1)                                  # points: one JointTrajectoryPoint
-        self._q_at = b.f64_seq(n)
-        self._qd_at = b.f64_seq(n)
-        self._qdd_at = b.f64_seq(n)
+        at = (b.f64_seq(n), b.f64_seq(n), b.f64_seq(n))
         b.f64_seq(0)                              # effort
         b.i32_u32(0, 0)                           # time_from_start
-        self._values = struct.Struct(f"<{n}d")
         self._buf = b.buf
+        self._q, self._qd, self._qdd = (_f64_view(self._buf, a, n) for a in at)
         self.n = n
 
     def render(self, sec: int, nanosec: int, q, qd, qdd) -> bytes:
-        buf, v = self._buf, self._values
-        _STAMP.pack_into(buf, self._stamp_at, sec, nanosec)
-        v.pack_into(buf, self._q_at, *q)
-        v.pack_into(buf, self._qd_at, *qd)
-        v.pack_into(buf, self._qdd_at, *qdd)
-        return bytes(buf)
+        """``ValueError`` if an array does not have ``n`` values."""
+        _STAMP.pack_into(self._buf, self._stamp_at, sec, nanosec)
+        self._q[:] = q
+        self._qd[:] = qd
+        self._qdd[:] = qdd
+        return bytes(self._buf)

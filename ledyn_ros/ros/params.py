@@ -406,6 +406,10 @@ SIM_ARM = Spec("sim_arm", tuple(replace(p, read_only=True) for p in (
           "stamps are the sim's own time (start + sim time), published on 'clock' (rosgraph_msgs/Clock) for "
           "use_sim_time nodes, and a slow machine slows the sim down instead of making it jump.",
           choices=CLOCKS),
+    Param("clock_rate", 200.0, "With clock 'sim': rate of 'clock' in sim time, Hz (rounded to a whole number of "
+          "~1 ms loop passes, at most one per pass; each tick is a joint_states stamp when the rates divide). "
+          "Every use_sim_time node takes each tick in Python: 1 kHz cost each ~5-10 % of a core.",
+          range=(0.0, INF), low_open=True),
     Param("real_time_factor", 1.0, "Sim seconds per wall second the loop aims at.", range=(0.0, 10.0),
           low_open=True),
     Param("status_period", 1.0, "Period of /diagnostics, s.", range=(0.0, INF), low_open=True),

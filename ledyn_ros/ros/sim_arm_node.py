@@ -45,7 +45,8 @@ from ledyn_ros.sim import CommandRejected, SimArm, build_sim_model, default_home
 from ledyn_ros.sim.mjmodel import SimModelError
 
 from . import qos
-from .conversions import stamp_ns, state_msg, time_msg
+from .cdr import ClockWriter, JointStateWriter
+from .conversions import stamp_ns, time_msg
 from .params import SIM_ARM
 from .runtime import StartupError, make_executor, run_node
 
@@ -105,6 +106,8 @@ class SimArmNode(Node):
         self.period = self.steps_per_loop * p["timestep"]
         self.pub_every = max(1, int(round(1.0 / (p["publish_rate"] * self.period))))
         self.pub_period = self.pub_every * self.period
+        # /clock (clock:=sim) every `clock_every` passes: its readers pay per tick (issue 27)
+        self.clock_every = max(1, int(round(1.0 / (p["clock_rate"] * self.period))))
         self._loops = 0
         self.max_lag = float(p["max_lag"])
         self.clock_mode = p["clock"]
@@ -124,6 +127,11 @@ class SimArmNode(Node):
         self._period = dict(t=time.monotonic(), pubs=0, sim=0.0, step_sum=0.0, step_max=0.0)
         self._run_t0 = self._period["t"]
 
+        # the 1 kHz outputs go out as CDR bytes patched into templates (cdr.py): rclpy's message
+        # objects cost the sim ~2/3 of its CPU in Publisher.publish (benchmarks/results/profiles/)
+        self._js_writer = JointStateWriter(self.names)
+        self._clock_writer = ClockWriter()
+        self._err = dict(sq=0.0, n=0, max=0.0)       # q_ref − q of the states published this period
         self.pub_js = self.create_publisher(JointState, "joint_states", qos.OUTPUT)
         self.pub_err = self.create_publisher(JointState, "~/tracking_error", qos.OUTPUT)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS)
@@ -149,7 +157,10 @@ class SimArmNode(Node):
                 self.get_logger().error(f"rerun '{p['rerun']}' not available, running without it: {exc}")
         self.get_logger().info(
             f"{robot.name}: {n} joints, MuJoCo {p['integrator']} dt={p['timestep']} s, publishing every "
-            f"{self.pub_every * self.steps_per_loop} step(s) ({1.0 / self.pub_period:.1f} Hz), kp={np.round(self.arm.kp, 4).tolist()}, "
+            f"{self.pub_every * self.steps_per_loop} step(s) ({1.0 / self.pub_period:.1f} Hz)"
+            + (f", clock every {self.clock_every * self.steps_per_loop} step(s) "
+               f"({1.0 / (self.clock_every * self.period):.1f} Hz)" if self.clock_mode == "sim" else "")
+            + f", kp={np.round(self.arm.kp, 4).tolist()}, "
             f"kd={np.round(self.arm.kd, 4).tolist()}")
 
     # ---- clocks ---------------------------------------------------------------------------
@@ -219,6 +230,10 @@ class SimArmNode(Node):
         pr["step_sum"] += dt_step
         pr["step_max"] = max(pr["step_max"], dt_step)
         self._loops += 1
+        if self.pub_clock is not None and self._loops % self.clock_every == 0:
+            # first: a use_sim_time reader then stamps what it makes of this pass's state with its time
+            sec, nanosec = divmod(self.sim_to_ns(self.arm.time), 1_000_000_000)
+            self.pub_clock.publish(self._clock_writer.render(sec, nanosec))
         if self._loops % self.pub_every:
             return
         self.publish_state()
@@ -226,17 +241,24 @@ class SimArmNode(Node):
 
     def publish_state(self):
         arm = self.arm
-        stamp = time_msg(self.sim_to_ns(arm.time))
+        t_ns = self.sim_to_ns(arm.time)
+        sec, nanosec = divmod(t_ns, 1_000_000_000)
         q, qd = arm.state()
-        self.pub_js.publish(state_msg(stamp, self.names, q, qd, arm.applied))
-        e, ed = arm.tracking_error()
-        self.pub_err.publish(state_msg(stamp, self.names, e, ed, arm.feedforward_at(arm.time)))
-        if self.pub_clock is not None:
-            self.pub_clock.publish(self._Clock(clock=stamp))
+        w = self._js_writer
+        self.pub_js.publish(w.render(sec, nanosec, q, qd, arm.applied))
+        e, ed = arm.tracking_error((q, qd))
+        if self.pub_err.get_subscription_count():     # rendered only for a reader (ros2 topic echo, a bag)
+            self.pub_err.publish(w.render(sec, nanosec, e, ed, arm.feedforward_at(arm.time)))
+        err = self._err
+        err["sq"] += float(e @ e)
+        err["n"] += e.size
+        m = float(np.abs(e).max()) if e.size else 0.0
+        if m > err["max"]:
+            err["max"] = m
         self.published += 1
         if self.sink is not None:
             try:
-                self.sink.log_joint_state(self.sim_to_ns(arm.time), q, qd, effort=arm.applied, prefix="sim")
+                self.sink.log_joint_state(t_ns, q, qd, effort=arm.applied, prefix="sim")
             except Exception as exc:  # noqa: BLE001
                 self.get_logger().error(f"rerun logging failed, turning it off: {exc}")
                 self._close_sink()
@@ -264,6 +286,11 @@ class SimArmNode(Node):
             "wall_time_s": f"{now - self._run_t0:.3f}",          # since the loop started (steady clock)
             "payload_kg": f"{payload[0] if payload else 0.0}",
             "feedforward_active": str(bool(np.any(self.arm.feedforward_at(self.arm.time)))),
+            # q_ref − q over the joints of the states published this period (what ~/tracking_error
+            # carries): a monitor reads these instead of taking that topic at the publish rate
+            "tracking_error_rms_rad": f"{math.sqrt(self._err['sq'] / self._err['n']) if self._err['n'] else math.nan:.3e}",
+            "tracking_error_max_rad": f"{self._err['max']:.3e}",
+            "tracking_error_samples": str(self._err["n"]),
             "kp": str(np.round(self.arm.kp, 6).tolist()),
             "kd": str(np.round(self.arm.kd, 6).tolist()),
         }
@@ -284,6 +311,7 @@ class SimArmNode(Node):
         arr.status = [st]
         self.pub_diag.publish(arr)
         self._period = dict(t=now, pubs=0, sim=0.0, step_sum=0.0, step_max=0.0)
+        self._err = dict(sq=0.0, n=0, max=0.0)
 
     def run(self, executor, stop):
         """Step in real time, serving callbacks in between, until SIGINT/SIGTERM (``stop``)."""
@@ -315,7 +343,9 @@ class SimArmNode(Node):
                         raise
                     break
                 next_tick += wall_period
-                if not self._spin(executor, floor):  # callbacks are served even when behind
+                # callbacks are served between passes: while waiting for the next one (below), or
+                # right now when already behind (one wait per pass: each spin_once costs ~20 µs)
+                if time.monotonic() >= next_tick and not self._spin(executor, floor):
                     break
             elif not self._spin(executor, max(floor, min(next_tick - now, 0.01))):
                 break

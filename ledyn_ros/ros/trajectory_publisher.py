@@ -7,15 +7,23 @@ velocities and accelerations of per-joint sinusoids about a home posture (``ledy
 within the joint limits, prismatic joints in metres), stamped with the time it describes
 (time_from_start 0). ``speed_scale`` can be changed while running (``ros2 param set``): the phase stays
 continuous, so a run can sweep from slow to fast. ``duration`` > 0 ends the run after that long.
+
+The clock drives it (issue 27): with ``use_sim_time`` a point goes out on the first ``/clock`` tick at
+or after each 1/``rate`` of sim time (a jump callback of the node's clock: no loop of its own, no
+subscription beside rclpy's time source), so a sim running slower than real time gets its reference
+at ``rate`` Hz of its own time, never a point per wall tick on a clock that stood still; on the
+wall clock a steady timer. Both under the EventsExecutor, the message written as CDR bytes
+(``cdr.ReferenceWriter``). The SingleThreadedExecutor's ``spin_once`` loop took ~half a core.
 """
 from __future__ import annotations
 
 import sys
-import time
 
 import numpy as np
 import rclpy
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType, JumpThreshold
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from trajectory_msgs.msg import JointTrajectory
@@ -24,7 +32,7 @@ from ledyn_ros.dynamics import LedynError, load_model
 from ledyn_ros.sim.trajectory import SinusoidTrajectory
 
 from . import qos
-from .conversions import reference_msg
+from .cdr import ReferenceWriter
 from .params import TRAJECTORY_PUBLISHER
 from .runtime import StartupError, make_executor, run_node
 
@@ -50,9 +58,15 @@ class TrajectoryPublisher(Node):
         self.rate = float(p["rate"])
         self.duration = float(p["duration"])
         self.pub = self.create_publisher(JointTrajectory, "reference", qos.REFERENCE)
+        self.writer = ReferenceWriter(self.robot.joint_names)
         self.t0_ns = None             # the first stamp published (the clock may not run yet: use_sim_time)
         self.last_ns = 0
+        self.next_ns = 0              # with use_sim_time: the first clock time the next point is due at
+        self.period_ns = max(1, int(round(1e9 / self.rate)))
         self.published = 0
+        self.done = False             # ``duration`` reached
+        self.sim_time = bool(self.get_parameter("use_sim_time").value)
+        self._jump = self._timer = None
         self.add_on_set_parameters_callback(self._on_set)
         self.get_logger().info(
             f"{self.robot.name}: home {np.round(self.traj.home, 4).tolist()}, amplitude "
@@ -88,30 +102,52 @@ class TrajectoryPublisher(Node):
         self.last_ns = now_ns
         t = self.elapsed(now_ns)
         q, qd, qdd = self.traj.sample(t)
-        self.pub.publish(reference_msg(self.robot.joint_names, q, qd, qdd, now_ns))
+        sec, nanosec = divmod(now_ns, 1_000_000_000)
+        self.pub.publish(self.writer.render(sec, nanosec, q, qd, qdd))
         self.published += 1
+        if self.duration and t >= self.duration:
+            self.done = True
         return t
+
+    def _on_tick(self, *_):
+        """A timer tick (wall clock) or a clock update (use_sim_time): publish when a point is due."""
+        if self.done:
+            return
+        if self.sim_time:
+            now_ns = self.get_clock().now().nanoseconds
+            if now_ns < self.next_ns:
+                return
+        try:
+            t = self.publish_now()
+        except Exception:  # noqa: BLE001 - publishing fails once the context shuts down
+            if rclpy.ok():
+                raise
+            return
+        if t is not None and self.sim_time:
+            # the next point one period of sim time on (from the grid; a clock that leapt ahead
+            # restarts it: no burst of points for the time it skipped)
+            self.next_ns += self.period_ns
+            if self.next_ns <= self.last_ns:
+                self.next_ns = self.last_ns + self.period_ns
+
+    def start(self):
+        """Start publishing: on the node's clock's jumps (use_sim_time) or a steady timer."""
+        if self.sim_time:
+            self._jump = self.get_clock().create_jump_callback(
+                JumpThreshold(min_forward=Duration(nanoseconds=1), min_backward=None, on_clock_change=False),
+                post_callback=self._on_tick)
+        else:
+            self._timer = self.create_timer(1.0 / self.rate, self._on_tick,
+                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self._on_tick()
 
     def run(self, executor, stop):
         executor.add_node(self)
-        period = 1.0 / self.rate
-        next_t = time.monotonic()
-        while not stop.stopped and rclpy.ok():
-            now = time.monotonic()
-            if now >= next_t:
-                try:
-                    t = self.publish_now()
-                except Exception:  # noqa: BLE001 - publishing fails once the context shuts down
-                    if rclpy.ok():
-                        raise
-                    break
-                if t is not None and self.duration and t >= self.duration:
-                    break
-                next_t += period
-                if now - next_t > 0.5:            # far behind: don't burst, start afresh
-                    next_t = now + period
+        self.start()
+        # spin_once in a loop: EventsExecutor.spin() dispatches nothing here (rclpy 7.1.6)
+        while not stop.stopped and not self.done and rclpy.ok():
             try:
-                executor.spin_once(timeout_sec=max(0.0, min(next_t - time.monotonic(), 0.05)))
+                executor.spin_once(timeout_sec=0.1)
             except (KeyboardInterrupt, ExternalShutdownException):
                 break
             except Exception:  # noqa: BLE001
@@ -119,10 +155,15 @@ class TrajectoryPublisher(Node):
                     raise
                 break
 
+    def close(self):
+        if self._jump is not None:
+            self._jump.unregister()
+            self._jump = None
+
 
 def main(argv=None) -> int:
     return run_node(NODE_NAME, TrajectoryPublisher,
-                    lambda node, stop: node.run(make_executor("single_threaded"), stop), argv)
+                    lambda node, stop: node.run(make_executor("events"), stop), argv)
 
 
 if __name__ == "__main__":

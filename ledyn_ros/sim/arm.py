@@ -78,6 +78,16 @@ class SimArm:
         self.applied = np.zeros(n)
         self.rejected = Counter()
         self.index = {name: i for i, name in enumerate(sim.joint_names)}
+        # the per-step path (step, control, state) reads MuJoCo's arrays through views kept here and
+        # plain slices where the model's joints are MuJoCo's qpos / dofs in order (every arm of
+        # config/): at 1 kHz each numpy call and fancy index is a few µs of the sim's budget
+        d = self.data
+        self._qpos, self._qvel, self._qfrc = d.qpos, d.qvel, d.qfrc_applied
+        self._qsel = _as_slice(sim.qpos_adr)
+        self._dsel = _as_slice(sim.dof_adr)
+        self._all_dofs = isinstance(self._dsel, slice) and sim.mj.nv == n
+        self._timestep = float(sim.mj.opt.timestep)
+        self._badqacc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]
 
     # ---- inputs ---------------------------------------------------------------------------
     @property
@@ -167,27 +177,32 @@ class SimArm:
         return self.ff if t - self.ff_time <= self.ff_timeout else np.zeros(self.n)
 
     def control(self) -> np.ndarray:
-        t = self.time
-        q, qd = self.state()
+        t = self.data.time
+        q, qd = self._qpos[self._qsel], self._qvel[self._dsel]      # views: used before the step only
         q_ref, qd_ref = self.reference_at(t)
         tau = self.feedforward_at(t) + self.kp * (q_ref - q) + self.kd * (qd_ref - qd)
-        return np.clip(tau, -self.max_effort, self.max_effort)
+        me = self.max_effort
+        return np.minimum(np.maximum(tau, -me), me)                 # np.clip's definition, without its wrapper
 
     def step(self, nsteps: int = 1) -> None:
         """Advance ``nsteps`` physics steps, recomputing τ before each."""
-        d, sm = self.data, self.sim
-        bad = int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+        d, mj = self.data, self.sim.mj
+        warn = self._badqacc
+        bad = warn.number
+        qpos, qvel, qfrc = self._qpos, self._qvel, self._qfrc
         for _ in range(int(nsteps)):
             tau = self.control()
-            d.qfrc_applied[:] = 0.0
-            d.qfrc_applied[sm.dof_adr] = tau
-            t_next = d.time + sm.mj.opt.timestep
-            mujoco.mj_step(sm.mj, d)
+            if self._all_dofs:
+                qfrc[:] = tau
+            else:
+                qfrc[:] = 0.0
+                qfrc[self.sim.dof_adr] = tau
+            t_next = d.time + self._timestep
+            mujoco.mj_step(mj, d)
             self.applied = tau
             # MuJoCo resets the state itself when it blows up, its clock to 0 with it; say so instead
             # of carrying on, with the clock where the step took it (the sim's time never goes back)
-            if int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number) != bad or not (
-                    np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+            if warn.number != bad or not (np.isfinite(qpos).all() and np.isfinite(qvel).all()):
                 d.time = t_next
                 raise FloatingPointError("the simulation diverged; lower the gains or the timestep")
 
@@ -204,13 +219,22 @@ class SimArm:
         self.ff, self.ff_time = np.zeros(self.n), -np.inf
 
     def state(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.sim.get_state(self.data)
+        """(q, q̇) now, copies in model order."""
+        return self._qpos[self._qsel].copy(), self._qvel[self._dsel].copy()
 
-    def tracking_error(self) -> tuple[np.ndarray, np.ndarray]:
-        """(q_ref − q, q̇_ref − q̇) now."""
-        q, qd = self.state()
-        q_ref, qd_ref = self.reference_at(self.time)
+    def tracking_error(self, state=None) -> tuple[np.ndarray, np.ndarray]:
+        """(q_ref − q, q̇_ref − q̇) now; ``state``: (q, q̇) now when the caller has it already."""
+        q, qd = self.state() if state is None else state
+        q_ref, qd_ref = self.reference_at(self.data.time)
         return q_ref - q, qd_ref - qd
+
+
+def _as_slice(adr):
+    """An index array of consecutive addresses as the equivalent slice (a view, no copy); else itself."""
+    adr = np.asarray(adr)
+    if adr.size and np.array_equal(adr, np.arange(adr[0], adr[0] + adr.size)):
+        return slice(int(adr[0]), int(adr[0]) + adr.size)
+    return adr
 
 
 def default_gains(sim: SimModel, data, bandwidth: float, damping_ratio: float):
