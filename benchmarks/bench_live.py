@@ -3,11 +3,11 @@
     scripts/netns-run .venv/bin/python benchmarks/bench_live.py [--seconds 30] [--rounds 3] [--quick]
                                                                [--only NAME ...] [--out FILE] [--no-write]
 
-Each case starts ``ledyn_live --duration S`` (plus the case's options) as a child, reads its status
-lines (the sim's diagnostics: real-time factor, sim time, slips) and measures every process of the
-loop from ``/proc`` (user + system CPU time of the monitor, sim_arm, inverse_dynamics and
-trajectory_publisher, before and after a window that starts once the loop runs and ends a second
-before the stop). Per run:
+Each case starts ``ledyn_live`` (plus the case's options) as a child, reads its status lines (the
+sim's diagnostics: real-time factor, sim time in the sim's wall time, slips) and measures every
+process of the loop from ``/proc`` (user + system CPU time of the monitor, sim_arm, inverse_dynamics
+and trajectory_publisher) over a window of ``--seconds`` that starts 6 s after the sim first
+reported (start-up left out), then stops it with Ctrl-C. Per run:
 
 - ``rtf``: sim time gained / wall time over the window (the sim's own clock: 1.0 is real time);
 - ``slips``: the sim's slips counted in the window (after start-up);
@@ -17,8 +17,9 @@ Cases: ``defaults``; ``rerun_save`` (``--rerun save:FILE``); ``payload1`` (``--p
 ``two_loops`` (two ``ledyn_live`` at once, each in a ROS domain of its own: the worse RTF of the two
 and the sum of their CPU); ``rate_<HZ>`` (``--publish-rate HZ``: where it breaks). Rounds alternate
 the cases; each figure is the median over rounds. Prints the goals table (markdown) and writes
-``benchmarks/results/live.json`` (``--out`` elsewhere, ``--no-write`` not at all). ``--quick``: 12 s,
-one round, defaults, two loops and two rates. The machine's load average is recorded with every run.
+``benchmarks/results/live.json`` (``--out`` elsewhere, ``--no-write`` not at all). ``--quick``: 8 s,
+one round, defaults, two loops and two rates. ``--compare TREE``: every case also with the package
+of TREE (e.g. ``git archive <commit> | tar -x -C TREE``), alternating within rounds. The machine's load average is recorded with every run.
 """
 from __future__ import annotations
 
@@ -39,7 +40,7 @@ ROOT = HERE.parents[1]
 sys.path.insert(0, str(ROOT))
 RESULTS = ROOT / "benchmarks" / "results" / "live.json"
 WARMUP_S = 6.0                 # after the first status line with a real-time factor
-TAIL_S = 1.0                   # the window ends this long before --duration
+START_TIMEOUT_S = 120.0        # for that first line (the node compiles its kernels at start-up)
 SWEEP_HZ = (1000, 2000, 4000, 8000)
 STATUS = re.compile(r"^ledyn_live: +([\d.]+) s \| sim ([^,\s]+) Hz, real-time factor ([^,\s]+), divergences ([^,\s]+)"
                     r"(?:, slips ([^,\s]+), sim time ([^,\s]+) s in ([^,\s]+) s)?")
@@ -90,14 +91,13 @@ def tree(pid: int) -> list[int]:
 class Loop:
     """One ``ledyn_live`` child: its status lines, read on a thread."""
 
-    def __init__(self, args: list[str], seconds: float, domain: int | None, out: Path, tree_root: Path = ROOT):
+    def __init__(self, args: list[str], domain: int | None, out: Path, tree_root: Path = ROOT):
         from ledyn_ros.experiments.supervisor import Supervisor, command
         env = {"PYTHONUNBUFFERED": "1", "PYTHONPATH": str(tree_root)}
         if domain is not None:
             env["ROS_DOMAIN_ID"] = str(domain)
         self.sup = Supervisor(out, cwd=str(tree_root))     # python -c puts the cwd first on sys.path
-        self.child = self.sup.start("ledyn_live", command("ledyn_live", "--duration", f"{seconds:g}",
-                                                           "--out", str(out), *args),
+        self.child = self.sup.start("ledyn_live", command("ledyn_live", "--out", str(out), *args),
                                     stdout=subprocess.PIPE, text=True, env=env)
         self.lines: list[tuple[float, re.Match]] = []
         self.text: list[str] = []
@@ -117,12 +117,9 @@ class Loop:
     def status(self) -> re.Match | None:
         return self.lines[-1][1] if self.lines else None
 
-    def finish(self, timeout: float) -> int:
-        try:
-            rc = self.child.proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            self.sup.stop(self.child)
-            rc = -1
+    def finish(self) -> int:
+        """Ctrl-C (ledyn_live stops its processes); its exit status."""
+        rc = self.sup.stop(self.child)
         self.thread.join(timeout=5)
         self.sup.close()
         return rc
@@ -150,20 +147,18 @@ def one_run(name: str, args: list[str], seconds: float, k: int, variant: str = "
     base_domain = int(os.environ.get("ROS_DOMAIN_ID", "0"))
     with tempfile.TemporaryDirectory(prefix="bench_live_") as tmp:
         argv = [a.replace("{tmp}", tmp) for a in args]
-        loops = [Loop(argv, seconds, None if j == 0 else (base_domain + 17 * j) % 101 + 1,
+        loops = [Loop(argv, None if j == 0 else (base_domain + 17 * j) % 101 + 1,
                       Path(tmp) / f"loop{j}", tree_root) for j in range(n_loops)]
         t_start = time.monotonic()
-        while time.monotonic() - t_start < seconds and not all(lp.running() for lp in loops):
+        while time.monotonic() - t_start < START_TIMEOUT_S and not all(lp.running() for lp in loops):
             time.sleep(0.1)
         time.sleep(WARMUP_S)
         t0, cpu0 = _snapshot(loops)
         sim0 = [_sim(lp.status()) for lp in loops]
-        end = t_start + seconds - TAIL_S
-        # the window ends at the last status line before the stop (sim time and wall time together)
-        time.sleep(max(0.0, end - time.monotonic()))
+        time.sleep(seconds)
         t1, cpu1 = _snapshot(loops)
         sim1 = [_sim(lp.status()) for lp in loops]
-        codes = [lp.finish(60) for lp in loops]
+        codes = [lp.finish() for lp in loops]
         load = os.getloadavg()
     wall = t1 - t0
     per_role: dict[str, float] = {}
@@ -208,25 +203,27 @@ def _collapse(raw: str, top: int = 30) -> str:
     return "\n".join(out) + "\n"
 
 
-def profile(out_dir: Path, seconds: float, args: list[str], native: bool) -> int:
-    """py-spy (record, 250 Hz, idle frames left out) on every process of one ``ledyn_live`` run,
-    over the same window as a measured run; writes ``<role>.txt`` summaries in ``out_dir``."""
+def profile(out_dir: Path, seconds: float, args: list[str], native: bool, tree_root: Path = ROOT) -> int:
+    """py-spy (record, 250 Hz, ``--gil``: only the thread holding the GIL, i.e. Python running — a
+    wait inside rclpy's C++ executor or Fast DDS releases it and would otherwise count as busy) on
+    every process of one ``ledyn_live`` run (the package of ``tree_root``), over the same window as a
+    measured run; writes ``<role>.txt`` summaries in ``out_dir``."""
     import shutil
     spy = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="bench_live_prof_") as tmp:
-        lp = Loop([a.replace("{tmp}", tmp) for a in args], seconds, None, Path(tmp) / "loop")
+        lp = Loop([a.replace("{tmp}", tmp) for a in args], None, Path(tmp) / "loop", tree_root)
         t_start = time.monotonic()
-        while time.monotonic() - t_start < seconds and not lp.running():
+        while time.monotonic() - t_start < START_TIMEOUT_S and not lp.running():
             time.sleep(0.1)
         time.sleep(WARMUP_S)
-        window = max(2, int(t_start + seconds - TAIL_S - time.monotonic()))
+        window = max(2, int(seconds))
         t0, cpu0 = _snapshot([lp])
         spies = {}
         for pid in tree(lp.child.pid):
             role = role_of(pid)
             if role in ROLES.values():
-                cmd = [spy, "record", "--pid", str(pid), "--duration", str(window), "--rate", "250",
+                cmd = [spy, "record", "--pid", str(pid), "--duration", str(window), "--rate", "250", "--gil",
                        "--format", "raw", "--output", f"{tmp}/{role}.raw"]
                 spies[role] = subprocess.Popen(cmd + (["--native"] if native else ["--nonblocking"]),
                                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -235,15 +232,16 @@ def profile(out_dir: Path, seconds: float, args: list[str], native: bool) -> int
             if sp.returncode:
                 print(f"py-spy on {role}: exit {sp.returncode}: {err.strip()[-300:]}", file=sys.stderr)
         t1, cpu1 = _snapshot([lp])
-        lp.finish(60)
+        lp.finish()
         for role in spies:
             raw = Path(f"{tmp}/{role}.raw")
             if raw.exists():
                 cpu = sum(s1 - cpu0[k][1] for k, (r, s1) in cpu1.items() if r == role and k in cpu0)
-                head = (f"# {role}: py-spy record --rate 250 --nonblocking{' --native' if native else ''}, "
-                        f"{window} s of `ledyn_live {' '.join(args)}` after start-up; CPU "
-                        f"{100 * cpu / (t1 - t0):.1f} % of one core; load {os.getloadavg()[0]:.2f}\n"
-                        "# idle (waiting) frames are not sampled, so % are of the time the process ran\n")
+                head = (f"# {role}: py-spy record --rate 250 --gil {'--native' if native else '--nonblocking'}, "
+                        f"{window} s of `ledyn_live {' '.join(args)}` after start-up ({tree_root}); CPU "
+                        f"{100 * cpu / (t1 - t0):.1f} % of one core (all threads); load {os.getloadavg()[0]:.2f}\n"
+                        "# samples of the thread holding the GIL only: % are of the time Python ran, of "
+                        f"{250 * window} possible samples\n")
                 (out_dir / f"{role}.txt").write_text(head + _collapse(raw.read_text()))
                 print(f"wrote {out_dir / (role + '.txt')}")
     return 0
@@ -284,9 +282,9 @@ def table(rows: list[dict]) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seconds", type=float, default=30.0, help="ledyn_live --duration per run (default 30)")
+    ap.add_argument("--seconds", type=float, default=30.0, help="the measured window per run, s (default 30)")
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--quick", action="store_true", help="12 s, one round, four cases")
+    ap.add_argument("--quick", action="store_true", help="8 s, one round, four cases")
     ap.add_argument("--only", nargs="+", default=None, help="these cases only")
     ap.add_argument("--extra", nargs=argparse.REMAINDER, default=[], help="more ledyn_live options for every case")
     ap.add_argument("--profile", type=Path, default=None, metavar="DIR",
@@ -299,17 +297,17 @@ def main(argv=None) -> int:
     ap.add_argument("--no-write", action="store_true")
     a = ap.parse_args(argv)
     if a.profile is not None:
-        return profile(a.profile, a.seconds, a.extra, a.native)
+        return profile(a.profile, a.seconds, a.extra, a.native, a.compare.resolve() if a.compare else ROOT)
     if a.quick:
-        a.seconds, a.rounds = min(a.seconds, 12.0), 1
+        a.seconds, a.rounds = min(a.seconds, 8.0), 1
     todo = cases(a.quick)
     if a.only:
         unknown = [n for n in a.only if n not in cases(False)]
         if unknown:
             ap.error(f"unknown case(s) {unknown}; cases: {list(cases(False))}")
         todo = {n: cases(False)[n] for n in a.only}
-    if a.seconds < WARMUP_S + TAIL_S + 4:
-        ap.error(f"--seconds must be at least {WARMUP_S + TAIL_S + 4:g}")
+    if a.seconds < 4:
+        ap.error("--seconds must be at least 4")
     runs = []
     variants = [("new", ROOT)] + ([("base", a.compare.resolve())] if a.compare else [])
     for k in range(a.rounds):

@@ -1,7 +1,7 @@
 """ledyn_live: the live loop in one command — the simulated arm, the inverse-dynamics node and the
 reference, wired as doc/sim.md shows.
 
-    ledyn_live [--model puma560] [--payload KG] [--speed-scale 2.0] [--duration S]
+    ledyn_live [--model puma560] [--payload KG] [--speed-scale 2.0] [--duration S] [--publish-rate HZ]
                [--rerun spawn|connect[:url]|save:FILE] [--record] [--bag-dir bags] [--out DIR]
 
 Starts, through the package's supervisor (``supervisor``), the three processes of :func:`plan`:
@@ -66,13 +66,14 @@ def _param_text(v) -> str:
 
 
 def plan(model="puma560", speed_scale=2.0, record=False, bag_dir="bags", rerun="", ns="",
-         state_source="reference", command_terms=None) -> list[Process]:
+         state_source="reference", command_terms=None, publish_rate=None) -> list[Process]:
     """The three processes of the live loop, wired right (values may be launch substitutions).
 
     The sim is the clock (``clock:=sim``, published on ``/clock``; the others ``use_sim_time``): a
     busy machine slows the whole loop down instead of making the sim skip time under the others.
     ``ns``: a namespace for all three (start them with ``ros_args(ns)``); ``state_source`` and
-    ``command_terms``: other wirings, for measuring them."""
+    ``command_terms``: other wirings, for measuring them. ``publish_rate``: the sim's joint_states
+    rate, Hz (None: its default, 1 kHz); above 1 kHz its physics step shrinks to one publish period."""
     clock = [("/clock", f"{ns}/clock")] if ns else []
     node_params = {"model": model, "state_source": state_source, "use_sim_time": True}
     if command_terms is not None:
@@ -81,8 +82,13 @@ def plan(model="puma560", speed_scale=2.0, record=False, bag_dir="bags", rerun="
         node_params.update(record=True, bag_dir=bag_dir)
     if rerun:
         node_params["rerun"] = rerun
+    sim_params = {"model": model, "clock": "sim"}
+    if publish_rate is not None:
+        sim_params["publish_rate"] = float(publish_rate)
+        if publish_rate > 1000.0:
+            sim_params["timestep"] = 1.0 / float(publish_rate)
     return [
-        Process("sim_arm", {"model": model, "clock": "sim"}, [("effort_command", f"{ns}/{NODE}/effort_command")]),
+        Process("sim_arm", sim_params, [("effort_command", f"{ns}/{NODE}/effort_command")]),
         Process(NODE, node_params, clock),
         Process("trajectory_publisher", {"model": model, "speed_scale": speed_scale, "use_sim_time": True}, clock),
     ]
@@ -190,6 +196,13 @@ def _nonneg(text: str) -> float:
     return v
 
 
+def _positive(text: str) -> float:
+    v = _nonneg(text)
+    if not 0 < v <= 100000:
+        raise argparse.ArgumentTypeError(f"expected a rate in Hz > 0 and <= 100000, got {text!r}")
+    return v
+
+
 def _rerun(text: str) -> str:
     if text and not RERUN.match(text):
         raise argparse.ArgumentTypeError(f"expected spawn, connect, connect:<url> or save:<file.rrd>, got {text!r}")
@@ -204,6 +217,8 @@ def parse_args(argv):
                    help="the payload's centre of mass in the last link's frame, m (default 0,0,0)")
     p.add_argument("--speed-scale", type=_nonneg, default=2.0, help="the reference's speed scale (default 2)")
     p.add_argument("--duration", type=_nonneg, default=0.0, help="stop after this many seconds (0: at Ctrl-C)")
+    p.add_argument("--publish-rate", type=_positive, default=None, metavar="HZ",
+                   help="the sim's joint_states rate (default 1000; above it the physics step is 1/HZ)")
     p.add_argument("--rerun", type=_rerun, default="", help="the node's live plots: spawn, connect[:url], save:FILE")
     p.add_argument("--record", action="store_true", help="the node records an MCAP bag in --bag-dir")
     p.add_argument("--bag-dir", default="bags", help="folder of the node's bag (default bags)")
@@ -224,7 +239,8 @@ def main(argv=None) -> int:
         return 2
     stamp = datetime.now(timezone.utc).strftime("%Y%m%d_%H%M%S")
     out = Path(args.out) if args.out else Path("out") / f"live_{stamp}"
-    procs = plan(args.model, args.speed_scale, args.record, args.bag_dir, args.rerun)
+    procs = plan(args.model, args.speed_scale, args.record, args.bag_dir, args.rerun,
+                 publish_rate=args.publish_rate)
     interrupt_on_signals()
     children = Supervisor(out)
     monitor = None

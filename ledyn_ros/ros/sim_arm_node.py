@@ -102,7 +102,9 @@ class SimArmNode(Node):
         self.frames = (robot.links[-1].name, hand_frame_name(robot))
         # the loop: ~1 ms of physics per pass (callbacks are served between passes), a state
         # published every `pub_every` passes
-        self.steps_per_loop = max(1, int(round(LOOP_PERIOD / p["timestep"])))
+        # (one publish period when that is shorter: a pass publishes at most one state)
+        loop = min(LOOP_PERIOD, 1.0 / p["publish_rate"])
+        self.steps_per_loop = max(1, int(round(loop / p["timestep"])))
         self.period = self.steps_per_loop * p["timestep"]
         self.pub_every = max(1, int(round(1.0 / (p["publish_rate"] * self.period))))
         self.pub_period = self.pub_every * self.period
