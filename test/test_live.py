@@ -339,3 +339,49 @@ def test_the_launch_file_names_only_what_exists(monkeypatch):
     # the sim applies what the node publishes
     sim = next(n for n in made["nodes"] if n["executable"] == "sim_arm")
     assert dict(sim["remappings"]) == {topics.EFFORT_COMMAND: f"/inverse_dynamics/{topics.EFFORT_COMMAND}"}
+
+
+# ---- the monitor's figures (issue 27) ---------------------------------------------------------------
+def _monitor():
+    from ledyn_ros.experiments.live import Monitor
+    m = Monitor.__new__(Monitor)            # what the status figures use, without an rclpy node
+    m.names = {"node": "/inverse_dynamics", "sim": "/sim_arm"}
+    m.diag, m.err_sq, m.err_n, m.err_max = {}, 0.0, 0, 0.0
+    m._seen, m._slow, m._warned = 0, [], False
+    return m
+
+
+def _sim_status(**values):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    st = DiagnosticStatus(name="/sim_arm: simulated puma560",
+                          values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+    return DiagnosticArray(status=[st])
+
+
+def test_the_monitor_sums_the_sims_tracking_error_from_its_diagnostics():
+    m = _monitor()
+    m._on_diag(_sim_status(tracking_error_rms_rad="2.000e-03", tracking_error_max_rad="5.000e-03",
+                           tracking_error_samples=600))
+    m._on_diag(_sim_status(tracking_error_rms_rad="1.000e-03", tracking_error_max_rad="9.000e-03",
+                           tracking_error_samples=1200))
+    m._on_diag(_sim_status(tracking_error_rms_rad="nan", tracking_error_max_rad="0.000e+00",
+                           tracking_error_samples=0))                  # a period without states
+    m._on_diag(_sim_status(real_time_factor="1.0"))                    # an older sim: no figures
+    assert m.err_n == 1800 and m.err_max == 9e-3
+    assert math.isclose(math.sqrt(m.err_sq / m.err_n), math.sqrt((600 * 4e-6 + 1200 * 1e-6) / 1800))
+    line = m.status_line(4.0)
+    assert "tracking error RMS 1.41e-03, max 9.00e-03 rad" in line and m.err_n == 0
+
+
+def test_a_loop_below_real_time_is_said_once_with_what_to_change():
+    m = _monitor()
+    said = []
+    for rtf in ["0.2", "0.5", "0.5", "0.99", "0.6", "0.7"]:             # start-up, 2 slow, recovered, 2 slow
+        m.diag["sim"] = {"real_time_factor": rtf}
+        said.append(m.slow_warning())
+    assert said == [None] * 6
+    m.diag["sim"] = {"real_time_factor": "0.8"}
+    text = m.slow_warning()                                            # the third status line slow in a row
+    assert text and "0.60-0.80 of real time" in text and "--publish-rate" in text
+    for _ in range(5):
+        assert m.slow_warning() is None                                # once

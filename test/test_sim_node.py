@@ -332,3 +332,91 @@ def test_sim_clock_mode_publishes_clock_with_the_state_stamps():
         client.close()
         rc, _ = proc.stop()
     assert rc == 0
+
+
+def test_clock_rate_sets_the_clock_grid_apart_from_the_states():
+    """clock_rate (issue 27): /clock on its own grid of sim time (here 50 Hz beside 100 Hz states),
+    every tick a state's stamp; the tracking error of the published states in the diagnostics."""
+    from rosgraph_msgs.msg import Clock
+    if not rclpy.ok():
+        rclpy.init()
+    proc, ns = _start_and_wait("-p", "clock:=sim", "-p", "clock_rate:=50.0", "-p", "status_period:=0.25")
+    client = Client(ns)
+    clocks = []
+    client.node.create_subscription(Clock, f"{ns}/clock", clocks.append, 10)
+    try:
+        assert client.spin_until(lambda: len(clocks) > 15 and len(client.js) > 30, START_TIMEOUT), proc.log()
+        c = [m.clock.sec * 10**9 + m.clock.nanosec for m in clocks]
+        s = {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in client.js}
+        assert all(b > a and abs((b - a + 10_000_000) % 20_000_000 - 10_000_000) < 1000
+                   for a, b in zip(c[-10:], c[-9:]))                     # a 20 ms grid (reliable: none lost)
+        assert len(set(c) & s) >= 5                                      # the same instants as states
+        assert client.spin_until(lambda: int(client.diag.get("tracking_error_samples", 0)) > 0)
+        d = client.diag
+        rms, peak = float(d["tracking_error_rms_rad"]), float(d["tracking_error_max_rad"])
+        assert int(d["tracking_error_samples"]) % 2 == 0                 # whole states of planar2 (2 joints)
+        assert 0.0 <= rms <= peak and math.isfinite(peak)
+        assert float(d["wall_time_s"]) > 0 and float(d["sim_time_s"]) > 0
+    finally:
+        client.close()
+        rc, _ = proc.stop()
+    assert rc == 0
+
+
+def test_trajectory_publisher_follows_the_sim_clock():
+    """With use_sim_time the reference goes out at `rate` Hz of the sim's time, on its clock ticks,
+    stamped with them — whatever the real-time factor (here the sim at half real time)."""
+    from rosgraph_msgs.msg import Clock
+    if not rclpy.ok():
+        rclpy.init()
+    proc, ns = _start_and_wait("-p", "clock:=sim", "-p", "real_time_factor:=0.5", "-p", "clock_rate:=200.0")
+    traj = Proc("trajectory_publisher", "-p", "model:=planar2", "-p", "rate:=100.0", "-p", "use_sim_time:=true",
+                "-r", f"/clock:={ns}/clock", ns=ns)
+    client = Client(ns)
+    got, clocks = [], []
+    client.node.create_subscription(JointTrajectory, f"{ns}/reference", got.append, qos.REFERENCE)
+    client.node.create_subscription(Clock, f"{ns}/clock", clocks.append, 10)
+    try:
+        assert client.spin_until(lambda: len(got) > 30, START_TIMEOUT), traj.log() + proc.log()
+        st = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in got[-21:]]
+        # 100 Hz of sim time: each point on the first tick (5 ms apart) at or after its 10 ms grid
+        # point, so most 10 ms after the last; more after ticks lost on a loaded machine (rclpy's
+        # time source keeps one, best effort), 5 ms after a late one
+        gaps = [b - a for a, b in zip(st, st[1:])]
+        assert all(g > 0 and g % 5_000_000 == 0 for g in gaps), gaps
+        assert sorted(gaps)[len(gaps) // 2] == 10_000_000, gaps
+        def ticks():
+            return {m.clock.sec * 10**9 + m.clock.nanosec for m in clocks}
+        # stamped with clock ticks (the ticks may come in here after the points made of them)
+        assert client.spin_until(lambda: set(st[-10:]) <= ticks(), 10.0), (st[-10:], sorted(ticks())[-20:])
+    finally:
+        client.close()
+        traj.stop()
+        rc, _ = proc.stop()
+    assert rc == 0
+
+
+def test_a_sim_that_stays_behind_warns_once_saying_what_to_change():
+    from ledyn_ros.ros import sim_arm_node
+
+    class Log:
+        def __init__(self):
+            self.lines = []
+
+        def warning(self, text):
+            self.lines.append(text)
+
+    node = sim_arm_node.SimArmNode.__new__(sim_arm_node.SimArmNode)   # only what _watch_rtf reads
+    log = Log()
+    node.get_logger = lambda: log
+    node.real_time_factor, node.period, node.pub_period, node.clock_mode = 1.0, 1e-3, 1e-3, "sim"
+    node._periods, node._slow_s, node._slow_sum, node._warned_slow = 0, 0.0, 0.0, False
+    for rtf in [0.1, 0.5, 0.5, 0.5, 0.5, 1.0, 0.5, 0.5, 0.5, 0.5]:   # start-up, then 4 s slow, recovered
+        node._watch_rtf(rtf, 1.0)
+    assert log.lines == []
+    node._watch_rtf(0.6, 1.0)                                       # the 5th second slow in a row
+    assert len(log.lines) == 1
+    assert "real-time factor 0.52 for 5 s" in log.lines[0] and "publish_rate" in log.lines[0]
+    for _ in range(20):
+        node._watch_rtf(0.3, 1.0)
+    assert len(log.lines) == 1                                      # once

@@ -33,6 +33,8 @@ from .supervisor import Supervisor, command, interrupt_on_signals, interrupts_de
 NODE = "inverse_dynamics"
 SIM = "sim_arm"
 STATUS_PERIOD_S = 2.0
+SLOW_RTF = 0.95              # the sim's real-time factor below this for SLOW_LINES status lines in a row
+SLOW_LINES = 3               # (after the first one with a figure): one warning, what to change
 START_TIMEOUT_S = 60.0
 RERUN = re.compile(r"^(spawn|connect(:.+)?|save:.+)$")
 
@@ -122,6 +124,7 @@ class Monitor:
         self.executor.add_node(self.node)
         self.diag: dict[str, dict] = {}
         self.err_sq, self.err_n, self.err_max = 0.0, 0, 0.0
+        self._seen, self._slow, self._warned = 0, [], False        # slow_warning's
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, qos.DIAGNOSTICS)
         self.pub_payload = None
         if payload_kg > 0:
@@ -155,6 +158,32 @@ class Monitor:
         while time.monotonic() < end:
             with interrupts_deferred():      # Ctrl-C raised inside a message's conversion is no interrupt
                 self.executor.spin_once(timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
+
+    def slow_warning(self) -> str | None:
+        """Once: a warning when the sim's real-time factor stayed below SLOW_RTF for SLOW_LINES status
+        lines in a row (call once per status line); None otherwise."""
+        if self._warned:
+            return None
+        try:
+            rtf = float(self.diag.get("sim", {}).get("real_time_factor", "nan"))
+        except ValueError:
+            return None
+        if not math.isfinite(rtf):
+            return None
+        self._seen += 1
+        if self._seen == 1 or rtf >= SLOW_RTF:      # the first figure covers the start-up
+            self._slow = []
+            return None
+        slow = self._slow
+        slow.append(rtf)
+        if len(slow) < SLOW_LINES:
+            return None
+        self._warned = True
+        return (f"ledyn_live: warning: the simulated arm runs at {min(slow):.2f}-{max(slow):.2f} of real time "
+                f"(the last {SLOW_LINES * STATUS_PERIOD_S:g} s; everything stays in step on its clock, only "
+                "slower): this machine does not keep up. To reach real time: --publish-rate 250 (the sim's "
+                "joint_states; the feed-forward comes from the reference either way), fewer other programs "
+                "on the cores; doc/sim.md, 'Real time', says what the loop costs.")
 
     def status_line(self, elapsed: float) -> str:
         sim, node = self.diag.get("sim", {}), self.diag.get("node", {})
@@ -266,6 +295,9 @@ def main(argv=None) -> int:
                 break
             if time.monotonic() >= next_status:
                 print(monitor.status_line(time.monotonic() - t0), flush=True)
+                warning = monitor.slow_warning()
+                if warning:
+                    print(warning, file=sys.stderr, flush=True)
                 next_status += STATUS_PERIOD_S
     except KeyboardInterrupt:
         print("\nledyn_live: interrupted; stopping ...", file=sys.stderr, flush=True)

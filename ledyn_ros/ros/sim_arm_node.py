@@ -52,6 +52,9 @@ from .runtime import StartupError, make_executor, run_node
 
 NODE_NAME = "sim_arm"
 LOOP_PERIOD = 1e-3          # s of physics per pass of the real-time loop
+CATCH_UP_BURST = 5e-3       # s of physics at most stepped back to back when behind, callbacks after
+SLOW_RTF = 0.95             # below this share of real_time_factor ...
+SLOW_FOR_S = 5.0            # ... for this long (after the first status period), one warning says what to do
 PARAMS = SIM_ARM
 
 
@@ -128,6 +131,7 @@ class SimArmNode(Node):
         self.achieved_rate = 0.0
         self._period = dict(t=time.monotonic(), pubs=0, sim=0.0, step_sum=0.0, step_max=0.0)
         self._run_t0 = self._period["t"]
+        self._periods, self._slow_s, self._slow_sum, self._warned_slow = 0, 0.0, 0.0, False
 
         # the 1 kHz outputs go out as CDR bytes patched into templates (cdr.py): rclpy's message
         # objects cost the sim ~2/3 of its CPU in Publisher.publish (benchmarks/results/profiles/)
@@ -247,7 +251,8 @@ class SimArmNode(Node):
         sec, nanosec = divmod(t_ns, 1_000_000_000)
         q, qd = arm.state()
         w = self._js_writer
-        self.pub_js.publish(w.render(sec, nanosec, q, qd, arm.applied))
+        if self.pub_js.get_subscription_count():      # as DDS would: nobody matched, nothing sent
+            self.pub_js.publish(w.render(sec, nanosec, q, qd, arm.applied))
         e, ed = arm.tracking_error((q, qd))
         if self.pub_err.get_subscription_count():     # rendered only for a reader (ros2 topic echo, a bag)
             self.pub_err.publish(w.render(sec, nanosec, e, ed, arm.feedforward_at(arm.time)))
@@ -303,6 +308,7 @@ class SimArmNode(Node):
         st = DiagnosticStatus()
         st.name = f"{self.get_fully_qualified_name()}: simulated {self.robot.name}"
         st.hardware_id = "mujoco"
+        self._watch_rtf(rtf, wall)
         slow = rtf < 0.9 * self.real_time_factor and pr["pubs"] > 0
         st.level = DiagnosticStatus.WARN if (slow or self.divergences) else DiagnosticStatus.OK
         st.message = (f"{rate:.0f} Hz of {1.0 / self.pub_period:.0f} Hz, real-time factor {rtf:.2f}"
@@ -315,6 +321,28 @@ class SimArmNode(Node):
         self._period = dict(t=now, pubs=0, sim=0.0, step_sum=0.0, step_max=0.0)
         self._err = dict(sq=0.0, n=0, max=0.0)
 
+    def _watch_rtf(self, rtf: float, wall: float):
+        """One warning, the first time the real-time factor stays below SLOW_RTF of its target for
+        SLOW_FOR_S (the first status period, start-up, is left out)."""
+        self._periods += 1
+        if self._warned_slow or self._periods < 2:
+            return
+        if rtf >= SLOW_RTF * self.real_time_factor:
+            self._slow_s, self._slow_sum = 0.0, 0.0
+            return
+        self._slow_s += wall
+        self._slow_sum += rtf * wall
+        if self._slow_s >= SLOW_FOR_S:
+            self._warned_slow = True
+            self.get_logger().warning(
+                f"real-time factor {self._slow_sum / self._slow_s:.2f} for {self._slow_s:.0f} s (target "
+                f"{self.real_time_factor:g}): this machine does not keep up with {1.0 / self.period:.0f} "
+                f"passes/s publishing {1.0 / self.pub_period:.0f} Hz. To reach real time: a lower "
+                f"publish_rate (e.g. -p publish_rate:=250.0), fewer use_sim_time readers or a lower clock_rate, "
+                f"fewer other processes on the cores (doc/sim.md, 'Real time'). "
+                + ("With clock:=sim everything stays consistent, only slower." if self.clock_mode == "sim" else
+                   "With clock:=wall the stamps jump at each slip: clock:=sim slows the loop down instead."))
+
     def run(self, executor, stop):
         """Step in real time, serving callbacks in between, until SIGINT/SIGTERM (``stop``)."""
         executor.add_node(self)
@@ -324,6 +352,7 @@ class SimArmNode(Node):
         # sim time 0 is now: stamps (start + slipped + sim time) then follow the ROS clock
         self.start_ns = self.get_clock().now().nanoseconds - int(round(self.arm.time * 1e9))
         wall_period = self.period / self.real_time_factor
+        burst = max(1, int(round(CATCH_UP_BURST / self.period)))
         next_tick = self._run_t0 = time.monotonic()
         next_status = next_tick + self.status_period
         while not stop.stopped and rclpy.ok():
@@ -338,15 +367,21 @@ class SimArmNode(Node):
                     else:                            # the sim's own clock just runs slower
                         next_tick = now
                     self.slips += 1
+                # behind (woken late: a loaded machine), up to `burst` passes back to back, then
+                # callbacks: a spin_once that waits gives the core away, and on a loaded machine it
+                # comes back milliseconds later — paid once per burst instead of once per pass
                 try:
-                    self.tick()
+                    for _ in range(burst):
+                        self.tick()
+                        next_tick += wall_period
+                        if time.monotonic() < next_tick:
+                            break
                 except Exception:  # noqa: BLE001 - publishing fails once SIGINT/SIGTERM shut rclpy down
                     if rclpy.ok():
                         raise
                     break
-                next_tick += wall_period
                 # callbacks are served between passes: while waiting for the next one (below), or
-                # right now when already behind (one wait per pass: each spin_once costs ~20 µs)
+                # right now when still behind (one wait per pass at most: each spin_once ~20 µs)
                 if time.monotonic() >= next_tick and not self._spin(executor, floor):
                     break
             elif not self._spin(executor, max(floor, min(next_tick - now, 0.01))):
