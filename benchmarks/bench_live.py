@@ -41,7 +41,7 @@ sys.path.insert(0, str(ROOT))
 RESULTS = ROOT / "benchmarks" / "results" / "live.json"
 WARMUP_S = 6.0                 # after the first status line with a real-time factor
 START_TIMEOUT_S = 120.0        # for that first line (the node compiles its kernels at start-up)
-SWEEP_HZ = (1000, 2000, 4000, 8000)
+SWEEP_HZ = (250, 1000, 2000, 4000, 8000)
 STATUS = re.compile(r"^ledyn_live: +([\d.]+) s \| sim ([^,\s]+) Hz, real-time factor ([^,\s]+), divergences ([^,\s]+)"
                     r"(?:, slips ([^,\s]+), sim time ([^,\s]+) s in ([^,\s]+) s)?")
 ROLES = {"ledyn_ros.ros.sim_arm_node": "sim_arm", "ledyn_ros.ros.inverse_dynamics_node": "inverse_dynamics",
