@@ -18,8 +18,11 @@ publishes, at ``publish_rate`` in real time:
 Stamps are the sim's clock mapped onto the ROS clock: start time + slipped time + sim time. When
 the machine cannot keep up, the sim catches up by stepping faster for up to ``max_lag`` and beyond
 that slips (skips wall time, counted); it never changes its physics step. With ``clock:=sim`` the
-stamps are start time + sim time, never slip, and go out on ``clock`` too: on a loaded machine the
-sim then runs slower than real time and everything stamped from it stays consistent.
+stamps are start time + sim time, never slip, and go out on ``clock`` too (every 1/``clock_rate`` of
+sim time): on a loaded machine the sim then runs slower than real time and everything stamped from
+it stays consistent. The outputs are CDR bytes written into templates (``cdr.JointStateWriter``,
+``cdr.ClockWriter``), each sent only while a reader is matched; woken late, the loop steps up to
+CATCH_UP_BURST of physics back to back before serving callbacks again (issue 27).
 doc/sim.md lists every parameter (from ``params.SIM_ARM``).
 """
 from __future__ import annotations
@@ -53,6 +56,7 @@ from .runtime import StartupError, make_executor, run_node
 NODE_NAME = "sim_arm"
 LOOP_PERIOD = 1e-3          # s of physics per pass of the real-time loop
 CATCH_UP_BURST = 5e-3       # s of physics at most stepped back to back when behind, callbacks after
+DRAIN_MAX = 32              # spin_once calls at most after a catch-up burst
 SLOW_RTF = 0.95             # below this share of real_time_factor ...
 SLOW_FOR_S = 5.0            # ... for this long (after the first status period), one warning says what to do
 PARAMS = SIM_ARM
@@ -125,6 +129,7 @@ class SimArmNode(Node):
         self._last_warn: dict[str, float] = {}
         self.rejected = Counter()
         self.received = Counter()
+        self._inputs = 0                 # messages taken, all inputs (the catch-up drains them)
         self.published = 0
         self.slips = 0
         self.divergences = 0
@@ -185,6 +190,7 @@ class SimArmNode(Node):
             self.get_logger().warning(f"rejected ({reason}, {self.rejected[reason]} so far): {detail}")
 
     def _on_effort(self, msg):
+        self._inputs += 1
         self.received["effort_command"] += 1
         try:
             self.arm.set_feedforward(msg.data)
@@ -192,6 +198,7 @@ class SimArmNode(Node):
             self._reject(exc.reason, str(exc))
 
     def _on_reference(self, msg):
+        self._inputs += 1
         self.received["reference"] += 1
         if not msg.points:
             self._reject("reference_empty", "trajectory has no points")
@@ -205,6 +212,7 @@ class SimArmNode(Node):
             self._reject(exc.reason, str(exc))
 
     def _on_payload(self, msg):
+        self._inputs += 1
         self.received["payload"] += 1
         if msg.header.frame_id not in self.frames:
             self._reject("payload_frame", f"frame_id '{msg.header.frame_id}' is not the last link's "
@@ -381,8 +389,8 @@ class SimArmNode(Node):
                         raise
                     break
                 # callbacks are served between passes: while waiting for the next one (below), or
-                # right now when still behind (one wait per pass at most: each spin_once ~20 µs)
-                if time.monotonic() >= next_tick and not self._spin(executor, floor):
+                # right now when still behind — every input queued meanwhile (spin_once takes one)
+                if time.monotonic() >= next_tick and not self._drain(executor, floor):
                     break
             elif not self._spin(executor, max(floor, min(next_tick - now, 0.01))):
                 break
@@ -394,6 +402,17 @@ class SimArmNode(Node):
                         raise
                     break
                 next_status = now + self.status_period
+
+    def _drain(self, executor, floor: float) -> bool:
+        """spin_once until one takes no input (at most DRAIN_MAX): a burst of passes leaves several
+        queued, and one per burst let the feed-forward go stale. False: stop."""
+        for _ in range(DRAIN_MAX):
+            before = self._inputs
+            if not self._spin(executor, floor):
+                return False
+            if self._inputs == before:
+                break
+        return True
 
     @staticmethod
     def _spin(executor, timeout: float) -> bool:
