@@ -1,7 +1,7 @@
 """ledyn_live: the live loop in one command — the simulated arm, the inverse-dynamics node and the
 reference, wired as doc/sim.md shows.
 
-    ledyn_live [--model puma560] [--payload KG] [--speed-scale 2.0] [--duration S]
+    ledyn_live [--model puma560] [--payload KG] [--speed-scale 2.0] [--duration S] [--publish-rate HZ]
                [--rerun spawn|connect[:url]|save:FILE] [--record] [--bag-dir bags] [--out DIR]
 
 Starts, through the package's supervisor (``supervisor``), the three processes of :func:`plan`:
@@ -33,6 +33,8 @@ from .supervisor import Supervisor, command, interrupt_on_signals, interrupts_de
 NODE = "inverse_dynamics"
 SIM = "sim_arm"
 STATUS_PERIOD_S = 2.0
+SLOW_RTF = 0.95              # the sim's real-time factor below this for SLOW_LINES status lines in a row
+SLOW_LINES = 3               # (after the first one with a figure): one warning, what to change
 START_TIMEOUT_S = 60.0
 RERUN = re.compile(r"^(spawn|connect(:.+)?|save:.+)$")
 
@@ -66,13 +68,14 @@ def _param_text(v) -> str:
 
 
 def plan(model="puma560", speed_scale=2.0, record=False, bag_dir="bags", rerun="", ns="",
-         state_source="reference", command_terms=None) -> list[Process]:
+         state_source="reference", command_terms=None, publish_rate=None) -> list[Process]:
     """The three processes of the live loop, wired right (values may be launch substitutions).
 
     The sim is the clock (``clock:=sim``, published on ``/clock``; the others ``use_sim_time``): a
     busy machine slows the whole loop down instead of making the sim skip time under the others.
     ``ns``: a namespace for all three (start them with ``ros_args(ns)``); ``state_source`` and
-    ``command_terms``: other wirings, for measuring them."""
+    ``command_terms``: other wirings, for measuring them. ``publish_rate``: the sim's joint_states
+    rate, Hz (None: its default, 1 kHz); above 1 kHz its physics step shrinks to one publish period."""
     clock = [("/clock", f"{ns}/clock")] if ns else []
     node_params = {"model": model, "state_source": state_source, "use_sim_time": True}
     if command_terms is not None:
@@ -81,8 +84,13 @@ def plan(model="puma560", speed_scale=2.0, record=False, bag_dir="bags", rerun="
         node_params.update(record=True, bag_dir=bag_dir)
     if rerun:
         node_params["rerun"] = rerun
+    sim_params = {"model": model, "clock": "sim"}
+    if publish_rate is not None:
+        sim_params["publish_rate"] = float(publish_rate)
+        if publish_rate > 1000.0:
+            sim_params["timestep"] = 1.0 / float(publish_rate)
     return [
-        Process("sim_arm", {"model": model, "clock": "sim"}, [("effort_command", f"{ns}/{NODE}/effort_command")]),
+        Process("sim_arm", sim_params, [("effort_command", f"{ns}/{NODE}/effort_command")]),
         Process(NODE, node_params, clock),
         Process("trajectory_publisher", {"model": model, "speed_scale": speed_scale, "use_sim_time": True}, clock),
     ]
@@ -90,8 +98,11 @@ def plan(model="puma560", speed_scale=2.0, record=False, bag_dir="bags", rerun="
 
 # ----------------------------------------------------------------------------------- the monitor
 class Monitor:
-    """ledyn_live's own rclpy node: publishes the payload, reads the node's and the sim's
-    diagnostics and the sim's tracking error for the status lines."""
+    """ledyn_live's own rclpy node: publishes the payload and reads the node's and the sim's
+    diagnostics for the status lines — the sim's tracking error too, which its diagnostics carry
+    (RMS and max of q_ref − q over the states of each period): taking ``~/tracking_error`` itself at
+    the publish rate cost this process a third of a core (issue 27). ``err_sq``, ``err_n`` and
+    ``err_max`` sum those periods up (reset them to start a new sum)."""
 
     def __init__(self, robot, payload_kg: float = 0.0, payload_com=(0.0, 0.0, 0.0), ns: str = ""):
         import rclpy
@@ -99,7 +110,6 @@ class Monitor:
         from geometry_msgs.msg import InertiaStamped
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
-        from sensor_msgs.msg import JointState
 
         from ..ros import qos
         from ..ros.conversions import payload_msg
@@ -114,8 +124,8 @@ class Monitor:
         self.executor.add_node(self.node)
         self.diag: dict[str, dict] = {}
         self.err_sq, self.err_n, self.err_max = 0.0, 0, 0.0
+        self._seen, self._slow, self._warned = 0, [], False        # slow_warning's
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, qos.DIAGNOSTICS)
-        self.node.create_subscription(JointState, f"{ns}/{SIM}/tracking_error", self._on_error, qos.OUTPUT)
         self.pub_payload = None
         if payload_kg > 0:
             self.pub_payload = self.node.create_publisher(InertiaStamped, f"{ns}/payload", qos.PAYLOAD)
@@ -126,13 +136,22 @@ class Monitor:
         for st in msg.status:
             for who, name in self.names.items():
                 if st.name.startswith(f"{name}:"):
-                    self.diag[who] = {kv.key: kv.value for kv in st.values}
+                    values = self.diag[who] = {kv.key: kv.value for kv in st.values}
+                    if who == "sim":
+                        self._on_error(values)
 
-    def _on_error(self, msg):
-        for e in msg.position:
-            self.err_sq += e * e
-            self.err_n += 1
-            self.err_max = max(self.err_max, abs(e))
+    def _on_error(self, values: dict):
+        """One period of the sim's tracking error (its diagnostics) into the sums."""
+        try:
+            n = int(values.get("tracking_error_samples", "0"))
+            rms = float(values["tracking_error_rms_rad"]) if n else 0.0
+            peak = float(values.get("tracking_error_max_rad", "0"))
+        except (KeyError, ValueError):
+            return                           # a sim without these keys: no tracking error shown
+        if n and math.isfinite(rms) and math.isfinite(peak):
+            self.err_sq += rms * rms * n
+            self.err_n += n
+            self.err_max = max(self.err_max, peak)
 
     def spin(self, seconds: float):
         end = time.monotonic() + seconds
@@ -140,12 +159,40 @@ class Monitor:
             with interrupts_deferred():      # Ctrl-C raised inside a message's conversion is no interrupt
                 self.executor.spin_once(timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
 
+    def slow_warning(self) -> str | None:
+        """Once: a warning when the sim's real-time factor stayed below SLOW_RTF for SLOW_LINES status
+        lines in a row (call once per status line); None otherwise."""
+        if self._warned:
+            return None
+        try:
+            rtf = float(self.diag.get("sim", {}).get("real_time_factor", "nan"))
+        except ValueError:
+            return None
+        if not math.isfinite(rtf):
+            return None
+        self._seen += 1
+        if self._seen == 1 or rtf >= SLOW_RTF:      # the first figure covers the start-up
+            self._slow = []
+            return None
+        slow = self._slow
+        slow.append(rtf)
+        if len(slow) < SLOW_LINES:
+            return None
+        self._warned = True
+        return (f"ledyn_live: warning: the simulated arm runs at {min(slow):.2f}-{max(slow):.2f} of real time "
+                f"(the last {SLOW_LINES * STATUS_PERIOD_S:g} s; everything stays in step on its clock, only "
+                "slower): this machine does not keep up. To reach real time: --publish-rate 250 (the sim's "
+                "joint_states; the feed-forward comes from the reference either way), fewer other programs "
+                "on the cores; doc/sim.md, 'Real time', says what the loop costs.")
+
     def status_line(self, elapsed: float) -> str:
         sim, node = self.diag.get("sim", {}), self.diag.get("node", {})
         rms = math.sqrt(self.err_sq / self.err_n) if self.err_n else math.nan
         self.err_sq, self.err_n, max_err, self.err_max = 0.0, 0, self.err_max, 0.0
         return (f"ledyn_live: {elapsed:5.1f} s | sim {sim.get('publish_rate_achieved_hz', '?')} Hz, "
                 f"real-time factor {sim.get('real_time_factor', '?')}, divergences {sim.get('divergences', '?')}"
+                f", slips {sim.get('slips', '?')}, sim time {sim.get('sim_time_s', '?')} s in "
+                f"{sim.get('wall_time_s', '?')} s"
                 f" | node computed {node.get('computed_total', '?')} of "
                 f"{node.get('received.' + node.get('state_source', 'reference'), '?')} "
                 f"{node.get('state_source', 'reference')}, rejected {node.get('rejected_total', '?')} | tracking error RMS {rms:.2e}, "
@@ -178,6 +225,13 @@ def _nonneg(text: str) -> float:
     return v
 
 
+def _positive(text: str) -> float:
+    v = _nonneg(text)
+    if not 0 < v <= 100000:
+        raise argparse.ArgumentTypeError(f"expected a rate in Hz > 0 and <= 100000, got {text!r}")
+    return v
+
+
 def _rerun(text: str) -> str:
     if text and not RERUN.match(text):
         raise argparse.ArgumentTypeError(f"expected spawn, connect, connect:<url> or save:<file.rrd>, got {text!r}")
@@ -192,6 +246,8 @@ def parse_args(argv):
                    help="the payload's centre of mass in the last link's frame, m (default 0,0,0)")
     p.add_argument("--speed-scale", type=_nonneg, default=2.0, help="the reference's speed scale (default 2)")
     p.add_argument("--duration", type=_nonneg, default=0.0, help="stop after this many seconds (0: at Ctrl-C)")
+    p.add_argument("--publish-rate", type=_positive, default=None, metavar="HZ",
+                   help="the sim's joint_states rate (default 1000; above it the physics step is 1/HZ)")
     p.add_argument("--rerun", type=_rerun, default="", help="the node's live plots: spawn, connect[:url], save:FILE")
     p.add_argument("--record", action="store_true", help="the node records an MCAP bag in --bag-dir")
     p.add_argument("--bag-dir", default="bags", help="folder of the node's bag (default bags)")
@@ -212,7 +268,8 @@ def main(argv=None) -> int:
         return 2
     stamp = datetime.now(timezone.utc).strftime("%Y%m%d_%H%M%S")
     out = Path(args.out) if args.out else Path("out") / f"live_{stamp}"
-    procs = plan(args.model, args.speed_scale, args.record, args.bag_dir, args.rerun)
+    procs = plan(args.model, args.speed_scale, args.record, args.bag_dir, args.rerun,
+                 publish_rate=args.publish_rate)
     interrupt_on_signals()
     children = Supervisor(out)
     monitor = None
@@ -238,6 +295,9 @@ def main(argv=None) -> int:
                 break
             if time.monotonic() >= next_status:
                 print(monitor.status_line(time.monotonic() - t0), flush=True)
+                warning = monitor.slow_warning()
+                if warning:
+                    print(warning, file=sys.stderr, flush=True)
                 next_status += STATUS_PERIOD_S
     except KeyboardInterrupt:
         print("\nledyn_live: interrupted; stopping ...", file=sys.stderr, flush=True)

@@ -227,3 +227,89 @@ class JointStateReader:
             return np.array(v, dtype=np.float64) if len(v) else _EMPTY
         return JointStateView(msg.header.stamp.sec, msg.header.stamp.nanosec, tuple(msg.name),
                               arr(msg.position), arr(msg.velocity), arr(msg.effort), len(data))
+
+
+# ---- the sim arm's and the reference's outputs (issue 27: the live loop at 1 kHz) ----------------
+def _f64_view(buf: bytearray, at: int, n: int) -> np.ndarray:
+    """``n`` little-endian float64 at ``at`` of ``buf``, as a writable numpy view (the template's
+    size is fixed from here on: a bytearray with a view cannot be resized)."""
+    return np.frombuffer(buf, dtype="<f8", count=n, offset=at)
+
+
+class JointStateWriter:
+    """sensor_msgs/JointState with ``name``, ``position``, ``velocity`` and ``effort`` (each of
+    ``len(names)``), as bytes: what ``conversions.state_msg`` builds, for ``sim_arm``'s
+    ``joint_states`` and ``~/tracking_error``. ``render(sec, nanosec, position, velocity, effort)``."""
+
+    def __init__(self, names, frame_id: str = ""):
+        n = len(names)
+        b = _Builder()
+        self._stamp_at = b.i32_u32(0, 0)
+        b.string(frame_id)
+        b.u32(n)
+        for nm in names:
+            b.string(nm)
+        at = (b.f64_seq(n), b.f64_seq(n), b.f64_seq(n))
+        self._buf = b.buf
+        # the three arrays as float64 views into the template: numpy arrays are copied in whole
+        # (struct.pack of n Python floats took the sim ~4x longer)
+        self._pos, self._vel, self._eff = (_f64_view(self._buf, a, n) for a in at)
+        self.n = n
+
+    def render(self, sec: int, nanosec: int, position, velocity, effort) -> bytes:
+        """``ValueError`` if an array does not have ``n`` values."""
+        _STAMP.pack_into(self._buf, self._stamp_at, sec, nanosec)
+        self._pos[:] = position
+        self._vel[:] = velocity
+        self._eff[:] = effort
+        return bytes(self._buf)
+
+
+class ClockWriter:
+    """rosgraph_msgs/Clock as bytes: ``render(sec, nanosec)``."""
+
+    def __init__(self):
+        self._buf = bytearray(ENCAPSULATION_LE + b"\x00" * 8)
+
+    def render(self, sec: int, nanosec: int) -> bytes:
+        _STAMP.pack_into(self._buf, _HEADER, sec, nanosec)
+        return bytes(self._buf)
+
+
+def read_clock(data: bytes) -> int:
+    """The time of a rosgraph_msgs/Clock's CDR (little or big endian), in ns; ValueError for bytes
+    that are no Clock."""
+    if len(data) < 12 or data[0] != 0 or data[1] not in (0, 1):
+        raise ValueError(f"{len(data)} bytes that are no rosgraph_msgs/Clock")
+    sec, nanosec = struct.unpack_from("<iI" if data[1] else ">iI", data, _HEADER)
+    return sec * NS_PER_S + nanosec
+
+
+class ReferenceWriter:
+    """trajectory_msgs/JointTrajectory of one point (positions, velocities, accelerations of
+    ``len(names)``, no effort, ``time_from_start`` 0), as bytes: what ``conversions.reference_msg``
+    builds. ``render(sec, nanosec, q, qd, qdd)``."""
+
+    def __init__(self, names, frame_id: str = ""):
+        n = len(names)
+        b = _Builder()
+        self._stamp_at = b.i32_u32(0, 0)
+        b.string(frame_id)
+        b.u32(n)
+        for nm in names:
+            b.string(nm)
+        b.u32(1)                                  # points: one JointTrajectoryPoint
+        at = (b.f64_seq(n), b.f64_seq(n), b.f64_seq(n))
+        b.f64_seq(0)                              # effort
+        b.i32_u32(0, 0)                           # time_from_start
+        self._buf = b.buf
+        self._q, self._qd, self._qdd = (_f64_view(self._buf, a, n) for a in at)
+        self.n = n
+
+    def render(self, sec: int, nanosec: int, q, qd, qdd) -> bytes:
+        """``ValueError`` if an array does not have ``n`` values."""
+        _STAMP.pack_into(self._buf, self._stamp_at, sec, nanosec)
+        self._q[:] = q
+        self._qd[:] = qd
+        self._qdd[:] = qdd
+        return bytes(self._buf)

@@ -18,8 +18,11 @@ publishes, at ``publish_rate`` in real time:
 Stamps are the sim's clock mapped onto the ROS clock: start time + slipped time + sim time. When
 the machine cannot keep up, the sim catches up by stepping faster for up to ``max_lag`` and beyond
 that slips (skips wall time, counted); it never changes its physics step. With ``clock:=sim`` the
-stamps are start time + sim time, never slip, and go out on ``clock`` too: on a loaded machine the
-sim then runs slower than real time and everything stamped from it stays consistent.
+stamps are start time + sim time, never slip, and go out on ``clock`` too (every 1/``clock_rate`` of
+sim time): on a loaded machine the sim then runs slower than real time and everything stamped from
+it stays consistent. The outputs are CDR bytes written into templates (``cdr.JointStateWriter``,
+``cdr.ClockWriter``), each sent only while a reader is matched; woken late, the loop steps up to
+CATCH_UP_BURST of physics back to back before serving callbacks again (issue 27).
 doc/sim.md lists every parameter (from ``params.SIM_ARM``).
 """
 from __future__ import annotations
@@ -45,12 +48,17 @@ from ledyn_ros.sim import CommandRejected, SimArm, build_sim_model, default_home
 from ledyn_ros.sim.mjmodel import SimModelError
 
 from . import qos
-from .conversions import stamp_ns, state_msg, time_msg
+from .cdr import ClockWriter, JointStateWriter
+from .conversions import stamp_ns, time_msg
 from .params import SIM_ARM
 from .runtime import StartupError, make_executor, run_node
 
 NODE_NAME = "sim_arm"
 LOOP_PERIOD = 1e-3          # s of physics per pass of the real-time loop
+CATCH_UP_BURST = 5e-3       # s of physics at most stepped back to back when behind, callbacks after
+DRAIN_MAX = 32              # spin_once calls at most after a catch-up burst
+SLOW_RTF = 0.95             # below this share of real_time_factor ...
+SLOW_FOR_S = 5.0            # ... for this long (after the first status period), one warning says what to do
 PARAMS = SIM_ARM
 
 
@@ -101,10 +109,14 @@ class SimArmNode(Node):
         self.frames = (robot.links[-1].name, hand_frame_name(robot))
         # the loop: ~1 ms of physics per pass (callbacks are served between passes), a state
         # published every `pub_every` passes
-        self.steps_per_loop = max(1, int(round(LOOP_PERIOD / p["timestep"])))
+        # (one publish period when that is shorter: a pass publishes at most one state)
+        loop = min(LOOP_PERIOD, 1.0 / p["publish_rate"])
+        self.steps_per_loop = max(1, int(round(loop / p["timestep"])))
         self.period = self.steps_per_loop * p["timestep"]
         self.pub_every = max(1, int(round(1.0 / (p["publish_rate"] * self.period))))
         self.pub_period = self.pub_every * self.period
+        # /clock (clock:=sim) every `clock_every` passes: its readers pay per tick (issue 27)
+        self.clock_every = max(1, int(round(1.0 / (p["clock_rate"] * self.period))))
         self._loops = 0
         self.max_lag = float(p["max_lag"])
         self.clock_mode = p["clock"]
@@ -117,12 +129,20 @@ class SimArmNode(Node):
         self._last_warn: dict[str, float] = {}
         self.rejected = Counter()
         self.received = Counter()
+        self._inputs = 0                 # messages taken, all inputs (the catch-up drains them)
         self.published = 0
         self.slips = 0
         self.divergences = 0
         self.achieved_rate = 0.0
         self._period = dict(t=time.monotonic(), pubs=0, sim=0.0, step_sum=0.0, step_max=0.0)
+        self._run_t0 = self._period["t"]
+        self._periods, self._slow_s, self._slow_sum, self._warned_slow = 0, 0.0, 0.0, False
 
+        # the 1 kHz outputs go out as CDR bytes patched into templates (cdr.py): rclpy's message
+        # objects cost the sim ~2/3 of its CPU in Publisher.publish (benchmarks/results/profiles/)
+        self._js_writer = JointStateWriter(self.names)
+        self._clock_writer = ClockWriter()
+        self._err = dict(sq=0.0, n=0, max=0.0)       # q_ref − q of the states published this period
         self.pub_js = self.create_publisher(JointState, "joint_states", qos.OUTPUT)
         self.pub_err = self.create_publisher(JointState, "~/tracking_error", qos.OUTPUT)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS)
@@ -148,7 +168,10 @@ class SimArmNode(Node):
                 self.get_logger().error(f"rerun '{p['rerun']}' not available, running without it: {exc}")
         self.get_logger().info(
             f"{robot.name}: {n} joints, MuJoCo {p['integrator']} dt={p['timestep']} s, publishing every "
-            f"{self.pub_every * self.steps_per_loop} step(s) ({1.0 / self.pub_period:.1f} Hz), kp={np.round(self.arm.kp, 4).tolist()}, "
+            f"{self.pub_every * self.steps_per_loop} step(s) ({1.0 / self.pub_period:.1f} Hz)"
+            + (f", clock every {self.clock_every * self.steps_per_loop} step(s) "
+               f"({1.0 / (self.clock_every * self.period):.1f} Hz)" if self.clock_mode == "sim" else "")
+            + f", kp={np.round(self.arm.kp, 4).tolist()}, "
             f"kd={np.round(self.arm.kd, 4).tolist()}")
 
     # ---- clocks ---------------------------------------------------------------------------
@@ -167,6 +190,7 @@ class SimArmNode(Node):
             self.get_logger().warning(f"rejected ({reason}, {self.rejected[reason]} so far): {detail}")
 
     def _on_effort(self, msg):
+        self._inputs += 1
         self.received["effort_command"] += 1
         try:
             self.arm.set_feedforward(msg.data)
@@ -174,6 +198,7 @@ class SimArmNode(Node):
             self._reject(exc.reason, str(exc))
 
     def _on_reference(self, msg):
+        self._inputs += 1
         self.received["reference"] += 1
         if not msg.points:
             self._reject("reference_empty", "trajectory has no points")
@@ -187,6 +212,7 @@ class SimArmNode(Node):
             self._reject(exc.reason, str(exc))
 
     def _on_payload(self, msg):
+        self._inputs += 1
         self.received["payload"] += 1
         if msg.header.frame_id not in self.frames:
             self._reject("payload_frame", f"frame_id '{msg.header.frame_id}' is not the last link's "
@@ -218,6 +244,10 @@ class SimArmNode(Node):
         pr["step_sum"] += dt_step
         pr["step_max"] = max(pr["step_max"], dt_step)
         self._loops += 1
+        if self.pub_clock is not None and self._loops % self.clock_every == 0:
+            # first: a use_sim_time reader then stamps what it makes of this pass's state with its time
+            sec, nanosec = divmod(self.sim_to_ns(self.arm.time), 1_000_000_000)
+            self.pub_clock.publish(self._clock_writer.render(sec, nanosec))
         if self._loops % self.pub_every:
             return
         self.publish_state()
@@ -225,17 +255,25 @@ class SimArmNode(Node):
 
     def publish_state(self):
         arm = self.arm
-        stamp = time_msg(self.sim_to_ns(arm.time))
+        t_ns = self.sim_to_ns(arm.time)
+        sec, nanosec = divmod(t_ns, 1_000_000_000)
         q, qd = arm.state()
-        self.pub_js.publish(state_msg(stamp, self.names, q, qd, arm.applied))
-        e, ed = arm.tracking_error()
-        self.pub_err.publish(state_msg(stamp, self.names, e, ed, arm.feedforward_at(arm.time)))
-        if self.pub_clock is not None:
-            self.pub_clock.publish(self._Clock(clock=stamp))
+        w = self._js_writer
+        if self.pub_js.get_subscription_count():      # as DDS would: nobody matched, nothing sent
+            self.pub_js.publish(w.render(sec, nanosec, q, qd, arm.applied))
+        e, ed = arm.tracking_error((q, qd))
+        if self.pub_err.get_subscription_count():     # rendered only for a reader (ros2 topic echo, a bag)
+            self.pub_err.publish(w.render(sec, nanosec, e, ed, arm.feedforward_at(arm.time)))
+        err = self._err
+        err["sq"] += float(e @ e)
+        err["n"] += e.size
+        m = float(np.abs(e).max()) if e.size else 0.0
+        if m > err["max"]:
+            err["max"] = m
         self.published += 1
         if self.sink is not None:
             try:
-                self.sink.log_joint_state(self.sim_to_ns(arm.time), q, qd, effort=arm.applied, prefix="sim")
+                self.sink.log_joint_state(t_ns, q, qd, effort=arm.applied, prefix="sim")
             except Exception as exc:  # noqa: BLE001
                 self.get_logger().error(f"rerun logging failed, turning it off: {exc}")
                 self._close_sink()
@@ -260,8 +298,14 @@ class SimArmNode(Node):
             "divergences": str(self.divergences),
             "published": str(self.published),
             "sim_time_s": f"{self.arm.time:.3f}",
+            "wall_time_s": f"{now - self._run_t0:.3f}",          # since the loop started (steady clock)
             "payload_kg": f"{payload[0] if payload else 0.0}",
             "feedforward_active": str(bool(np.any(self.arm.feedforward_at(self.arm.time)))),
+            # q_ref − q over the joints of the states published this period (what ~/tracking_error
+            # carries): a monitor reads these instead of taking that topic at the publish rate
+            "tracking_error_rms_rad": f"{math.sqrt(self._err['sq'] / self._err['n']) if self._err['n'] else math.nan:.3e}",
+            "tracking_error_max_rad": f"{self._err['max']:.3e}",
+            "tracking_error_samples": str(self._err["n"]),
             "kp": str(np.round(self.arm.kp, 6).tolist()),
             "kd": str(np.round(self.arm.kd, 6).tolist()),
         }
@@ -272,6 +316,7 @@ class SimArmNode(Node):
         st = DiagnosticStatus()
         st.name = f"{self.get_fully_qualified_name()}: simulated {self.robot.name}"
         st.hardware_id = "mujoco"
+        self._watch_rtf(rtf, wall)
         slow = rtf < 0.9 * self.real_time_factor and pr["pubs"] > 0
         st.level = DiagnosticStatus.WARN if (slow or self.divergences) else DiagnosticStatus.OK
         st.message = (f"{rate:.0f} Hz of {1.0 / self.pub_period:.0f} Hz, real-time factor {rtf:.2f}"
@@ -282,6 +327,29 @@ class SimArmNode(Node):
         arr.status = [st]
         self.pub_diag.publish(arr)
         self._period = dict(t=now, pubs=0, sim=0.0, step_sum=0.0, step_max=0.0)
+        self._err = dict(sq=0.0, n=0, max=0.0)
+
+    def _watch_rtf(self, rtf: float, wall: float):
+        """One warning, the first time the real-time factor stays below SLOW_RTF of its target for
+        SLOW_FOR_S (the first status period, start-up, is left out)."""
+        self._periods += 1
+        if self._warned_slow or self._periods < 2:
+            return
+        if rtf >= SLOW_RTF * self.real_time_factor:
+            self._slow_s, self._slow_sum = 0.0, 0.0
+            return
+        self._slow_s += wall
+        self._slow_sum += rtf * wall
+        if self._slow_s >= SLOW_FOR_S:
+            self._warned_slow = True
+            self.get_logger().warning(
+                f"real-time factor {self._slow_sum / self._slow_s:.2f} for {self._slow_s:.0f} s (target "
+                f"{self.real_time_factor:g}): this machine does not keep up with {1.0 / self.period:.0f} "
+                f"passes/s publishing {1.0 / self.pub_period:.0f} Hz. To reach real time: a lower "
+                f"publish_rate (e.g. -p publish_rate:=250.0), fewer use_sim_time readers or a lower clock_rate, "
+                f"fewer other processes on the cores (doc/sim.md, 'Real time'). "
+                + ("With clock:=sim everything stays consistent, only slower." if self.clock_mode == "sim" else
+                   "With clock:=wall the stamps jump at each slip: clock:=sim slows the loop down instead."))
 
     def run(self, executor, stop):
         """Step in real time, serving callbacks in between, until SIGINT/SIGTERM (``stop``)."""
@@ -292,7 +360,8 @@ class SimArmNode(Node):
         # sim time 0 is now: stamps (start + slipped + sim time) then follow the ROS clock
         self.start_ns = self.get_clock().now().nanoseconds - int(round(self.arm.time * 1e9))
         wall_period = self.period / self.real_time_factor
-        next_tick = time.monotonic()
+        burst = max(1, int(round(CATCH_UP_BURST / self.period)))
+        next_tick = self._run_t0 = time.monotonic()
         next_status = next_tick + self.status_period
         while not stop.stopped and rclpy.ok():
             now = time.monotonic()
@@ -306,14 +375,22 @@ class SimArmNode(Node):
                     else:                            # the sim's own clock just runs slower
                         next_tick = now
                     self.slips += 1
+                # behind (woken late: a loaded machine), up to `burst` passes back to back, then
+                # callbacks: a spin_once that waits gives the core away, and on a loaded machine it
+                # comes back milliseconds later — paid once per burst instead of once per pass
                 try:
-                    self.tick()
+                    for _ in range(burst):
+                        self.tick()
+                        next_tick += wall_period
+                        if time.monotonic() < next_tick:
+                            break
                 except Exception:  # noqa: BLE001 - publishing fails once SIGINT/SIGTERM shut rclpy down
                     if rclpy.ok():
                         raise
                     break
-                next_tick += wall_period
-                if not self._spin(executor, floor):  # callbacks are served even when behind
+                # callbacks are served between passes: while waiting for the next one (below), or
+                # right now when still behind — every input queued meanwhile (spin_once takes one)
+                if time.monotonic() >= next_tick and not self._drain(executor, floor):
                     break
             elif not self._spin(executor, max(floor, min(next_tick - now, 0.01))):
                 break
@@ -325,6 +402,17 @@ class SimArmNode(Node):
                         raise
                     break
                 next_status = now + self.status_period
+
+    def _drain(self, executor, floor: float) -> bool:
+        """spin_once until one takes no input (at most DRAIN_MAX): a burst of passes leaves several
+        queued, and one per burst let the feed-forward go stale. False: stop."""
+        for _ in range(DRAIN_MAX):
+            before = self._inputs
+            if not self._spin(executor, floor):
+                return False
+            if self._inputs == before:
+                break
+        return True
 
     @staticmethod
     def _spin(executor, timeout: float) -> bool:
