@@ -18,7 +18,6 @@ from std_msgs.msg import String
 from ledyn_ros.dynamics import ModelError, load_model
 from ledyn_ros.dynamics.urdf_export import to_urdf
 from ledyn_ros.ros import qos
-from ledyn_ros.ros.conversions import AccelerationEstimator, Reason, Rejected, StampOrder, checked_ns
 from ledyn_ros.ros.inverse_dynamics_node import (DESCRIPTION_MAX_BYTES, ERROR_MAX_CHARS, bounded,
                                                  description_model, node_matches)
 from node_support import (REFERENCE_COMMAND, Client, NodeProcess, Stamps, check_outputs, init_rclpy, live_node,
@@ -81,53 +80,6 @@ def test_errors_from_hostile_text_are_bounded():
     assert len(str(exc.value)) < ERROR_MAX_CHARS + 100, len(str(exc.value))
     assert "more characters]" in str(exc.value)
     assert bounded("x" * 10) == "x" * 10
-
-
-def test_invalid_nanosec_is_rejected():
-    assert checked_ns(3, 999_999_999, "header.stamp") == 3 * SEC + 999_999_999
-    with pytest.raises(Rejected) as exc:
-        checked_ns(3, 1_500_000_000, "header.stamp")
-    assert exc.value.reason is Reason.STAMP_RANGE and "header.stamp.nanosec" in exc.value.detail
-
-
-def test_stamp_order_recovers_from_a_jump_and_from_a_run_backwards():
-    order = StampOrder(reset_step_ns=SEC, reset_after=3)
-    order.accept(100 * SEC)
-    assert order.check(50 * SEC, allow_repeat=False) is True           # a step back of >= 1 s: a reset
-    with pytest.raises(Rejected) as exc:
-        order.check(100 * SEC, allow_repeat=False)
-    assert exc.value.reason is Reason.STAMP_REPEATED
-    assert order.check(100 * SEC, allow_repeat=True) is False
-    # small steps back: rejected, and the third in a row (each later than the one before) restarts
-    for i, t in enumerate((100 * SEC - 900, 100 * SEC - 800)):
-        with pytest.raises(Rejected) as exc:
-            order.check(t, allow_repeat=False)
-        assert exc.value.reason is Reason.STAMP_BACKWARDS and f"({i + 1} in a row)" in exc.value.detail
-    assert order.check(100 * SEC - 700, allow_repeat=False) is True
-    order.accept(100 * SEC - 700)
-    assert order.last == 100 * SEC - 700
-    # a run that is not in order among itself starts counting again
-    order.accept(200 * SEC)
-    for t in (200 * SEC - 500, 200 * SEC - 600, 200 * SEC - 550):
-        with pytest.raises(Rejected):
-            order.check(t, allow_repeat=False)
-    never = StampOrder(0, 0)
-    never.accept(100 * SEC)
-    for _ in range(50):
-        with pytest.raises(Rejected):
-            never.check(1, allow_repeat=False)
-
-
-def test_an_estimate_not_committed_leaves_the_estimator_as_it_was():
-    est = AccelerationEstimator(2)
-    est.update(0, [0.0, 0.0])
-    qdd, ok, pending = est.estimate(SEC // 100, [1e200, 1e200])         # then rejected by the node
-    assert ok and qdd[0] > 1e200
-    qdd, ok, pending = est.estimate(SEC // 50, [1.0, 2.0])
-    assert ok and qdd == pytest.approx([50.0, 100.0])                    # against the first, not the rejected
-    est.commit(pending)
-    qdd, ok, _ = est.estimate(SEC // 50 + SEC // 100, [1.0, 2.0], restart=True)
-    assert not ok and qdd == [0.0, 0.0]
 
 
 def test_node_names_in_an_allowed_list():

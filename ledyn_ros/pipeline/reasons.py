@@ -17,6 +17,8 @@ class Reason(str, Enum):
     EMPTY_ACCELERATION = "empty_acceleration"
     NO_POINTS = "no_points"                  # a JointTrajectory without points
     NON_FINITE = "non_finite"                # NaN or inf in a value the node uses
+    VELOCITY_LIMIT = "velocity_limit"        # |q̇| above velocity_limit_factor × the model's velocity limit
+    POSITION_LIMIT = "position_limit"        # q further than position_limit_margin outside the model's limits
     STAMP_BACKWARDS = "stamp_backwards"
     STAMP_REPEATED = "stamp_repeated"        # joint_states: same stamp twice, no acceleration from it
     STAMP_RANGE = "stamp_range"              # no ROS time: nanosec >= 1e9, or stamp + time_from_start past int32 s

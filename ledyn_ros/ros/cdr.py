@@ -26,7 +26,7 @@ import struct
 import numpy as np
 
 from ledyn_ros.bags.stamps import NS_PER_S
-from ledyn_ros.ros.conversions import Reason, Rejected
+from ledyn_ros.pipeline.reasons import Reason, Rejected
 
 ENCAPSULATION_LE = b"\x00\x01\x00\x00"       # CDR_LE, options 0
 _HEADER = 4                                  # alignment counts from here

@@ -363,6 +363,14 @@ INVERSE_DYNAMICS = Spec("inverse_dynamics", (
     Param("clock_reset_after", 10, "This many stamp_backwards rejections in a row (each stamp later than "
           "the one before) also restart the order check from the last of them (clock_reset); 0 = never.",
           range=(0, 1000000), brief="so many `stamp_backwards` in a row are a clock reset; 0: never"),
+    Param("velocity_limit_factor", 3.0, "A state whose velocity on a joint is above this multiple of the "
+          "joint's velocity limit (URDF <limit velocity>, YAML limits.velocity) is refused (velocity_limit), "
+          "not answered; joints without a limit are not checked; 0 = off.", range=(0.0, 1e6),
+          brief="a velocity above this × the model's limit is refused; 0: off"),
+    Param("position_limit_margin", 0.5, "A state whose position on a joint with limits (lower < upper) is "
+          "more than this (rad or m) outside them is refused (position_limit), not answered; joints "
+          "without limits are not checked; negative = off.", range=(-1.0, 1e6),
+          brief="a position this far (rad or m) outside the model's limits is refused; negative: off"),
     Param("payload_publishers", STRINGS, "Nodes allowed to publish on payload (names, or "
           "/namespace/name); empty: any node (with a warning at start). A payload is taken only while "
           "every publisher on the topic is allowed, else refused (unauthorized).", read_only=True,

@@ -1,0 +1,132 @@
+"""The node's outputs by name, and its ROS-side sinks (``pipeline.sinks.Sink``): the bag it records
+and the Rerun viewer it streams to. A sample's outputs are rendered as CDR bytes once (kept in
+``sample.memo``) and each goes only to its readers: with none of the five after ~/total read, no
+bag and no viewer, the split is not even computed."""
+from __future__ import annotations
+
+import time
+
+from ledyn_ros.bags import topics
+from ledyn_ros.bags.stamps import sec_nanosec
+
+from .cdr import CommandWriter, EffortStateWriter
+
+OTHERS = topics.PARTS + (topics.EFFORT_COMMAND, topics.CORIOLIS_ERROR)   # after ~/total, in the order they go out
+
+
+class Outputs:
+    """The node's six per-sample publishers by output name (``publishers``: name -> publisher,
+    ~/total first), publishing the CDR bytes of a ``session.Sample``."""
+
+    def __init__(self, publishers: dict):
+        self.publishers = dict(publishers)
+        self.total_pub = self.publishers[topics.TOTAL]
+        self.others = tuple((name, self.publishers[name]) for name in OTHERS)
+        self._writers = None
+
+    def render(self, sample, name: str) -> bytes:
+        """The bytes of output ``name`` of ``sample`` (rendered once, kept in ``sample.memo``)."""
+        data = sample.memo.get(name)
+        if data is None:
+            names = sample.arm.names
+            w = self._writers
+            if w is None or w[0] is not names:
+                w = self._writers = (names, EffortStateWriter(names), CommandWriter(len(names)))
+            if name == topics.EFFORT_COMMAND:
+                data = w[2].render(sample.output(name))
+            else:
+                sec, nanosec = sec_nanosec(sample.t_ns)
+                data = w[1].render(sec, nanosec, sample.output(name))
+            sample.memo[name] = data
+        return data
+
+    def publish_total(self, sample, record: bool) -> None:
+        """~/total first (the latency that matters): rendered for a reader or the bag."""
+        pub = self.total_pub
+        if pub.get_subscription_count():
+            pub.publish(self.render(sample, topics.TOTAL))
+        elif record:
+            self.render(sample, topics.TOTAL)
+
+    def readers(self) -> tuple:
+        """(name, publisher, readers now) of the five other outputs: asked per sample, so a reader
+        that arrives later gets the next sample."""
+        return tuple((name, pub, pub.get_subscription_count()) for name, pub in self.others)
+
+    def publish_others(self, sample, readers) -> None:
+        for name, pub, count in readers:
+            if count:
+                pub.publish(self.render(sample, name))
+
+
+class BagSink:
+    """Records the node's outputs (and, through ``record``, its inputs and diagnostics) to an MCAP
+    bag (``recording.BagRecorder``); a write that fails is said once, the node computes on."""
+    wants_split = True
+
+    def __init__(self, recorder, outputs: Outputs, now_ns, logger):
+        self.recorder = recorder
+        self.outputs = outputs
+        self._now_ns = now_ns
+        self._logger = logger
+        self._status = f"recording to {getattr(recorder, 'path', '?')}"
+
+    @property
+    def status(self) -> str:
+        rec = self.recorder
+        if not getattr(rec, "ok", True) and not self._status.startswith("error"):
+            self._status = f"error: {rec.error}"
+        return self._status
+
+    def record(self, topic: str, msg, log_time_ns: int, publish_time_ns: int) -> None:
+        rec = self.recorder
+        try:
+            ok = rec.write(topic, msg, log_time_ns=log_time_ns, publish_time_ns=publish_time_ns)
+        except Exception as exc:  # noqa: BLE001 - the contract says write never raises; be safe anyway
+            ok, rec.error = False, str(exc)
+        if ok is False and not getattr(rec, "ok", False) and not self._status.startswith("error"):
+            self._status = f"error: {getattr(rec, 'error', 'write failed')}"
+            self._logger.error(f"recording failed, still computing: {self._status}")
+
+    def take(self, sample) -> None:
+        """The sample's outputs (~/total alone when its split overflowed), stamped with its state's
+        stamp, logged at the time they went out."""
+        out = self.outputs
+        t_pub = self._now_ns()
+        names = (topics.TOTAL,) if sample.parts is None else (topics.TOTAL,) + OTHERS
+        for name in names:
+            self.record(out.publishers[name].topic_name, out.render(sample, name), t_pub, sample.t_ns)
+
+    def close(self) -> None:
+        self.recorder.close()
+
+
+class RerunOutput:
+    """Streams answered samples to a ``viz.rerun_sink.RerunSink`` (its own thread does the work: here
+    a decimation check and a queue append, with the state the torques belong to)."""
+    wants_split = True
+
+    def __init__(self, sink):
+        self.sink = sink
+
+    @property
+    def status(self) -> str:
+        return self.sink.status
+
+    @property
+    def lost(self) -> bool:
+        return bool(getattr(self.sink, "lost", False))
+
+    def take(self, sample) -> None:
+        p = sample.parts
+        if p is None:
+            return
+        self.sink.log_sample(sample.t_ns, p.inertial, p.coriolis, p.gravity, sample.total,
+                             sample.output(topics.CORIOLIS_ERROR), sample.q, sample.qd)
+
+    def close(self) -> None:
+        self.sink.close()
+
+
+def recording_name(model_name: str, node_name: str) -> str:
+    return f"{model_name} {node_name} {time.strftime('%Y-%m-%d %H:%M:%S')}"

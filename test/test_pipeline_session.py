@@ -1,0 +1,156 @@
+"""The session (``ledyn_ros.pipeline.session``): a state in, a Sample or a Rejected out, in-process
+and without ROS; and the sinks behind their protocol."""
+import math
+
+import numpy as np
+import pytest
+
+from ledyn_ros.dynamics import OneState, coriolis_error_pct, load_model, split_torques
+from ledyn_ros.pipeline.acceleration import AccelerationEstimator
+from ledyn_ros.pipeline.reasons import Reason, Rejected
+from ledyn_ros.pipeline.session import Config, Sample, Session
+from ledyn_ros.pipeline.sinks import Sink, Sinks
+from test_pipeline_rules import URDF
+
+PUMA = load_model("puma560")
+NAMES = list(PUMA.joint_names)
+T0 = 1_700_000_000 * 10**9
+MS = 10**6
+
+
+def session(**cfg):
+    s = Session(Config(**cfg))
+    assert s.set_model(PUMA) is None
+    return s
+
+
+def feed(s, t, q, qd, names=NAMES, t_rx=None):
+    s.drives("joint_states")
+    out = s.joint_state(t, names, q, qd, t if t_rx is None else t_rx)
+    if isinstance(out, Sample):
+        assert not isinstance(out.split(), Rejected)
+        s.commit(out)
+    return out
+
+
+def test_samples_are_the_cores_split_and_the_estimate_is_the_nodes(rng):
+    s = session(acceleration_cutoff_hz=40.0, command_terms=("inertial", "gravity"))
+    est = AccelerationEstimator(6, 40.0, 0.5)
+    for k in range(20):
+        q, qd = rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6)
+        out = feed(s, T0 + k * MS, q, qd)
+        qdd, estimated = est.update(T0 + k * MS, qd)
+        assert out.qdd == qdd and out.estimated == estimated                # the same floats
+        assert out.total == OneState(PUMA).total(q.tolist(), qd.tolist(), qdd)
+        ref = split_torques(PUMA, q, qd, np.array(qdd))
+        np.testing.assert_allclose(out.output("coriolis"), ref.coriolis, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(out.output("effort_command"), ref.inertial + ref.gravity, rtol=1e-12, atol=1e-12)
+        assert out.output("coriolis_error") == coriolis_error_pct(
+            coriolis=np.array(out.parts.coriolis), total=np.array(out.total)).tolist()
+    assert s.stats.computed == 20 and s.stats.not_estimated == 1
+
+
+def test_a_rejected_state_moves_neither_the_estimate_nor_the_order(rng):
+    s = session()
+    q = rng.uniform(-1, 1, 6)
+    feed(s, T0, q, np.zeros(6))
+    bad = feed(s, T0 + MS, q, np.full(6, 1e300))                         # q̈ overflows
+    assert isinstance(bad, Rejected) and bad.reason is Reason.NON_FINITE
+    assert feed(s, T0 + 2 * MS, q, np.ones(6)).qdd == pytest.approx([500.0] * 6)   # against T0
+    assert feed(s, T0 + 2 * MS, q, np.ones(6)).reason is Reason.STAMP_REPEATED
+    assert feed(s, T0 + 3 * MS, q, np.ones(6), names=NAMES[:5]).reason is Reason.MISSING_JOINT
+    assert feed(s, T0 + 10**12, q, np.ones(6), t_rx=T0).reason is Reason.STAMP_FUTURE
+    assert s.stats.rejected["non_finite"] == 1 and s.stats.rejected["stamp_repeated"] == 1
+    assert sum(s.stats.rejected.values()) == 4 and s.stats.computed == 2
+
+
+def test_a_clock_reset_restarts_the_estimate_and_is_counted(rng):
+    said = []
+    s = Session(Config(clock_reset_step=1.0), log=lambda level, text: said.append(text))
+    s.set_model(PUMA)
+    q = rng.uniform(-1, 1, 6)
+    feed(s, T0, q, np.zeros(6))
+    feed(s, T0 + MS, q, np.ones(6))
+    out = feed(s, T0 - 5 * 10**9, q, np.ones(6))                       # 5 s back: a new timeline
+    assert isinstance(out, Sample) and not out.estimated and out.qdd == [0.0] * 6
+    assert s.stats.clock_resets == 1 and "went back" in said[0]
+    assert feed(s, T0 - 5 * 10**9 + MS, q, np.full(6, 2.0)).qdd == pytest.approx([1000.0] * 6)
+
+
+def test_a_state_beyond_the_limits_is_refused_and_a_model_without_limits_behaves_as_before():
+    model = load_model(URDF)
+    s = Session(Config(velocity_limit_factor=3.0, position_limit_margin=0.5))
+    s.set_model(model)
+    names = list(model.joint_names)
+    assert isinstance(feed(s, T0, [0.0] * 3, [1.0] * 3, names), Sample)
+    out = feed(s, T0 + MS, [0.0] * 3, [0.0, 1e308, 0.0], names)        # the issue's wrist at 1e308 rad/s
+    assert isinstance(out, Rejected) and out.reason is Reason.VELOCITY_LIMIT and "j2" in out.detail
+    out = feed(s, T0 + 2 * MS, [2.0, 0.0, 0.0], [0.0] * 3, names)
+    assert out.reason is Reason.POSITION_LIMIT
+    assert s.stats.rejected["velocity_limit"] == 1 and s.stats.rejected["position_limit"] == 1
+    s.configure(velocity_limit_factor=0.0, position_limit_margin=-1.0)   # off: as before
+    assert isinstance(feed(s, T0 + 3 * MS, [2.0, 0.0, 0.0], [0.0, 13.0, 0.0], names), Sample)
+    # the issue's case on a model without limits (PUMA 560 has none): answered, as today
+    out = feed(session(), T0, [0.0] * 6, [0.0, 0, 0, 0, 0, 1e308])
+    assert isinstance(out, Sample) and all(map(math.isfinite, out.total))
+
+
+def test_payloads_before_the_model_refused_and_kept(rng):
+    s = Session(Config(payload_model="rigid_body"))
+    assert s.joint_state(T0, NAMES, [0.0] * 6, [0.0] * 6, T0).reason is Reason.NO_MODEL
+    assert s.set_payload(2.0, (0, 0, 0.05), [0.0] * 9, "link_6") is None        # kept for the model
+    s.set_model(PUMA)
+    assert s.arm.payload[0] == 2.0
+    r = s.set_payload(1.0, (0, 0, 0), [0.0] * 9, "world")
+    assert r.reason is Reason.PAYLOAD_FRAME and s.arm.payload[0] == 2.0       # the previous one stays
+    q, qd = rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6)
+    out = feed(s, T0, q, qd)
+    ref = split_torques(PUMA.with_payload(2.0, com=(0, 0, 0.05), inertia=np.zeros((3, 3))), q, qd, np.zeros(6))
+    np.testing.assert_allclose(out.total, ref.total, rtol=1e-12, atol=1e-12)
+    with pytest.raises(Rejected):                                            # eq. 18 takes it: fine
+        s.configure(payload_model="nonsense")
+    assert s.config.payload_model == "rigid_body"
+
+
+def test_the_config_round_trips_through_bag_metadata():
+    c = Config(state_source="reference", command_terms=("inertial", "coriolis"), joint_names=("a", "b"),
+               acceleration_cutoff_hz=12.5, clock_reset_after=3, velocity_limit_factor=0.1 + 0.2)
+    meta = c.metadata()
+    assert all(isinstance(v, str) for v in meta.values())
+    assert Config.from_metadata(meta) == c
+    assert Config.from_metadata({}) == Config()
+
+
+class _Recorder:
+    wants_split = True
+    status = "ok"
+
+    def __init__(self, fail=False):
+        self.fail, self.got, self.closed = fail, [], False
+
+    def take(self, sample):
+        if self.fail:
+            raise RuntimeError("viewer gone")
+        self.got.append(sample.t_ns)
+
+    def close(self):
+        self.closed = True
+
+
+def test_a_sink_that_fails_is_dropped_and_the_others_go_on():
+    said = []
+    sinks = Sinks(log=lambda level, text: said.append((level, text)))
+    good, bad = _Recorder(), _Recorder(fail=True)
+    assert isinstance(good, Sink)
+    sinks.add("bag", good)
+    sinks.add("rerun", bad)
+    assert sinks.wants_split
+
+    class S:
+        t_ns = 5
+    sinks.take(S())
+    sinks.take(S())
+    assert good.got == [5, 5] and bad.closed and sinks.get("rerun") is None
+    assert sinks.status("rerun").startswith("error: viewer gone") and said[0][0] == "error"
+    sinks.close()
+    assert good.closed and not sinks.wants_split and math.isfinite(len(said))
