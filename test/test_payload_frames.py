@@ -15,7 +15,7 @@ import robot_bags as rb
 from urdf_reference import description, payload_on, pin_parts, rel_err
 from ledyn_ros.analysis import cli
 from ledyn_ros.analysis.bag_tables import Recompute, RunAnalysis
-from ledyn_ros.analysis.payloads import payload_frames
+from ledyn_ros.pipeline.payload import payload_frames
 from ledyn_ros.analysis.states import StatesAnalysis
 from ledyn_ros.bags.stamps import sec_nanosec
 from ledyn_ros.dynamics import load_model, split_torques
@@ -105,7 +105,8 @@ def test_the_last_links_frame_and_an_empty_frame_id_are_the_same(frame):
 
 def test_payload_reasons_are_the_nodes():
     from ledyn_ros.dynamics import PayloadError
-    from ledyn_ros.ros.conversions import Reason, payload_reason
+    from ledyn_ros.pipeline.payload import payload_reason
+    from ledyn_ros.pipeline.reasons import Reason
     for fld, want in (("mass", "payload_mass"), ("com", "payload_non_finite"), ("payload_model", "payload_model"),
                       ("inertia", "payload_inertia"), ("frame", "payload_inertia"), (None, "payload_inertia")):
         exc = PayloadError("x", field=fld)

@@ -14,9 +14,8 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from ledyn_ros.bags.stamps import sec_nanosec, stamp_ns  # noqa: F401 - stamp_ns: Time -> ns, used from here
-from ledyn_ros.pipeline.payload import inertia_of
-from ledyn_ros.pipeline.reasons import Reason, Rejected
-from ledyn_ros.pipeline.timeline import checked_ns
+from ledyn_ros.pipeline.reasons import Reason, Rejected  # noqa: F401 - where callers found them
+from ledyn_ros.pipeline.values import payload_values, trajectory_values  # noqa: F401 - the node's decoding
 
 
 # ---- messages -> values ---------------------------------------------------------------------
@@ -29,28 +28,6 @@ def time_msg(ns: int) -> Time:
 def duration_ns(d) -> int:
     """builtin_interfaces/Duration -> integer nanoseconds."""
     return stamp_ns(d)
-
-
-def trajectory_values(msg) -> tuple:
-    """(stamp ns, time_from_start ns, joint names, positions, velocities, accelerations) of the
-    first point of a trajectory_msgs/JointTrajectory, for ``Session.reference``; raises Rejected
-    (no_points, stamp_range)."""
-    stamp = checked_ns(msg.header.stamp.sec, msg.header.stamp.nanosec, "header.stamp")
-    if len(msg.points) == 0:
-        raise Rejected(Reason.NO_POINTS, "trajectory has no points")
-    p = msg.points[0]
-    d = p.time_from_start
-    return (stamp, checked_ns(d.sec, d.nanosec, "points[0].time_from_start"), msg.joint_names,
-            p.positions, p.velocities, p.accelerations)
-
-
-def payload_values(msg) -> tuple:
-    """(mass, com (3 floats), inertia about the COM (9 floats), frame_id) of a
-    geometry_msgs/InertiaStamped, for ``Session.set_payload`` (which checks them)."""
-    i = msg.inertia
-    return (float(i.m), (float(i.com.x), float(i.com.y), float(i.com.z)),
-            tuple(float(v) for v in inertia_of(i.ixx, i.ixy, i.ixz, i.iyy, i.iyz, i.izz)),
-            str(msg.header.frame_id))
 
 
 # ---- outputs --------------------------------------------------------------------------------
