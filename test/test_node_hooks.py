@@ -13,6 +13,7 @@ from rosbags.highlevel import AnyReader
 
 from ledyn_ros.bags.stamps import stamp_ns
 from ledyn_ros.dynamics import load_model, split_torques
+from ledyn_ros.pipeline.session import Config
 from node_support import (Client, NodeProcess, Stamps, check_outputs, init_rclpy, shutdown_rclpy,
                                stamp_origin, unique_ns)
 
@@ -94,8 +95,12 @@ def test_record_and_rerun_save(ros, tmp_path, rng):
     with open(mcap_file, "rb") as f:
         r = make_reader(f)
         meta = {m.name: dict(m.metadata) for m in r.iter_metadata()}
-        assert meta["ledyn_ros"] == {"model": "puma560", "payload_model": "rigid_body",
-                                     "state_source": "joint_states", "joint_names": ",".join(NAMES)}
+        got = meta["ledyn_ros"]
+        assert {k: got[k] for k in ("model", "payload_model", "state_source", "joint_names")} == {
+            "model": "puma560", "payload_model": "rigid_body", "state_source": "joint_states",
+            "joint_names": ",".join(NAMES)}
+        # and what the analysis needs to rebuild the node's session (analysis.session_replay)
+        assert Config.from_metadata(got) == Config(joint_names=tuple(NAMES))
         f.seek(0)
         for schema, channel, message in make_reader(f).iter_messages(topics=[f"{ns}/inverse_dynamics/total"]):
             assert message.publish_time in totals          # publish time = the state's stamp
