@@ -117,8 +117,9 @@ def test_out_of_order_repeated_and_bad_messages_are_counted_and_gaps_restart(tmp
     msgs = msgs[:51] + bad + msgs[51:]               # after sample 50: a repeat, a late one, damage
     bag = rb.write_bag(tmp_path / "messy", "mcap", [(a, b, c, 1 + i) for i, (a, b, c, _) in enumerate(msgs)])
     _, _, states = analyse(bag, max_gap=0.5)
+    # the node's reasons (pipeline.joints): a gripper's own list names joints the model lacks
     assert dict(states.rejected) == {"stamp_repeated": 1, "stamp_backwards": 1, "non_finite": 1,
-                                     "missing_joint": 2, "length_mismatch": 1}
+                                     "missing_joint": 1, "unknown_joint": 1, "length_mismatch": 1}
     assert states.gaps == 1 and states.edge == 4 and states.samples == 400 - 4
 
 
@@ -129,7 +130,7 @@ def test_memory_stays_bounded_with_ever_new_joint_name_lists():
         states.feed_state("/joint_states", rb.joint_state(rb.ROS2, 10**9 + k * 10**6, names,
                                                           np.zeros(8), np.zeros(8)))
     states.finish()
-    assert len(states._index) <= 32 and states.accepted == 500 and states.samples == 498
+    assert len(states._matcher._cache) <= 32 and states.accepted == 500 and states.samples == 498
 
 
 def test_the_payload_from_the_command_line_or_the_recorded_topic(tmp_path, trajectory):

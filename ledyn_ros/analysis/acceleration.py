@@ -10,7 +10,8 @@ polynomial of degree 2 by least squares, and takes its derivative at t_k:
   central difference on non-uniform stamps, second-order accurate (error ≈ dt²/6 · |q⁽⁴⁾|);
 - ``savgol`` (W odd ≥ 5, default 11): Savitzky–Golay on the actual stamps; trades a bias of
   order (W·dt)² · |q⁽⁴⁾| for noise reduced by about (W³/12)^½ against ``central``;
-- ``backward``: the node's causal estimate, for comparison.
+- ``backward``: the node's causal estimate (``pipeline.acceleration.AccelerationEstimator``, the
+  one causal estimator, without its low-pass here), for comparison.
 
 From q̇ (the JointState velocity) q̈ is the first derivative of the fit; when the velocity is not
 recorded, q̇ and q̈ are the first and second derivatives of the fit of q. The first and last
@@ -66,9 +67,11 @@ def estimate(t_ns, q, qd=None, method: str = "central", window: int | None = Non
     if method == "backward":
         if qd is None:
             raise ValueError("the backward (node's) estimate needs recorded velocities")
+        from ..pipeline.acceleration import AccelerationEstimator
         qd = np.asarray(qd, dtype=float)
-        dt = (t[1:] - t[:-1]) * 1e-9
-        return qd[1:], (qd[1:] - qd[:-1]) / dt[:, None]
+        est = AccelerationEstimator(qd.shape[1])
+        qdd = [est.update(int(tk), row)[0] for tk, row in zip(t.tolist(), qd)]
+        return qd[1:], np.array(qdd[1:]).reshape(N - 1, qd.shape[1])
     h = w // 2
     centres = np.arange(h, N - h)
     offsets = np.arange(-h, h + 1)

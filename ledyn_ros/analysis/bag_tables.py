@@ -35,7 +35,13 @@ from . import paper
 from .formatting import cell, heading, text_table
 from .mergeable import (HIST_BINS, changes, first_by_order, hist_index, hist_quantile, merge_sequences, pack_hist,
                         same_fields, sum_counts, unpack_hist)
-from .payloads import NO_PAYLOAD, carrying, payload_frames, payload_of, payload_refusal
+from ..pipeline.acceleration import AccelerationEstimator
+from ..pipeline.joints import JointMatcher, state_lists
+from ..pipeline.payload import NO_PAYLOAD, PayloadRules
+from ..pipeline.reasons import Rejected
+from ..pipeline.session import Config
+from ..pipeline.timeline import StampOrder
+from ..pipeline.values import header_ns, payload_values
 
 OP_TOL = 1e-9                  # how exactly a state must sit on an operating point
 STATE_WINDOW = 4096            # states kept for the join (about 4 s at 1 kHz)
@@ -254,37 +260,31 @@ def paper_limits(rows, n: int, tolerance: float = 5.0) -> list[dict]:
 class Recompute:
     """split_torques(model with the recorded payload, q, q̇, q̈) for every sample with a full state.
 
-    q̈ is the recorded one for ``reference``; for ``joint_states`` it is the backward difference of
-    velocities over stamps (no filter; the first state has none and is left out). A recorded
-    payload is taken in its ``header.frame_id`` as the node takes it (``payload_frames``).
+    q̈ is the recorded one for ``reference``; for ``joint_states`` the node's own estimate
+    (``pipeline.acceleration``, with the options of the bag's metadata: RunAnalysis); states the
+    node answered without one (the first, after a gap or a clock reset) are left out. A recorded
+    payload is taken in its ``header.frame_id`` by the node's rules (``pipeline.payload``; an empty
+    frame_id, which the node refuses, is read as the last link's frame for recordings of other tools).
     """
 
     def __init__(self, model_name: str, payload_model: str = "paper", method: str = "ne", model=None):
         from ..dynamics import load_model
         self.base = model if model is not None else load_model(model_name)
         self.model_name, self.payload_model, self.method = model_name, payload_model, method
-        self.frames = payload_frames(self.base)
-        self._models: dict = {}
+        self.rules = PayloadRules(self.base, payload_model, empty_frame=True)
+        self.frames = self.rules.frames
         self.samples = 0
         self.skipped = 0
         self.max_diff = {k: np.zeros(self.base.n) for k in ("inertial", "coriolis", "gravity")}
 
     def model_for(self, payload):
-        """The model carrying ``payload`` (mass, com, inertia 9[, frame]); raises PayloadError
-        for one the model refuses (``refusal`` says why first)."""
-        key = tuple(payload)
-        m = self._models.get(key)
-        if m is None:
-            if key[0] <= 0:                # none, or one the node refused (a negative mass)
-                m = self.base
-            else:
-                m = carrying(self.base, self.payload_model, key)
-            self._models[key] = m
-        return m
+        """The model carrying ``payload`` (mass, com, inertia 9[, frame]); raises Rejected for one
+        the model refuses (``refusal`` says why first)."""
+        return self.rules.model_for(payload)
 
     def refusal(self, payload) -> str | None:
         """Why the node would refuse ``payload`` for this model (a reason name), or None."""
-        return payload_refusal(self, payload)
+        return self.rules.refusal(payload)
 
     def result(self) -> "RecomputeResult":
         return RecomputeResult(self.model_name, self.payload_model, self.method, self.samples, self.skipped,
@@ -433,6 +433,7 @@ class RunAnalysis:
     def __init__(self, metadata: dict | None = None, bin_width: float = 0.25,
                  recompute: Recompute | None = None, sink=None, order: tuple = (0, 0), rows=None):
         meta = dict(metadata or {})
+        self._meta = meta
         self.model = meta.get("model", "")
         self.state_source = meta.get("state_source", "")
         self.payload_model = meta.get("payload_model", "")
@@ -449,7 +450,9 @@ class RunAnalysis:
         self.binned_re: BinnedErrors | None = None
         self.points_re: PaperPoints | None = None
         self.states = {"joint_states": OrderedDict(), "reference": OrderedDict()}
-        self._prev_js: tuple | None = None      # (stamp, qd) for differencing
+        self._rules = None                      # the node's joint_states rules (_node_rules)
+        self._held: tuple | None = None         # the last state's (stamp, estimate, clock reset), not committed
+        self._last_output: int | None = None    # the stamp of the last output seen
         self.pending: OrderedDict[int, Pending] = OrderedDict()
         self.payload = NO_PAYLOAD
         self._last_mass: float | None = None   # of the last payload taken, owned or not
@@ -467,6 +470,8 @@ class RunAnalysis:
 
     # -- input --------------------------------------------------------------------------------
     def set_metadata(self, meta: dict) -> None:
+        if self._rules is None:
+            self._meta = {**meta, **self._meta}
         if meta.get("model") and not self.model:
             self.model = meta["model"]
         if meta.get("state_source") and not self.state_source:
@@ -482,13 +487,24 @@ class RunAnalysis:
         if idx is False:
             if self.joint_names is None:
                 self.joint_names = list(key)
-            pos = {nm: i for i, nm in enumerate(key)}
             try:
-                idx = np.array([pos[nm] for nm in self.joint_names], dtype=np.int64)
-            except KeyError:
+                idx = self._matcher().index(key)
+            except Rejected:
                 idx = None
             self._index_cache[key] = idx
         return idx
+
+    def _matcher(self) -> JointMatcher:
+        if self._rules is None:
+            self._node_rules()
+        return self._rules[0]
+
+    def _node_rules(self) -> None:
+        """The node's joint_states rules with the bag's options (metadata; the node's defaults where
+        a key is missing): joint matching, the order check with its clock resets, the estimate."""
+        cfg = Config.from_metadata(self._meta)
+        self._rules = (JointMatcher(self.joint_names), StampOrder(int(cfg.clock_reset_step * 1e9), cfg.clock_reset_after),
+                       AccelerationEstimator(len(self.joint_names), cfg.acceleration_cutoff_hz, cfg.acceleration_max_dt))
 
     def _ensure(self, n: int) -> None:
         if self.binned is None:
@@ -514,21 +530,32 @@ class RunAnalysis:
             d.popitem(last=False)
 
     def _joint_state(self, msg, owned: bool = True) -> None:
-        idx = self._order(msg.name) if len(msg.name) else None
-        if idx is None:
+        """A state by the node's rules (``pipeline``): its joints, its stamp's order and q̈ by the
+        node's estimate. The node moves its estimate and order check only with a state it answered:
+        here, one whose outputs follow it in the bag (the node writes them right after it)."""
+        if self.joint_names is None and len(msg.name):
+            self.joint_names = list(msg.name)
+        if self.joint_names is None:
             self.rejected_names += owned
             return
-        stamp = stamp_ns(msg.header.stamp)
-        pos, vel = np.asarray(msg.position, float), np.asarray(msg.velocity, float)
-        if len(pos) != len(msg.name) or len(vel) != len(msg.name):
+        if self._rules is None:
+            self._node_rules()
+        matcher, order, est = self._rules
+        held, self._held = self._held, None
+        if held is not None and self._last_output == held[0]:
+            est.commit(held[1])
+            order.accept(held[0])
+        try:
+            stamp = header_ns(msg)
+            q, qd = state_lists(msg.name, msg.position, msg.velocity, matcher)
+            reset = order.check(stamp, False)
+            qdd, estimated, pending = est.estimate(stamp, qd, restart=reset)
+        except Rejected:
             self.rejected_names += owned
             return
-        q, qd = pos[idx], vel[idx]
-        qdd = np.full(len(idx), np.nan)
-        if self._prev_js is not None and stamp > self._prev_js[0]:
-            qdd = (qd - self._prev_js[1]) / ((stamp - self._prev_js[0]) * 1e-9)
-        self._prev_js = (stamp, qd)
-        self._remember("joint_states", stamp, (q, qd, qdd))
+        self._held = (stamp, pending)
+        qdd = np.array(qdd) if estimated else np.full(len(q), np.nan)
+        self._remember("joint_states", stamp, (np.array(q), np.array(qd), qdd))
 
     def _reference(self, msg, owned: bool = True) -> None:
         if not len(msg.points) or not len(msg.joint_names):
@@ -547,7 +574,7 @@ class RunAnalysis:
                                                            arr(p.accelerations)))
 
     def _payload(self, msg, owned: bool = True) -> None:
-        p = payload_of(msg)
+        p = payload_values(msg)
         why = self.recompute.refusal(p) if self.recompute is not None else None
         if why:                  # as the node: counted, the previous payload stays in effect
             self.payload_rejected[why] += owned
@@ -563,6 +590,7 @@ class RunAnalysis:
             self.rejected_names += owned
             return
         stamp = stamp_ns(msg.header.stamp)
+        self._last_output = stamp
         p = self.pending.get(stamp)
         if p is None:
             p = self.pending[stamp] = Pending(self.payload, owned)

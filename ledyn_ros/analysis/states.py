@@ -12,9 +12,10 @@ with fixed memory:
   count, mean, RMS, p95 and max of the difference, by speed bin and over the whole run — the
   model's error on this robot.
 
-Messages are checked as the node checks them: names that do not cover the model's joints,
-duplicated names, arrays of another length, NaN/inf, a stamp not after the last one of its topic
-(out of order or repeated) — each is left out and counted by the node's reason. A gap longer than
+Messages are checked by the node's own rules (``ledyn_ros.pipeline``): names that do not cover
+the model's joints, duplicated names, arrays of another length, NaN/inf, a stamp not after the
+last one of its topic (out of order or repeated, no clock resets offline) — each is left out and
+counted by the node's reason. A gap longer than
 ``max_gap`` seconds ends a stretch: the estimate restarts after it.
 """
 from __future__ import annotations
@@ -34,7 +35,11 @@ from .bag_tables import BinnedErrors
 from .formatting import cell, heading, text_table
 from .mergeable import (HIST_BINS, ExactSums, changes, exact_parts, exact_ratio, hist_index, hist_quantile,
                         merge_sequences, pack_hist, sum_counts, unpack_hist)
-from .payloads import NO_PAYLOAD, carrying, payload_frames, payload_of, payload_refusal
+from ..pipeline.joints import JointMatcher, pick
+from ..pipeline.payload import NO_PAYLOAD, PayloadRules
+from ..pipeline.reasons import Reason, Rejected
+from ..pipeline.timeline import StampOrder
+from ..pipeline.values import payload_values
 
 BLOCK = 4096
 NAME_CACHE = 32                # name lists whose joint order is kept (a bag has a few; hostile ones many)
@@ -169,8 +174,12 @@ class _Stream:
     def __init__(self):
         for name in self.FIELDS:
             setattr(self, name, [])
-        self.last: int | None = None
+        self.order = StampOrder(0, 0)         # the node's order check, without clock resets
         self.velocity: bool | None = None     # decided by the first accepted message
+
+    @property
+    def last(self) -> int | None:
+        return self.order.last
 
     def clear(self) -> None:
         for name in self.FIELDS:
@@ -256,7 +265,7 @@ class StatesAnalysis:
     per topic. Whether a topic has velocities is decided by the first message a part sees.
 
     A recorded payload is taken in its ``header.frame_id`` as the node takes it: a frame fixed to
-    the last moving link (``payloads.payload_frames``; the empty frame_id is the last link's
+    the last moving link (``pipeline.payload.payload_frames``; the empty frame_id is the last link's
     frame); one in another frame, or one the model refuses, is counted by the node's reason and
     the previous payload stays in effect."""
 
@@ -276,7 +285,8 @@ class StatesAnalysis:
             raise ValueError("max_gap must be > 0")
         self.max_gap_ns = int(max_gap * NS_PER_S)
         self.order = tuple(order)
-        self.frames = payload_frames(model)
+        self.payload_rules = PayloadRules(model, payload_model, empty_frame=True)
+        self.frames = self.payload_rules.frames
         self.fixed_payload = payload is not None
         self.payload = (*tuple(payload)[:3], "") if payload is not None else NO_PAYLOAD
         self.payloads_seen: list[float] = [self.payload[0]] if self.fixed_payload else []
@@ -290,15 +300,14 @@ class StatesAnalysis:
         self.gaps = 0
         self.velocity_estimated = False
         self._streams: dict[str, _Stream] = {}
-        self._index: dict[tuple, np.ndarray | str] = {}
-        self._models: dict = {}
+        self._matcher = JointMatcher(self.names)
 
     # -- input --------------------------------------------------------------------------------
     def feed_payload(self, msg, owned: bool = True) -> None:
         if self.fixed_payload:
             return
-        p = payload_of(msg)
-        why = payload_refusal(self, p)
+        p = payload_values(msg)
+        why = self.payload_rules.refusal(p)
         if why:
             self.rejected[why] += owned
             return
@@ -307,25 +316,6 @@ class StatesAnalysis:
             self.payloads_seen.append(p[0])
         self._last_mass = p[0]
 
-    def _order(self, names) -> np.ndarray | str:
-        key = tuple(names)
-        hit = self._index.get(key)
-        if hit is None:
-            pos: dict = {}
-            hit = None
-            for i, nm in enumerate(key):
-                if nm in pos:
-                    hit = "duplicate_joint"
-                    break
-                pos[nm] = i
-            if hit is None:
-                missing = [nm for nm in self.names if nm not in pos]
-                hit = "missing_joint" if missing else np.array([pos[nm] for nm in self.names], np.int64)
-            if len(self._index) >= NAME_CACHE:
-                self._index.clear()
-            self._index[key] = hit
-        return hit
-
     def feed_state(self, topic: str, msg, owned: bool = True) -> None:
         bad = self._take_state(topic, msg, owned)
         if bad is not None and owned:
@@ -333,43 +323,33 @@ class StatesAnalysis:
 
     def _take_state(self, topic: str, msg, owned: bool) -> str | None:
         """Takes one JointState into its stream; the rejection reason when it is left out."""
-        idx = self._order(msg.name)
-        if isinstance(idx, str):
-            return idx
-        k = len(msg.name)
-        pos = np.asarray(msg.position, dtype=float)
-        vel = np.asarray(msg.velocity, dtype=float)
-        eff = np.asarray(msg.effort, dtype=float)
-        if len(pos) == 0:
-            return "empty_position"
-        if len(pos) != k or len(vel) not in (0, k) or len(eff) not in (0, k):
-            return "length_mismatch"
-        s = self._streams.get(topic)
-        if s is None:
-            s = self._streams[topic] = _Stream()
-        if s.velocity is None:
-            s.velocity = len(vel) > 0
-            self.velocity_estimated |= not s.velocity
-        if s.velocity and len(vel) == 0:
-            return "empty_velocity"
-        q = pos[idx]
-        qd = vel[idx] if s.velocity else None
-        if not np.all(np.isfinite(q)) or (qd is not None and not np.all(np.isfinite(qd))):
-            return "non_finite"
-        t = stamp_ns(msg.header.stamp)
-        if s.last is not None:
-            if t == s.last:
-                return "stamp_repeated"
-            if t < s.last:
-                return "stamp_backwards"
-            if t - s.last > self.max_gap_ns:
-                self.gaps += owned
-                self._process(s, final=True)
-        s.last = t
+        try:
+            idx = self._matcher.positions(msg.name)[1]
+            k = len(msg.name)
+            q = np.array(pick(msg.position, idx, k, "position", Reason.EMPTY_POSITION))
+            s = self._streams.get(topic)
+            if s is None:
+                s = self._streams[topic] = _Stream()
+            vel, eff = msg.velocity, msg.effort
+            if s.velocity is None:
+                s.velocity = len(vel) > 0
+                self.velocity_estimated |= not s.velocity
+            if len(vel) not in (0, k) or len(eff) not in (0, k):
+                raise Rejected(Reason.LENGTH_MISMATCH, "velocity or effort not as long as the names")
+            qd = np.array(pick(vel, idx, k, "velocity", Reason.EMPTY_VELOCITY)) if s.velocity else None
+            t = stamp_ns(msg.header.stamp)
+            s.order.check(t, False)
+        except Rejected as r:
+            return r.reason.value
+        if s.last is not None and t - s.last > self.max_gap_ns:
+            self.gaps += owned
+            self._process(s, final=True)
+        s.order.accept(t)
+        eff = np.asarray(eff, dtype=float)
         s.t.append(t)
         s.q.append(q)
         s.qd.append(qd)
-        s.effort.append(eff[idx] if len(eff) else None)
+        s.effort.append(eff[list(idx)] if len(eff) else None)
         s.payload.append(self.payload)
         s.owned.append(owned)
         if owned:
@@ -390,10 +370,7 @@ class StatesAnalysis:
 
     # -- computing ----------------------------------------------------------------------------
     def model_for(self, payload):
-        m = self._models.get(payload)
-        if m is None:
-            m = self._models[payload] = carrying(self.model, self.payload_model, payload)
-        return m
+        return self.payload_rules.model_for(payload)
 
     def _process(self, s: _Stream, final: bool) -> None:
         before, after = self._before, self._after

@@ -1,6 +1,7 @@
-"""Payloads on plain values: the frames a payload may be given in, the checks in the node's order
-and the reason of a refusal. A payload is (mass, com (3,), inertia about the COM (3, 3), frame_id).
-ROS-free; the model carrying one is :meth:`ledyn_ros.pipeline.arm.Arm.with_payload`."""
+"""Payloads on plain values: the frames a payload may be given in, the checks in the node's order,
+the reason of a refusal and the model carrying one. A payload is (mass, com (3), inertia about the
+COM (3x3 or 9), frame_id). ROS-free; the node's arm carrying one is
+:meth:`ledyn_ros.pipeline.arm.Arm.with_payload`, the analyses' models :class:`PayloadRules`."""
 from __future__ import annotations
 
 import math
@@ -49,3 +50,48 @@ def payload_reason(exc) -> Reason:
 def inertia_of(ixx, ixy, ixz, iyy, iyz, izz) -> tuple:
     """The 9 entries of the symmetric inertia matrix of a message's six."""
     return (ixx, ixy, ixz, ixy, iyy, iyz, ixz, iyz, izz)
+
+
+def carried(model, payload_model: str, mass, com, inertia, frame: str):
+    """``model.carrying`` a payload as the node joins it (``payload_model``; the frame given to a
+    URDF model only, "" meaning the last link); raises PayloadError."""
+    return model.carrying(payload_model, mass, com=tuple(com), inertia=np.asarray(inertia, dtype=float).reshape(3, 3),
+                          frame=frame if (frame and model.frames) else None)
+
+
+class PayloadRules:
+    """The node's payload rules for an analysis that keys payloads by value: ``refusal(payload)``
+    (the reason's name, or None) and ``model_for(payload)`` (cached). ``empty_frame``: "" is the
+    last link's frame (recordings of other tools; :func:`payload_frames`)."""
+
+    def __init__(self, model, payload_model: str, empty_frame: bool = False):
+        self.base, self.payload_model = model, payload_model
+        self.frames = payload_frames(model, empty_frame)
+        self._models: dict = {}
+
+    def refusal(self, payload) -> str | None:
+        mass, com, inertia = payload[:3]
+        frame = payload[3] if len(payload) > 3 else ""
+        try:
+            checked_payload(mass, com, inertia, frame, self.frames)
+            self.model_for(payload)
+        except Rejected as r:
+            return r.reason.value
+        return None
+
+    def model_for(self, payload):
+        """The model carrying ``payload`` (mass, com, inertia 9[, frame]); raises Rejected for one
+        the model refuses. A mass of 0 or less (none, or one refused) is the bare model."""
+        key = tuple(payload)
+        m = self._models.get(key)
+        if m is None:
+            if key[0] <= 0:
+                m = self.base
+            else:
+                from ..dynamics import PayloadError
+                try:
+                    m = carried(self.base, self.payload_model, *key[:3], key[3] if len(key) > 3 else "")
+                except PayloadError as exc:
+                    raise Rejected(payload_reason(exc), str(exc)) from None
+            self._models[key] = m
+        return m
