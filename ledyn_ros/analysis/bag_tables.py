@@ -513,11 +513,13 @@ class RunAnalysis:
             if self.recompute is not None:
                 self.binned_re, self.points_re = BinnedErrors(n, self.bin_width), PaperPoints(n, self.order)
 
-    def feed(self, kind: str, msg, owned: bool = True) -> None:
+    def feed(self, kind: str, msg, owned: bool = True, log_time: int = 0) -> None:
+        """``log_time``: the record's log time, the node's receive time (an unstamped joint_states
+        message is the state at its receive time, as the node takes it)."""
         if kind in OUTPUT_KINDS:
             self._output(kind, msg, owned)
         elif kind == "joint_states":
-            self._joint_state(msg, owned)
+            self._joint_state(msg, owned, log_time)
         elif kind == "reference":
             self._reference(msg, owned)
         elif kind == "payload":
@@ -529,7 +531,7 @@ class RunAnalysis:
         if len(d) > STATE_WINDOW:
             d.popitem(last=False)
 
-    def _joint_state(self, msg, owned: bool = True) -> None:
+    def _joint_state(self, msg, owned: bool = True, log_time: int = 0) -> None:
         """A state by the node's rules (``pipeline``): its joints, its stamp's order and q̈ by the
         node's estimate. The node moves its estimate and order check only with a state it answered:
         here, one whose outputs follow it in the bag (the node writes them right after it)."""
@@ -546,7 +548,7 @@ class RunAnalysis:
             est.commit(held[1])
             order.accept(held[0])
         try:
-            stamp = header_ns(msg)
+            stamp = header_ns(msg) or log_time
             q, qd = state_lists(msg.name, msg.position, msg.velocity, matcher)
             reset = order.check(stamp, False)
             qdd, estimated, pending = est.estimate(stamp, qd, restart=reset)

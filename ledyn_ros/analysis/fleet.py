@@ -412,7 +412,7 @@ def feed(stream, items, run, states, options: Options) -> None:
                     states.rejected["malformed"] += 1
             continue
         if kind is not None:
-            run.feed(kind, msg, owned=owned)
+            run.feed(kind, msg, owned=owned, log_time=m.log_time)
         if to_states:
             if kind == PAYLOAD:
                 states.feed_payload(msg, owned=owned)
