@@ -44,6 +44,13 @@ def run(ns: str, arms: int, trace_path: str, executor_kind: str, gc_mode: str, p
             self.diag = array.array("q")     # enter, exit
             self._t_total = 0
             super().__init__(**kwargs)
+            publish_total = self._outputs.publish_total
+
+            def total_sent(sample, record):        # the first output of a sample is ~/total
+                publish_total(sample, record)
+                if not self._t_total:
+                    self._t_total = time.time_ns()
+            self._outputs.publish_total = total_sent
 
         def _on_joint_states(self, data):
             t0, c0 = time.time_ns(), time.thread_time_ns()
@@ -52,11 +59,6 @@ def run(ns: str, arms: int, trace_path: str, executor_kind: str, gc_mode: str, p
             t1, c1 = time.time_ns(), time.thread_time_ns()
             sec, nanosec = STAMP.unpack_from(data, 4)
             self.samples.extend((sec * NS + nanosec, t0, self._t_total or t1, t1, c1 - c0))
-
-        def _send(self, pub, render, args, out, subscribed):   # the first output of a sample is ~/total
-            idn.InverseDynamicsNode._send(pub, render, args, out, subscribed)
-            if not self._t_total:
-                self._t_total = time.time_ns()
 
         def _publish_diagnostics(self):
             t0 = time.time_ns()

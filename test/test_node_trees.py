@@ -119,6 +119,7 @@ def test_pr2_right_arm_from_the_parameter_root_gravity_and_held_torso_load(ros, 
     stamps = Stamps(time.time_ns())
     m = chain(PR2, tip="r_gripper_tool_frame")
     arm = m.joint_names
+    VMAX = np.array([j.velocity for j in m.joints])
     assert arm[0] == "torso_lift_joint" and len(arm) == 8
     tree = chain(PR2)
     others = [n for n in tree.joint_names if n not in arm]
@@ -130,7 +131,9 @@ def test_pr2_right_arm_from_the_parameter_root_gravity_and_held_torso_load(ros, 
         for _ in range(2):
             q_all = dict(zip(tree.joint_names, rng.uniform(-0.8, 0.8, tree.n)))
             q_all["torso_lift_joint"] = 0.1
-            q, qd = np.array([q_all[n] for n in arm]), rng.uniform(-1, 1, 8)
+            # within the model's velocity limits (the torso lifts at 0.013 m/s at most): a faster
+            # state is refused as implausible (velocity_limit_factor)
+            q, qd = np.array([q_all[n] for n in arm]), rng.uniform(-1, 1, 8) * np.minimum(1.0, VMAX)
             measured = {n: q_all[n] for n in others}
             names = others[:5] + arm + others[5:]                         # any order, all the robot's joints
             msg_q = np.array([q_all[n] for n in names])

@@ -154,3 +154,31 @@ def test_a_sink_that_fails_is_dropped_and_the_others_go_on():
     assert sinks.status("rerun").startswith("error: viewer gone") and said[0][0] == "error"
     sinks.close()
     assert good.closed and not sinks.wants_split and math.isfinite(len(said))
+
+
+def test_the_joint_state_step_is_replaceable():
+    """The contract an assembler of joints split over several messages plugs into: None until a
+    state is complete, then (t, q, qd); the rest of the session does not change."""
+    class TwoHalves:
+        def __init__(self, names):
+            self.names, self.got, self.resets = list(names), {}, 0
+
+        def take(self, t_ns, names, position, velocity, t_rx_ns):
+            for nm, x, v in zip(names, position, velocity):
+                self.got[nm] = (x, v)
+            if len(self.got) < len(self.names):
+                return None
+            q, qd = zip(*(self.got.pop(nm) for nm in self.names))
+            return t_ns, list(q), list(qd)
+
+        def reset(self):
+            self.resets += 1
+
+    s = Session(Config(), joint_step=TwoHalves)
+    s.set_model(PUMA)
+    q, qd = [0.1 * k for k in range(6)], [0.2] * 6
+    assert s.joint_state(T0, NAMES[:3], q[:3], qd[:3], T0) is None
+    out = s.joint_state(T0, NAMES[3:], q[3:], qd[3:], T0)
+    assert isinstance(out, Sample) and out.q == q and out.total == OneState(PUMA).total(q, qd, [0.0] * 6)
+    s.restart_timeline()
+    assert s._joints.resets == 1

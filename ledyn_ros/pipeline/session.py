@@ -54,7 +54,7 @@ class Config:
     clock_reset_step: float = 1.0
     clock_reset_after: int = 10
     velocity_limit_factor: float = 3.0
-    position_limit_margin: float = 0.5
+    position_limit_margin: float = 3.0
 
     def metadata(self) -> dict:
         out = {}
@@ -149,15 +149,20 @@ class Sample:
 
 
 class Session:
-    """See the module doc. ``log(level, text)`` (optional) hears what the node logs: clock resets."""
+    """See the module doc. ``log(level, text)`` (optional) hears what the node logs: clock resets.
+    ``joint_step(joint_names)`` makes the joint-state step for a model (default
+    :class:`~ledyn_ros.pipeline.joints.FullStates`): an object with ``take(t_ns, names, position,
+    velocity, t_rx_ns)`` -> (t_ns, q, qd) in model order, None (not complete yet) or raises
+    Rejected, and ``reset()`` (a new timeline)."""
 
-    def __init__(self, config: Config = Config(), log=None):
+    def __init__(self, config: Config = Config(), log=None, joint_step=FullStates):
         self.config = config
         self.stats = Stats()
         self.arm: Arm | None = None
         self.pending_payload = None            # a payload heard before the model arrived
         self._log = log or (lambda level, text: None)
-        self._joints = None                    # the joint-state step (joints.FullStates)
+        self._joint_step = joint_step
+        self._joints = None                    # the joint-state step of the model (joint_step)
         self._ref = None                       # the reference's joint matcher
         self._limits = None
         self._order = {}
@@ -201,7 +206,7 @@ class Session:
             arm = arm.with_payload(None, self.config.payload_model)
         cfg = self.config
         self._accel = AccelerationEstimator(bare.n, cfg.acceleration_cutoff_hz, cfg.acceleration_max_dt)
-        self._joints = FullStates(arm.names)
+        self._joints = self._joint_step(arm.names)
         self._ref = JointMatcher(arm.names)
         self._limits = Limits.of(bare, cfg.velocity_limit_factor, cfg.position_limit_margin, arm.names)
         self.arm = arm

@@ -15,21 +15,18 @@ import sys
 import time
 
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import InertiaStamped
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockChange, ClockType, JumpThreshold
 from rclpy.duration import Duration
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
 
 from ledyn_ros.bags import topics
-from ledyn_ros.dynamics import LedynError
-from ledyn_ros.pipeline.arm import (DESCRIPTION_MAX_BYTES, ERROR_MAX_CHARS, URDF_DEFAULTS, ConfigError,  # noqa: F401
-                                    bounded, description_model, load_arm_model)
+from ledyn_ros.pipeline.arm import (DESCRIPTION_MAX_BYTES, ERROR_MAX_CHARS, URDF_DEFAULTS,  # noqa: F401 - tests
+                                    bounded, description_model)
 from ledyn_ros.pipeline.reasons import Reason, Rejected
 from ledyn_ros.pipeline.session import Config, Sample, Session
 from ledyn_ros.pipeline.sinks import Sinks
@@ -37,23 +34,19 @@ from ledyn_ros.pipeline.timeline import checked_ns
 
 from . import qos
 from .cdr import JointStateReader
-from .conversions import payload_values, stamp_ns, trajectory_values
-from .graph import UNKNOWN_NODE_NAME, Gate, node_matches  # noqa: F401 - node_matches: tests import it here
-from .node_outputs import BagSink, Outputs, RerunOutput, recording_name
-from .params import FROM_DESCRIPTION, INVERSE_DYNAMICS, command_terms
-from .runtime import StartupError, StopFlag, make_executor, run_node
+from .conversions import stamp_ns, trajectory_values
+from .graph import Gate, node_matches  # noqa: F401 - node_matches: tests import it from here
+from .node_config import MODEL_ERRORS, PARAMS, SESSION_PARAMS, ConfigInputs
+from .node_outputs import BagSink, Outputs, RerunOutput, diagnostic_status, open_recorder, open_viewer
+from .params import FROM_DESCRIPTION, command_terms
+from .runtime import StartupError, StopFlag, make_executor, run_node  # noqa: F401 - make_executor: benchmarks
 
 NODE_NAME = "inverse_dynamics"
-PARAMS = INVERSE_DYNAMICS
 DRAIN_QUIET_S = 0.1                           # shutdown: the input queue is drained until this long
 DRAIN_MAX_S = 0.5                             # without a message, for at most this long
-# the parameters the session takes as they are (state_source and command_terms are resolved here)
-SESSION_PARAMS = ("payload_model", "acceleration_cutoff_hz", "acceleration_max_dt", "stamp_future_limit",
-                  "clock_reset_step", "clock_reset_after", "velocity_limit_factor", "position_limit_margin")
-MODEL_ERRORS = (LedynError, ImportError, OSError, ConfigError)
 
 
-class InverseDynamicsNode(Node):
+class InverseDynamicsNode(ConfigInputs, Node):
     """See the module docstring and doc/node.md. Raises StartupError on a bad start-up parameter."""
 
     def __init__(self, **kwargs):
@@ -141,138 +134,6 @@ class InverseDynamicsNode(Node):
 
     def _log(self, level: str, text: str):
         getattr(self.get_logger(), level)(text)
-
-    # ---- parameters -------------------------------------------------------------------------
-    def _check_parameters(self, params) -> SetParametersResult:
-        """Refuse a bad run-time value with a reason (type, range and read-only are rclpy's checks)."""
-        self._staged_model = None
-        refused = PARAMS.refuse(params)
-        if refused is not None:
-            return refused
-        arm = self._session.arm
-        for p in params:
-            if p.name == "payload_model" and arm is not None and arm.payload is not None:
-                try:
-                    arm.with_payload(arm.payload, p.value)
-                except Rejected as r:
-                    return SetParametersResult(successful=False, reason=f"payload_model {p.value!r} cannot "
-                                                                        f"carry the current payload: {r.detail}")
-            if p.name == "robot_description" and p.value and self._model_param == FROM_DESCRIPTION:
-                try:
-                    loaded = self._load(p.value, True)
-                    Session(self._session.config).set_model(*loaded)       # joint_names fit it?
-                except MODEL_ERRORS as exc:
-                    detail = bounded(str(exc))
-                    self._model_failed(f"robot_description parameter: {detail}")
-                    return SetParametersResult(successful=False, reason=f"robot_description: {detail}")
-                self._staged_model = loaded
-        return SetParametersResult(successful=True)
-
-    def _warn_inertial_feedback(self):
-        c = self._session.config
-        if c.state_source == topics.JOINT_STATES and "inertial" in c.command_terms:
-            self.get_logger().warning(
-                "~/effort_command includes the inertial part D(q)q̈ with q̈ differenced from the measured "
-                "joint_states: sent to the arm measured, this feeds its own acceleration back into it "
-                "(tracking degrades, or the arm diverges). Feed-forward from the reference (state_source:=reference), or "
-                "leave command_terms empty (coriolis + gravity with joint_states).")
-
-    def _apply_parameters(self, params):
-        s = self._session
-        for p in params:
-            if p.name in SESSION_PARAMS:
-                s.configure(**{p.name: p.value})
-            elif p.name in ("state_source", "command_terms"):
-                if p.name == "command_terms":
-                    self._terms_given = tuple(p.value)
-                source = p.value if p.name == "state_source" else s.config.state_source
-                s.configure(state_source=source, command_terms=command_terms(source, self._terms_given))
-                self._warn_inertial_feedback()
-            elif p.name == "warn_period":
-                self._warn_period = float(p.value)
-            elif p.name == "robot_description" and self._staged_model is not None:
-                self._set_model(self._staged_model, "robot_description parameter")
-                self._staged_model = None
-            self.get_logger().info(f"parameter {p.name} set to {p.value!r}")
-
-    # ---- model and payload --------------------------------------------------------------------
-    def _load(self, source, description: bool = False) -> tuple:
-        loaded = load_arm_model(source, self._urdf_options, description)
-        for note in loaded[0].warnings:
-            self.get_logger().warning(f"model '{loaded[0].name}': {bounded(note)}")
-        return loaded
-
-    def _set_model(self, loaded, origin: str):
-        """Take ``loaded`` (model, tree or None) as the model (raises ConfigError on joint_names
-        that do not fit it)."""
-        refused = self._session.set_model(*loaded)
-        if refused is not None:
-            self._rejected(refused, "payload")
-        arm = self._session.arm
-        self._model_from, self._model_error = origin, ""
-        held = f"; held off the chain: {', '.join(arm.held.joint_names)}" if arm.held is not None else ""
-        self.get_logger().info(f"model '{arm.bare.name}' ({arm.bare.n} joints: {', '.join(arm.names)}) from "
-                               f"{origin}; payload frames {', '.join(arm.frames)}{held}")
-
-    def _model_failed(self, message: str):
-        self._model_error = bounded(message)
-        self._session.refuse(Rejected(Reason.BAD_MODEL, self._model_error))
-        self.get_logger().error(f"model not loaded, keeping the previous one: {self._model_error}")
-
-    @staticmethod
-    def _deserialize(data: bytes, msg_type):
-        """A message of ``msg_type`` from a raw subscription's bytes, or a Rejected (malformed, not
-        counted yet) for bytes that are none. Such bytes are never recorded."""
-        try:
-            return deserialize_message(data, msg_type)
-        except Exception as exc:  # noqa: BLE001 - whatever the C layer raises for bad bytes
-            return Rejected(Reason.MALFORMED, f"{len(data)} bytes that are no {msg_type.__name__}: "
-                                              f"{bounded(str(exc), 200)}")
-
-    def _on_robot_description(self, data: bytes):
-        t_rx = self._now_ns()
-        self._session.stats.received[FROM_DESCRIPTION] += 1
-        if len(data) > DESCRIPTION_MAX_BYTES + 64:      # not even decoded (nor recorded)
-            self._model_failed(f"robot_description topic: {len(data)} bytes is more than the "
-                               f"{DESCRIPTION_MAX_BYTES} accepted")
-            return
-        msg = self._deserialize(data, String)
-        if msg.__class__ is Rejected:
-            self._rejected(self._session.refuse(msg), FROM_DESCRIPTION)
-            return
-        self._record(self._description_sub.topic_name, msg, t_rx, t_rx)
-        if not self.get_parameter("robot_description").value:   # the parameter, when set, wins
-            self._gates[FROM_DESCRIPTION].offer(msg)
-
-    def _take_description(self, msg, sender: str):
-        try:
-            self._set_model(self._load(msg.data, True), f"robot_description topic (from {sender})")
-        except MODEL_ERRORS as exc:
-            self._model_failed(f"robot_description topic: {exc}")
-
-    def _refuse_gated(self, msg, r: Rejected):
-        self._rejected(self._session.refuse(r), "payload" if isinstance(msg, InertiaStamped) else FROM_DESCRIPTION)
-
-    def _on_payload(self, data: bytes):
-        self._session.stats.received["payload"] += 1
-        msg = self._deserialize(data, InertiaStamped)
-        if msg.__class__ is Rejected:
-            self._rejected(self._session.refuse(msg), "payload")
-        else:
-            self._gates["payload"].offer(msg)
-
-    def _take_payload(self, msg, sender: str):
-        """An authorised payload: recorded now (a bag holds the payloads in the order they took
-        effect, unauthorised ones not at all), then taken by the session."""
-        self._record(self._sub_payload.topic_name, msg, self._now_ns(), max(stamp_ns(msg.header.stamp), 0))
-        mass, com, inertia, frame = payload_values(msg)
-        r = self._session.set_payload(mass, com, inertia, frame)
-        if r is not None:
-            self._rejected(r, "payload")
-            return
-        self._payload_from = sender
-        self.get_logger().info(f"payload {mass} kg at {list(com)} in {frame} "
-                               f"({self._session.config.payload_model}) from {sender}")
 
     # ---- states -------------------------------------------------------------------------------
     def _on_time_jump(self, jump):
@@ -372,27 +233,10 @@ class InverseDynamicsNode(Node):
         return sum(st.received.values()) + st.rejected[Reason.MALFORMED.value]
 
     def diagnostic_status(self) -> DiagnosticStatus:
-        s, sinks = self._session, self._sinks
-        st, arm = s.stats, s.arm
-        recorder, rerun = sinks.status("bag"), sinks.status("rerun")
-        kv = s.diagnostics({"model_error": self._model_error, "model_from": self._model_from,
-                            "payload_from": self._payload_from, "recorder": recorder, "rerun": rerun})
-        viewer = sinks.get("rerun")
-        if arm is None:
-            level, message = DiagnosticStatus.ERROR, "no model: " + (self._model_error or "waiting for robot_description")
-        elif recorder.startswith("error") or self._model_error:
-            level, message = DiagnosticStatus.WARN, self._model_error or f"recorder {recorder}"
-        elif viewer is not None and viewer.lost:
-            level, message = DiagnosticStatus.WARN, "rerun viewer lost (reconnecting)"
-        elif st.period_rejected:
-            level, message = DiagnosticStatus.WARN, f"{st.period_rejected} message(s) rejected"
-        elif st.period_inputs == 0:
-            level, message = DiagnosticStatus.OK, f"no input on {s.config.state_source}"
-        else:
-            level, message = DiagnosticStatus.OK, "computing"
-        return DiagnosticStatus(level=level, name=f"{self.get_fully_qualified_name()}: inverse dynamics",
-                                message=message, hardware_id=arm.bare.name if arm else "",
-                                values=[KeyValue(key=k, value=v) for k, v in kv])
+        sinks = self._sinks
+        return diagnostic_status(self.get_fully_qualified_name(), self._session, sinks, {
+            "model_error": self._model_error, "model_from": self._model_from, "payload_from": self._payload_from,
+            "recorder": sinks.status("bag"), "rerun": sinks.status("rerun")})
 
     def _publish_diagnostics(self):
         msg = DiagnosticArray()
@@ -409,25 +253,19 @@ class InverseDynamicsNode(Node):
             self._bag.record(topic, msg, log_time_ns, publish_time_ns)
 
     def _start_recorder(self, bag_dir: str):
+        arm, c = self._session.arm, self._session.config
+        # what the analysis needs to rebuild the session (analysis.session_replay)
+        meta = {**c.metadata(), "model": self._model_param, "joint_names": ",".join(arm.names) if arm else "",
+                **{f"urdf_{k}": repr(v) for k, v in self._urdf_options.items()}}
+        endpoints = [(self._sub_js, JointState, self._js_qos), (self._sub_ref, JointTrajectory, qos.REFERENCE),
+                     (self._sub_payload, InertiaStamped, qos.PAYLOAD)]
+        if self._description_sub is not None:
+            endpoints.append((self._description_sub, String, qos.ROBOT_DESCRIPTION))
+        endpoints += [(p, Float64MultiArray if n == topics.EFFORT_COMMAND else JointState, qos.OUTPUT)
+                      for n, p in self._outputs.publishers.items()]
+        endpoints.append((self._pub_diag, DiagnosticArray, qos.DIAGNOSTICS))
         try:
-            from ledyn_ros.ros.recording import BagRecorder
-            rec = BagRecorder(bag_dir, prefix=NODE_NAME, logger=self.get_logger())
-            if not rec.ok:                   # an unwritable bag_dir: said once, the node computes on
-                raise OSError(rec.error)
-            arm, c = self._session.arm, self._session.config
-            # what the analysis needs to rebuild the session (analysis.session_replay)
-            rec.add_metadata("ledyn_ros", {**c.metadata(), "model": self._model_param,
-                                           "joint_names": ",".join(arm.names) if arm else "",
-                                           **{f"urdf_{k}": repr(v) for k, v in self._urdf_options.items()}})
-            endpoints = [(self._sub_js, JointState, self._js_qos), (self._sub_ref, JointTrajectory, qos.REFERENCE),
-                         (self._sub_payload, InertiaStamped, qos.PAYLOAD)]
-            if self._description_sub is not None:
-                endpoints.append((self._description_sub, String, qos.ROBOT_DESCRIPTION))
-            endpoints += [(p, Float64MultiArray if n == topics.EFFORT_COMMAND else JointState, qos.OUTPUT)
-                          for n, p in self._outputs.publishers.items()]
-            endpoints.append((self._pub_diag, DiagnosticArray, qos.DIAGNOSTICS))
-            for ep, msg_type, profile in endpoints:
-                rec.add_topic(ep.topic_name, msg_type, profile)
+            rec = open_recorder(bag_dir, NODE_NAME, self.get_logger(), meta, endpoints)
         except Exception as exc:  # noqa: BLE001 - ImportError or a bad bag_dir: compute anyway
             self._sinks.closed["bag"] = f"error: not recording: {exc}"
             self.get_logger().error(f"recording requested but not available: {exc}")
@@ -438,18 +276,8 @@ class InverseDynamicsNode(Node):
 
     def _start_rerun(self, target: str, max_rate: float, shared: str):
         try:
-            from ledyn_ros.viz.rerun_sink import RerunSink
-            arm = self._session.arm
-            if arm is None:
-                raise RuntimeError("no model yet; rerun needs the joint names at start-up")
-            sink = RerunSink(
-                target, arm.names, app_id="ledyn_ros", prismatic=list(arm.bare.prismatic),
-                # the 3D pose needs the model's own joint names
-                model=arm.bare if arm.names == list(arm.bare.joint_names) else None,
-                recording_name=recording_name(arm.bare.name, self.get_fully_qualified_name()),
-                recording_id=shared or None, max_rate_hz=max_rate,
-                # reference points are sparse (a sweep): draw each as a marker too
-                markers=self._session.config.state_source == "reference", show_prefixes=("sim",) if shared else ())
+            sink = open_viewer(target, self._session.arm, self.get_fully_qualified_name(), max_rate, shared,
+                               markers=self._session.config.state_source == "reference")
         except Exception as exc:  # noqa: BLE001 - ImportError or a viewer that is not there
             self._sinks.closed["rerun"] = f"error: {exc}"
             self.get_logger().error(f"rerun requested ({target}) but not available: {exc}")

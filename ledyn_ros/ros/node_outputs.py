@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import time
 
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
 from ledyn_ros.bags import topics
 from ledyn_ros.bags.stamps import sec_nanosec
 
@@ -128,5 +130,51 @@ class RerunOutput:
         self.sink.close()
 
 
-def recording_name(model_name: str, node_name: str) -> str:
-    return f"{model_name} {node_name} {time.strftime('%Y-%m-%d %H:%M:%S')}"
+def open_recorder(bag_dir: str, prefix: str, logger, metadata: dict, endpoints):
+    """A ``recording.BagRecorder`` in ``bag_dir`` with the ``ledyn_ros`` metadata and the topics
+    ``endpoints`` ((publisher or subscription, message type, QoS) each); raises on failure."""
+    from ledyn_ros.ros.recording import BagRecorder
+    rec = BagRecorder(bag_dir, prefix=prefix, logger=logger)
+    if not rec.ok:                   # an unwritable bag_dir: said once, the node computes on
+        raise OSError(rec.error)
+    rec.add_metadata("ledyn_ros", metadata)
+    for ep, msg_type, profile in endpoints:
+        rec.add_topic(ep.topic_name, msg_type, profile)
+    return rec
+
+
+def open_viewer(target: str, arm, node_name: str, max_rate: float, shared: str, markers: bool):
+    """A ``viz.rerun_sink.RerunSink`` for ``arm`` (a ``pipeline.arm.Arm``); raises on failure."""
+    from ledyn_ros.viz.rerun_sink import RerunSink
+    if arm is None:
+        raise RuntimeError("no model yet; rerun needs the joint names at start-up")
+    return RerunSink(
+        target, arm.names, app_id="ledyn_ros", prismatic=list(arm.bare.prismatic),
+        model=arm.bare if arm.names == list(arm.bare.joint_names) else None,  # the 3D pose: the model's names
+        recording_name=f"{arm.bare.name} {node_name} {time.strftime('%Y-%m-%d %H:%M:%S')}",
+        recording_id=shared or None, max_rate_hz=max_rate,
+        markers=markers,                           # reference points are sparse (a sweep): markers too
+        show_prefixes=("sim",) if shared else ())
+
+
+def diagnostic_status(name: str, session, sinks, node_values: dict) -> DiagnosticStatus:
+    """The node's status: the session's diagnostics (``node_values``: what only the node knows),
+    its level and one-line message."""
+    st, arm = session.stats, session.arm
+    recorder, error = node_values["recorder"], node_values["model_error"]
+    viewer = sinks.get("rerun")
+    if arm is None:
+        level, message = DiagnosticStatus.ERROR, "no model: " + (error or "waiting for robot_description")
+    elif recorder.startswith("error") or error:
+        level, message = DiagnosticStatus.WARN, error or f"recorder {recorder}"
+    elif viewer is not None and viewer.lost:
+        level, message = DiagnosticStatus.WARN, "rerun viewer lost (reconnecting)"
+    elif st.period_rejected:
+        level, message = DiagnosticStatus.WARN, f"{st.period_rejected} message(s) rejected"
+    elif st.period_inputs == 0:
+        level, message = DiagnosticStatus.OK, f"no input on {session.config.state_source}"
+    else:
+        level, message = DiagnosticStatus.OK, "computing"
+    return DiagnosticStatus(level=level, name=f"{name}: inverse dynamics", message=message,
+                            hardware_id=arm.bare.name if arm else "",
+                            values=[KeyValue(key=k, value=v) for k, v in session.diagnostics(node_values)])

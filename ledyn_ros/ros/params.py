@@ -367,8 +367,9 @@ INVERSE_DYNAMICS = Spec("inverse_dynamics", (
           "joint's velocity limit (URDF <limit velocity>, YAML limits.velocity) is refused (velocity_limit), "
           "not answered; joints without a limit are not checked; 0 = off.", range=(0.0, 1e6),
           brief="a velocity above this × the model's limit is refused; 0: off"),
-    Param("position_limit_margin", 0.5, "A state whose position on a joint with limits (lower < upper) is "
-          "more than this (rad or m) outside them is refused (position_limit), not answered; joints "
+    Param("position_limit_margin", 3.0, "A state whose position on a joint with limits (lower < upper) "
+          "is more than this (rad or m) outside them is refused (position_limit), not answered: far "
+          "outside, a position no arm of this model reaches (degrees sent as radians, garbage); joints "
           "without limits are not checked; negative = off.", range=(-1.0, 1e6),
           brief="a position this far (rad or m) outside the model's limits is refused; negative: off"),
     Param("payload_publishers", STRINGS, "Nodes allowed to publish on payload (names, or "
