@@ -182,3 +182,25 @@ def test_the_joint_state_step_is_replaceable():
     assert isinstance(out, Sample) and out.q == q and out.total == OneState(PUMA).total(q, qd, [0.0] * 6)
     s.restart_timeline()
     assert s._joints.resets == 1
+
+
+def test_the_node_estimate_without_a_model_is_the_sessions(rng):
+    """pipeline.estimate.NodeEstimate (the run tables of a node bag) gives the session's q̈ when told
+    which states were answered, clock resets and rejected states included."""
+    from ledyn_ros.pipeline.estimate import NodeEstimate
+    cfg = Config(acceleration_cutoff_hz=30.0, clock_reset_step=1.0)
+    s = Session(cfg)
+    s.set_model(PUMA)
+    est = NodeEstimate(NAMES, cfg)
+    t = T0
+    for k in range(60):
+        t = t - 3 * 10**9 if k == 30 else t + (MS if k % 7 else 2 * MS)
+        qd = rng.uniform(-1, 1, 6) * (1e300 if k == 11 else 1.0)          # k = 11: the torques overflow
+        out = feed(s, t, rng.uniform(-1, 1, 6), qd)
+        if est.last is not None and answered:
+            est.answered()
+        q, qd_, qdd = est.take(t, NAMES, np.zeros(6), qd)
+        answered = isinstance(out, Sample)
+        if answered:
+            assert qdd == (out.qdd if out.estimated else None)
+    assert s.stats.clock_resets == 1 and s.stats.rejected["non_finite"] == 1

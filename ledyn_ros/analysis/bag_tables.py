@@ -35,12 +35,10 @@ from . import paper
 from .formatting import cell, heading, text_table
 from .mergeable import (HIST_BINS, changes, first_by_order, hist_index, hist_quantile, merge_sequences, pack_hist,
                         same_fields, sum_counts, unpack_hist)
-from ..pipeline.acceleration import AccelerationEstimator
-from ..pipeline.joints import JointMatcher, state_lists
+from ..pipeline.estimate import NodeEstimate
 from ..pipeline.payload import NO_PAYLOAD, PayloadRules
 from ..pipeline.reasons import Rejected
 from ..pipeline.session import Config
-from ..pipeline.timeline import StampOrder
 from ..pipeline.values import header_ns, payload_values
 
 OP_TOL = 1e-9                  # how exactly a state must sit on an operating point
@@ -450,8 +448,7 @@ class RunAnalysis:
         self.binned_re: BinnedErrors | None = None
         self.points_re: PaperPoints | None = None
         self.states = {"joint_states": OrderedDict(), "reference": OrderedDict()}
-        self._rules = None                      # the node's joint_states rules (_node_rules)
-        self._held: tuple | None = None         # the last state's (stamp, estimate, clock reset), not committed
+        self._estimate: NodeEstimate | None = None   # the node's joint_states rules and q̈
         self._last_output: int | None = None    # the stamp of the last output seen
         self.pending: OrderedDict[int, Pending] = OrderedDict()
         self.payload = NO_PAYLOAD
@@ -470,7 +467,7 @@ class RunAnalysis:
 
     # -- input --------------------------------------------------------------------------------
     def set_metadata(self, meta: dict) -> None:
-        if self._rules is None:
+        if self._estimate is None:
             self._meta = {**meta, **self._meta}
         if meta.get("model") and not self.model:
             self.model = meta["model"]
@@ -488,23 +485,18 @@ class RunAnalysis:
             if self.joint_names is None:
                 self.joint_names = list(key)
             try:
-                idx = self._matcher().index(key)
+                idx = self._node_estimate().matcher.index(key)
             except Rejected:
                 idx = None
             self._index_cache[key] = idx
         return idx
 
-    def _matcher(self) -> JointMatcher:
-        if self._rules is None:
-            self._node_rules()
-        return self._rules[0]
-
-    def _node_rules(self) -> None:
+    def _node_estimate(self) -> NodeEstimate:
         """The node's joint_states rules with the bag's options (metadata; the node's defaults where
-        a key is missing): joint matching, the order check with its clock resets, the estimate."""
-        cfg = Config.from_metadata(self._meta)
-        self._rules = (JointMatcher(self.joint_names), StampOrder(int(cfg.clock_reset_step * 1e9), cfg.clock_reset_after),
-                       AccelerationEstimator(len(self.joint_names), cfg.acceleration_cutoff_hz, cfg.acceleration_max_dt))
+        a key is missing)."""
+        if self._estimate is None:
+            self._estimate = NodeEstimate(self.joint_names, Config.from_metadata(self._meta))
+        return self._estimate
 
     def _ensure(self, n: int) -> None:
         if self.binned is None:
@@ -540,23 +532,16 @@ class RunAnalysis:
         if self.joint_names is None:
             self.rejected_names += owned
             return
-        if self._rules is None:
-            self._node_rules()
-        matcher, order, est = self._rules
-        held, self._held = self._held, None
-        if held is not None and self._last_output == held[0]:
-            est.commit(held[1])
-            order.accept(held[0])
+        est = self._node_estimate()
+        if est.last is not None and self._last_output == est.last[0]:
+            est.answered()
         try:
             stamp = header_ns(msg) or log_time
-            q, qd = state_lists(msg.name, msg.position, msg.velocity, matcher)
-            reset = order.check(stamp, False)
-            qdd, estimated, pending = est.estimate(stamp, qd, restart=reset)
+            q, qd, qdd = est.take(stamp, msg.name, msg.position, msg.velocity)
         except Rejected:
             self.rejected_names += owned
             return
-        self._held = (stamp, pending)
-        qdd = np.array(qdd) if estimated else np.full(len(q), np.nan)
+        qdd = np.array(qdd) if qdd is not None else np.full(len(q), np.nan)
         self._remember("joint_states", stamp, (np.array(q), np.array(qd), qdd))
 
     def _reference(self, msg, owned: bool = True) -> None:
