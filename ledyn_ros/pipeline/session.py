@@ -5,7 +5,7 @@ feeds a bag's recorded inputs through the same object. ROS-free.
 
     s = Session(Config(acceleration_cutoff_hz=50.0))
     s.set_model(load_model("puma560"))
-    s.set_payload(1.0, (0, 0, 0.05), np.eye(3) * 1e-3, "link6")   # a Rejected, or None
+    s.set_payload(1.0, (0, 0, 0.05), np.eye(3) * 1e-3, "link_6")  # a Rejected, or None
     out = s.joint_state(t_ns, names, position, velocity, t_rx_ns)
     if isinstance(out, Sample):
         out.total; out.split(); out.output("effort_command")     # the parts computed on demand

@@ -200,7 +200,7 @@ class InverseDynamicsNode(ConfigInputs, Node):
         sinks, outputs = self._sinks, self._outputs
         outputs.publish_total(sample, self._bag is not None)
         readers = outputs.readers()
-        if sinks.wants_split or any(r[2] for r in readers):
+        if sinks.wants_split or any(readers):
             split = sample.split()
             if split.__class__ is Rejected:            # cannot happen with a finite total; never publish it
                 self._rejected(split, sample.source)

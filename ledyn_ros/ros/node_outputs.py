@@ -26,39 +26,52 @@ class Outputs:
         self.others = tuple((name, self.publishers[name]) for name in OTHERS)
         self._writers = None
 
+    def _writers_for(self, names) -> tuple:
+        w = self._writers
+        if w is None or w[0] is not names:
+            w = self._writers = (names, EffortStateWriter(names).render, CommandWriter(len(names)).render)
+        return w
+
     def render(self, sample, name: str) -> bytes:
         """The bytes of output ``name`` of ``sample`` (rendered once, kept in ``sample.memo``)."""
-        data = sample.memo.get(name)
+        memo = sample.memo
+        data = memo.get(name)
         if data is None:
-            names = sample.arm.names
-            w = self._writers
-            if w is None or w[0] is not names:
-                w = self._writers = (names, EffortStateWriter(names), CommandWriter(len(names)))
+            _, state, command = self._writers_for(sample.arm.names)
             if name == topics.EFFORT_COMMAND:
-                data = w[2].render(sample.output(name))
+                data = command(sample.output(name))
             else:
                 sec, nanosec = sec_nanosec(sample.t_ns)
-                data = w[1].render(sec, nanosec, sample.output(name))
-            sample.memo[name] = data
+                data = state(sec, nanosec, sample.output(name))
+            memo[name] = data
         return data
 
     def publish_total(self, sample, record: bool) -> None:
         """~/total first (the latency that matters): rendered for a reader or the bag."""
         pub = self.total_pub
-        if pub.get_subscription_count():
-            pub.publish(self.render(sample, topics.TOTAL))
-        elif record:
-            self.render(sample, topics.TOTAL)
+        count = pub.get_subscription_count()
+        if count or record:
+            _, state, _ = self._writers_for(sample.arm.names)
+            sec, nanosec = sec_nanosec(sample.t_ns)
+            data = sample.memo["total"] = state(sec, nanosec, sample.total)
+            if count:
+                pub.publish(data)
 
-    def readers(self) -> tuple:
-        """(name, publisher, readers now) of the five other outputs: asked per sample, so a reader
+    def readers(self) -> list:
+        """The readers now of the five other outputs (as ``others``): asked per sample, so a reader
         that arrives later gets the next sample."""
-        return tuple((name, pub, pub.get_subscription_count()) for name, pub in self.others)
+        return [pub.get_subscription_count() for _, pub in self.others]
 
     def publish_others(self, sample, readers) -> None:
-        for name, pub, count in readers:
+        """The five others to their readers; the stamp and the writers looked up once."""
+        memo, out = sample.memo, sample.output
+        _, state, command = self._writers_for(sample.arm.names)
+        sec, nanosec = sec_nanosec(sample.t_ns)
+        for (name, pub), count in zip(self.others, readers):
             if count:
-                pub.publish(self.render(sample, name))
+                data = memo[name] = (command(out(name)) if name == topics.EFFORT_COMMAND
+                                     else state(sec, nanosec, out(name)))
+                pub.publish(data)
 
 
 class BagSink:
