@@ -131,10 +131,8 @@ class Sample:
             self.parts = parts
         return self.parts
 
-    def output(self, name: str):
-        """The floats of one output by name (:data:`OUTPUTS`); the split first (:meth:`split`)."""
-        if name == "total":
-            return self.total
+    def outputs(self) -> dict:
+        """The floats of every output by name (:data:`OUTPUTS`), after :meth:`split`; computed once."""
         out = self._out
         if out is None:
             p = self.parts
@@ -142,10 +140,14 @@ class Sample:
             cmd = getattr(p, terms[0])
             for term in terms[1:]:
                 cmd = [a + b for a, b in zip(cmd, getattr(p, term))]
-            out = self._out = {"inertial": p.inertial, "coriolis": p.coriolis, "gravity": p.gravity,
-                               "effort_command": cmd,
+            out = self._out = {"total": self.total, "inertial": p.inertial, "coriolis": p.coriolis,
+                               "gravity": p.gravity, "effort_command": cmd,
                                "coriolis_error": coriolis_error_list(p.coriolis, self.total)}
-        return out[name]
+        return out
+
+    def output(self, name: str):
+        """The floats of one output by name (:data:`OUTPUTS`); the split first (:meth:`split`)."""
+        return self.total if name == "total" else self.outputs()[name]
 
 
 class Session:
@@ -266,7 +268,9 @@ class Session:
                 self._limits.check(q, qd)
             if arm.held is not None:                  # joints off the chain: their latest position
                 arm.dynamics.hold([(nm, position[i]) for nm, i in arm.held.pairs(names)])
-            check_future(t, t_rx_ns, self._future_ns)
+            lim = self._future_ns
+            if lim > 0 and t_rx_ns > 0 and t - t_rx_ns > lim:
+                check_future(t, t_rx_ns, lim)
             reset = self._order["joint_states"].check(t, False)   # no acceleration from a repeat
             qdd, estimated, pending = self._accel.estimate(t, qd, restart=reset)
         except Rejected as r:

@@ -64,13 +64,13 @@ class Outputs:
 
     def publish_others(self, sample, readers) -> None:
         """The five others to their readers; the stamp and the writers looked up once."""
-        memo, out = sample.memo, sample.output
+        memo, out = sample.memo, sample.outputs()
         _, state, command = self._writers_for(sample.arm.names)
         sec, nanosec = sec_nanosec(sample.t_ns)
         for (name, pub), count in zip(self.others, readers):
             if count:
-                data = memo[name] = (command(out(name)) if name == topics.EFFORT_COMMAND
-                                     else state(sec, nanosec, out(name)))
+                data = memo[name] = (command(out[name]) if name == topics.EFFORT_COMMAND
+                                     else state(sec, nanosec, out[name]))
                 pub.publish(data)
 
 
