@@ -211,3 +211,19 @@ def test_a_model_without_limits_is_not_checked():
         assert not Limits.of(load_model(name), 3.0, 0.5).active
     stanford = Limits.of(load_model("stanford"), 3.0, 0.5)        # its prismatic joint has limits
     assert stanford.velocity == () and [p[0] for p in stanford.position] == [2]
+
+
+def test_a_mimic_joint_has_no_coordinate_of_its_own_to_check():
+    """A model's joints include mimic joints (a gripper's second finger), the state only its
+    coordinates: only those are checked (an index past the state was an IndexError in the node)."""
+    urdf = URDF.replace('</robot>', '''<link name="l4"><inertial><mass value="0.1"/>
+    <inertia ixx="0.001" iyy="0.001" izz="0.001" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <joint name="j4" type="prismatic"><parent link="l2"/><child link="l4"/><axis xyz="0 1 0"/>
+    <limit lower="0" upper="0.3" velocity="0.5" effort="10"/><mimic joint="j3"/></joint>
+</robot>''')
+    model = load_model(urdf)
+    assert len(model.joints) == model.n + 1
+    lim = Limits.of(model, 2.0, 0.1)
+    assert max(i for i, _ in lim.velocity) == model.n - 1 and max(p[0] for p in lim.position) == model.n - 1
+    lim.check([0.0, 0.0, 0.1], [0.0, 0.0, 0.2])
+    assert reason_of(lim.check, [0.0, 0.0, 0.5], [0.0] * 3) is Reason.POSITION_LIMIT

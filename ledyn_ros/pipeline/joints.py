@@ -87,8 +87,11 @@ def pick(values, idx: tuple, n_names: int, field: str, empty_reason: Reason) -> 
         raise Rejected(empty_reason, f"{field} is empty")
     if len(values) != n_names:
         raise Rejected(Reason.LENGTH_MISMATCH, f"{field} has {len(values)} entries for {n_names} names")
-    every = values.tolist() if hasattr(values, "tolist") else [float(v) for v in values]
-    out = [every[i] for i in idx]
+    if hasattr(values, "tolist"):           # numpy (the node's CDR view): one conversion
+        every = values.tolist()
+        out = [every[i] for i in idx]
+    else:                                   # a sequence (decoded bags): only the entries used
+        out = [float(values[i]) for i in idx]
     if not all(map(math.isfinite, out)):
         raise Rejected(Reason.NON_FINITE, f"{field} contains NaN or inf")
     return out

@@ -28,7 +28,11 @@ class Limits:
         ``velocity_factor`` × limit (0: no velocity check), position more than ``position_margin``
         outside (negative: no position check). ``names``: the joint names shown (model order)."""
         vel, pos = [], []
-        for i, j in enumerate(model.joints):
+        slot = {nm: i for i, nm in enumerate(model.joint_names)}   # the state's coordinates: a mimic
+        for j in model.joints:                                      # joint follows its master, has none
+            i = slot.get(j.name)
+            if i is None:
+                continue
             v = float(getattr(j, "velocity", math.inf))
             if velocity_factor > 0 and math.isfinite(v) and v > 0:
                 vel.append((i, velocity_factor * v))
