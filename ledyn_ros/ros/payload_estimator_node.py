@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import sys
 import time
-import warnings
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -30,15 +29,13 @@ from std_msgs.msg import String
 
 from ledyn_ros.bags import topics
 from ledyn_ros.bags.stamps import NS_PER_S, sec_nanosec
-from ledyn_ros.dynamics import LedynError, load_model
-from ledyn_ros.dynamics.errors import ModelWarning
-from ledyn_ros.dynamics.urdf_model import urdf_text
+from ledyn_ros.dynamics import LedynError
 from ledyn_ros.estimation.payload import EstimatorConfig, PayloadEstimator
+from ledyn_ros.pipeline.arm import URDF_DEFAULTS, ConfigError, bounded, load_arm_model
 from ledyn_ros.pipeline.reasons import Rejected
 
 from . import qos
 from .cdr import JointStateReader
-from .inverse_dynamics_node import URDF_DEFAULTS, URDF_PARAMS, bounded, description_model
 from .params import FROM_DESCRIPTION, PAYLOAD_ESTIMATOR
 from .runtime import StartupError, StopFlag, make_executor, run_node
 
@@ -137,21 +134,13 @@ class PayloadEstimatorNode(Node):
 
     # ---- model -----------------------------------------------------------------------------------
     def _load(self, source, description: bool = False):
-        """The model from ``model`` (a name or a path) or a robot_description, with the URDF options
-        (the inverse_dynamics node's rules; a chain's joints off it are held at 0)."""
-        opts = self._urdf_options
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", ModelWarning)
-            if description:
-                model = description_model(source, **opts)
-            elif str(source).endswith((".urdf", ".xml")) or urdf_text(source) is not None:
-                model = load_model(source, **opts)
-            else:
-                set_ = [URDF_PARAMS[k] for k, v in opts.items() if v != URDF_DEFAULTS[k]]
-                if set_:
-                    raise StartupError(f"parameter(s) {', '.join(set_)} apply to URDF models only, and "
-                                       f"'{str(source)[:60]}' is none")
-                model = load_model(source)
+        """The model from ``model`` (a name or a path) or a robot_description, with the URDF options:
+        the inverse_dynamics node's rules (``pipeline.arm.load_arm_model``); a chain's joints off it
+        are held at 0."""
+        try:
+            model, _ = load_arm_model(source, self._urdf_options, description=description)
+        except ConfigError as exc:
+            raise StartupError(str(exc)) from None
         for note in model.warnings:
             self.get_logger().warning(f"model '{model.name}': {bounded(note)}")
         return model
