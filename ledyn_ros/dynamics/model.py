@@ -144,6 +144,8 @@ class Joint:
     upper: float = np.inf
     velocity: float = np.inf
     effort: float = np.inf
+    damping: float = 0.0      # viscous friction f_v (URDF <dynamics damping>), N·m·s/rad or N·s/m
+    friction: float = 0.0     # Coulomb friction f_c (URDF <dynamics friction>), N·m or N
 
     @property
     def prismatic(self) -> bool:
@@ -274,6 +276,24 @@ class RobotModel:
                                field="frame")
         k, T = self.frames[frame]
         return int(k), np.asarray(T, dtype=float)
+
+    @cached_property
+    def has_friction(self) -> bool:
+        """Whether any coordinate has viscous or Coulomb friction."""
+        return any(self.joints[i].damping or self.joints[i].friction for i in self.coordinates)
+
+    def friction_torque(self, qd) -> np.ndarray:
+        """Joint friction of the coordinates at velocities ``qd`` ((n,) or (N, n)):
+        f_v·q̇ + f_c·sign(q̇) per joint (``Joint.damping``, ``Joint.friction``; from a URDF's
+        ``<dynamics damping friction>``). A torque the motors supply on top of eq. (2)'s F, which
+        stays the report's three-part split; zero when the model has no friction. Non-finite
+        velocities give NaN where they are, as the split does."""
+        qd = np.asarray(qd, dtype=float)
+        if qd.shape[-1:] != (self.n,):
+            raise ValueError(f"qd must have {self.n} entries per state, got shape {qd.shape}")
+        fv = np.array([self.joints[i].damping for i in self.coordinates])
+        fc = np.array([self.joints[i].friction for i in self.coordinates])
+        return fv * qd + fc * np.sign(qd)
 
     @property
     def total_mass(self) -> float:

@@ -82,6 +82,8 @@ def to_urdf(model) -> str:
         eff = _num(joint.effort if np.isfinite(joint.effort) else 1e4)
         vel = _num(joint.velocity if np.isfinite(joint.velocity) else 1e2)
         out.append(f'    <limit lower="{lo}" upper="{hi}" effort="{eff}" velocity="{vel}"/>')
+        if joint.damping or joint.friction:          # the joint's friction, as it was read
+            out.append(f'    <dynamics damping="{_num(joint.damping)}" friction="{_num(joint.friction)}"/>')
         out.append("  </joint>")
         # the inertial frame: the model's link frame (post) shifted to the COM
         T_in = joint.post.copy()

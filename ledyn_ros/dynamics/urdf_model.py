@@ -20,6 +20,8 @@ How a URDF chain becomes a :class:`~ledyn_ros.dynamics.model.RobotModel` (see al
   coordinate, the angle, and no position limits. ``pre`` is the joint's origin, preceded by the
   origins of the fixed joints between it and the previous moving joint; ``axis`` is the URDF axis,
   normalised; ``offset`` is 0; ``post`` is the identity, except for the last joint (below).
+  ``<dynamics damping="" friction="">`` become the joint's ``damping`` (viscous) and ``friction``
+  (Coulomb), 0 where absent: ``RobotModel.friction_torque``; they are no part of the split.
 * Link frames. Model link i is the child link of moving joint i, in that URDF link's own frame,
   except the last one, which is expressed in the frame of the ``tip`` link: the last joint's
   ``post`` is the fixed transform from its child link to ``tip``. A payload (``with_payload``) is
@@ -42,7 +44,7 @@ How a URDF chain becomes a :class:`~ledyn_ros.dynamics.model.RobotModel` (see al
   defaulted), a body (after folding) whose inertia is not physical (``model.check_inertial``,
   with ``inertia_tolerance`` as relative slack on the triangle inequality, admitted with a
   warning), a zero axis, a missing ``<limit>`` or limit effort/velocity on a revolute or prismatic
-  joint, a mimic joint whose master is not in the model, floating and planar joints, unknown
+  joint, a negative ``<dynamics damping|friction>``, a mimic joint whose master is not in the model, floating and planar joints, unknown
   ``root``/``tip`` links, a tip not below the root. A link that is not physical
   on its own although its body is gets a warning naming it. Warnings are
   :class:`~ledyn_ros.dynamics.errors.ModelWarning` s, their text also in ``model.warnings``.
@@ -260,6 +262,12 @@ def _check_joint(el, link_names, w):
         if required and lim["lower"] > lim["upper"]:
             where(f"<limit> lower {lim['lower']} is above upper {lim['upper']}", "limit lower")
     _one(el, "mimic", where, required=False)
+    dyn = _one(el, "dynamics", where, required=False)
+    if dyn is not None:
+        for a in ("damping", "friction"):
+            v = _numbers(dyn, a, 1, w, where, default=[0.0])[0]
+            if v < 0:
+                where(f"<dynamics {a}> must be >= 0, got {v}", f"dynamics {a}")
     return ends["parent"], ends["child"]
 
 
@@ -429,6 +437,15 @@ def _combine(parts):
     return M, com, 0.5 * (I + I.T)
 
 
+def _dynamics(j) -> dict:
+    """The joint's ``<dynamics damping friction>`` (checked finite and >= 0; absent: 0): viscous
+    friction (N·m·s/rad or N·s/m) and Coulomb friction (N·m or N)."""
+    d = j.dynamics
+    damping = d.damping if d is not None and d.damping is not None else 0.0
+    friction = d.friction if d is not None and d.friction is not None else 0.0
+    return dict(damping=float(damping), friction=float(friction))
+
+
 def _limits(j):
     if j.type == "continuous":
         lim = j.limit
@@ -567,7 +584,7 @@ def _walk(root, coords, children, yjoints, ylinks, positions, w):
                     w.link(j.child, f"has no <inertial>, but joint '{jn}' moves it (give its mass, origin "
                                     "and inertia; <mass value=\"0\"/> for a massless link)", "inertial")
                 joints.append(dict(name=jn, type=MOVING_TYPES[j.type], pre=T @ _origin(j), axis=_axis(j, w),
-                                   mimic=j.mimic, **_limits(j)))
+                                   mimic=j.mimic, **_limits(j), **_dynamics(j)))
                 parents.append(body)
                 bodies.append([])
                 frames.append({})
@@ -689,7 +706,7 @@ def model_from_urdf(source, root=None, tip=None, name=None, gravity=(0.0, 0.0, -
         M, com, I = _check_body(lname, parts, tolerance, w, notes)
         model_joints.append(Joint(jd["name"], jd["type"], _ro(jd["pre"]), _ro(jd["axis"]), 0.0, _ro(post),
                                   lower=jd["lower"], upper=jd["upper"], velocity=jd["velocity"],
-                                  effort=jd["effort"]))
+                                  effort=jd["effort"], damping=jd["damping"], friction=jd["friction"]))
         model_links.append(Link(lname, M, _ro(com), _ro(I)))
     for note in notes:
         warnings.warn(f"{src}: {note}", ModelWarning, stacklevel=2)
