@@ -157,3 +157,16 @@ def test_parameter_conversions_round_trip():
     T[:3, 3] = [0.3, 0.1, -0.5]
     back = transform_params(transform_params(p, T), np.linalg.inv(T))
     assert np.allclose(back, p)
+
+
+@pytest.mark.parametrize("robot", ["ur5", "panda"])
+def test_traced_kernel_equals_the_array_recursion(robot):
+    rel_path, root, tip = CHAINS[robot]
+    m = load(description(rel_path), root=root, tip=tip)
+    reg = Regressor(m, friction=("viscous", "coulomb", "offset", "armature"))
+    q, qd, qdd = states(m.n, 50, seed=8)
+    assert rel(reg.matrix(q, qd, qdd), reg.matrix_numpy(q, qd, qdd)) < 1e-13
+    tree = load(description(TREES["panda"]))                     # mimic fingers
+    rt = Regressor(tree)
+    q, qd, qdd = states(tree.n, 20, seed=9)
+    assert rel(rt.matrix(q, qd, qdd), rt.matrix_numpy(q, qd, qdd)) < 1e-13
