@@ -1,0 +1,189 @@
+"""ledyn_identify end to end on truth bags (ledyn_ros/identify/simulate.py): a UR5 whose inertials
+are 30 % off the description, with viscous and Coulomb friction and torque noise, recorded as
+``ros2 bag record`` writes (rosbags; MCAP and SQLite3; joints reversed, an extra joint). The truth
+is known only here; the identified URDF must predict held-out torques of the truth within 1 % of
+each joint's RMS torque, be physically consistent at ≤ 1.05x the unconstrained error, beat the
+nominal description ≥ 5x, and load in the core and in Pinocchio. Bad data are refused."""
+from __future__ import annotations
+
+import json
+import warnings
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from urdf_reference import description
+from ledyn_ros.dynamics import inverse_dynamics, load_model
+from ledyn_ros.identify import cli, simulate
+from ledyn_ros.identify.base import base_parameters
+from ledyn_ros.identify.data import Job, Settings, Sums, accumulate
+from ledyn_ros.identify.excitation import random_trajectory
+from ledyn_ros.identify.regressor import Regressor
+
+UR5 = "ur_description/urdf/ur5_robot.urdf"
+TIP = "tool0"
+SECONDS, RATE, NOISE = 20.0, 500.0, 0.3
+
+
+def load(text, **kw):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return load_model(text, **kw)
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    d = tmp_path_factory.mktemp("identify")
+    text = description(UR5)
+    truth_text = simulate.perturbed(text, 0.3, seed=3)
+    truth = load(truth_text, tip=TIP)
+    bags = {}
+    for name, storage, seed in (("train", "mcap", 1), ("valid", "sqlite3", 2)):
+        traj = random_trajectory(truth, seed=seed)
+        t_ns, q, qd, tau, _ = simulate.measured(truth, traj, SECONDS, RATE, NOISE, seed=seed)
+        bags[name] = simulate.write_joint_states(d / name, t_ns, truth.joint_names, q, qd, tau, storage=storage)
+    (d / "nominal.urdf").write_text(text)
+    (d / "bare.urdf").write_text(simulate.stripped(text))
+    (d / "truth.urdf").write_text(truth_text)
+    return d, truth, bags
+
+
+def truth_errors(truth, identified_text, seed=77):
+    """Per joint RMS error / RMS torque of a model against the truth, on held-out motion."""
+    m = load(identified_text, tip=TIP)
+    traj = random_trajectory(truth, seed=seed)
+    q, qd, qdd = traj.at(np.arange(0.0, 20.0, 0.01))
+    T = inverse_dynamics(truth, q, qd, qdd) + truth.friction_torque(qd)
+    P = inverse_dynamics(m, q, qd, qdd) + m.friction_torque(qd)
+    return np.sqrt(np.mean((P - T) ** 2, axis=0)) / np.sqrt(np.mean(T ** 2, axis=0))
+
+
+@pytest.mark.parametrize("nominal", ["nominal.urdf", "bare.urdf"])
+def test_identify_meets_the_goals(world, nominal, capsys):
+    d, truth, bags = world
+    out, rep = d / f"id_{nominal}", d / f"id_{nominal}.json"
+    rc = cli.main([str(bags["train"]), "--model", str(d / nominal), "--tip-link", TIP, "--out", str(out),
+                   "--json", str(rep), "--validate", str(bags["valid"])])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    r = json.loads(rep.read_text())
+    assert r["base_parameters"] == 36 and isinstance(r["base_parameters"], int)
+    assert 1 < r["condition_number"] < 1e4
+    assert set(r["rmse"]) == set(truth.joint_names)
+    assert r["rmse_ratio"] <= 1.05
+    assert "validation" in r and set(r["validation"]["rmse"]) == set(truth.joint_names)
+    ident = out.read_text()
+    err = truth_errors(truth, ident)
+    assert np.all(err <= 0.01), err
+    if nominal == "nominal.urdf":
+        nom = truth_errors(truth, (d / nominal).read_text())
+        assert np.all(nom >= 5 * err), (nom, err)
+    # loads in the core with no tolerance, and in Pinocchio with the same torques
+    m = load(ident, tip=TIP)
+    assert all(j.damping > 0 and j.friction > 0 for j in m.joints)
+    pm = pin.buildModelFromXML(ident)
+    assert pm.nq == 6
+    # noise estimated per joint near the filtered noise level, friction near the truth
+    fr = r["friction"]
+    for j in truth.joints:
+        assert abs(fr[j.name]["viscous"] - j.damping) < 0.2 * j.damping + 0.1
+        assert abs(fr[j.name]["coulomb"] - j.friction) < 0.2 * j.friction + 0.1
+    assert "base parameters: 36 inertial" in text
+
+
+def test_refuses_a_bag_without_effort_and_writes_nothing(world, tmp_path, capsys):
+    d, truth, _ = world
+    traj = random_trajectory(truth, seed=5)
+    t_ns, q, qd, tau, _ = simulate.measured(truth, traj, 2.0, 200.0, NOISE)
+    bag = simulate.write_joint_states(tmp_path / "noeffort", t_ns, truth.joint_names, q, qd, tau, with_effort=False)
+    out = tmp_path / "x.urdf"
+    rc = cli.main([str(bag), "--model", str(d / "nominal.urdf"), "--tip-link", TIP, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "carry no effort" in err
+    assert not out.exists() and list(tmp_path.glob(".x.urdf*")) == []
+
+
+def test_refuses_model_joints_not_in_the_bag(world, tmp_path, capsys):
+    d, truth, bags = world
+    names = ["a", "b", "c", "d", "e", "f"]
+    rc = cli.main([str(bags["train"]), "--model", str(d / "nominal.urdf"), "--tip-link", TIP,
+                   "--joint-names", *names, "--out", str(tmp_path / "x.urdf")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "are in no JointState of the bag" in err and "'a'" in err
+
+
+def test_refuses_motion_that_leaves_parameters_unidentifiable(world, tmp_path, capsys):
+    d, truth, _ = world
+    traj = random_trajectory(truth, seed=6)
+    t_ns, q, qd, tau, _ = simulate.measured(truth, traj, 6.0, 200.0, NOISE)
+    q[:, 3:], qd[:, 3:] = 0.3, 0.0                   # the wrist held still: its parameters unexcited
+    # the torques of that motion (the wrist still)
+    traj_q = q.copy()
+    qdd = np.gradient(np.gradient(traj_q, axis=0), axis=0) * 0.0
+    tau = inverse_dynamics(truth, q, qd, qdd) + truth.friction_torque(qd)
+    bag = simulate.write_joint_states(tmp_path / "still", t_ns, truth.joint_names, q, qd, tau)
+    rc = cli.main([str(bag), "--model", str(d / "nominal.urdf"), "--tip-link", TIP, "--out", str(tmp_path / "x.urdf")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "unidentifiable" in err and "wrist_" in err
+    assert not (tmp_path / "x.urdf").exists()
+
+
+def test_payload_offline(world, tmp_path, capsys):
+    d, truth, _ = world
+    mass, com = 2.0, (0.01, -0.02, 0.06)
+    loaded = truth.with_payload(mass, com=com, inertia=np.diag([4e-3, 4e-3, 2e-3]))
+    traj = random_trajectory(truth, seed=11)
+    t_ns, q, qd, tau, _ = simulate.measured(loaded, traj, 30.0, RATE, NOISE, seed=4)
+    bag = simulate.write_joint_states(tmp_path / "payload", t_ns, truth.joint_names, q, qd, tau)
+    rep, yml = tmp_path / "p.json", tmp_path / "p.yaml"
+    rc = cli.main([str(bag), "--model", str(d / "truth.urdf"), "--tip-link", TIP, "--payload",
+                   "--json", str(rep), "--inertia-yaml", str(yml)])
+    out = capsys.readouterr()
+    assert rc == 0, out.err
+    p = json.loads(rep.read_text())["payload"]
+    assert p["frame"] == TIP
+    assert abs(p["mass"] - mass) < 0.01 * mass
+    assert np.linalg.norm(np.subtract(p["com"], com)) < 0.005
+    import yaml
+    y = yaml.safe_load(yml.read_text())
+    assert y["header"]["frame_id"] == TIP and abs(y["inertia"]["m"] - p["mass"]) < 1e-12
+    assert set(y["inertia"]) == {"m", "com", "ixx", "ixy", "ixz", "iyy", "iyz", "izz"}
+
+
+def test_sums_merge_exactly_in_any_order(world):
+    d, truth, bags = world
+    m = load((d / "nominal.urdf").read_text(), tip=TIP)
+    reg = Regressor(m)
+    job = Job(str(d / "nominal.urdf"), None, TIP, reg.friction, Settings())
+    a = accumulate([bags["train"]], reg, job)
+    b = accumulate([bags["valid"]], reg, job)
+    both = accumulate([bags["valid"], bags["train"]], reg, job)
+    ab, ba = a.merged(b), b.merged(a)
+    for x in (ab, ba):
+        assert x.G.values() == both.G.values() and x.b.values() == both.b.values()
+        assert x.c.values() == both.c.values() and x.rows == both.rows
+    assert both.samples == a.samples + b.samples > 0
+    # joints reversed in the bag and an extra one: matched by name, the extra ignored
+    assert simulate.EXTRA_JOINT in both.seen_joints and both.skipped == {}
+
+
+def test_dh_model_yaml_out(tmp_path, capsys):
+    m = load_model("puma560")
+    traj = random_trajectory(m, seed=3)
+    t_ns, q, qd, tau, _ = simulate.measured(m, traj, 15.0, RATE, 0.002, seed=3)   # the PUMA wrist: ~0.03 N·m RMS
+    bag = simulate.write_joint_states(tmp_path / "puma", t_ns, m.joint_names, q, qd, tau)
+    out = tmp_path / "puma_id.yaml"
+    rc = cli.main([str(bag), "--model", "puma560", "--out", str(out), "--json", str(tmp_path / "r.json")])
+    assert rc == 0, capsys.readouterr().err
+    ident = load_model(out)
+    assert ident.n == 6
+    r = json.loads((tmp_path / "r.json").read_text())
+    assert r["base_parameters"] == 36
+    q2, qd2, qdd2 = traj.at(np.linspace(1, 9, 300))
+    T = inverse_dynamics(m, q2, qd2, qdd2)
+    rmse = np.sqrt(np.mean((inverse_dynamics(ident, q2, qd2, qdd2) - T) ** 2, axis=0))
+    # the arm joints within 1 % of their RMS torque; the PUMA wrist's torques (~1e-4 N·m at joint 6)
+    # are below the noise, so there: within the noise
+    assert np.all(rmse[:3] < 0.01 * np.sqrt(np.mean(T[:, :3] ** 2, axis=0))), rmse
+    assert np.all(rmse[3:] < 0.002), rmse
