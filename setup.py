@@ -17,6 +17,8 @@ EXECUTABLES = runpy.run_path(str(Path(__file__).resolve().parent / PACKAGE / "ex
 # The ROS packages (rclpy, the message packages, ament_index_python) are package.xml's alone: they
 # come from a ROS install or, in the venv, from the ros-jazzy-* wheels of requirements.lock.
 RUNTIME_DEPENDENCIES = {
+    "clarabel": None,                        # ledyn_identify: the physical-consistency SDP's solver
+    "cvxpy": None,                           # ledyn_identify: the SDP (identify/estimate.py)
     "dask": None,                            # ledyn_tables --workers/--scheduler (analysis/fleet.py)
     "distributed": None,                     # its LocalCluster, Client; the dask scheduler/worker CLI
     "fsspec": None,                          # bags in object storage (ledyn_ros/bags/locations.py)
@@ -31,6 +33,7 @@ RUNTIME_DEPENDENCIES = {
     "pyyaml": "python3-yaml",                # models, metadata.yaml
     "rerun-sdk": None,                       # Rerun plots
     "rosbags": "python3-rosbags-pip",        # bag read-back, message definitions
+    "scipy": "python3-scipy",                # ledyn_identify: pivoted QR, excitation optimisation
     "tqdm": "python3-tqdm",                  # progress of ledyn_tables
     "yourdfpy": "python3-yourdfpy-pip",      # URDF models
     "zstandard": None,                       # bag chunk compression
@@ -56,6 +59,9 @@ setup(
         (f"share/{PACKAGE}/launch", sorted(glob("launch/*.launch.py"))),
     ],
     install_requires=["setuptools", *RUNTIME_DEPENDENCIES, *PLUGIN_DEPENDENCIES],
+    # ledyn_identify's own (also in RUNTIME_DEPENDENCIES, which test/test_dependencies.py checks
+    # against the imports): `pip install ledyn_ros[identify]` names them
+    extras_require={"identify": ["cvxpy", "clarabel", "scipy"]},
     zip_safe=False,
     maintainer="ledyn_ros developers",
     maintainer_email="ledyn@example.com",

@@ -19,4 +19,5 @@ EXECUTABLES = {
     "ledyn_bag_repair": "ledyn_ros.bags.repair:main",
     "ledyn_demo": "ledyn_ros.experiments.demo:main",
     "ledyn_live": "ledyn_ros.experiments.live:main",
+    "ledyn_identify": "ledyn_ros.identify.cli:main",
 }
