@@ -187,3 +187,38 @@ def test_dh_model_yaml_out(tmp_path, capsys):
     # are below the noise, so there: within the noise
     assert np.all(rmse[:3] < 0.01 * np.sqrt(np.mean(T[:, :3] ** 2, axis=0))), rmse
     assert np.all(rmse[3:] < 0.002), rmse
+
+
+def test_split_bag_on_dask_equals_the_whole_read(world):
+    """A bag cut into chunk ranges (fleet's planner) and run on 2 Dask workers gives the sums of
+    the unsplit read to the rounding of the blocks' partial sums, the same samples and rows."""
+    d, truth, bags = world
+    m = load((d / "nominal.urdf").read_text(), tip=TIP)
+    reg = Regressor(m)
+    job = Job(str(d / "nominal.urdf"), None, TIP, reg.friction, Settings())
+    whole = accumulate([bags["train"]], reg, job)
+    split = accumulate([bags["train"]], reg, job, workers=2, target_bytes=1_000_000)
+    assert split.samples == whole.samples and split.rows == whole.rows and split.messages == whole.messages
+    assert len(split.sources) > 2                                    # really split
+    Gw, bw, cw, _ = whole.arrays()
+    Gs, bs, cs, _ = split.arrays()
+    assert np.allclose(Gs, Gw, rtol=1e-12, atol=1e-12 * np.abs(Gw).max())
+    assert np.allclose(bs, bw, rtol=1e-12, atol=1e-12 * np.abs(bw).max())
+    # the same split in this process: the tasks, and so the sums, are the same whoever runs them
+    again = accumulate([bags["train"]], reg, job, target_bytes=1_000_000)
+    assert again.G.values() == split.G.values()
+
+
+def test_excitation_within_limits_and_better_conditioned(world):
+    from ledyn_ros.identify.excitation import condition, model_limits, optimise
+    d, truth, _ = world
+    reg = Regressor(truth, friction=())
+    bp = base_parameters(reg)
+    lim = model_limits(truth)
+    start = random_trajectory(truth, harmonics=3, seed=1997, use=0.5)    # the optimiser's start
+    traj, cond = optimise(reg, bp, period=10.0, harmonics=3, maxiter=8, samples=40)
+    q, qd, qdd = traj.at(np.linspace(0.0, 10.0, 40, endpoint=False))
+    assert np.all(q >= lim.lower - 1e-6) and np.all(q <= lim.upper + 1e-6)
+    assert np.all(np.abs(qd) <= lim.velocity + 1e-6) and np.all(np.abs(qdd) <= lim.acceleration + 1e-6)
+    assert condition(reg, bp, traj, samples=40) < condition(reg, bp, start, samples=40)
+    assert np.isfinite(cond) and cond > 1
