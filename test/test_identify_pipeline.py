@@ -149,6 +149,9 @@ def test_payload_offline(world, tmp_path, capsys):
     y = yaml.safe_load(yml.read_text())
     assert y["header"]["frame_id"] == TIP and abs(y["inertia"]["m"] - p["mass"]) < 1e-12
     assert set(y["inertia"]) == {"m", "com", "ixx", "ixy", "ixz", "iyy", "iyz", "izz"}
+    assert all(isinstance(v, float) for k, v in y["inertia"].items() if k != "com")
+    assert [y["inertia"]["com"][a] for a in "xyz"] == p["com"]
+    assert p["mass_std"] < 0.01 * mass
 
 
 def test_sums_merge_exactly_in_any_order(world):

@@ -341,7 +341,10 @@ def _payload(args, model, reg, bp, arrays, nominal, report) -> int:
     in_frame = transform_params(in_link, Tinv)
     m, com, I = body_of_params(in_frame)
     frame = args.payload_frame or model.payload_frames[0]
-    cov = np.linalg.inv(Gs) * (float(np.sum(c)) - 2 * sol @ rhs + sol @ Gs @ sol) / max(int(np.sum(rows)) - len(cols), 1)
+    # the residual r = τ − Y π_model: Σr² = Στ² − 2 π_mᵀ b + π_mᵀ G π_m; after the fit Σr² − rhsᵀ sol
+    res0 = float(np.sum(c)) - 2.0 * nominal @ b + nominal @ G @ nominal
+    s2 = max(res0 - float(sol @ rhs), 0.0) / max(int(np.sum(rows)) - len(cols), 1)
+    cov = np.linalg.inv(Gs) * s2
     report["payload"] = {"mass": float(m), "com": [float(v) for v in com], "inertia": np.asarray(I).tolist(),
                          "frame": frame, "mass_std": float(np.sqrt(max(cov[0, 0], 0.0))),
                          "unconstrained_mass": float(sol[0])}
@@ -349,9 +352,12 @@ def _payload(args, model, reg, bp, arrays, nominal, report) -> int:
     report["rmse"] = {}
     yaml_text = None
     if args.inertia_yaml:
-        yaml_text = (f"header:\n  frame_id: {frame}\ninertia:\n  m: {m!r}\n  com: {{x: {com[0]!r}, y: {com[1]!r}, "
-                     f"z: {com[2]!r}}}\n  ixx: {I[0, 0]!r}\n  ixy: {I[0, 1]!r}\n  ixz: {I[0, 2]!r}\n  iyy: {I[1, 1]!r}\n"
-                     f"  iyz: {I[1, 2]!r}\n  izz: {I[2, 2]!r}\n")
+        import yaml
+        msg = {"header": {"frame_id": str(frame)},
+               "inertia": {"m": float(m), "com": {"x": float(com[0]), "y": float(com[1]), "z": float(com[2])},
+                           "ixx": float(I[0, 0]), "ixy": float(I[0, 1]), "ixz": float(I[0, 2]),
+                           "iyy": float(I[1, 1]), "iyz": float(I[1, 2]), "izz": float(I[2, 2])}}
+        yaml_text = yaml.safe_dump(msg, sort_keys=False, default_flow_style=None)
     _atomic_write(args.json, json.dumps(report, indent=2, allow_nan=False) + "\n")
     if yaml_text is not None:
         _atomic_write(args.inertia_yaml, yaml_text)

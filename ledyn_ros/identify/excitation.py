@@ -164,3 +164,49 @@ def optimise(reg, bp, period: float = 10.0, harmonics: int = 5, limits: Limits |
     q0, a, b = unpack(x)
     traj = FourierTrajectory(float(period), q0, a, b)
     return traj, condition(reg, bp, traj, samples=max(samples, 200), scaled=False)
+
+
+def main(argv=None) -> int:
+    """``python -m ledyn_ros.identify.excitation --model M [--tip-link T] --out traj.yaml``: the
+    optimised trajectory (YAML of ``FourierTrajectory.to_dict``) and its condition number."""
+    import argparse
+    import sys
+
+    import yaml
+    from .base import base_parameters
+    from .model_io import load_for_identification
+    from .regressor import Regressor
+    ap = argparse.ArgumentParser(prog="python -m ledyn_ros.identify.excitation", description=optimise.__doc__)
+    ap.add_argument("--model", required=True)
+    ap.add_argument("--root-link")
+    ap.add_argument("--tip-link")
+    ap.add_argument("--period", type=float, default=10.0)
+    ap.add_argument("--harmonics", type=int, default=5)
+    ap.add_argument("--velocity", type=float, help="velocity limit, rad/s (default: the model's, at most 2)")
+    ap.add_argument("--acceleration", type=float, default=5.0, help="rad/s² (default 5)")
+    ap.add_argument("--iterations", type=int, default=60)
+    ap.add_argument("--out", required=True, help="write the trajectory (YAML) here")
+    args = ap.parse_args(argv)
+    try:
+        model, _ = load_for_identification(args.model, args.root_link, args.tip_link)
+        reg = Regressor(model)
+        bp = base_parameters(reg)
+        lim = model_limits(model, velocity=args.velocity, acceleration=args.acceleration)
+        start = random_trajectory(model, args.period, args.harmonics, lim, use=0.5)
+        traj, cond = optimise(reg, bp, args.period, args.harmonics, lim, maxiter=args.iterations)
+        import os
+        import tempfile
+        fd, tmp = tempfile.mkstemp(prefix=".excitation.", dir=os.path.dirname(os.path.abspath(args.out)))
+        with os.fdopen(fd, "w") as f:
+            yaml.safe_dump({"joint_names": model.joint_names, **traj.to_dict()}, f, sort_keys=False)
+        os.replace(tmp, args.out)
+    except (OSError, ValueError) as exc:
+        print(f"excitation: {exc}", file=sys.stderr)
+        return 2
+    print(f"condition number of the base regressor: {cond:.4g} (from {condition(reg, bp, start, 200, False):.4g} "
+          f"at the start; FIGAROH's UR10 example: 92.7); wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

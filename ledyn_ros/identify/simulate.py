@@ -1,6 +1,6 @@
 """Truth bags: a robot whose true parameters only the caller knows, its measured motion, as a bag.
 
-    python -m ledyn_ros.identify.simulate --model arm.urdf --tip tool0 --out bags/truth_run \\
+    python -m ledyn_ros.identify.simulate --model arm.urdf --tip-link tool0 --out bags/truth_run \\
         --truth-out truth.urdf --nominal-out nominal.urdf --seconds 30 --noise 0.3
 
 The truth is the description with every link's inertial perturbed (mass, COM, inertia about the
@@ -114,8 +114,9 @@ def write_joint_states(path, t_ns, names, q, qd, effort, storage: str = "mcap", 
     path = Path(path)
     if path.exists():
         raise FileExistsError(f"{path} exists")
+    path.parent.mkdir(parents=True, exist_ok=True)
     import tempfile
-    holder = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent if path.parent.exists() else None))
+    holder = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
     tmp = holder / path.name          # rosbags names the data file after its folder
     order = list(range(len(names)))[::-1] if reorder else list(range(len(names)))
     out_names = [names[i] for i in order] + ([EXTRA_JOINT] if extra else [])
@@ -140,9 +141,25 @@ def write_joint_states(path, t_ns, names, q, qd, effort, storage: str = "mcap", 
     return path
 
 
+def example_text(rel: str) -> str:
+    """A description shipped by the ``example-robot-data`` wheel (a test and demo dependency)."""
+    import importlib.metadata
+    try:
+        dist = importlib.metadata.distribution("example-robot-data")
+    except importlib.metadata.PackageNotFoundError:
+        raise OSError("--example needs the example-robot-data wheel (pip install example-robot-data)") from None
+    path = Path(dist.locate_file("cmeel.prefix/share/example-robot-data/robots")) / rel
+    if not path.is_file():
+        raise OSError(f"no description {rel} in example-robot-data")
+    return path.read_text()
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m ledyn_ros.identify.simulate", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--model", required=True, help="the description (URDF path)")
+    src = ap.add_mutually_exclusive_group(required=True)
+    src.add_argument("--model", help="the description (URDF path)")
+    src.add_argument("--example", metavar="REL", help="a description of the example-robot-data wheel, e.g. "
+                                                      "ur_description/urdf/ur5_robot.urdf (if it is installed)")
     ap.add_argument("--root-link")
     ap.add_argument("--tip-link")
     ap.add_argument("--out", required=True, action="append", help="bag folder to write (repeat for more bags)")
@@ -161,7 +178,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-effort", action="store_true", help="leave JointState.effort empty")
     args = ap.parse_args(argv)
     try:
-        text = Path(args.model).read_text()
+        text = Path(args.model).read_text() if args.model else example_text(args.example)
         truth_text = perturbed(text, args.perturb, args.seed)
         nominal_text = stripped(text) if args.strip_inertials else text
         truth, _ = load_for_identification(truth_text, args.root_link, args.tip_link)
