@@ -47,7 +47,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..analysis.mergeable import ExactSums, exact_ratio
-from ..bags.stamps import stamp_ns
 
 JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
 BLOCK = 2048                 # kept samples per block of float sums
@@ -148,50 +147,83 @@ class Sums:
 # ---- one stream of samples -------------------------------------------------------------------
 
 class _Samples:
-    """JointState messages -> arrays of (stamp, q, τ, owned) in the model's joint order."""
+    """JointState messages -> arrays of (stamp, q, τ, owned) in the model's joint order.
+
+    ``feed`` only keeps what each message holds (a message costs a few µs here beyond its
+    decoding); the matching by name, the checks and the counting are done per group of messages
+    with the same joint names, on arrays, by ``arrays``."""
 
     def __init__(self, names, sums: Sums):
         self.names = list(names)
         self.sums = sums
-        self._maps: dict = {}
-        self.t, self.q, self.tau, self.owned = [], [], [], []
-        self._last = None
+        self._keys: dict = {}
+        self.rows: list = []          # (key id, stamp, position, effort, owned)
 
     def feed(self, msg, log_time: int, owned: bool) -> None:
         s = self.sums
         if owned:
             s.messages += 1
         key = tuple(msg.name)
-        idx = self._maps.get(key)
-        if idx is None:
-            pos = {nm: i for i, nm in enumerate(key)}
-            idx = self._maps[key] = (np.array([pos.get(nm, -1) for nm in self.names]),)
-            if owned:
-                s.seen_joints |= set(key)
-        idx = idx[0]
-
-        def skip(reason):
-            if owned:
-                s.skipped[reason] = s.skipped.get(reason, 0) + 1
-
-        if np.any(idx < 0):
-            return skip("missing_joints")
-        q, e = np.asarray(msg.position, dtype=float), np.asarray(msg.effort, dtype=float)
-        if len(e) != len(key):
-            return skip("no_effort")
+        kid = self._keys.get(key)
+        if kid is None:
+            kid = self._keys[key] = len(self._keys)
         if owned:
-            s.has_effort = True
-        if len(q) != len(key):
-            return skip("missing_joints")
-        q, e = q[idx], e[idx]
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(e))):
-            return skip("not_finite")
+            s.seen_joints |= set(key)
         st = msg.header.stamp
-        t = stamp_ns(st) if (st.sec or st.nanosec) else int(log_time)
-        if self._last is not None and t <= self._last:
-            return skip("stamp_not_increasing")
-        self._last = t
-        self.t.append(t), self.q.append(q), self.tau.append(e), self.owned.append(owned)
+        t = st.sec * 1_000_000_000 + st.nanosec if (st.sec or st.nanosec) else int(log_time)
+        self.rows.append((kid, t, msg.position, msg.effort, owned))
+
+    def _skip(self, reason, owned_mask) -> None:
+        k = int(np.sum(owned_mask))
+        if k:
+            self.sums.skipped[reason] = self.sums.skipped.get(reason, 0) + k
+
+    def arrays(self):
+        """(t (N,), q (N, n), τ (N, n), owned (N,)) of the messages that pass, in their order."""
+        s = self.sums
+        n = len(self.names)
+        if not self.rows:
+            return np.zeros(0, np.int64), np.zeros((0, n)), np.zeros((0, n)), np.zeros(0, bool)
+        kid = np.array([r[0] for r in self.rows])
+        t = np.array([r[1] for r in self.rows], dtype=np.int64)
+        owned = np.array([r[4] for r in self.rows], dtype=bool)
+        q = np.full((len(self.rows), n), np.nan)
+        tau = np.full((len(self.rows), n), np.nan)
+        good = np.zeros(len(self.rows), dtype=bool)
+        if any(r[4] for r in self.rows):
+            s.has_effort = s.has_effort or any(len(r[3]) > 0 for r in self.rows if r[4])
+        for key, k in self._keys.items():
+            rows = np.flatnonzero(kid == k)
+            pos = {nm: i for i, nm in enumerate(key)}
+            idx = np.array([pos.get(nm, -1) for nm in self.names])
+            if np.any(idx < 0):
+                self._skip("missing_joints", owned[rows])
+                continue
+            width = len(key)
+            lens_e = np.array([len(self.rows[i][3]) for i in rows])
+            lens_q = np.array([len(self.rows[i][2]) for i in rows])
+            no_eff = lens_e != width
+            self._skip("no_effort", owned[rows] & no_eff)
+            bad_q = ~no_eff & (lens_q != width)
+            self._skip("missing_joints", owned[rows] & bad_q)
+            ok_rows = rows[~no_eff & ~bad_q]
+            if ok_rows.size == 0:
+                continue
+            P = np.stack([np.asarray(self.rows[i][2], dtype=float) for i in ok_rows])[:, idx]
+            E = np.stack([np.asarray(self.rows[i][3], dtype=float) for i in ok_rows])[:, idx]
+            fin = np.all(np.isfinite(P), axis=1) & np.all(np.isfinite(E), axis=1)
+            self._skip("not_finite", owned[ok_rows] & ~fin)
+            q[ok_rows[fin]], tau[ok_rows[fin]] = P[fin], E[fin]
+            good[ok_rows[fin]] = True
+        # stamps must increase: a message not after every earlier one is dropped (as one by one)
+        tg = t[good]
+        prev = np.maximum.accumulate(np.concatenate(([np.iinfo(np.int64).min], tg[:-1])))
+        inc = tg > prev
+        gi = np.flatnonzero(good)
+        self._skip("stamp_not_increasing", owned[gi[~inc]])
+        keep = gi[inc]
+        self.rows = []
+        return t[keep], q[keep], tau[keep], owned[keep]
 
 
 def local_fit(t_ns, x, centres, window: int, degree: int, max_gap_ns: int):
@@ -223,12 +255,9 @@ def local_fit(t_ns, x, centres, window: int, degree: int, max_gap_ns: int):
 def _process(samples: _Samples, reg, settings: Settings) -> None:
     """Fit, decimate, build the regressor and add the owned kept samples to the sums."""
     s = samples.sums
-    if len(samples.t) == 0:
+    t, q, tau, owned = samples.arrays()
+    if len(t) == 0:
         return
-    t = np.asarray(samples.t, dtype=np.int64)
-    q = np.asarray(samples.q)
-    tau = np.asarray(samples.tau)
-    owned = np.asarray(samples.owned, dtype=bool)
     period = int(round(1e9 / settings.rate))
     slot = t // period
     first = np.ones(len(t), dtype=bool)

@@ -110,6 +110,25 @@ def condition(reg, bp, traj: FourierTrajectory, samples: int = 100, scaled: bool
     return float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
 
 
+def _into_limits(x, motion, unpack, lim, n, H):
+    """x with q0 clipped into the position limits and each joint's Fourier coefficients scaled by
+    the largest factor ≤ 1 that keeps position, velocity and acceleration within them at the
+    sample points."""
+    q0, a, b = unpack(x)
+    q0 = np.clip(q0, lim.lower, lim.upper)
+    y = np.concatenate([q0, a.ravel(), b.ravel()])
+    q, qd, qdd = motion(y)
+    part = q - q0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        up = np.where(part > 0, (lim.upper - q0) / part, np.inf).min(axis=0)
+        down = np.where(part < 0, (lim.lower - q0) / part, np.inf).min(axis=0)
+        fv = lim.velocity / np.abs(qd).max(axis=0)
+        fa = lim.acceleration / np.abs(qdd).max(axis=0)
+    f = np.minimum.reduce([np.ones(n), up, down, fv, fa]) * (1.0 - 1e-9)
+    f = np.where(np.isfinite(f), np.maximum(f, 0.0), 1.0)
+    return np.concatenate([q0, (a * f[:, None]).ravel(), (b * f[:, None]).ravel()])
+
+
 def optimise(reg, bp, period: float = 10.0, harmonics: int = 5, limits: Limits | None = None,
              samples: int = 60, maxiter: int = 60, seed: int = SEED):
     """(trajectory, unscaled condition number) — see the module docstring."""
@@ -160,7 +179,11 @@ def optimise(reg, bp, period: float = 10.0, harmonics: int = 5, limits: Limits |
     res = minimize(objective, x0, method="SLSQP",
                    constraints=[{"type": "ineq", "fun": constraints, "jac": lambda x: jac}],
                    options={"maxiter": maxiter, "ftol": 1e-6})
-    x = res.x if np.all(constraints(res.x) >= -1e-9) else x0
+    # SLSQP may stop outside the limits (it is an infeasible-path method): scale each joint's
+    # Fourier part back into them, and keep the start if that is no better
+    x = _into_limits(res.x, motion, unpack, lim, n, H)
+    if objective(x) > objective(x0):
+        x = x0
     q0, a, b = unpack(x)
     traj = FourierTrajectory(float(period), q0, a, b)
     return traj, condition(reg, bp, traj, samples=max(samples, 200), scaled=False)
