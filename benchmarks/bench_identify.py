@@ -182,6 +182,9 @@ def speed(args) -> dict:
 def figaroh(args) -> dict:
     """FIGAROH's base parameters and least squares on our filtered samples, beside ours."""
     sys.path.insert(0, args.figaroh_path)
+    # cmeel wheels (ndcurves) keep their modules under cmeel.prefix; pip --target adds no .pth
+    sys.path.append(str(Path(args.figaroh_path) / "cmeel.prefix" / "lib" / f"python{sys.version_info.major}."
+                        f"{sys.version_info.minor}" / "site-packages"))
     import pinocchio as pin
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
