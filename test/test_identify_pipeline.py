@@ -225,3 +225,30 @@ def test_excitation_within_limits_and_better_conditioned(world):
     assert np.all(np.abs(qd) <= lim.velocity + 1e-6) and np.all(np.abs(qdd) <= lim.acceleration + 1e-6)
     assert condition(reg, bp, traj, samples=40) < condition(reg, bp, start, samples=40)
     assert np.isfinite(cond) and cond > 1
+
+
+def test_the_same_messages_in_every_storage_give_the_same_sums(world, tmp_path):
+    """rosbag2 MCAP, rosbag2 SQLite3 and ROS 1 bags of the same joint states (written with
+    rosbags, test/robot_bags.py): the sums are identical, bit for bit."""
+    from robot_bags import ROS1, ROS2, joint_state, write_bag
+    d, truth, _ = world
+    traj = random_trajectory(truth, seed=13)
+    t_ns, q, qd, tau, _ = simulate.measured(truth, traj, 3.0, 500.0, NOISE, seed=13)
+    names = truth.joint_names[::-1] + ["extra_joint"]
+    order = list(range(truth.n))[::-1]
+
+    def messages(store):
+        for k in range(len(t_ns)):
+            yield ("/joint_states", "sensor_msgs/msg/JointState",
+                   joint_state(store, int(t_ns[k]), names, np.r_[q[k, order], 0.0], np.r_[qd[k, order], 0.0],
+                               np.r_[tau[k, order], 0.0]), int(t_ns[k]))
+    bags = [write_bag(tmp_path / "a", "mcap", messages(ROS2)), write_bag(tmp_path / "b", "sqlite3", messages(ROS2)),
+            write_bag(tmp_path / "c.bag", "ros1", messages(ROS1))]
+    m = load((d / "nominal.urdf").read_text(), tip=TIP)
+    reg = Regressor(m)
+    job = Job(str(d / "nominal.urdf"), None, TIP, reg.friction, Settings())
+    sums = [accumulate([b], reg, job) for b in bags]
+    assert sums[0].samples > 0 and sums[0].messages == len(t_ns)
+    for s in sums[1:]:
+        assert s.G.values() == sums[0].G.values() and s.b.values() == sums[0].b.values()
+        assert s.rows == sums[0].rows and s.messages == sums[0].messages
