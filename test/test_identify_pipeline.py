@@ -252,3 +252,31 @@ def test_the_same_messages_in_every_storage_give_the_same_sums(world, tmp_path):
     for s in sums[1:]:
         assert s.G.values() == sums[0].G.values() and s.b.values() == sums[0].b.values()
         assert s.rows == sums[0].rows and s.messages == sums[0].messages
+
+
+def test_panda_chain_with_held_fingers(tmp_path, capsys):
+    """The Panda to its hand (43 base parameters): the last body is link 7 with link 8, the hand
+    and the held fingers; the identified inertial goes on link 7, the others keep theirs where the
+    difference is a physical body. Held-out error vs the truth ≤ 1 %, loads in both."""
+    kw = dict(root="panda_link0", tip="panda_hand")
+    text = description("panda_description/urdf/panda.urdf")
+    truth_text = simulate.perturbed(text, 0.3, seed=8)
+    truth = load(truth_text, **kw)
+    traj = random_trajectory(truth, seed=8)
+    t_ns, q, qd, tau, _ = simulate.measured(truth, traj, 15.0, RATE, NOISE, seed=8)
+    bag = simulate.write_joint_states(tmp_path / "panda", t_ns, truth.joint_names, q, qd, tau)
+    (tmp_path / "panda.urdf").write_text(text)
+    out = tmp_path / "panda_id.urdf"
+    rc = cli.main([str(bag), "--model", str(tmp_path / "panda.urdf"), "--root-link", "panda_link0",
+                   "--tip-link", "panda_hand", "--out", str(out), "--json", str(tmp_path / "r.json")])
+    assert rc == 0, capsys.readouterr().err
+    assert json.loads((tmp_path / "r.json").read_text())["base_parameters"] == 43
+    ident = out.read_text()
+    ident_m = load(ident, **kw)
+    pin.buildModelFromXML(ident)
+    q2, qd2, qdd2 = random_trajectory(truth, seed=80).at(np.arange(0.0, 20.0, 0.01))
+    T = inverse_dynamics(truth, q2, qd2, qdd2) + truth.friction_torque(qd2)
+    P = inverse_dynamics(ident_m, q2, qd2, qdd2) + ident_m.friction_torque(qd2)
+    err = np.sqrt(np.mean((P - T) ** 2, axis=0)) / np.sqrt(np.mean(T ** 2, axis=0))
+    assert np.all(err <= 0.01), err
+    assert ident.startswith("<!-- ====") and ident.count("\n<!--") >= 3     # the header comments kept, one a line

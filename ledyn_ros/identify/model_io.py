@@ -244,7 +244,19 @@ def identified_urdf(loaded: Loaded, body_params, viscous=None, coulomb=None, not
         c = etree.Comment(" " + text.replace("--", "- -") + " ")
         c.tail = "\n  "
         root.insert(0, c)
-    return etree.tostring(tree, encoding="unicode", xml_declaration=False) + "\n"
+    return _serialise(tree)
+
+
+def _serialise(tree) -> str:
+    """The document as text, its top-level comments each on a line of their own (the parser keeps
+    no whitespace between top-level nodes)."""
+    root = tree.getroot()
+    before = list(root.itersiblings(preceding=True))[::-1]
+    after = list(root.itersiblings())
+    parts = [etree.tostring(n, encoding="unicode", with_tail=False) for n in before]
+    parts.append(etree.tostring(root, encoding="unicode", with_tail=False))
+    parts += [etree.tostring(n, encoding="unicode", with_tail=False) for n in after]
+    return "\n".join(parts) + "\n"
 
 
 def identified_yaml(loaded: Loaded, link_params) -> str:
