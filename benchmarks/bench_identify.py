@@ -165,17 +165,28 @@ def speed(args) -> dict:
             t0 = time.perf_counter()
             accumulate([bag], reg, job)
             ours.append(time.perf_counter() - t0)
+        from distributed import Client
+        from ledyn_ros.analysis.fleet import local_cluster
         t0 = time.perf_counter()
-        s = accumulate([bag], reg, job, workers=2, target_bytes=8 * 2**20)
-        dask_s = time.perf_counter() - t0
+        cluster = local_cluster(2)
+        start_s = time.perf_counter() - t0
+        try:
+            addr = cluster.scheduler_address
+            accumulate([bag], reg, job, scheduler=addr, target_bytes=4 * 2**20)      # warm: imports, kernels
+            t0 = time.perf_counter()
+            s = accumulate([bag], reg, job, scheduler=addr, target_bytes=4 * 2**20)
+            dask_s = time.perf_counter() - t0
+        finally:
+            cluster.close()
         res = {"messages": len(t_ns), "bare_read_s": statistics.median(bare), "identify_read_s": statistics.median(ours),
                "ratio": statistics.median(ours) / statistics.median(bare), "dask_2_workers_s": dask_s,
-               "dask_tasks": len(s.sources), "hour_extrapolated_s": dask_s * 3600.0 / args.seconds,
-               "load_average": os.getloadavg()}
+               "dask_cluster_start_s": start_s, "dask_tasks": len(s.sources),
+               "hour_extrapolated_s": dask_s * 3600.0 / args.seconds, "load_average": os.getloadavg()}
         print(f"speed: {res['messages']} messages; bare rosbags read {res['bare_read_s']:.2f} s, ledyn_identify's "
               f"read+fit+regressor+sums {res['identify_read_s']:.2f} s = {res['ratio']:.2f}x (median of "
-              f"{args.rounds}); 2 Dask workers {dask_s:.1f} s ({res['dask_tasks']} tasks, cluster start-up "
-              f"included) -> an hour ~{res['hour_extrapolated_s']:.0f} s; load average {res['load_average']}")
+              f"{args.rounds}); 2 warm Dask workers {dask_s:.1f} s ({res['dask_tasks']} tasks; cluster start-up "
+              f"{start_s:.1f} s apart) -> an hour ~{res['hour_extrapolated_s']:.0f} s at this rate; load average "
+              f"{res['load_average']}")
         return res
 
 
