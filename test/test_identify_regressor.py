@@ -86,6 +86,7 @@ def test_chain_regressor_equals_pinocchio(robot):
     Y = reg.matrix(q, qd, qdd)
     ref = pin_regressor(text, m, q, qd, qdd)
     assert Y.shape == ref.shape == (6, m.n, 10 * m.n)
+    assert np.abs(ref).max() > 1.0 and np.count_nonzero(ref) > 6 * m.n      # not a trivial comparison
     assert rel(Y, ref) < 1e-10
     assert rel(Y @ reg.nominal(), inverse_dynamics(m, q, qd, qdd)) < 1e-10
 
@@ -98,7 +99,9 @@ def test_tree_regressor_equals_pinocchio(robot):
     q, qd, qdd = states(m.n, 3, seed=5)
     reg = Regressor(m, friction=())
     Y = reg.matrix(q, qd, qdd)
-    assert rel(Y, pin_regressor(text, m, q, qd, qdd)) < 1e-10
+    ref = pin_regressor(text, m, q, qd, qdd)
+    assert np.abs(ref).max() > 1.0 and np.count_nonzero(ref) > 3 * m.n      # not a trivial comparison
+    assert rel(Y, ref) < 1e-10
     assert rel(Y @ reg.nominal(), inverse_dynamics(m, q, qd, qdd)) < 1e-10
 
 
