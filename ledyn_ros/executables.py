@@ -20,4 +20,5 @@ EXECUTABLES = {
     "ledyn_demo": "ledyn_ros.experiments.demo:main",
     "ledyn_live": "ledyn_ros.experiments.live:main",
     "payload_estimator": "ledyn_ros.ros.payload_estimator_node:main",
+    "ledyn_identify": "ledyn_ros.identify.cli:main",
 }
