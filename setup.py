@@ -65,7 +65,7 @@ EXTRA_CODE = {
     "viz": ("viz/",),
     "sim": ("sim/mjmodel.py", "sim/arm.py", "ros/sim_arm_node.py", "experiments/closed_loop.py"),
     "figures": ("analysis/figures.py", "analysis/paper.py", "analysis/paper_figures.py", "analysis/tracking.py"),
-    "fleet": ("analysis/fleet.py", "analysis/parquet.py", "bags/locations.py"),
+    "fleet": ("analysis/fleet.py", "analysis/parquet.py", "bags/locations.py", "identify/data.py"),
     "identify": ("identify/",),
     "test": (),
 }
