@@ -48,7 +48,9 @@ class Client:
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10)
         self.pub_ff = self.node.create_publisher(Float64MultiArray, f"{ns}/effort_command", qos.OUTPUT)
         self.pub_ref = self.node.create_publisher(JointTrajectory, f"{ns}/reference", qos.REFERENCE)
-        self.pub_payload = self.node.create_publisher(InertiaStamped, f"{ns}/payload", qos.PAYLOAD)
+        # the sim's own payload topic; the node's `payload` is another one, which the sim never takes
+        self.pub_payload = self.node.create_publisher(InertiaStamped, f"{ns}/sim_arm/payload", qos.PAYLOAD)
+        self.pub_node_payload = self.node.create_publisher(InertiaStamped, f"{ns}/payload", qos.PAYLOAD)
 
     def _on_diag(self, msg):
         for st in msg.status:
@@ -68,7 +70,7 @@ class Client:
         m.data = [float(v) for v in values]
         self.pub_ff.publish(m)
 
-    def payload(self, mass, com=(0, 0, 0), inertia=np.zeros((3, 3)), frame="link_6"):
+    def payload(self, mass, com=(0, 0, 0), inertia=np.zeros((3, 3)), frame="link_6", pub=None):
         m = InertiaStamped()
         m.header.frame_id = frame
         m.inertia.m = float(mass)
@@ -76,7 +78,7 @@ class Client:
         I = np.asarray(inertia, float)
         m.inertia.ixx, m.inertia.ixy, m.inertia.ixz = I[0, 0], I[0, 1], I[0, 2]
         m.inertia.iyy, m.inertia.iyz, m.inertia.izz = I[1, 1], I[1, 2], I[2, 2]
-        self.pub_payload.publish(m)
+        (pub or self.pub_payload).publish(m)
 
     def rejected(self, key):
         return int(self.diag.get(f"rejected_{key}", 0))
@@ -138,10 +140,14 @@ def test_payload_is_carried_gravity_feedforward_from_the_core(sim):
     q0 = np.zeros(6)
     inertia = np.diag([2e-3, 3e-3, 4e-3])
     loaded = MODEL.with_payload(1.5, com=(0.02, 0.0, 0.1), inertia=inertia)
-    client.payload(1.5, (0.02, 0.0, 0.1), inertia)
-    assert client.spin_until(lambda: client.diag.get("payload_kg") == "1.5"), proc.log()
     g_loaded = split_torques(loaded, q0, np.zeros(6), np.zeros(6)).gravity
     g_bare = split_torques(MODEL, q0, np.zeros(6), np.zeros(6)).gravity
+    client.payload(3.0, pub=client.pub_node_payload)               # the node's topic: not the sim's
+    client.payload(1.5, (0.02, 0.0, 0.1), inertia)
+    assert client.spin_until(lambda: client.diag.get("payload_kg") == "1.5"), proc.log()
+    assert client.diag["payload_com_m"] == "0.02 0.0 0.1"
+    client.spin_until(lambda: False, 1.0)
+    assert client.diag.get("payload_kg") == "1.5" and "received_payload" in client.diag
     for _ in range(3):
         client.ff(g_loaded)
         client.spin_until(lambda: False, 0.05)
@@ -228,7 +234,12 @@ def test_clean_exit_on_signal(sig):
                                        (("-p", "integrator:=verlet"), "integrator"),
                                        (("-p", "kp:=[1.0, 2.0, 3.0]"), "kp"),
                                        (("-p", "timestep:=-1.0"), "timestep"),
-                                       (("-p", "clock:=moon"), "clock")])
+                                       (("-p", "clock:=moon"), "clock"),
+                                       (("-p", "payload_at:=[1.0]"), "payload_at"),           # and no mass
+                                       (("-p", "payload_mass:=1.0", "-p", "payload_at:=[2.0, 1.0]"), "payload_at"),
+                                       (("-p", "payload_mass:=1.0", "-p", "payload_com:=[0.1]"), "payload_com"),
+                                       (("-p", "payload_mass:=1.0", "-p", "payload_inertia:=[1.0, 0.0, 0.0, 0.0, 0.0, 0.0]"),
+                                        "payload_inertia")])
 def test_bad_startup_parameter_exits_naming_it(args, word):
     proc, _ = _start_and_wait(*args)
     rc = proc.proc.wait(timeout=60.0)            # exits by itself
@@ -420,3 +431,45 @@ def test_a_sim_that_stays_behind_warns_once_saying_what_to_change():
     for _ in range(20):
         node._watch_rtf(0.3, 1.0)
     assert len(log.lines) == 1                                      # once
+
+
+def test_payload_parameters_pick_up_and_put_down_at_their_sim_times():
+    """The sim's own payload from parameters: nothing before payload_at[0], carried (at its COM, the
+    gains unchanged) until payload_at[1], then nothing; the effort it publishes is what holds it."""
+    if not rclpy.ok():
+        rclpy.init()
+    ns = "/s" + uuid.uuid4().hex[:10]
+    proc = Proc("sim_arm", "-p", "model:=puma560", "-p", "publish_rate:=200.0", "-p", "status_period:=0.1",
+                "-p", "payload_mass:=2.0", "-p", "payload_com:=[0.0, 0.01, 0.05]", "-p", "payload_at:=[1.0, 2.0]",
+                ns=ns)
+    client = Client(ns)
+    seen = []                                     # (sim time, payload_kg, kp) of each status
+
+    def record():
+        d = client.diag
+        if d and (not seen or seen[-1][0] != d["sim_time_s"]):
+            seen.append((float(d["sim_time_s"]), d["payload_kg"], d["kp"], d["payload_changes"],
+                         d["payload_com_m"]))
+        return bool(seen) and seen[-1][0] > 2.6
+    try:
+        assert client.spin_until(record, START_TIMEOUT + 60), proc.log()
+    finally:
+        client.close()
+        rc, _ = proc.stop()
+    assert rc == 0, proc.log()
+    before = [s for s in seen if s[0] < 0.95]
+    held = [s for s in seen if 1.05 < s[0] < 1.95]
+    after = [s for s in seen if s[0] > 2.05]
+    assert before and held and after, seen
+    assert {s[1] for s in before} == {"0.0"} and {s[3] for s in before} == {"0"}
+    assert {s[1] for s in held} == {"2.0"} and {s[4] for s in held} == {"0.0 0.01 0.05"}
+    assert {s[1] for s in after} == {"0.0"} and {s[3] for s in after} == {"2"}
+    # the same gains throughout: those of the arm carrying the 2 kg (the bare wrist's would not hold it)
+    assert len({s[2] for s in seen}) == 1 and seen[0][2] != _bare_gains()
+    assert "picked up 2.0 kg" in proc.log() and "put the payload down" in proc.log()
+
+
+def _bare_gains() -> str:
+    """The bare PUMA 560's derived gains as the sim's diagnostics show them."""
+    from ledyn_ros.sim import SimArm, build_sim_model, default_home
+    return str(np.round(SimArm(build_sim_model(MODEL), q0=default_home(MODEL)).kp, 6).tolist())

@@ -125,7 +125,9 @@ class _Driver:
         for run in RUNS:
             pns = self.pair_ns(run)
             self.pub_ref[run] = self.node.create_publisher(JointTrajectory, f"{pns}/reference", qos.REFERENCE)
-            self.pub_payload[run] = self.node.create_publisher(InertiaStamped, f"{pns}/payload", qos.PAYLOAD)
+            # the node's payload and the sim's own (sim_arm never takes the node's topic)
+            self.pub_payload[run] = [self.node.create_publisher(InertiaStamped, f"{pns}/{t}", qos.PAYLOAD)
+                                     for t in ("payload", "sim/payload")]
             if feedforward == "core":
                 self.pub_ff[run] = self.node.create_publisher(Float64MultiArray, self.ff_topic(run), qos.OUTPUT)
             self.node.create_subscription(JointState, f"{pns}/sim/tracking_error",
@@ -174,8 +176,9 @@ class _Driver:
 
     def publish_payload(self, mass, com, inertia, frame: str):
         msg = self.payload_msg(mass, com, inertia, frame_id=frame)
-        for pub in self.pub_payload.values():
-            pub.publish(msg)
+        for pubs in self.pub_payload.values():
+            for pub in pubs:
+                pub.publish(msg)
         self.robot_loaded = self.robot.with_payload(mass, com=com, inertia=inertia) if mass > 0 else self.robot
 
     def connected(self, expect_nodes: bool) -> bool:

@@ -395,6 +395,19 @@ SIM_ARM = Spec("sim_arm", tuple(replace(p, read_only=True) for p in (
     Param("armature", NUMBERS, "Joint armature (rotor inertia)." + _SIM_VECTOR + "; unset: none.",
           range=(0.0, INF)),
     Param("frictionloss", NUMBERS, "Joint dry friction." + _SIM_VECTOR + "; unset: none.", range=(0.0, INF)),
+    Param("payload_mass", 0.0, "The payload the sim carries (its own, never the node's payload topic), kg; "
+          "0: none. Taken from the start, or at the times in payload_at.", range=(0.0, INF)),
+    Param("payload_com", NUMBERS, "Its centre of mass in the last link's frame, m: 3 numbers; unset: 0, 0, 0.",
+          check=lambda v: None if v is None or len(v) == 3 else f"payload_com needs 3 numbers (x, y, z), got {v}"),
+    Param("payload_inertia", NUMBERS, "Its inertia about its centre of mass, last link's axes, kg·m²: 6 "
+          "numbers ixx, iyy, izz, ixy, ixz, iyz; unset: a point mass.",
+          check=lambda v: None if v is None or len(v) == 6 else f"payload_inertia needs 6 numbers "
+                                                                 f"(ixx, iyy, izz, ixy, ixz, iyz), got {v}"),
+    Param("payload_at", NUMBERS, "A timed change of the sim's payload, sim time s: [T_PICK] (none before, "
+          "picked up then) or [T_PICK, T_DROP] (also put down then); unset: carried from the start. "
+          "~/payload messages replace it meanwhile.", range=(0.0, INF),
+          check=lambda v: None if v is None or (len(v) in (1, 2) and v == sorted(v)) else
+          f"payload_at needs T_PICK or T_PICK, T_DROP (increasing), got {v}"),
     Param("joint_limits", True, "Enforce the model's finite joint limits (MuJoCo limit constraints)."),
     Param("initial_positions", NUMBERS, "Start posture in model order; unset: mid-range where limited, else 0 "
           "(default_home, the trajectory's home)."),

@@ -5,9 +5,14 @@
 MuJoCo's model is built from the URDF export (``ledyn_ros.sim``), so the motion is computed by an
 independent library. The arm follows ``reference`` (trajectory_msgs/JointTrajectory, first point)
 with a PD loop plus the feed-forward heard on ``effort_command`` (std_msgs/Float64MultiArray in
-model joint order, dropped when older than ``feedforward_timeout``), carries the payload heard on
-``payload`` (geometry_msgs/InertiaStamped in the last link's frame, reliable + transient-local) and
-publishes, at ``publish_rate`` in real time:
+model joint order, dropped when older than ``feedforward_timeout``), carries a payload of its own —
+never the node's ``payload`` topic, so that the node can be told the truth, something else, or
+nothing (issue 25): the parameters ``payload_mass``/``payload_com``/``payload_inertia`` (last link's
+frame), from the start or at the sim times ``payload_at`` (a pick-up, and a put-down), and whatever
+``~/payload`` (geometry_msgs/InertiaStamped in the last link's frame, reliable + transient-local)
+says meanwhile. Derived gains: with the parameters' payload, those of the arm carrying it, kept
+through its timed changes; a ``~/payload`` message re-derives them for what it says. It publishes, at
+``publish_rate`` in real time:
 
 - ``joint_states`` (sensor_msgs/JointState: position, velocity, effort = the applied joint force),
 - ``~/tracking_error`` (JointState: position = q_ref − q, velocity = q̇_ref − q̇, effort = the
@@ -45,7 +50,7 @@ from trajectory_msgs.msg import JointTrajectory
 from ledyn_ros.dynamics import LedynError, load_model
 from ledyn_ros.dynamics.urdf_export import hand_frame_name
 from ledyn_ros.sim import CommandRejected, SimArm, build_sim_model, default_home
-from ledyn_ros.sim.mjmodel import SimModelError
+from ledyn_ros.sim.mjmodel import SimModelError, payload_from_values
 
 from . import qos
 from .cdr import ClockWriter, JointStateWriter
@@ -70,6 +75,30 @@ def _vector(name, value, n):
     if a.shape != (n,):
         raise StartupError(f"parameter '{name}': needs 1 or {n} numbers, got {value}")
     return a
+
+
+def _payload_events(p) -> list:
+    """The sim's own payload from its parameters as timed changes [(sim time s, mass, com, inertia)]:
+    carried from 0, or picked up at payload_at[0] (and put down at payload_at[1])."""
+    mass = float(p["payload_mass"])
+    com = tuple(p["payload_com"]) if p["payload_com"] else (0.0, 0.0, 0.0)
+    inertia = None
+    if p["payload_inertia"]:
+        xx, yy, zz, xy, xz, yz = p["payload_inertia"]
+        inertia = ((xx, xy, xz), (xy, yy, yz), (xz, yz, zz))
+    if mass <= 0.0:
+        if p["payload_at"]:
+            raise StartupError("parameter 'payload_at': a timed change needs payload_mass > 0")
+        return []
+    at = p["payload_at"] or [0.0]
+    try:
+        payload_from_values(mass, com, inertia)
+    except SimModelError as exc:
+        raise StartupError(f"parameter 'payload_inertia'/'payload_com': {exc}") from None
+    events = [(at[0], mass, com, inertia)]
+    if len(at) == 2:
+        events.append((at[1], 0.0, (0.0, 0.0, 0.0), None))
+    return events
 
 
 class SimArmNode(Node):
@@ -105,6 +134,7 @@ class SimArmNode(Node):
         except ValueError as exc:
             raise StartupError(str(exc)) from None
         self.q0 = q0
+        self.payload_events = _payload_events(p)      # [(sim time, mass, com, inertia)], in time order
         self.names = list(robot.joint_names)
         self.frames = (robot.links[-1].name, hand_frame_name(robot))
         # the loop: ~1 ms of physics per pass (callbacks are served between passes), a state
@@ -129,6 +159,18 @@ class SimArmNode(Node):
         self._last_warn: dict[str, float] = {}
         self.rejected = Counter()
         self.received = Counter()
+        self.payload_changes = 0          # payload_at's changes made so far
+        if self.payload_events:
+            # derived gains: those of the arm carrying the parameters' payload, kept whatever it
+            # carries at payload_at's times (picked up, put down): runs that differ only in what the node
+            # is told (told, estimated, nothing) then run at the same gains; the bare arm's would
+            # not hold the payload (PUMA 560 joint 5: 0.41 N·m/rad, 1.5 kg at 10 cm pulls 1.47 N·m/rad)
+            _, mass, com, inertia = self.payload_events[0]
+            self.arm.set_payload(mass, com, inertia)
+            if self.payload_events[0][0] > 0.0:
+                self.arm.set_payload(0.0, rederive_gains=False)
+        while self.payload_events and self.payload_events[0][0] <= 0.0:
+            self._apply_payload_event()               # carried from the start
         self._inputs = 0                 # messages taken, all inputs (the catch-up drains them)
         self.published = 0
         self.slips = 0
@@ -153,7 +195,8 @@ class SimArmNode(Node):
             self.pub_clock = self.create_publisher(Clock, "clock", qos.OUTPUT)
         self.create_subscription(Float64MultiArray, "effort_command", self._on_effort, qos.OUTPUT)
         self.create_subscription(JointTrajectory, "reference", self._on_reference, qos.REFERENCE)
-        self.create_subscription(InertiaStamped, "payload", self._on_payload, qos.PAYLOAD)
+        # the sim's own payload topic (never the node's `payload`: issue 25)
+        self.create_subscription(InertiaStamped, "~/payload", self._on_payload, qos.PAYLOAD)
 
         self.sink = None
         if p["rerun"]:
@@ -221,15 +264,26 @@ class SimArmNode(Node):
         i = msg.inertia
         inertia = [[i.ixx, i.ixy, i.ixz], [i.ixy, i.iyy, i.iyz], [i.ixz, i.iyz, i.izz]]
         try:
-            self.arm.set_payload(i.m, (i.com.x, i.com.y, i.com.z), inertia)
+            self.arm.set_payload(i.m, (i.com.x, i.com.y, i.com.z), inertia)   # derived gains follow it
         except CommandRejected as exc:
             self._reject("payload", str(exc))
             return
-        self.get_logger().info(f"payload {i.m} kg at ({i.com.x}, {i.com.y}, {i.com.z}) on the hand; "
-                               f"kp now {np.round(self.arm.kp, 4).tolist()}")
+        self.get_logger().info(f"payload {i.m} kg at ({i.com.x}, {i.com.y}, {i.com.z}) on the hand "
+                               f"(~/payload, sim time {self.arm.time:.3f} s); kp now "
+                               f"{np.round(self.arm.kp, 4).tolist()}")
+
+    def _apply_payload_event(self):
+        t, mass, com, inertia = self.payload_events.pop(0)
+        self.arm.set_payload(mass, com, inertia, rederive_gains=False)   # checked at start-up
+        self.payload_changes += 1
+        self.get_logger().info(
+            (f"picked up {mass} kg at {tuple(com)}" if mass > 0 else "put the payload down")
+            + f" (payload_at, sim time {self.arm.time:.3f} s)")
 
     # ---- the loop -------------------------------------------------------------------------
     def tick(self):
+        while self.payload_events and self.arm.time >= self.payload_events[0][0] - 1e-9:
+            self._apply_payload_event()           # a pick-up or put-down at its sim time
         t0 = time.perf_counter()
         try:
             self.arm.step(self.steps_per_loop)
@@ -300,6 +354,9 @@ class SimArmNode(Node):
             "sim_time_s": f"{self.arm.time:.3f}",
             "wall_time_s": f"{now - self._run_t0:.3f}",          # since the loop started (steady clock)
             "payload_kg": f"{payload[0] if payload else 0.0}",
+            "payload_com_m": " ".join(str(float(x)) for x in (payload[1] if payload else (0.0, 0.0, 0.0))),
+            "payload_changes": str(self.payload_changes),
+            "payload_changes_pending": str(len(self.payload_events)),
             "feedforward_active": str(bool(np.any(self.arm.feedforward_at(self.arm.time)))),
             # q_ref − q over the joints of the states published this period (what ~/tracking_error
             # carries): a monitor reads these instead of taking that topic at the publish rate

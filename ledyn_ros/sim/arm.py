@@ -142,14 +142,17 @@ class SimArm:
             raise self._reject("reference_nonfinite", "reference contains NaN or inf")
         self.ref = (q, qd, qdd, self.time if t is None else float(t))
 
-    def set_payload(self, mass, com=(0.0, 0.0, 0.0), inertia=None) -> None:
+    def set_payload(self, mass, com=(0.0, 0.0, 0.0), inertia=None, rederive_gains: bool = True) -> None:
+        """Carry ``mass`` (kg) at ``com`` with ``inertia`` about it (hand frame; 0 kg: nothing), in
+        place. ``rederive_gains=False`` keeps the gains as they are (sim_arm keeps the bare arm's, so
+        that runs with and without a payload compare at the same gains)."""
         from .mjmodel import SimModelError
         try:
             self.sim.set_payload(mass, com, inertia)
         except SimModelError as exc:
             raise self._reject("payload", str(exc)) from None
         derived, bw, zeta, q0, kp_derived, kd_derived = self._derived
-        if derived:                       # derived gains follow the arm's inertia (at the start posture)
+        if derived and rederive_gains:    # derived gains follow the arm's inertia (at the start posture)
             scratch = mujoco.MjData(self.sim.mj)
             self.sim.set_state(scratch, q0, np.zeros(self.n))
             kp, kd = default_gains(self.sim, scratch, bw, zeta)
