@@ -385,3 +385,151 @@ def test_a_loop_below_real_time_is_said_once_with_what_to_change():
     assert text and "0.60-0.80 of real time" in text and "--publish-rate" in text
     for _ in range(5):
         assert m.slow_warning() is None                                # once
+
+
+# ---- the payload the node is not told about (issue 25 item 3) --------------------------------------
+MASS, COM = 2.0, (0.0, 0.0, 0.05)
+MASS_TOL, COM_TOL = 0.02, 0.01     # the issue's goals: mass within 2 %, COM within 1 cm
+EMPTY_KG = 0.05                    # with nothing picked up, never a payload above this
+SIM_LIMIT_S = 25.0                 # of sim time, at most, for each run
+
+
+class PayloadWatch:
+    """Every status of the node, the sim and the estimator as it arrives, with the sim time last heard."""
+
+    def __init__(self, ros):
+        self.ros, self.seen = ros, []          # (who, sim time s, values)
+        self.sim_time = 0.0
+        ros.node.create_subscription(type(_diag_msg()), "/diagnostics", self._on_diag, _diag_qos())
+
+    def _on_diag(self, msg):
+        for st in msg.status:
+            for who in ("inverse_dynamics", "sim_arm", "payload_estimator"):
+                if st.name.startswith(f"/{who}:"):
+                    values = {kv.key: kv.value for kv in st.values}
+                    if who == "sim_arm":
+                        self.sim_time = float(values["sim_time_s"])
+                    self.seen.append((who, self.sim_time, values))
+
+    def last(self, who) -> dict:
+        return next((v for w, _, v in reversed(self.seen) if w == who), {})
+
+    def node_mass(self, values=None) -> float:
+        return float((values or self.last("inverse_dynamics")).get("payload_mass_kg", "nan"))
+
+    def node_carries(self, mass, com) -> bool:
+        node = self.last("inverse_dynamics")
+        m = self.node_mass(node)
+        if not (abs(m - mass) <= MASS_TOL * mass):
+            return False
+        c = [float(x) for x in node["payload_com_m"].split()]
+        return max(abs(a - b) for a, b in zip(c, com)) <= COM_TOL and node["payload_from"] == "/payload_estimator"
+
+    def until(self, cond, alive, limit_s=SIM_LIMIT_S) -> bool:
+        """Spin until ``cond()``, a process gone, or ``limit_s`` of sim time."""
+        def done():
+            return cond() or not alive() or self.sim_time > limit_s
+        self.ros.spin(START_TIMEOUT + 3 * limit_s, until=done)
+        return cond()
+
+
+def _diag_msg():
+    from diagnostic_msgs.msg import DiagnosticArray
+    return DiagnosticArray()
+
+
+def _diag_qos():
+    from ledyn_ros.ros import qos
+    return qos.DIAGNOSTICS
+
+
+def _run_live_payload(tmp_path, *args):
+    """ledyn_live with the estimator and the sim's payload; until its processes run."""
+    proc = start_live(tmp_path, "--estimate-payload", "--duration", "600", *args)
+    wait_children(proc, ["sim_arm", "inverse_dynamics", "trajectory_publisher", "payload_estimator"])
+    return proc
+
+
+def _stop_cleanly(proc):
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 0, out
+    assert "payload_estimator stopped cleanly" in out or "stopped cleanly" in out, out
+    return out
+
+
+def test_live_pick_up_the_node_ends_up_carrying_what_the_sim_picked_up(ros, tmp_path):
+    pick = 6.0                   # the node is up (it compiles its kernels) a few seconds into sim time
+    w = PayloadWatch(ros)
+    proc = _run_live_payload(tmp_path, "--sim-payload", str(MASS), "--sim-payload-com", "0,0,0.05",
+                             "--sim-payload-at", str(pick))
+    alive = lambda: proc.poll() is None                                      # noqa: E731
+    got = w.until(lambda: w.sim_time > pick and w.node_carries(MASS, COM), alive, pick + 20.0)
+    at = w.sim_time
+    assert alive(), proc.stdout.read()
+    node = w.last("inverse_dynamics")
+    print(f"pick-up at {pick} s: the node carries {node.get('payload_mass_kg')} kg at {node.get('payload_com_m')} "
+          f"from {node.get('payload_from')} by sim time {at:.1f} s; estimator {w.last('payload_estimator')}")
+    told = [(round(t, 1), v["payload_mass_kg"]) for who, t, v in w.seen if who == "inverse_dynamics" and t > pick - 1]
+    print(f"what the node carried after the pick-up (sim time, kg): {told}")
+    assert got, (node, w.last("payload_estimator"), w.last("sim_arm"))
+    # before the pick-up the node carried nothing (statuses stamped, by the sim's last, 1 s before it)
+    before = [w.node_mass(v) for who, t, v in w.seen if who == "inverse_dynamics" and t < pick - 1.0]
+    assert before and max(before) <= EMPTY_KG, before
+    assert "payload: sim 2.0 kg" in _stop_cleanly(proc)                  # the status lines say it
+
+
+def test_live_put_down_the_node_lets_go_when_the_sim_does(ros, tmp_path):
+    drop = 10.0
+    w = PayloadWatch(ros)
+    proc = _run_live_payload(tmp_path, "--sim-payload", str(MASS), "--sim-payload-com", "0,0,0.05",
+                             "--sim-payload-at", f"0,{drop}")
+    alive = lambda: proc.poll() is None                                      # noqa: E731
+    assert w.until(lambda: w.node_carries(MASS, COM), alive, drop), (w.last("inverse_dynamics"), w.sim_time)
+    carried_at = w.sim_time
+    let_go = w.until(lambda: w.sim_time > drop and w.node_mass() <= EMPTY_KG, alive, drop + 12.0)
+    print(f"put-down at {drop} s: carried by {carried_at:.1f} s, let go by {w.sim_time:.1f} s: "
+          f"{w.last('inverse_dynamics').get('payload_mass_kg')} kg")
+    assert alive()
+    assert let_go, (w.last("inverse_dynamics"), w.last("payload_estimator"))
+    assert w.last("sim_arm")["payload_kg"] == "0.0"
+    _stop_cleanly(proc)
+
+
+def test_live_nothing_picked_up_no_payload_is_ever_published(ros, tmp_path):
+    w = PayloadWatch(ros)
+    proc = _run_live_payload(tmp_path)
+    alive = lambda: proc.poll() is None                                      # noqa: E731
+    w.until(lambda: False, alive, 15.0)
+    assert alive() and w.sim_time > 15.0, w.sim_time
+    node = [v for who, _, v in w.seen if who == "inverse_dynamics"]
+    est = [v for who, _, v in w.seen if who == "payload_estimator"]
+    assert node and est, w.seen[-3:]
+    assert max(w.node_mass(v) for v in node) <= EMPTY_KG, [v.get("payload_mass_kg") for v in node]
+    published = [float(v["published_mass_kg"]) for v in est if v.get("published_mass_kg", "(none)") != "(none)"]
+    assert all(m <= EMPTY_KG for m in published), published
+    assert int(est[-1]["used_total"]) > 1000                           # it did estimate all along
+    _stop_cleanly(proc)
+
+
+def test_estimate_payload_wiring_and_refusals(tmp_path):
+    procs = plan(sim_payload=(2.0, (0.0, 0.0, 0.05)), sim_payload_at=(3.0, 9.0), estimate_payload=True)
+    assert [p.executable for p in procs] == ["sim_arm", "inverse_dynamics", "trajectory_publisher",
+                                             "payload_estimator"]
+    sim, node, _, est = procs
+    assert sim.parameters["payload_mass"] == 2.0 and sim.parameters["payload_at"] == [3.0, 9.0]
+    assert "payload_com:=[0.0,0.0,0.05]" in sim.command_line()
+    assert "payload_publishers:=[payload_estimator]" in node.command_line()
+    assert est.parameters == {"model": "puma560", "use_sim_time": True}
+    for name, p in zip(("sim_arm", "inverse_dynamics", "payload_estimator"), (sim, node, est)):
+        for k, v in p.parameters.items():
+            if k != "use_sim_time":
+                assert k in SPECS[name].names(), (name, k)
+    for args, word in [(["--estimate-payload", "--payload", "1"], "--payload"),
+                       (["--sim-payload-at", "3"], "--sim-payload-at"),
+                       (["--sim-payload", "1", "--sim-payload-at", "5,2"], "--sim-payload-at"),
+                       (["--sim-payload-com", "0,0,1"], "--sim-payload-com")]:
+        proc = start_live(tmp_path, *args)
+        out, _ = proc.communicate(timeout=120)
+        assert proc.returncode == 2 and word in out, (args, out)
+        assert not (tmp_path / "out").exists()

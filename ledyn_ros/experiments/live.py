@@ -1,15 +1,22 @@
 """ledyn_live: the live loop in one command — the simulated arm, the inverse-dynamics node and the
 reference, wired as doc/sim.md shows.
 
-    ledyn_live [--model puma560] [--payload KG] [--speed-scale 2.0] [--duration S] [--publish-rate HZ]
+    ledyn_live [--model puma560] [--payload KG [--payload-com X,Y,Z]] [--speed-scale 2.0] [--duration S]
+               [--sim-payload KG [--sim-payload-com X,Y,Z] [--sim-payload-at T_PICK[,T_DROP]]]
+               [--estimate-payload] [--publish-rate HZ]
                [--rerun spawn|connect[:url]|save:FILE] [--record] [--bag-dir bags] [--out DIR]
 
 Starts, through the package's supervisor (``supervisor``), the three processes of :func:`plan`:
 ``sim_arm`` (MuJoCo) applying ``/inverse_dynamics/effort_command``, ``inverse_dynamics`` with
 ``state_source=reference`` (the feed-forward is computed from the desired q, q̇, q̈ — never from
 the arm's own differenced acceleration, which a PD loop cannot hold) and ``trajectory_publisher``.
-It prints what runs (each process's command line and pid, its log), publishes the payload on
-``payload`` (transient local: the sim and the node both take it), prints a status line every few
+It prints what runs (each process's command line and pid, its log), publishes ``--payload`` on
+``payload`` (transient local: what the node is told), has the sim carry ``--sim-payload`` (its own
+parameters; by default the same as ``--payload``), optionally at the sim times of
+``--sim-payload-at`` (a pick-up, and a put-down). With ``--estimate-payload`` a fourth process,
+``payload_estimator``, estimates what the arm carries from joint_states and is the only node
+``inverse_dynamics`` takes a payload from (``payload_publishers``); nothing else publishes on
+``payload`` then (``--payload`` is refused). It prints a status line every few
 seconds from ``/diagnostics`` and ``/sim_arm/tracking_error``, and stops everything cleanly on
 Ctrl-C, SIGTERM or after ``--duration``. Exit 0 when every process ran to the end and stopped
 cleanly; otherwise 1, naming the process that did not (and its log's tail); 2 for bad arguments.
@@ -32,6 +39,7 @@ from .supervisor import Supervisor, command, interrupt_on_signals, interrupts_de
 
 NODE = "inverse_dynamics"
 SIM = "sim_arm"
+ESTIMATOR = "payload_estimator"
 STATUS_PERIOD_S = 2.0
 SLOW_RTF = 0.95              # the sim's real-time factor below this for SLOW_LINES status lines in a row
 SLOW_LINES = 3               # (after the first one with a figure): one warning, what to change
@@ -64,18 +72,25 @@ def _param_text(v) -> str:
         return "true" if v else "false"
     if isinstance(v, float):
         return repr(v)
+    if isinstance(v, (list, tuple)):          # a ROS array, one word on a command line
+        return "[" + ",".join(_param_text(x) for x in v) + "]"
     return str(v)
 
 
 def plan(model="puma560", speed_scale=2.0, record=False, bag_dir="bags", rerun="", ns="",
-         state_source="reference", command_terms=None, publish_rate=None) -> list[Process]:
-    """The three processes of the live loop, wired right (values may be launch substitutions).
+         state_source="reference", command_terms=None, publish_rate=None, sim_payload=None,
+         sim_payload_at=(), estimate_payload=False) -> list[Process]:
+    """The three processes of the live loop, wired right (values may be launch substitutions);
+    four with ``estimate_payload`` (``payload_estimator``, on the same model and clock, the one
+    publisher the node takes ``payload`` from).
 
     The sim is the clock (``clock:=sim``, published on ``/clock``; the others ``use_sim_time``): a
     busy machine slows the whole loop down instead of making the sim skip time under the others.
     ``ns``: a namespace for all three (start them with ``ros_args(ns)``); ``state_source`` and
     ``command_terms``: other wirings, for measuring them. ``publish_rate``: the sim's joint_states
-    rate, Hz (None: its default, 1 kHz); above 1 kHz its physics step shrinks to one publish period."""
+    rate, Hz (None: its default, 1 kHz); above 1 kHz its physics step shrinks to one publish period.
+    ``sim_payload``: (kg, (x, y, z)) the sim carries (its parameters; the COM in the last link's
+    frame), from the start or at the sim times ``sim_payload_at`` ((T_PICK,) or (T_PICK, T_DROP))."""
     clock = [("/clock", f"{ns}/clock")] if ns else []
     node_params = {"model": model, "state_source": state_source, "use_sim_time": True}
     if command_terms is not None:
@@ -84,16 +99,27 @@ def plan(model="puma560", speed_scale=2.0, record=False, bag_dir="bags", rerun="
         node_params.update(record=True, bag_dir=bag_dir)
     if rerun:
         node_params["rerun"] = rerun
+    if estimate_payload:
+        node_params["payload_publishers"] = [ESTIMATOR]
     sim_params = {"model": model, "clock": "sim"}
+    if sim_payload is not None and sim_payload[0] > 0:
+        sim_params["payload_mass"] = float(sim_payload[0])
+        if any(sim_payload[1]):
+            sim_params["payload_com"] = [float(c) for c in sim_payload[1]]
+        if sim_payload_at:
+            sim_params["payload_at"] = [float(t) for t in sim_payload_at]
     if publish_rate is not None:
         sim_params["publish_rate"] = float(publish_rate)
         if publish_rate > 1000.0:
             sim_params["timestep"] = 1.0 / float(publish_rate)
-    return [
+    procs = [
         Process("sim_arm", sim_params, [("effort_command", f"{ns}/{NODE}/effort_command")]),
         Process(NODE, node_params, clock),
         Process("trajectory_publisher", {"model": model, "speed_scale": speed_scale, "use_sim_time": True}, clock),
     ]
+    if estimate_payload:
+        procs.append(Process(ESTIMATOR, {"model": model, "use_sim_time": True}, clock))
+    return procs
 
 
 # ----------------------------------------------------------------------------------- the monitor
@@ -119,7 +145,7 @@ class Monitor:
         if self.owns_context:
             rclpy.init(signal_handler_options=SignalHandlerOptions.NO)   # ours: Ctrl-C stops the children
         self.node = rclpy.create_node("ledyn_live")
-        self.names = {"node": f"{ns}/{NODE}", "sim": f"{ns}/{SIM}"}
+        self.names = {"node": f"{ns}/{NODE}", "sim": f"{ns}/{SIM}", "estimator": f"{ns}/{ESTIMATOR}"}
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         self.diag: dict[str, dict] = {}
@@ -196,12 +222,34 @@ class Monitor:
                 f" | node computed {node.get('computed_total', '?')} of "
                 f"{node.get('received.' + node.get('state_source', 'reference'), '?')} "
                 f"{node.get('state_source', 'reference')}, rejected {node.get('rejected_total', '?')} | tracking error RMS {rms:.2e}, "
-                f"max {max_err:.2e} rad")
+                f"max {max_err:.2e} rad" + self._payload_text())
+
+    def _payload_text(self) -> str:
+        """What the sim carries, what the node carries (and from whom), the estimator's state: once
+        a payload is in play."""
+        sim, node, est = (self.diag.get(k, {}) for k in ("sim", "node", "estimator"))
+        carried = sim.get("payload_kg", "0.0") not in ("0.0", "0")
+        told = node.get("payload_mass_kg", "0.0") not in ("0.0", "0", "")
+        if not (carried or told or est):
+            return ""
+        text = (f" | payload: sim {sim.get('payload_kg', '?')} kg, node {node.get('payload_mass_kg', '?')} kg"
+                f" from {node.get('payload_from', '?')}")
+        if est:
+            text += (f", estimator {est.get('state', '?')} {_short(est.get('estimate_mass_kg'))} ± "
+                     f"{_short(est.get('sigma_mass_kg'))} kg, com {est.get('estimate_com_m', '?')} m")
+        return text
 
     def close(self):
         self.node.destroy_node()
         if self.owns_context:
             self.rclpy.try_shutdown()
+
+
+def _short(text) -> str:
+    try:
+        return f"{float(text):.4g}"
+    except (TypeError, ValueError):
+        return "?"
 
 
 # ----------------------------------------------------------------------------------- the command
@@ -232,6 +280,17 @@ def _positive(text: str) -> float:
     return v
 
 
+def _times(text: str) -> tuple:
+    try:
+        v = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        v = ()
+    if not (1 <= len(v) <= 2 and all(math.isfinite(x) and x >= 0 for x in v) and list(v) == sorted(v)):
+        raise argparse.ArgumentTypeError(f"expected T_PICK or T_PICK,T_DROP in s of sim time (>= 0, in "
+                                         f"order), got {text!r}")
+    return v
+
+
 def _rerun(text: str) -> str:
     if text and not RERUN.match(text):
         raise argparse.ArgumentTypeError(f"expected spawn, connect, connect:<url> or save:<file.rrd>, got {text!r}")
@@ -244,6 +303,15 @@ def parse_args(argv):
     p.add_argument("--payload", type=_nonneg, default=0.0, help="payload mass at the hand, kg (default 0)")
     p.add_argument("--payload-com", type=_floats3, default=(0.0, 0.0, 0.0),
                    help="the payload's centre of mass in the last link's frame, m (default 0,0,0)")
+    p.add_argument("--sim-payload", type=_nonneg, default=None, metavar="KG",
+                   help="the payload the sim carries, kg, whatever the node is told (default: --payload)")
+    p.add_argument("--sim-payload-com", type=_floats3, default=None, metavar="X,Y,Z",
+                   help="its centre of mass in the last link's frame, m (default: --payload-com)")
+    p.add_argument("--sim-payload-at", type=_times, default=(), metavar="T_PICK[,T_DROP]",
+                   help="the sim picks the payload up at sim time T_PICK s (and puts it down at T_DROP); "
+                        "default: carried from the start")
+    p.add_argument("--estimate-payload", action="store_true",
+                   help="start payload_estimator too: the node takes its payload from it alone")
     p.add_argument("--speed-scale", type=_nonneg, default=2.0, help="the reference's speed scale (default 2)")
     p.add_argument("--duration", type=_nonneg, default=0.0, help="stop after this many seconds (0: at Ctrl-C)")
     p.add_argument("--publish-rate", type=_positive, default=None, metavar="HZ",
@@ -252,7 +320,18 @@ def parse_args(argv):
     p.add_argument("--record", action="store_true", help="the node records an MCAP bag in --bag-dir")
     p.add_argument("--bag-dir", default="bags", help="folder of the node's bag (default bags)")
     p.add_argument("--out", default=None, help="folder of the processes' logs (default out/live_<time>)")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.estimate_payload and args.payload > 0:
+        p.error("--payload: nothing but the estimator may publish the node's payload with --estimate-payload "
+                "(the sim's is --sim-payload)")
+    mass = args.payload if args.sim_payload is None else args.sim_payload
+    if args.sim_payload_at and not mass > 0:
+        p.error("--sim-payload-at: needs a payload for the sim (--sim-payload KG)")
+    if args.sim_payload is None and args.sim_payload_com is not None:
+        p.error("--sim-payload-com: needs --sim-payload KG")
+    com = args.payload_com if args.sim_payload_com is None else args.sim_payload_com
+    args.sim_load = (mass, com)
+    return args
 
 
 def main(argv=None) -> int:
@@ -269,7 +348,8 @@ def main(argv=None) -> int:
     stamp = datetime.now(timezone.utc).strftime("%Y%m%d_%H%M%S")
     out = Path(args.out) if args.out else Path("out") / f"live_{stamp}"
     procs = plan(args.model, args.speed_scale, args.record, args.bag_dir, args.rerun,
-                 publish_rate=args.publish_rate)
+                 publish_rate=args.publish_rate, sim_payload=args.sim_load, sim_payload_at=args.sim_payload_at,
+                 estimate_payload=args.estimate_payload)
     interrupt_on_signals()
     children = Supervisor(out)
     monitor = None
