@@ -7,7 +7,7 @@ the node is not told about and ``--estimate-payload``, against the same loop tol
 Per round, alternately: ``told`` (``--payload KG --payload-com X,Y,Z``: the node is told it, the sim
 carries it from the start) and ``estimated`` (``--sim-payload KG --sim-payload-com X,Y,Z
 --sim-payload-at T_PICK --estimate-payload``). Both sims derive their gains with the payload on, so
-the gains are the same. The figure is the tracking error RMS of the sim's joints over the status
+the gains are the same. The measure is the tracking error RMS of the sim's joints over the status
 periods of ledyn_live after the convergence window (``--settle`` s of sim time after T_PICK, the told run
 over the same sim times), pooled by sample count; the ratio is estimated / told, per round, and its
 median. ``--figure``: one more run, with a pick-up and a put-down (``--sim-payload-at T_PICK,T_DROP``),
