@@ -1,6 +1,7 @@
 """The session (``ledyn_ros.pipeline.session``): a state in, a Sample or a Rejected out, in-process
 and without ROS; and the sinks behind their protocol."""
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -58,10 +59,14 @@ def test_a_rejected_state_moves_neither_the_estimate_nor_the_order(rng):
     assert isinstance(bad, Rejected) and bad.reason is Reason.NON_FINITE
     assert feed(s, T0 + 2 * MS, q, np.ones(6)).qdd == pytest.approx([500.0] * 6)   # against T0
     assert feed(s, T0 + 2 * MS, q, np.ones(6)).reason is Reason.STAMP_REPEATED
-    assert feed(s, T0 + 3 * MS, q, np.ones(6), names=NAMES[:5]).reason is Reason.MISSING_JOINT
+    assert feed(s, T0 + 3 * MS, q, np.ones(6), names=NAMES[:5]).reason is Reason.LENGTH_MISMATCH
+    assert feed(s, T0 + 3 * MS, q[:5], np.ones(5), names=NAMES[:5]) is None     # a part: waits
+    # a full message 1000 s on gives that part's state up (stale_joint) and is refused itself
     assert feed(s, T0 + 10**12, q, np.ones(6), t_rx=T0).reason is Reason.STAMP_FUTURE
     assert s.stats.rejected["non_finite"] == 1 and s.stats.rejected["stamp_repeated"] == 1
-    assert sum(s.stats.rejected.values()) == 4 and s.stats.computed == 2
+    assert s.stats.rejected["stale_joint"] == 1 and s.stats.rejected["length_mismatch"] == 1
+    assert sum(s.stats.rejected.values()) == 5 and s.stats.computed == 2
+    assert feed(s, T0 + 4 * MS, q, np.ones(6)).qdd == [0.0] * 6            # against T0 + 2 ms
 
 
 def test_a_clock_reset_restarts_the_estimate_and_is_counted(rng):
@@ -204,3 +209,131 @@ def test_the_node_estimate_without_a_model_is_the_sessions(rng):
         if answered:
             assert qdd == (out.qdd if out.estimated else None)
     assert s.stats.clock_resets == 1 and s.stats.rejected["non_finite"] == 1
+
+
+# ---- joint_states as robots publish them (pipeline.assembly wired in) ---------------------------
+def stream(rng, n=6, k=40, dt=5 * MS):
+    """A smooth motion at 200 Hz: stamps, q, qd (exact), qdd (exact)."""
+    w, a, ph = rng.uniform(1, 3, n), rng.uniform(0.2, 0.6, n), rng.uniform(0, 6, n)
+    t = T0 + dt * np.arange(k)
+    s = (t - T0) * 1e-9
+    q = a * np.sin(w * s[:, None] + ph)
+    qd = a * w * np.cos(w * s[:, None] + ph)
+    qdd = -a * w * w * np.sin(w * s[:, None] + ph)
+    return t, q, qd, qdd
+
+
+def test_full_messages_are_answered_bit_for_bit_as_by_the_one_message_step(rng):
+    from ledyn_ros.pipeline.joints import FullStates
+    old, new = session(acceleration_cutoff_hz=30.0), session(acceleration_cutoff_hz=30.0)
+    old._joint_step = FullStates
+    old.set_model(PUMA)
+    assert not old._assembling and new._assembling
+    for k in range(30):
+        q, qd = rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6)
+        t = T0 + k * MS if k != 12 else T0 + 11 * MS                     # one repeat
+        a, b = feed(old, t, q, qd), feed(new, t, q, qd)
+        if isinstance(a, Sample):
+            assert (a.t_ns, a.q, a.qd, a.qdd, a.total, a.output("gravity")) == \
+                   (b.t_ns, b.q, b.qd, b.qdd, b.total, b.output("gravity"))
+        else:
+            assert (a.reason, a.detail) == (b.reason, b.detail)
+    assert old.stats.rejected == new.stats.rejected and new.stats.velocity_estimated == 0
+
+
+def test_positions_only_estimate_velocity_counted_and_said_once(rng):
+    said = []
+    s = Session(Config(acceleration_cutoff_hz=0.0), log=lambda level, text: said.append((level, text)))
+    s.set_model(PUMA)
+    t, q, qd, qdd = stream(rng)
+    outs = [feed(s, t[k], q[k], []) for k in range(len(t))]
+    assert outs[0] is None and all(isinstance(o, Sample) for o in outs[1:])   # the first: taken, not answered
+    assert s.stats.velocity_estimated == len(t) - 1 and s.stats.velocity_not_estimated == 1
+    assert [lv for lv, text in said if "without velocities" in text] == ["info"]
+    # from the 3rd on, q̇ of the parabola through three positions: second order at 5 ms
+    err = [np.abs(np.array(o.qd) - qd[k]).max() for k, o in enumerate(outs) if k >= 2]
+    assert max(err) < 2e-3
+    exact = [split_torques(PUMA, q[k], qd[k], qdd[k]).total for k in range(len(t))]
+    rel = [np.linalg.norm(np.array(o.total) - exact[k]) / np.linalg.norm(exact[k])
+           for k, o in enumerate(outs) if k >= 5]
+    assert np.median(rel) < 0.03
+    diag = dict(s.diagnostics())
+    assert diag["velocity_estimated"] == str(len(t) - 1)
+    # velocities given again: used as given
+    out = feed(s, t[-1] + 5 * MS, q[-1], qd[-1])
+    assert out.qd == qd[-1].tolist()
+
+
+def test_parts_give_one_answer_per_state_equal_to_the_full_message(rng):
+    full, parts = session(), session()
+    t, q, qd, _ = stream(rng, k=10)
+    for k in range(len(t)):
+        a = feed(full, t[k], q[k], qd[k])
+        assert feed(parts, t[k], q[k, :3], qd[k, :3], names=NAMES[:3]) is None
+        b = feed(parts, t[k] + (2 * MS if k % 2 else 0), q[k, 3:], [], names=NAMES[3:])   # positions only, 2 ms on
+        if k == 0:                      # positions of joints 4-6 only: no earlier one, no answer yet
+            assert b is None
+            continue
+        assert isinstance(b, Sample) and b.q == a.q and b.qd[:3] == a.qd[:3]
+        assert b.t_ns == t[k] + (2 * MS if k % 2 else 0)                  # the newest part's stamp
+    assert parts.stats.computed == len(t) - 1 and sum(parts.stats.rejected.values()) == 0
+
+
+def test_a_stale_joint_gives_no_answer_and_is_counted(rng):
+    s = session(joint_states_max_skew=0.003)
+    q, qd = rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6)
+    assert feed(s, T0, q[:3], qd[:3], names=NAMES[:3]) is None
+    out = feed(s, T0 + 4 * MS, q[3:], qd[3:], names=NAMES[3:])             # 4 ms > 3 ms: gives up
+    assert isinstance(out, Rejected) and out.reason is Reason.STALE_JOINT
+    assert s.stats.rejected["stale_joint"] == 1 and s.stats.computed == 0
+    assert isinstance(feed(s, T0 + 5 * MS, q[:3], qd[:3], names=NAMES[:3]), Sample)   # within 3 ms of 4 ms
+    s.configure(joint_states_max_skew=0.0)                                  # at run time: one stamp
+    assert s._joints.max_skew_s == 0.0
+    assert feed(s, T0 + 10 * MS, q[:3], qd[:3], names=NAMES[:3]) is None
+    assert feed(s, T0 + 11 * MS, q[3:], qd[3:], names=NAMES[3:]).reason is Reason.STALE_JOINT
+
+
+def test_held_joints_take_their_positions_from_their_own_publisher(rng):
+    """A chain cut from a tree (tip): the held joint's position comes in a message of its own and moves
+    the gravity of the chain; the same total as the core with that joint locked there."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")                                     # h held: said by the loader
+        tree, bare = load_model(HELD_TREE), load_model(HELD_TREE, tip="tool")
+    assert bare.joint_names == ["torso", "a1", "a2"]
+    s = Session(Config())
+    s.set_model(bare, tree)
+    q, qd = [0.2, 0.3, -0.4], [0.0] * 3
+    totals = []
+    for k, lift in enumerate((0.0, 0.9)):
+        assert feed(s, T0 + 10 * k * MS, [lift], [], names=["h"]) is None         # its own publisher
+        out = feed(s, T0 + 10 * k * MS + MS, q, qd, names=["torso", "a1", "a2"])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ref = load_model(HELD_TREE, tip="tool", locked={"h": lift})
+        np.testing.assert_allclose(out.total, split_torques(ref, np.array(q), np.zeros(3), np.zeros(3)).total,
+                                   rtol=1e-12, atol=1e-12)
+        totals.append(out.total)
+    assert abs(totals[0][0] - totals[1][0]) > 1e-2                          # the head moved the torso's gravity
+
+
+HELD_TREE = """<robot name="torso_arm">
+  <link name="base"/>
+  <link name="torso_l"><inertial><mass value="5"/><origin xyz="0 0 0.2"/>
+    <inertia ixx="0.1" iyy="0.1" izz="0.1" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <link name="l1"><inertial><mass value="2"/><origin xyz="0.2 0 0"/>
+    <inertia ixx="0.01" iyy="0.02" izz="0.02" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <link name="l2"><inertial><mass value="1"/><origin xyz="0.15 0 0"/>
+    <inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <link name="tool"/>
+  <link name="head"><inertial><mass value="1"/><origin xyz="0.1 0 0.1"/>
+    <inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <joint name="torso" type="revolute"><parent link="base"/><child link="torso_l"/>
+    <axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="100" velocity="2"/></joint>
+  <joint name="a1" type="revolute"><parent link="torso_l"/><child link="l1"/><origin xyz="0 0 0.4"/>
+    <axis xyz="0 1 0"/><limit lower="-3" upper="3" effort="100" velocity="3"/></joint>
+  <joint name="a2" type="revolute"><parent link="l1"/><child link="l2"/><origin xyz="0.4 0 0"/>
+    <axis xyz="0 1 0"/><limit lower="-3" upper="3" effort="100" velocity="3"/></joint>
+  <joint name="t" type="fixed"><parent link="l2"/><child link="tool"/><origin xyz="0.3 0 0"/></joint>
+  <joint name="h" type="revolute"><parent link="torso_l"/><child link="head"/><origin xyz="0 0 0.5"/>
+    <axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="10" velocity="2"/></joint>
+</robot>"""

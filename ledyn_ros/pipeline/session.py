@@ -13,7 +13,9 @@ feeds a bag's recorded inputs through the same object. ROS-free.
 
 A state is checked in this order (each failure is its reason, counted in ``stats``): a model
 (``no_model``); the joints (``joints.FullStates``, the one replaceable step that turns one
-message's values into (t, q, q̇)); the model's limits (``limits``); the stamp against the receive
+message's values into (t, q, q̇); by default ``assembly.JointStateAssembler``: a state from one message
+or from parts within ``joint_states_max_skew`` (``stale_joint``), q̇ from positions where a message has
+none, held joints' live positions); the model's limits (``limits``); the stamp against the receive
 time (``stamp_future``) and the input's order (``timeline.StampOrder``, with its clock resets);
 the q̈ estimate (``acceleration``) and the torques (``non_finite``). Nothing rejected moves the
 estimate or the order: only :meth:`Session.commit` does.
@@ -27,6 +29,7 @@ from dataclasses import dataclass, fields, replace
 from ..dynamics.metric import coriolis_error_list
 from .acceleration import AccelerationEstimator
 from .arm import Arm
+from .assembly import ESTIMATED, FIRST, GIVEN, JointStateAssembler, VelocityEstimator, continuous_joints
 from .joints import FullStates, JointMatcher, point_lists
 from .limits import Limits
 from .payload import checked_payload
@@ -55,6 +58,7 @@ class Config:
     clock_reset_after: int = 10
     velocity_limit_factor: float = 3.0
     position_limit_margin: float = 3.0
+    joint_states_max_skew: float = 0.005
 
     def metadata(self) -> dict:
         out = {}
@@ -91,6 +95,8 @@ class Stats:
         self.received = {k: 0 for k in INPUTS}
         self.computed = 0
         self.not_estimated = 0
+        self.velocity_estimated = 0            # answered states with q̇ estimated from positions
+        self.velocity_not_estimated = 0        # positions-only states taken, not answered (FIRST)
         self.clock_resets = 0
         self.new_period()
 
@@ -111,12 +117,13 @@ class Sample:
     (F of eq. 2, computed); the split, the effort command and the report's error are computed on
     the first ask (:meth:`split`, :meth:`output`). ``memo`` is the caller's (rendered bytes)."""
     __slots__ = ("session", "arm", "source", "t_ns", "q", "qd", "qdd", "total", "estimated", "reset",
-                 "pending", "parts", "memo", "_out")
+                 "pending", "velocity", "parts", "memo", "_out")
 
     def __init__(self, session, arm, source, t_ns, q, qd, qdd, total, estimated, reset, pending):
         self.session, self.arm, self.source = session, arm, source
         self.t_ns, self.q, self.qd, self.qdd, self.total = t_ns, q, qd, qdd, total
         self.estimated, self.reset, self.pending = estimated, reset, pending
+        self.velocity = None                 # the q̇ estimate's pending state, where q̇ was estimated
         self.parts = None
         self.memo = {}
         self._out = None
@@ -155,16 +162,20 @@ class Session:
     ``joint_step(joint_names)`` makes the joint-state step for a model (default
     :class:`~ledyn_ros.pipeline.joints.FullStates`): an object with ``take(t_ns, names, position,
     velocity, t_rx_ns)`` -> (t_ns, q, qd) in model order, None (not complete yet) or raises
-    Rejected, and ``reset()`` (a new timeline)."""
+    Rejected, and ``reset()`` (a new timeline). None (the default): the assembler
+    (``assembly.JointStateAssembler`` with ``VelocityEstimator``; a step with ``add`` is taken as one)."""
 
-    def __init__(self, config: Config = Config(), log=None, joint_step=FullStates):
+    def __init__(self, config: Config = Config(), log=None, joint_step=None):
         self.config = config
         self.stats = Stats()
         self.arm: Arm | None = None
         self.pending_payload = None            # a payload heard before the model arrived
         self._log = log or (lambda level, text: None)
-        self._joint_step = joint_step
+        self._joint_step = joint_step          # None: the assembler (parts, positions only)
         self._joints = None                    # the joint-state step of the model (joint_step)
+        self._assembling = False               # _joints is a JointStateAssembler (add, not take)
+        self._vel = VelocityEstimator(0, config.acceleration_cutoff_hz, config.acceleration_max_dt)
+        self._vel_live = False                 # the q̇ estimate holds positions of answered states
         self._ref = None                       # the reference's joint matcher
         self._limits = None
         self._order = {}
@@ -180,6 +191,9 @@ class Session:
             self.arm = self.arm.with_payload(self.arm.payload, cfg.payload_model)
         self.config = cfg
         self._accel.cutoff_hz, self._accel.max_dt = cfg.acceleration_cutoff_hz, cfg.acceleration_max_dt
+        self._vel.cutoff_hz, self._vel.max_dt = cfg.acceleration_cutoff_hz, cfg.acceleration_max_dt
+        if self._assembling:
+            self._joints.max_skew_s = cfg.joint_states_max_skew
         step, after = int(cfg.clock_reset_step * 1e9), int(cfg.clock_reset_after)
         if not self._order:
             self._order = {src: StampOrder(step, after) for src in STATE_SOURCES}
@@ -208,7 +222,16 @@ class Session:
             arm = arm.with_payload(None, self.config.payload_model)
         cfg = self.config
         self._accel = AccelerationEstimator(bare.n, cfg.acceleration_cutoff_hz, cfg.acceleration_max_dt)
-        self._joints = self._joint_step(arm.names)
+        if self._joint_step is None:
+            self._joints = JointStateAssembler(arm.names, arm.held.joint_names if arm.held is not None else (),
+                                               cfg.joint_states_max_skew)
+            self._assembling = True
+        else:
+            self._joints = self._joint_step(arm.names)
+            self._assembling = hasattr(self._joints, "add")
+        self._vel = VelocityEstimator(bare.n, cfg.acceleration_cutoff_hz, cfg.acceleration_max_dt,
+                                      continuous_joints(bare))
+        self._vel_live = False
         self._ref = JointMatcher(arm.names)
         self._limits = Limits.of(bare, cfg.velocity_limit_factor, cfg.position_limit_margin, arm.names)
         self.arm = arm
@@ -260,6 +283,8 @@ class Session:
             arm = self.arm
             if arm is None:
                 raise Rejected(Reason.NO_MODEL, "no model yet (waiting for robot_description)")
+            if self._assembling:
+                return self._assembled(arm, t_ns, names, position, velocity, t_rx_ns)
             got = self._joints.take(t_ns, names, position, velocity, t_rx_ns)
             if got is None:
                 return None
@@ -276,6 +301,46 @@ class Session:
         except Rejected as r:
             return self.refuse(r)
         return self._sample(arm, "joint_states", t, q, qd, qdd, estimated, reset, pending)
+
+    def _assembled(self, arm, t_ns, names, position, velocity, t_rx_ns):
+        """joint_state through the assembler (``assembly``'s sequence): a full message with
+        velocities goes the way it always went, bit for bit; parts and positions only are
+        assembled, q̇ estimated from positions where not given. Raises Rejected."""
+        state = self._joints.add(t_ns or t_rx_ns, names, position, velocity)
+        if state is None:                             # waiting for the other parts
+            return None
+        if state.stale is not None:                   # a state given up; this one goes on
+            self.refuse(state.stale)
+        t, q, qd = state.t_ns, state.q, state.qd
+        given = state.velocity_given
+        if given and self._limits.active:
+            self._limits.check(q, qd)
+        if arm.held is not None and state.held:       # joints off the chain: their live positions
+            arm.dynamics.hold(state.held)
+        lim = self._future_ns
+        if lim > 0 and t_rx_ns > 0 and t - t_rx_ns > lim:
+            check_future(t, t_rx_ns, lim)
+        order = self._order["joint_states"]
+        reset = order.check(t, False)                 # no acceleration from a repeat
+        if given:
+            vpend, how = None, GIVEN
+        else:
+            qd, how, vpend = self._vel.estimate(t, q, qd, restart=reset)
+            if how is FIRST:                          # no earlier position: taken, not answered
+                self._vel.commit(vpend)
+                self._vel_live = True
+                self.stats.velocity_not_estimated += 1
+                if reset:
+                    self.clock_reset(f"joint_states stamps went back from {order.last} to {t} ns")
+                order.accept(t)
+                return None
+            if self._limits.active:
+                self._limits.check(q, qd)
+        qdd, estimated, pending = self._accel.estimate(t, qd, restart=reset)
+        sample = self._sample(arm, "joint_states", t, q, qd, qdd, estimated, reset, pending)
+        if how is not GIVEN and sample.__class__ is Sample:
+            sample.velocity = vpend                   # committed with it (commit)
+        return sample
 
     def reference(self, t_ns: int, from_start_ns: int, names, positions, velocities, accelerations,
                   t_rx_ns: int):
@@ -318,6 +383,16 @@ class Session:
             self._accel.commit(sample.pending)
             if not sample.estimated:
                 st.not_estimated += 1
+            if sample.velocity is not None:          # q̇ estimated from positions
+                self._vel.commit(sample.velocity)
+                self._vel_live = True
+                if not st.velocity_estimated:
+                    self._log("info", "joint_states without velocities: q̇ estimated from positions "
+                                      "(acceleration_cutoff_hz filters it; counted in velocity_estimated)")
+                st.velocity_estimated += 1
+            elif self._vel_live:                     # velocities given again: a later estimate starts afresh
+                self._vel.reset()
+                self._vel_live = False
         if sample.reset:
             self.clock_reset(f"{sample.source} stamps went back from {order.last} to {sample.t_ns} ns")
         order.accept(sample.t_ns)
@@ -332,6 +407,7 @@ class Session:
         for order in self._order.values():
             order.reset()
         self._accel.reset()
+        self._vel.reset()
         if self._joints is not None:
             self._joints.reset()
 
@@ -351,6 +427,8 @@ class Session:
               ("compute_time_max_us", f"{1e6 * st.period_time_max:.1f}" if st.period_computed else "n/a"),
               ("computed_total", str(st.computed)),
               ("acceleration_not_estimated", str(st.not_estimated)),
+              ("velocity_estimated", str(st.velocity_estimated)),
+              ("velocity_not_estimated", str(st.velocity_not_estimated)),
               ("clock_reset", str(st.clock_resets)),
               ("rejected_total", str(sum(st.rejected.values())))]
         kv += [(f"rejected.{k}", str(v)) for k, v in st.rejected.items()]
