@@ -21,7 +21,8 @@ from .params import FROM_DESCRIPTION, INVERSE_DYNAMICS, command_terms
 PARAMS = INVERSE_DYNAMICS
 # the parameters the session takes as they are (state_source and command_terms are resolved here)
 SESSION_PARAMS = ("payload_model", "acceleration_cutoff_hz", "acceleration_max_dt", "stamp_future_limit",
-                  "clock_reset_step", "clock_reset_after", "velocity_limit_factor", "position_limit_margin")
+                  "clock_reset_step", "clock_reset_after", "velocity_limit_factor", "position_limit_margin",
+                  "joint_states_max_skew")
 MODEL_ERRORS = (LedynError, ImportError, OSError, ConfigError)
 
 

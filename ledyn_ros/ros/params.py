@@ -323,11 +323,18 @@ INVERSE_DYNAMICS = Spec("inverse_dynamics", (
           "(acceleration estimated) or the reference trajectory (exact feed-forward).", choices=STATE_SOURCES,
           brief="which input drives the output"),
     Param("acceleration_cutoff_hz", 0.0, "Cut-off of the first-order low-pass on the acceleration "
-          "estimated from joint_states velocities, Hz; 0 = no filter.", range=(0.0, 100000.0),
+          "estimated from joint_states velocities, and on the velocity estimated from positions where a "
+          "message has none (one filter for both), Hz; 0 = no filter.", range=(0.0, 100000.0),
           brief="first-order low-pass on the estimated q̈, Hz (0: off)"),
     Param("acceleration_max_dt", 0.5, "A gap between joint_states stamps longer than this (s) restarts "
-          "the acceleration estimate (zero acceleration, flagged); 0 = no limit.", range=(0.0, 3600.0),
+          "the acceleration estimate (zero acceleration, flagged) and the velocity estimate from positions; "
+          "0 = no limit.", range=(0.0, 3600.0),
           brief="a longer gap (s) restarts the estimate"),
+    Param("joint_states_max_skew", 0.005, "joint_states in several messages (a driver or controller each): a "
+          "state is answered when every model joint has been updated since the last answer, all within this "
+          "many seconds of each other, stamped with the newest part; a part further than this from the first "
+          "of a pending state gives that state up (stale_joint). 0: the parts must carry one stamp.",
+          range=(0.0, 1.0), brief="joint_states in parts: how far apart (s) the parts of one state may be"),
     Param("joint_states_depth", qos.JOINT_STATES_DEPTH, "History depth of the joint_states reader (best "
           "effort, volatile: sensor-data QoS, whose own depth is 5): at 1 kHz a stall of up to this many "
           "ms costs latency instead of samples.", range=(1, 10000), read_only=True,

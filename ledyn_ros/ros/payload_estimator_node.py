@@ -38,7 +38,7 @@ from ledyn_ros.pipeline.reasons import Rejected
 
 from . import qos
 from .cdr import JointStateReader
-from .inverse_dynamics_node import URDF_DEFAULTS, URDF_PARAMS, bounded, description_model
+from ledyn_ros.pipeline.arm import URDF_DEFAULTS, URDF_PARAMS, bounded, description_model
 from .params import FROM_DESCRIPTION, PAYLOAD_ESTIMATOR
 from .runtime import StartupError, StopFlag, make_executor, run_node
 
