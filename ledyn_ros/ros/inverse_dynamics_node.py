@@ -100,8 +100,9 @@ class InverseDynamicsNode(ConfigInputs, Node):
         # inputs as bytes: joint_states read in place (cdr.JointStateReader, several times cheaper than
         # rclpy's message objects); reference and payload deserialised here: garbage is counted (malformed)
         self._js_qos = qos.joint_states(cfg["joint_states_depth"])
-        self._sub_js = self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_states,
-                                                self._js_qos, raw=True)
+        self._sub_js = None                     # only while used: driving the outputs, or recorded
+        self._record_on = bool(cfg["record"])
+        self.joint_states_subscription()
         self._sub_ref = self.create_subscription(JointTrajectory, topics.REFERENCE, self._on_reference,
                                                  qos.REFERENCE, raw=True)
         self._sub_payload = self.create_subscription(InertiaStamped, topics.PAYLOAD, self._on_payload,
@@ -144,6 +145,18 @@ class InverseDynamicsNode(ConfigInputs, Node):
         self._session.restart_timeline()
         self._session.clock_reset(f"the node's clock jumped by {jump.delta.nanoseconds * 1e-9:.6g} s"
                                   if jump.delta.nanoseconds < 0 else "the node's time source changed")
+
+    def joint_states_subscription(self) -> None:
+        """Subscribe to joint_states only when it is used: ``state_source`` joint_states or
+        ``record`` on (a robot's joint_states at 1 kHz cost the node a callback each even when the
+        reference drives it); ``state_source`` changes at run time, so the subscription follows."""
+        want = self._record_on or self._session.config.state_source == "joint_states"
+        if want and self._sub_js is None:
+            self._sub_js = self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_states,
+                                                    self._js_qos, raw=True)
+        elif not want and self._sub_js is not None:
+            self.destroy_subscription(self._sub_js)
+            self._sub_js = None
 
     def _on_joint_states(self, data: bytes):
         t0 = time.perf_counter()

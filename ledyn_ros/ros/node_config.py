@@ -74,6 +74,7 @@ class ConfigInputs:
                     self._terms_given = tuple(p.value)
                 source = p.value if p.name == "state_source" else s.config.state_source
                 s.configure(state_source=source, command_terms=command_terms(source, self._terms_given))
+                self.joint_states_subscription()
                 self._warn_inertial_feedback()
             elif p.name == "warn_period":
                 self._warn_period = float(p.value)
