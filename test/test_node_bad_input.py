@@ -49,22 +49,51 @@ def check_rejected_then_answered(live, rng, reason, publish_bad, model=MODEL, ti
     assert proc.alive()
 
 
-def test_unknown_joint_warned_once_per_period(live, rng):
+def test_a_part_never_completed_is_stale_and_warned_once_per_period(live, rng):
+    """Once every model joint has been named, a message with a joint the model lacks in place of one
+    it needs is a part (joint_states in several messages): never answered on its own. The next part
+    2 s on gives its state up (stale_joint, warned), the good state after gives up the second."""
     proc, client, stamps = live
     names = list(NAMES)
     names[2] = "elbow"
-    check_rejected_then_answered(live, rng, "unknown_joint",
+    check_rejected_then_answered(live, rng, "stale_joint",
                                  lambda t: client.publish_js(names, np.zeros(6), np.zeros(6), t), times=2)
-    assert proc.log().count("(unknown_joint)") == 1     # throttled: the second one is only counted
+    assert proc.log().count("(stale_joint)") == 1       # throttled: the second one is only counted
+
+
+def test_positions_only_are_answered_with_the_velocity_estimated(live, rng):
+    """joint_states without velocities (joint_state_publisher, position-controlled drivers): the
+    first is taken, not answered; then q̇ from positions, the same floats as the ROS-free Session."""
+    from ledyn_ros.pipeline.session import Config, Sample, Session
+    proc, client, stamps = live
+    before = int(client.wait_diag(lambda v: True)["velocity_estimated"])
+    ref = Session(Config())
+    ref.set_model(MODEL)
+    base, q0, w = stamps.fresh(), rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6)
+    ts = [base + k * 5_000_000 for k in range(4)]
+    stamps.t = ts[-1]
+    for k, t in enumerate(ts):
+        q = q0 + w * np.sin(k * 0.05)
+        expect = ref.joint_state(t, NAMES, q, [], t)
+        client.publish_js(NAMES, q, np.zeros(0), t)
+        if k == 0:
+            assert expect is None
+            continue
+        assert isinstance(expect, Sample)
+        ref.commit(expect)
+        out = client.wait_outputs(t)
+        assert list(out["total"].effort) == list(expect.total)              # bit for bit
+    assert not client.answered(ts[0])
+    client.wait_diag(lambda v: int(v["velocity_estimated"]) == before + 3)
+    assert "q̇ estimated from positions" in proc.log()
 
 
 @pytest.mark.parametrize("reason, make", [
-    ("missing_joint", lambda: (NAMES[:5], np.zeros(5), np.zeros(5))),
+    ("missing_joint", lambda: ([], np.zeros(0), np.zeros(0))),        # no names (5 of 6 are a part now)
     ("duplicate_joint", lambda: (NAMES + NAMES[:1], np.zeros(7), np.zeros(7))),
     ("length_mismatch", lambda: (NAMES, np.zeros(5), np.zeros(6))),
     ("length_mismatch", lambda: (NAMES, np.zeros(6), np.zeros(7))),
     ("empty_position", lambda: (NAMES, np.zeros(0), np.zeros(6))),
-    ("empty_velocity", lambda: (NAMES, np.zeros(6), np.zeros(0))),
     ("non_finite", lambda: (NAMES, np.array([0, 0, np.nan, 0, 0, 0.0]), np.zeros(6))),
     ("non_finite", lambda: (NAMES, np.zeros(6), np.array([0, 0, 0, 0, 0, np.inf]))),
 ])

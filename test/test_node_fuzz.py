@@ -25,18 +25,15 @@ def bad_joint_state(client, rng, kind: str, t: int):
     """A joint_states message (or bytes) that the node must reject for ``kind``."""
     q, qd = rng.uniform(-3, 3, 6), rng.uniform(-3, 3, 6)
     names = list(NAMES)
-    if kind == "unknown_joint":
-        names[rng.integers(6)] = "x" + "".join(rng.choice(list("abc\u00e9\u4e2d"), 5))
-    elif kind == "missing_joint":
-        k = int(rng.integers(1, 6))
-        names, q, qd = names[:k], q[:k], qd[:k]
+    if kind == "foreign_joints":               # only joints the model lacks: ignored (no reason, no answer)
+        names = ["x" + "".join(rng.choice(list("abc\u00e9\u4e2d"), 5)) + str(j) for j in range(6)]
+    elif kind == "missing_joint":              # no names at all (some of the model's make a part now)
+        names, q, qd = [], q[:0], qd[:0]
     elif kind == "duplicate_joint":
         names.append(names[rng.integers(6)])
         q, qd = np.append(q, 0.0), np.append(qd, 0.0)
     elif kind == "length_mismatch":
         q = q[:int(rng.integers(1, 6))] if rng.random() < 0.5 else np.append(q, rng.uniform(-1, 1, 3))
-    elif kind == "empty_velocity":
-        qd = np.zeros(0)
     elif kind == "non_finite":
         arr = q if rng.random() < 0.5 else qd
         arr[rng.integers(6)] = rng.choice([np.nan, np.inf, -np.inf])
@@ -64,9 +61,12 @@ def garbage(rng) -> bytes:
     return b"\x00\x01\x00\x00" + rng.bytes(int(rng.integers(0, 300)))
 
 
-JS_KINDS = ["unknown_joint", "missing_joint", "duplicate_joint", "length_mismatch", "empty_velocity",
+# positions only and parts are input now (test_node_joint_states): not among the bad kinds; a part
+# among bad messages would be given up as stale_joint by whichever state comes next
+JS_KINDS = ["foreign_joints", "missing_joint", "duplicate_joint", "length_mismatch",
             "non_finite", "non_finite_overflow", "stamp_future", "stamp_range", "malformed"]
 REASON = {"non_finite_overflow": "non_finite"}
+NOT_REFUSED = {"foreign_joints"}
 
 
 def outputs_finite(client) -> bool:
@@ -91,7 +91,8 @@ def test_fuzz_every_input(rng):
             kind = JS_KINDS[rng.integers(len(JS_KINDS))]
             msg = bad_joint_state(client, rng, kind, stamps.next(1_000_000))
             client.pub_js.publish(msg)
-            sent[REASON.get(kind, kind)] += 1
+            if kind not in NOT_REFUSED:
+                sent[REASON.get(kind, kind)] += 1
             client.spin_for(0.0005)
         # stamps backwards (by less than clock_reset_step, fewer than clock_reset_after in a row)
         last = stamps.fresh()
@@ -154,6 +155,7 @@ def test_fuzz_every_input(rng):
             sent[kind] += 1
         # everything counted, by reason
         want = {r: int(start[f"rejected.{r}"]) + n for r, n in sent.items()}
+        want["stale_joint"] = int(start["rejected.stale_joint"])          # no part was ever pending
         try:
             values = client.wait_diag(lambda v: all(int(v[f"rejected.{r}"]) == n for r, n in want.items()), 30)
         except AssertionError:

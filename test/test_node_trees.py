@@ -169,8 +169,13 @@ def test_whole_tree_needs_every_joint_and_urdf_options_refused_for_yaml_models(r
         ref = pin_parts(PANDA, tree.joint_names, q[None], qd[None], np.zeros((1, 8)),
                         mimic={"panda_finger_joint2": ("panda_finger_joint1", 1.0, 0.0)})["total"][0]
         assert rel_err(got, ref) < 1e-9
-        client.publish_js(tree.joint_names[:7], q[:7], qd[:7], stamps.fresh())     # a finger missing
-        client.wait_diag(lambda v: int(v["rejected.missing_joint"]) >= 1)
+        t_part = stamps.fresh()
+        client.publish_js(tree.joint_names[:7], q[:7], qd[:7], t_part)   # a finger missing: a part, waits
+        t = stamps.fresh()                                                # the next state gives it up
+        client.publish_js(tree.joint_names, q, qd, t)
+        client.wait_outputs(t)
+        assert not client.answered(t_part)
+        client.wait_diag(lambda v: int(v["rejected.stale_joint"]) >= 1)
     finally:
         client.close()
         proc.close()
