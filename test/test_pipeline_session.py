@@ -204,7 +204,8 @@ def test_the_node_estimate_without_a_model_is_the_sessions(rng):
         out = feed(s, t, rng.uniform(-1, 1, 6), qd)
         if est.last is not None and answered:
             est.answered()
-        q, qd_, qdd = est.take(t, NAMES, np.zeros(6), qd)
+        t_, q, qd_, qdd = est.take(t, NAMES, np.zeros(6), qd)
+        assert t_ == t
         answered = isinstance(out, Sample)
         if answered:
             assert qdd == (out.qdd if out.estimated else None)

@@ -4,7 +4,8 @@ rejections for the same reasons.
 
 The real node records with a low-pass on q̈ (acceleration_cutoff_hz > 0) a run with two payload
 changes (and a refused one), states refused for many reasons (the model's velocity and position
-limits among them), an unstamped state and a clock reset (stamps 5 s back)."""
+limits among them), a part given up (stale_joint), states in two messages with positions only
+for one joint, an unstamped state and a clock reset (stamps 5 s back)."""
 import math
 
 import numpy as np
@@ -63,7 +64,18 @@ def test_recorded_inputs_through_the_session_give_the_recorded_outputs_bit_for_b
         for _ in range(15):
             send(NAMES, *good(rng), stamps.next(MS))
         q, qd = good(rng)
-        send(NAMES[:2], q[:2], qd[:2], stamps.next(MS), answer=False)                 # missing_joint
+        client.publish_js(NAMES[:2], np.array(q[:2]), np.array(qd[:2]), stamps.next(MS))   # a part...
+        stamps.next(10 * MS)                                  # ...given up by a state 10 ms on: stale_joint
+        send(NAMES, q, qd, stamps.next(MS))
+        # joints in two messages under one stamp, j3 positions only (its q̇ from positions): one
+        # answer per state, the first not answered (no earlier position of j3)
+        for k in range(6):
+            t = stamps.next(MS)
+            client.publish_js(NAMES[:2], np.array(q[:2]), np.array(qd[:2]), t)
+            if k == 0:
+                client.publish_js(NAMES[2:], np.array([q[2]]), np.zeros(0), t)
+            else:
+                send(NAMES[2:], [q[2] + 0.0004 * k], [], t)
         send(NAMES, q, [qd[0], math.nan, qd[2]], stamps.next(MS), answer=False)      # non_finite
         send(NAMES, q, [0.0, 1e308, 0.0], stamps.next(MS), answer=False)             # velocity_limit
         send(NAMES, [2.0, 0.0, 0.1], qd, stamps.next(MS), answer=False)              # position_limit
@@ -102,7 +114,8 @@ def test_recorded_inputs_through_the_session_give_the_recorded_outputs_bit_for_b
     node = {k.split(".", 1)[1]: int(v) for k, v in r.diagnostics.items() if k.startswith("rejected.") and int(v)}
     offline = {k: v for k, v in r.session.stats.rejected.items() if v}
     assert offline == node
-    for reason in ("missing_joint", "non_finite", "velocity_limit", "position_limit", "stamp_repeated",
+    assert int(r.diagnostics["velocity_estimated"]) == r.session.stats.velocity_estimated == 5
+    for reason in ("stale_joint", "non_finite", "velocity_limit", "position_limit", "stamp_repeated",
                    "stamp_backwards", "payload_frame"):
         assert node.get(reason, 0) >= 1, reason
     assert int(r.diagnostics["clock_reset"]) == r.session.stats.clock_resets >= 2

@@ -437,6 +437,8 @@ class RunAnalysis:
         self.payload_model = meta.get("payload_model", "")
         jn = meta.get("joint_names", "")
         self.joint_names: list[str] | None = [s.strip() for s in jn.split(",") if s.strip()] or None
+        if self.joint_names is None and recompute is not None:      # the model's (joint_states may come in parts)
+            self.joint_names = list(recompute.base.joint_names)
         self.bin_width = bin_width
         self.recompute = recompute
         self.sink = sink
@@ -536,11 +538,13 @@ class RunAnalysis:
         if est.last is not None and self._last_output == est.last[0]:
             est.answered()
         try:
-            stamp = header_ns(msg) or log_time
-            q, qd, qdd = est.take(stamp, msg.name, msg.position, msg.velocity)
+            got = est.take(header_ns(msg) or log_time, msg.name, msg.position, msg.velocity)
         except Rejected:
             self.rejected_names += owned
             return
+        if got is None:                   # a part waiting for the others, or no q̇ yet: no answer
+            return
+        stamp, q, qd, qdd = got
         qdd = np.array(qdd) if qdd is not None else np.full(len(q), np.nan)
         self._remember("joint_states", stamp, (np.array(q), np.array(qd), qdd))
 

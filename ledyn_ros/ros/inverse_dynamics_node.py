@@ -134,7 +134,15 @@ class InverseDynamicsNode(ConfigInputs, Node):
             f"state from {c.state_source}, payload model {c.payload_model}, command = {' + '.join(c.command_terms)}")
 
     def _log(self, level: str, text: str):
-        getattr(self.get_logger(), level)(text)
+        # one call site per severity: rclpy fixes a call site's severity at its first call (a
+        # warning after an info from one line raises "Logger severity cannot be changed")
+        log = self.get_logger()
+        if level == "info":
+            log.info(text)
+        elif level == "error":
+            log.error(text)
+        else:
+            log.warning(text)
 
     # ---- states -------------------------------------------------------------------------------
     def _on_time_jump(self, jump):
