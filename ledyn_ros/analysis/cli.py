@@ -39,7 +39,7 @@ from ..bags.locations import bag_name, expand_bags, parse_storage_options
 from ..bags.reader import BagError
 from ..bags.sources import open_bag
 from ..dynamics import PAYLOAD_MODELS, LedynError
-from . import acceleration, fleet, paper
+from . import acceleration, figures, fleet, paper
 from .bag_tables import Recompute, RunAnalysis, format_binned, format_limits, paper_limits, paper_table, speed_limits
 from .formatting import rows_csv
 from .states import StatesAnalysis, format_effort
@@ -410,6 +410,11 @@ def main(argv=None) -> int:
     if out is not None and not args.force and out.exists() and (not out.is_dir() or any(out.iterdir())):
         print(f"ledyn_tables: --out {out}: exists and is not an empty folder; nothing written "
               "(--force writes into it, replacing files of the same name)", file=sys.stderr)
+        return 2
+    if out is not None and not args.no_figures and not figures.available():
+        print("ledyn_tables: --out writes PNG figures, which need matplotlib (the 'figures' extra): "
+              "pip install 'ledyn_ros[figures]', or add --no-figures for the tables and CSVs alone",
+              file=sys.stderr)
         return 2
     bag_errors: list[BagError] = []
     args.refs = expand_bags(args.bags, args.storage_options, errors=bag_errors)

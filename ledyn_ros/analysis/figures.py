@@ -6,6 +6,15 @@ from __future__ import annotations
 from pathlib import Path
 
 
+def available() -> bool:
+    """matplotlib importable (the ``figures`` extra); ``ledyn_tables --out`` checks it before any bag."""
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
 def save_figure(fig, path, dpi: int = 110) -> Path:
     """Lay out, write as PNG (the folder made if needed) and close a matplotlib figure."""
     path = Path(path)
