@@ -108,7 +108,7 @@ def test_out_of_order_repeated_and_bad_messages_are_counted_and_gaps_restart(tmp
         ("/joint_states", "sensor_msgs/msg/JointState",
          rb.joint_state(store, t[51] + 1, NAMES, np.full(6, np.nan), qd[51]), 0),
         ("/joint_states", "sensor_msgs/msg/JointState",
-         rb.joint_state(store, t[51] + 2, NAMES[:5], q[51][:5], qd[51][:5]), 0),
+         rb.joint_state(store, t[51] + 2, [], [], []), 0),      # no names (5 of 6 are a part now)
         ("/joint_states", "sensor_msgs/msg/JointState",
          rb.joint_state(store, t[51] + 3, NAMES, q[51][:4], qd[51]), 0),
         ("/gripper/joint_states", "sensor_msgs/msg/JointState",
@@ -216,3 +216,39 @@ def test_open_bag_names_what_is_not_a_bag(tmp_path):
     junk.write_bytes(b"SQLite format 3\x00" + b"\x00" * 100)
     with pytest.raises(BagError, match="not a readable sqlite3 bag"):
         open_bag(junk)
+
+
+def test_joint_states_in_parts_give_the_tables_of_whole_messages(tmp_path, trajectory):
+    """A robot whose arm driver and wrist controller publish apart (issue 28): joints 1-3 with
+    velocities and 4-6 positions only, two messages under one stamp, written with rosbags. The
+    node's assembler makes one positions-only state of each pair: the same tables, bit for bit, as
+    whole positions-only messages; a part with no partner is given up (stale_joint, counted)."""
+    t, q, qd, qdd, _ = trajectory
+    whole = rb.write_bag(tmp_path / "whole", "mcap", rb.joint_states_messages("mcap", NAMES, t, q))
+
+    def parts():
+        for i in range(len(t)):
+            if i == 1000:      # the wrist's message lost: the arm's part is given up by the next
+                yield ("/joint_states", "sensor_msgs/msg/JointState",
+                       rb.joint_state(rb.ROS2, t[i], NAMES[:3], q[i, :3], qd[i, :3]), int(t[i]))
+                continue
+            # the parts in either order, the extra gripper joint ignored
+            a = ("/joint_states", "sensor_msgs/msg/JointState",
+                 rb.joint_state(rb.ROS2, t[i], NAMES[:3], q[i, :3], qd[i, :3]), int(t[i]))
+            b = ("/joint_states", "sensor_msgs/msg/JointState",
+                 rb.joint_state(rb.ROS2, t[i], list(NAMES[3:]) + ["gripper"], list(q[i, 3:]) + [0.01]),
+                 int(t[i]) + 1000)
+            yield from ((b, a) if i % 2 else (a, b))
+    split = rb.write_bag(tmp_path / "parts", "mcap", parts())
+    skew = 0.0005                      # half the period: a lost part cannot be made up by the next
+    _, run_w, sw = analyse(whole, max_skew=skew)
+    _, run_p, sp = analyse(split, max_skew=skew)
+    assert sp.rejected == {"stale_joint": 1} and sw.rejected == {}
+    assert sp.velocity_estimated and sp.accepted == sw.accepted - 1
+    # without message 1000 in the whole bag too: the same states, the same tables
+    drop = rb.write_bag(tmp_path / "whole_drop", "mcap",
+                        (m for i, m in enumerate(rb.joint_states_messages("mcap", NAMES, t, q)) if i != 1000))
+    _, _, sd = analyse(drop, max_skew=skew)
+    assert sp.samples == sd.samples and sp.gaps == sd.gaps
+    assert sp.result().binned.rows() == sd.result().binned.rows()
+    assert sp.summary() == sd.summary() + "; left out: stale_joint 1"

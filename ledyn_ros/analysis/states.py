@@ -12,8 +12,11 @@ with fixed memory:
   count, mean, RMS, p95 and max of the difference, by speed bin and over the whole run — the
   model's error on this robot.
 
-Messages are checked by the node's own rules (``ledyn_ros.pipeline``): names that do not cover
-the model's joints, duplicated names, arrays of another length, NaN/inf, a stamp not after the
+Messages are taken by the node's own rules (``ledyn_ros.pipeline``): joints in several messages
+are assembled into one state as the node assembles them (``pipeline.assembly``: parts within
+``max_skew`` seconds, the node's ``joint_states_max_skew``; a state given up is ``stale_joint``);
+a message without velocities is positions only (q̇ estimated here, as for a stream without any;
+velocities that start or stop end a stretch). Duplicated names, arrays of another length, NaN/inf, a stamp not after the
 last one of its topic (out of order or repeated, no clock resets offline) — each is left out and
 counted by the node's reason. A gap longer than
 ``max_gap`` seconds ends a stretch: the estimate restarts after it.
@@ -35,6 +38,7 @@ from .bag_tables import BinnedErrors
 from .formatting import cell, heading, text_table
 from .mergeable import (HIST_BINS, ExactSums, changes, exact_parts, exact_ratio, hist_index, hist_quantile,
                         merge_sequences, pack_hist, sum_counts, unpack_hist)
+from ..pipeline.assembly import DEFAULT_MAX_SKEW_S, JointStateAssembler
 from ..pipeline.joints import JointMatcher, pick
 from ..pipeline.payload import NO_PAYLOAD, PayloadRules
 from ..pipeline.reasons import Reason, Rejected
@@ -171,9 +175,10 @@ class _Stream:
 
     FIELDS = ("t", "q", "qd", "effort", "payload", "owned")
 
-    def __init__(self):
+    def __init__(self, assembler):
         for name in self.FIELDS:
             setattr(self, name, [])
+        self.assembler = assembler            # the node's joint_states assembly (pipeline.assembly)
         self.order = StampOrder(0, 0)         # the node's order check, without clock resets
         self.velocity: bool | None = None     # decided by the first accepted message
 
@@ -271,8 +276,9 @@ class StatesAnalysis:
 
     def __init__(self, model, payload_model: str = "rigid_body", payload=None, method: str = "central",
                  window: int | None = None, max_gap: float = 0.5, bin_width: float = 0.25,
-                 order: tuple = (0, 0), rows=None):
+                 order: tuple = (0, 0), rows=None, max_skew: float = DEFAULT_MAX_SKEW_S):
         self.model = model
+        self.max_skew_s = float(max_skew)   # the node's joint_states_max_skew (parts of one state)
         self.rows = rows            # per-sample hook (the Parquet table): called once per block
         self.n = model.n
         self.names = list(model.joint_names)
@@ -323,33 +329,45 @@ class StatesAnalysis:
 
     def _take_state(self, topic: str, msg, owned: bool) -> str | None:
         """Takes one JointState into its stream; the rejection reason when it is left out."""
+        # the node's assembler (pipeline.assembly): a state from one message or from parts within
+        # joint_states_max_skew (stale_joint), an empty velocity meaning positions only
+        s = self._streams.get(topic)
+        if s is None:
+            s = self._streams[topic] = _Stream(JointStateAssembler(self.names, (), self.max_skew_s))
+        k = len(msg.name)
+        vel, eff = msg.velocity, msg.effort
         try:
-            idx = self._matcher.positions(msg.name)[1]
-            k = len(msg.name)
-            q = np.array(pick(msg.position, idx, k, "position", Reason.EMPTY_POSITION))
-            s = self._streams.get(topic)
-            if s is None:
-                s = self._streams[topic] = _Stream()
-            vel, eff = msg.velocity, msg.effort
-            if s.velocity is None:
-                s.velocity = len(vel) > 0
-                self.velocity_estimated |= not s.velocity
-            if len(vel) not in (0, k) or len(eff) not in (0, k):
-                raise Rejected(Reason.LENGTH_MISMATCH, "velocity or effort not as long as the names")
-            qd = np.array(pick(vel, idx, k, "velocity", Reason.EMPTY_VELOCITY)) if s.velocity else None
-            t = stamp_ns(msg.header.stamp)
+            if len(eff) not in (0, k):
+                raise Rejected(Reason.LENGTH_MISMATCH, "effort not as long as the names")
+            state = s.assembler.add(stamp_ns(msg.header.stamp), msg.name, msg.position, vel)
+            if state is None:                 # a part waiting for the others
+                return None
+            t = state.t_ns
             s.order.check(t, False)
         except Rejected as r:
             return r.reason.value
+        given = state.velocity_given
+        if s.velocity is not None and s.velocity != given:    # velocities start or stop: a new stretch
+            self._process(s, final=True)
+            s.velocity = None
+        if s.velocity is None:
+            s.velocity = given
+            self.velocity_estimated |= not given
         if s.last is not None and t - s.last > self.max_gap_ns:
             self.gaps += owned
             self._process(s, final=True)
         s.order.accept(t)
-        eff = np.asarray(eff, dtype=float)
+        effort = None
+        if len(eff) and k:                    # measured effort: of a message with every model joint
+            try:
+                idx = self._matcher.positions(msg.name)[1]
+                effort = np.asarray(eff, dtype=float)[list(idx)]
+            except Rejected:
+                pass
         s.t.append(t)
-        s.q.append(q)
-        s.qd.append(qd)
-        s.effort.append(eff[list(idx)] if len(eff) else None)
+        s.q.append(np.array(state.q))
+        s.qd.append(np.array(state.qd) if given else None)
+        s.effort.append(effort)
         s.payload.append(self.payload)
         s.owned.append(owned)
         if owned:
