@@ -5,9 +5,9 @@
 
 The issue's goals, on the node's default arm (PUMA 560) and a UR5 (example-robot-data), at 200 Hz
 of a smooth motion (q_i = 0.2 + 0.8·sin(w_i t + φ_i), w_i = 2π·0.5·(1 + 0.2 i) rad/s), each layout
-fed through what the node's Session does (assembler, q̇ from positions where not given, q̈ by the
-node's ``AccelerationEstimator``, total by ``OneState``) and compared with the exact split
-(``split_torques`` at the true q, q̇, q̈ of each answer's stamp):
+fed through the node's ``pipeline.session.Session`` (the assembler, q̇ from positions where not
+given, q̈ by the node's ``AccelerationEstimator``, the total by ``OneState``, the node's checks)
+and compared with the exact split (``split_torques`` at the true q, q̇, q̈ of each answer's stamp):
   layouts      one message with velocities (today), positions only, two parts under one stamp
                (one positions only), two parts 2 ms apart, three publishers (arm, wrist, a gripper
                the model lacks): answered after the first 5 states (%), answers per state, median
@@ -35,17 +35,16 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ledyn_ros.dynamics import OneState, load_model, split_torques
-from ledyn_ros.pipeline.assembly import FIRST, JointStateAssembler, VelocityEstimator, continuous_joints
-from ledyn_ros.pipeline.reasons import Rejected
-try:                                # the node's step before this one, where issue 26 moves it
-    from ledyn_ros.pipeline.acceleration import AccelerationEstimator
-    from ledyn_ros.pipeline.joints import JointMatcher, state_lists
+from ledyn_ros.dynamics import load_model, split_torques
+from ledyn_ros.pipeline.assembly import JointStateAssembler
+from ledyn_ros.pipeline.session import Config, Sample, Session
+from ledyn_ros.pipeline.acceleration import AccelerationEstimator
+from ledyn_ros.pipeline.joints import JointMatcher, state_lists
 
-    def joint_state_lists(msg, matcher):
-        return state_lists(msg.name, msg.position, msg.velocity, matcher)
-except ImportError:                 # until then: where it is on main
-    from ledyn_ros.ros.conversions import AccelerationEstimator, JointMatcher, joint_state_lists
+
+def joint_state_lists(msg, matcher):
+    """The node's one-message step before the assembler (pipeline.joints)."""
+    return state_lists(msg.name, msg.position, msg.velocity, matcher)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from peers import robot_text  # noqa: E402
@@ -106,29 +105,20 @@ def layout_messages(model, layout, quantum=0.0):
 
 
 def session(model, msgs, cutoff_hz=0.0, refused=None):
-    """The node's steps on plain values: [(t_ns, total)] of the answered states; ``refused``
-    (a dict) counts the refusals by reason."""
-    asm = JointStateAssembler(model.joint_names)
-    vel = VelocityEstimator(model.n, cutoff_hz, 0.5, continuous_joints(model))
-    acc = AccelerationEstimator(model.n, cutoff_hz, 0.5)
-    arm = OneState(model)
+    """The node's own ``pipeline.Session`` (the assembler wired in, the node's default limits and
+    checks) on plain values: [(t_ns, total)] of the answered states; ``refused`` (a dict) counts
+    the refusals by reason (the session's counters)."""
+    s = Session(Config(acceleration_cutoff_hz=cutoff_hz))
+    s.set_model(model)
     out = []
-    refused = {} if refused is None else refused
     for t, m in msgs:
-        try:
-            s = asm.add(t, m.name, m.position, m.velocity)
-        except Rejected as r:
-            refused[r.reason.value] = refused.get(r.reason.value, 0) + 1
-            continue
-        if s is None:
-            continue
-        qd, how, vp = vel.estimate(s.t_ns, s.q, s.qd)
-        vel.commit(vp)
-        if how == FIRST:
-            continue
-        qdd, _, ap = acc.estimate(s.t_ns, qd)
-        acc.commit(ap)
-        out.append((s.t_ns, arm.total(s.q, qd, qdd)))
+        s.drives("joint_states")
+        o = s.joint_state(t, m.name, m.position, m.velocity, t)
+        if o.__class__ is Sample:
+            s.commit(o)
+            out.append((o.t_ns, o.total))
+    if refused is not None:
+        refused.update({k: v for k, v in s.stats.rejected.items() if v})
     return out
 
 

@@ -16,14 +16,13 @@ from ledyn_ros.pipeline.assembly import (DEFAULT_MAX_SKEW_S, ESTIMATED, FIRST, G
                                          NodeState, Refusal, VelocityEstimator, continuous_joints,
                                          offline_states)
 from ledyn_ros.pipeline.reasons import Reason, Rejected
-try:                                # the node's step before this one, where issue 26 moves it
-    from ledyn_ros.pipeline.acceleration import AccelerationEstimator
-    from ledyn_ros.pipeline.joints import JointMatcher, state_lists
+from ledyn_ros.pipeline.acceleration import AccelerationEstimator
+from ledyn_ros.pipeline.joints import JointMatcher, state_lists
 
-    def joint_state_lists(msg, matcher):
-        return state_lists(msg.name, msg.position, msg.velocity, matcher)
-except ImportError:                 # until then: where it is on main
-    from ledyn_ros.ros.conversions import AccelerationEstimator, JointMatcher, joint_state_lists
+
+def joint_state_lists(msg, matcher):
+    """The node's one-message step before the assembler (pipeline.joints)."""
+    return state_lists(msg.name, msg.position, msg.velocity, matcher)
 
 from urdf_reference import description, pin_parts, rel_err
 
