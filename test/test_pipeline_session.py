@@ -338,3 +338,21 @@ HELD_TREE = """<robot name="torso_arm">
   <joint name="h" type="revolute"><parent link="torso_l"/><child link="head"/><origin xyz="0 0 0.5"/>
     <axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="10" velocity="2"/></joint>
 </robot>"""
+
+
+def test_a_wrong_joint_name_is_said_until_every_joint_was_named_and_wrapped_angles_unwrap():
+    s = session()
+    names = list(NAMES)
+    names[2] = "elbow"                                                     # a misspelt joint
+    out = feed(s, T0, [0.0] * 6, [0.0] * 6, names=names)
+    assert out.reason is Reason.UNKNOWN_JOINT and "elbow" in out.detail
+    # PUMA 560's joints have no limits: continuous, a position published wrapped to (-π, π]
+    # crosses ±π without a jump in the estimated q̇
+    w = 2.0                                                                 # rad/s on joint 6
+    outs = []
+    for k in range(12):
+        a = math.pi - 0.02 + w * k * 5e-3
+        q = [0.1, 0.2, 0.3, 0.4, 0.5, math.atan2(math.sin(a), math.cos(a))]
+        outs.append(feed(s, T0 + MS + k * 5 * MS, q, []))
+    assert outs[0] is None
+    assert all(isinstance(o, Sample) and o.qd[5] == pytest.approx(w, rel=1e-6) for o in outs[1:])
