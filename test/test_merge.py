@@ -413,7 +413,7 @@ def test_context_alone_counts_nothing(node_bag):
 
 def robot_messages(storage, rng, n=2500):
     """A JointState bag as a robot records it: efforts, a payload change, a gap, a repeated stamp,
-    a message without some joint (rejected), in ``storage``."""
+    a message without joint names (rejected), in ``storage``."""
     t, q, qd, _ = rb.sinusoid(6, n)
     t = t.copy()
     t[n // 2:] += 2_000_000_000                    # a gap longer than --max-gap
@@ -422,7 +422,7 @@ def robot_messages(storage, rng, n=2500):
     effort = s.total + rng.standard_normal(s.total.shape) * 0.3
     msgs = list(rb.joint_states_messages(storage, PUMA.joint_names, t, q, qd, effort))
     store = rb.ROS1 if storage == "ros1" else rb.ROS2
-    bad = rb.joint_state(store, int(t[900]) + 1, PUMA.joint_names[:5], q[900, :5], qd[900, :5])
+    bad = rb.joint_state(store, int(t[900]) + 1, [], [], [])     # no names (some joints only: a part now)
     msgs.insert(901, ("/joint_states", "sensor_msgs/msg/JointState", bad, int(t[900]) + 2))
     frame = PUMA.links[-1].name
     for i, kg in ((300, 1.0), (1800, 2.0), (2200, 2.0)):
