@@ -42,7 +42,9 @@ def test_params_file_reference_input(ros, tmp_path, rng):
     proc = NodeProcess("--params-file", str(params), ns=ns)
     client = Client(ns)
     try:
-        client.wait_connected(proc)
+        client.wait_connected(proc, inputs=("ref", "payload"))
+        # joint_states not used (state_source reference, no record): not even subscribed
+        assert client.pub_js.get_subscription_count() == 0
         z = np.zeros(6)
         stamps = Stamps(stamp_origin())
         client.warm_up(lambda t: client.publish_ref(RENAMED, z, z, z, t), stamps)
