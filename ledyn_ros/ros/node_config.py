@@ -21,7 +21,8 @@ from .params import FROM_DESCRIPTION, INVERSE_DYNAMICS, command_terms
 PARAMS = INVERSE_DYNAMICS
 # the parameters the session takes as they are (state_source and command_terms are resolved here)
 SESSION_PARAMS = ("payload_model", "acceleration_cutoff_hz", "acceleration_max_dt", "stamp_future_limit",
-                  "clock_reset_step", "clock_reset_after", "velocity_limit_factor", "position_limit_margin")
+                  "clock_reset_step", "clock_reset_after", "velocity_limit_factor", "position_limit_margin",
+                  "joint_states_max_skew")
 MODEL_ERRORS = (LedynError, ImportError, OSError, ConfigError)
 
 
@@ -73,6 +74,7 @@ class ConfigInputs:
                     self._terms_given = tuple(p.value)
                 source = p.value if p.name == "state_source" else s.config.state_source
                 s.configure(state_source=source, command_terms=command_terms(source, self._terms_given))
+                self.joint_states_subscription()
                 self._warn_inertial_feedback()
             elif p.name == "warn_period":
                 self._warn_period = float(p.value)
