@@ -88,7 +88,8 @@ def parse_args(argv):
     p.add_argument("--out", default=None, help="write the node's answers to this CSV")
     p.add_argument("--wait-joint-states", action="store_true",
                    help="start only once the node's diagnostics show it receives joint_states "
-                        "(an arm, real or simulated, runs alongside and belongs in the bag)")
+                        "(an arm, real or simulated, runs alongside and belongs in the bag: the node "
+                        "takes joint_states only with record:=true or state_source:=joint_states)")
     p.add_argument("--payload-model", choices=("paper", "rigid_body"), default="paper",
                    help="the payload model the node must run with (checked in its diagnostics)")
     a = p.parse_args(argv)
@@ -192,7 +193,8 @@ class PaperSweep:
                 except ValueError:
                     return False
             self._spin_until(hearing, self.timeout_s, f"{self.node_name} to receive joint_states "
-                                                      f"(--wait-joint-states)")
+                                                      f"(--wait-joint-states; the node subscribes to them only "
+                                                      f"with record:=true or state_source:=joint_states)")
 
     def set_payload(self, load: float, published: int):
         from ..ros.conversions import payload_msg
