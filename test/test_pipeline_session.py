@@ -204,3 +204,54 @@ def test_the_node_estimate_without_a_model_is_the_sessions(rng):
         if answered:
             assert qdd == (out.qdd if out.estimated else None)
     assert s.stats.clock_resets == 1 and s.stats.rejected["non_finite"] == 1
+
+
+def puma_with_friction(fv=(0.5, 0.4, 0.3, 0.05, 0.04, 0.03), fc=(1.25, 1.0, 0.75, 0.2, 0.15, 0.1)):
+    """PUMA's URDF with a ``<dynamics damping friction>`` in each joint."""
+    import re
+    from ledyn_ros.dynamics.urdf_export import to_urdf
+    k = iter(range(6))
+
+    def add(match):
+        i = next(k)
+        return match.group(1) + f'<dynamics damping="{fv[i]!r}" friction="{fc[i]!r}"/></joint>'
+    text, count = re.subn(r'(<joint name="[^"]*" type="revolute">.*?)</joint>', add, to_urdf(PUMA), flags=re.S)
+    assert count == 6
+    m = load_model(text)
+    assert m.has_friction and [m.joints[i].friction for i in m.coordinates] == list(fc)
+    return m
+
+
+def test_the_friction_part_is_the_cores_and_joins_the_command_when_named(rng):
+    model = puma_with_friction()
+    s = Session(Config(command_terms=("coriolis", "gravity", "friction")))
+    assert s.set_model(model) is None
+    bare = session(command_terms=("coriolis", "gravity"))           # the same arm without friction
+    for k in range(12):
+        q, qd = rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6)
+        if k == 3:
+            qd[[1, 4]] = 0.0                                          # at rest: no Coulomb term
+        if k == 4:
+            qd[2] = -0.0
+        out, plain = feed(s, T0 + k * MS, q, qd), feed(bare, T0 + k * MS, q, qd)
+        fr = model.friction_torque(qd)
+        assert out.output("friction") == fr.tolist()                   # bit for bit, the core's
+        assert np.array_equal(np.signbit(out.output("friction")), np.signbit(fr))
+        if k == 3:
+            assert out.output("friction")[1] == 0.0
+        # F of eq. (2) and its split stay friction-free: the same floats as the model without it
+        assert out.total == plain.total and out.parts == plain.parts
+        assert out.output("coriolis_error") == plain.output("coriolis_error")
+        assert out.output("effort_command") == [c + g + f for c, g, f in
+                                                zip(out.parts.coriolis, out.parts.gravity, fr.tolist())]
+        assert plain.output("friction") == [0.0] * 6                   # no <dynamics>: zeros
+        assert plain.output("effort_command") == [c + g for c, g in zip(plain.parts.coriolis, plain.parts.gravity)]
+
+
+def test_friction_is_computed_on_demand_and_once(rng):
+    s = Session(Config())
+    s.set_model(puma_with_friction())
+    out = feed(s, T0, rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6))
+    assert out._friction is None                                       # nobody asked yet
+    first = out.output("friction")
+    assert out.outputs()["friction"] is first and out.friction() is first

@@ -3,7 +3,9 @@
 A bag of the node holds its inputs (``joint_states``, ``reference``, ``payload``) and its outputs
 (``~/inertial``, ``~/coriolis``, ``~/gravity``, ``~/total``, ``~/coriolis_error``, each a
 ``sensor_msgs/JointState`` whose effort field carries the values and whose stamp is the stamp of
-the state they were computed from, and ``~/effort_command``). A topic is recognised by its last
+the state they were computed from, and ``~/effort_command``; ``~/friction``, the joints' friction
+f_v·q̇ + f_c·sign(q̇) from the model's ``<dynamics>``, a JointState too, in bags since issue 24,
+recognised as an output and never analysed as a state). A topic is recognised by its last
 name part, so a node under another name or namespace is still read.
 """
 from __future__ import annotations
@@ -18,7 +20,8 @@ PARTS = ("inertial", "coriolis", "gravity")      # the split; also what a sample
 TOTAL = "total"
 CORIOLIS_ERROR = "coriolis_error"
 EFFORT_COMMAND = "effort_command"
-OUTPUT_KINDS = PARTS + (TOTAL, CORIOLIS_ERROR)   # the JointState outputs
+FRICTION = "friction"                            # no part of the split (F of eq. 2): beside it
+OUTPUT_KINDS = PARTS + (TOTAL, CORIOLIS_ERROR, FRICTION)   # the JointState outputs
 NEEDED = PARTS
 
 NODE_NAMESPACE = "/inverse_dynamics"             # the node's default name: its outputs' prefix

@@ -36,8 +36,29 @@ from .timeline import StampOrder, check_future, check_range
 STATE_SOURCES = ("joint_states", "reference")
 INPUTS = ("joint_states", "reference", "payload", "robot_description")
 # the outputs of a sample by name, ~/total first (it goes out first)
-OUTPUTS = ("total", "inertial", "coriolis", "gravity", "effort_command", "coriolis_error")
+OUTPUTS = ("total", "inertial", "coriolis", "gravity", "effort_command", "coriolis_error", "friction")
 PART_OUTPUTS = ("inertial", "coriolis", "gravity")
+FRICTION = "friction"                  # a command term and an output; no part of eq. (2)'s F
+
+
+def friction_terms(model):
+    """The model's friction as the per-sample call takes it, computed once per model
+    (``RobotModel.derived``): (f_v, f_c) tuples of its coordinates, or None for a model without
+    friction."""
+    def make():
+        if not model.has_friction:
+            return None
+        joints = [model.joints[i] for i in model.coordinates]
+        return tuple(float(j.damping) for j in joints), tuple(float(j.friction) for j in joints)
+    return model.derived("session.friction_terms", make)
+
+
+def friction_list(terms, qd) -> list:
+    """f_v·q̇ + f_c·sign(q̇) per joint (``terms`` of :func:`friction_terms`), the same floats as
+    ``RobotModel.friction_torque`` (the same operations in the same order); zeros for None."""
+    if terms is None:
+        return [0.0] * len(qd)
+    return [v * w + c * ((w > 0.0) - (w < 0.0)) for v, c, w in zip(terms[0], terms[1], qd)]
 
 
 @dataclass(frozen=True)
@@ -108,10 +129,11 @@ class Stats:
 
 class Sample:
     """One answered state: ``t_ns``, ``q``, ``qd``, ``qdd`` (float lists, model order), ``total``
-    (F of eq. 2, computed); the split, the effort command and the report's error are computed on
-    the first ask (:meth:`split`, :meth:`output`). ``memo`` is the caller's (rendered bytes)."""
+    (F of eq. 2, computed); the split, the effort command, the report's error and the joints'
+    friction (:meth:`friction`, no part of F) are computed on the first ask (:meth:`split`,
+    :meth:`output`). ``memo`` is the caller's (rendered bytes)."""
     __slots__ = ("session", "arm", "source", "t_ns", "q", "qd", "qdd", "total", "estimated", "reset",
-                 "pending", "parts", "memo", "_out")
+                 "pending", "parts", "memo", "_out", "_friction")
 
     def __init__(self, session, arm, source, t_ns, q, qd, qdd, total, estimated, reset, pending):
         self.session, self.arm, self.source = session, arm, source
@@ -120,6 +142,7 @@ class Sample:
         self.parts = None
         self.memo = {}
         self._out = None
+        self._friction = None
 
     def split(self):
         """The parts (``dynamics.one_state.Parts``), or a Rejected (non_finite, counted) when they
@@ -137,17 +160,31 @@ class Sample:
         if out is None:
             p = self.parts
             terms = self.session.config.command_terms
-            cmd = getattr(p, terms[0])
+            cmd = self._term(terms[0])
             for term in terms[1:]:
-                cmd = [a + b for a, b in zip(cmd, getattr(p, term))]
+                cmd = [a + b for a, b in zip(cmd, self._term(term))]
             out = self._out = {"total": self.total, "inertial": p.inertial, "coriolis": p.coriolis,
                                "gravity": p.gravity, "effort_command": cmd,
-                               "coriolis_error": coriolis_error_list(p.coriolis, self.total)}
+                               "coriolis_error": coriolis_error_list(p.coriolis, self.total),
+                               FRICTION: self.friction()}
         return out
+
+    def _term(self, term: str):
+        return self.friction() if term == FRICTION else getattr(self.parts, term)
+
+    def friction(self) -> list:
+        """The joints' friction f_v·q̇ + f_c·sign(q̇) (the model's ``<dynamics damping friction>``;
+        zeros without), beside eq. (2)'s F: ~/total and the split never hold it. Computed once."""
+        f = self._friction
+        if f is None:
+            f = self._friction = friction_list(friction_terms(self.arm.bare), self.qd)
+        return f
 
     def output(self, name: str):
         """The floats of one output by name (:data:`OUTPUTS`); the split first (:meth:`split`)."""
-        return self.total if name == "total" else self.outputs()[name]
+        if name == "total":
+            return self.total
+        return self.friction() if name == FRICTION else self.outputs()[name]
 
 
 class Session:
