@@ -206,7 +206,17 @@ def test_the_node_estimate_without_a_model_is_the_sessions(rng):
     assert s.stats.clock_resets == 1 and s.stats.rejected["non_finite"] == 1
 
 
-def puma_with_friction(fv=(0.5, 0.4, 0.3, 0.05, 0.04, 0.03), fc=(1.25, 1.0, 0.75, 0.2, 0.15, 0.1)):
+FV, FC = (0.5, 0.4, 0.3, 0.05, 0.04, 0.03), (1.25, 1.0, 0.75, 0.2, 0.15, 0.1)
+
+
+def puma_with_friction(fv=FV, fc=FC):
+    """PUMA's URDF with a ``<dynamics damping friction>`` in each joint, loaded."""
+    m = load_model(puma_friction_urdf(fv, fc))
+    assert m.has_friction and [m.joints[i].friction for i in m.coordinates] == list(fc)
+    return m
+
+
+def puma_friction_urdf(fv=FV, fc=FC) -> str:
     """PUMA's URDF with a ``<dynamics damping friction>`` in each joint."""
     import re
     from ledyn_ros.dynamics.urdf_export import to_urdf
@@ -217,9 +227,7 @@ def puma_with_friction(fv=(0.5, 0.4, 0.3, 0.05, 0.04, 0.03), fc=(1.25, 1.0, 0.75
         return match.group(1) + f'<dynamics damping="{fv[i]!r}" friction="{fc[i]!r}"/></joint>'
     text, count = re.subn(r'(<joint name="[^"]*" type="revolute">.*?)</joint>', add, to_urdf(PUMA), flags=re.S)
     assert count == 6
-    m = load_model(text)
-    assert m.has_friction and [m.joints[i].friction for i in m.coordinates] == list(fc)
-    return m
+    return text
 
 
 def test_the_friction_part_is_the_cores_and_joins_the_command_when_named(rng):

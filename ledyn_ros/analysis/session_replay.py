@@ -60,10 +60,13 @@ class Replay:
         return len(self.outputs["total"])
 
     def mismatches(self) -> dict:
-        """Per output, the count of samples that differ (values or order) or are missing."""
+        """Per output, the count of samples that differ (values or order) or are missing; a bag
+        recorded before the node had ``~/friction`` (none of it in the bag) is not held to it."""
         out = {}
         for k in OUTPUTS:
             a, b = self.outputs[k], self.recorded[k]
+            if k == topics.FRICTION and not b:
+                continue
             bad = sum(1 for x, y in zip(a, b) if x != y) + abs(len(a) - len(b))
             if bad:
                 out[k] = bad

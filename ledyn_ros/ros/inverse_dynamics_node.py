@@ -5,7 +5,8 @@
 Wiring only: parameters become the configuration of a ``pipeline.Session`` (the node's rules,
 ROS-free); a message is decoded into plain values (``cdr``, ``conversions``), sent through the
 session, and what comes out is published (``node_outputs``) — F = D(q)q̈ + C(q, q̇) + G(q)
-(report eq. 2), each part, the effort command and the report's Coriolis error. doc/node.md
+(report eq. 2), each part, the effort command, the report's Coriolis error and the joints'
+friction (the model's ``<dynamics>``, beside F, never in ~/total). doc/node.md
 documents parameters, topics, QoS and diagnostics.
 """
 from __future__ import annotations
@@ -95,6 +96,7 @@ class InverseDynamicsNode(ConfigInputs, Node):
         pubs = {p: self.create_publisher(JointState, f"~/{p}", qos.OUTPUT) for p in (topics.TOTAL,) + topics.PARTS}
         pubs[topics.EFFORT_COMMAND] = self.create_publisher(Float64MultiArray, f"~/{topics.EFFORT_COMMAND}", qos.OUTPUT)
         pubs[topics.CORIOLIS_ERROR] = self.create_publisher(JointState, f"~/{topics.CORIOLIS_ERROR}", qos.OUTPUT)
+        pubs[topics.FRICTION] = self.create_publisher(JointState, f"~/{topics.FRICTION}", qos.OUTPUT)
         self._outputs = Outputs(pubs)
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS)
         # inputs as bytes: joint_states read in place (cdr.JointStateReader, several times cheaper than
@@ -195,7 +197,7 @@ class InverseDynamicsNode(ConfigInputs, Node):
             self._rejected(out, "reference")
 
     def _answer(self, sample: Sample, t0: float):
-        """Publish ``sample``: ~/total first; the split only for a reader of the other five outputs or
+        """Publish ``sample``: ~/total first; the split only for a reader of the other six outputs or
         a sink (bag, viewer); then the sinks. A split that overflows is rejected: nothing moves."""
         sinks, outputs = self._sinks, self._outputs
         outputs.publish_total(sample, self._bag is not None)

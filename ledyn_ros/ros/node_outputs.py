@@ -1,7 +1,7 @@
 """The node's outputs by name, and its ROS-side sinks (``pipeline.sinks.Sink``): the bag it records
 and the Rerun viewer it streams to. A sample's outputs are rendered as CDR bytes once (kept in
-``sample.memo``) and each goes only to its readers: with none of the five after ~/total read, no
-bag and no viewer, the split is not even computed."""
+``sample.memo``) and each goes only to its readers: with none of the six after ~/total read, no
+bag and no viewer, the split is not even computed (nor the friction part)."""
 from __future__ import annotations
 
 import time
@@ -13,11 +13,12 @@ from ledyn_ros.bags.stamps import sec_nanosec
 
 from .cdr import CommandWriter, EffortStateWriter
 
-OTHERS = topics.PARTS + (topics.EFFORT_COMMAND, topics.CORIOLIS_ERROR)   # after ~/total, in the order they go out
+# after ~/total, in the order they go out
+OTHERS = topics.PARTS + (topics.EFFORT_COMMAND, topics.CORIOLIS_ERROR, topics.FRICTION)
 
 
 class Outputs:
-    """The node's six per-sample publishers by output name (``publishers``: name -> publisher,
+    """The node's seven per-sample publishers by output name (``publishers``: name -> publisher,
     ~/total first), publishing the CDR bytes of a ``session.Sample``."""
 
     def __init__(self, publishers: dict):
@@ -58,12 +59,12 @@ class Outputs:
                 pub.publish(data)
 
     def readers(self) -> list:
-        """The readers now of the five other outputs (as ``others``): asked per sample, so a reader
+        """The readers now of the six other outputs (as ``others``): asked per sample, so a reader
         that arrives later gets the next sample."""
         return [pub.get_subscription_count() for _, pub in self.others]
 
     def publish_others(self, sample, readers) -> None:
-        """The five others to their readers; the stamp and the writers looked up once."""
+        """The six others to their readers; the stamp and the writers looked up once."""
         memo, out = sample.memo, sample.outputs()
         _, state, command = self._writers_for(sample.arm.names)
         sec, nanosec = sec_nanosec(sample.t_ns)

@@ -339,9 +339,10 @@ INVERSE_DYNAMICS = Spec("inverse_dynamics", (
     Param("command_terms", STRINGS, "Parts summed into ~/effort_command (JointGroupEffortController), "
           "each at most once; empty: by state_source, all three from the reference, coriolis and gravity "
           "from joint_states (the inertial part from q̈ differenced from the arm's own velocities would "
-          "feed the arm's acceleration back into it).", choices=PARTS,
+          "feed the arm's acceleration back into it). friction: the joints' friction of ~/friction "
+          "(the model's <dynamics>), never in the defaults.", choices=PARTS + (topics.FRICTION,),
           check=_distinct("command_terms"),
-          brief="parts summed into `~/effort_command`; empty: by `state_source` (doc/sim.md)"),
+          brief="parts summed into `~/effort_command` (and `friction`); empty: by `state_source` (doc/sim.md)"),
     Param("diagnostics_period", 1.0, "Period of the /diagnostics status, s.", range=(0.05, 60.0),
           read_only=True, brief="diagnostics rate, s"),
     WARN_PERIOD,
