@@ -44,7 +44,8 @@ def test_checks_refuse_what_they_should():
     check = INVERSE_DYNAMICS.check
     assert check("command_terms", ["gravity", "gravity"]) and check("command_terms", [""])
     assert check("command_terms", []) is None              # empty: the default for the state source
-    assert check("command_terms", ["gravity", "friction"]) and check("command_terms", ["gravity"]) is None
+    assert check("command_terms", ["gravity", "damping"]) and check("command_terms", ["gravity"]) is None
+    assert check("command_terms", ["gravity", "friction"]) is None      # issue 24: ~/friction a term
     assert check("joint_names", ["a", "a"]) and check("joint_names", ["a", ""]) and check("joint_names", []) is None
     assert check("rerun", "somewhere") and check("rerun", "save:x.rrd") is None and check("rerun", "") is None
     assert check("state_source", "reference") is None and "one of" in check("state_source", "sideways")
