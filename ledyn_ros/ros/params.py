@@ -450,6 +450,11 @@ TRAJECTORY_PUBLISHER = Spec("trajectory_publisher", (
     Param("frequency", NUMBERS, "Frequency at speed_scale 1, Hz." + _TRAJ_VECTOR + "; unset: 0.20, 0.26, ... "
           "0.50.", read_only=True),
     Param("phase", NUMBERS, "Phase, rad." + _TRAJ_VECTOR + "; unset: 0.", read_only=True),
+    Param("excitation_file", "", "A Fourier excitation trajectory (YAML of python -m "
+          "ledyn_ros.identify.excitation) to publish instead of the sinusoids, its joints matched by name "
+          "to the model's; the sinusoid parameters and speed_scale do not apply then. Refused at start-up "
+          "when it does not load, its joints are not the model's or it leaves the joint limits; empty: the "
+          "sinusoids.", read_only=True),
 ))
 
 # ---- recorder -----------------------------------------------------------------------------------

@@ -7,6 +7,9 @@ velocities and accelerations of per-joint sinusoids about a home posture (``ledy
 within the joint limits, prismatic joints in metres), stamped with the time it describes
 (time_from_start 0). ``speed_scale`` can be changed while running (``ros2 param set``): the phase stays
 continuous, so a run can sweep from slow to fast. ``duration`` > 0 ends the run after that long.
+With ``excitation_file`` (issue 24, item 6) it publishes that Fourier excitation instead
+(``sim.trajectory.ExcitationTrajectory``: ``FourierTrajectory.at`` of the file's coefficients, in
+model order), for identification (doc/identify.md).
 
 The clock drives it (issue 27): with ``use_sim_time`` a point goes out on the first ``/clock`` tick at
 or after each 1/``rate`` of sim time (a jump callback of the node's clock: no loop of its own, no
@@ -29,7 +32,7 @@ from rclpy.node import Node
 from trajectory_msgs.msg import JointTrajectory
 
 from ledyn_ros.dynamics import LedynError, load_model
-from ledyn_ros.sim.trajectory import SinusoidTrajectory
+from ledyn_ros.sim.trajectory import ExcitationError, ExcitationTrajectory, SinusoidTrajectory
 
 from . import qos
 from .cdr import ReferenceWriter
@@ -50,9 +53,15 @@ class TrajectoryPublisher(Node):
         except LedynError as exc:
             raise StartupError(f"parameter 'model': {exc}") from None
         vec = {name: p[name][0] if len(p[name]) == 1 else p[name] for name in VECTOR_PARAMS if p[name]}
+        self.excitation = p["excitation_file"]
         try:
-            self.traj = SinusoidTrajectory(self.robot, speed_scale=p["speed_scale"], ramp_time=p["ramp_time"],
-                                           **vec)
+            if self.excitation:
+                self.traj = ExcitationTrajectory.from_file(self.robot, self.excitation)
+            else:
+                self.traj = SinusoidTrajectory(self.robot, speed_scale=p["speed_scale"],
+                                               ramp_time=p["ramp_time"], **vec)
+        except ExcitationError as exc:
+            raise StartupError(f"parameter 'excitation_file': {exc}") from None
         except ValueError as exc:
             raise StartupError(f"parameter: {exc}") from None
         self.rate = float(p["rate"])
@@ -68,6 +77,12 @@ class TrajectoryPublisher(Node):
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
         self._jump = self._timer = None
         self.add_on_set_parameters_callback(self._on_set)
+        if self.excitation:
+            self.get_logger().info(
+                f"{self.robot.name}: excitation {self.excitation}: period {self.traj.period} s, "
+                f"{self.traj.fourier.harmonics} harmonics, peak velocity "
+                f"{np.round(self.traj.peak_velocity(), 3).tolist()}, {self.rate} Hz")
+            return
         self.get_logger().info(
             f"{self.robot.name}: home {np.round(self.traj.home, 4).tolist()}, amplitude "
             f"{np.round(self.traj.amplitude, 4).tolist()}, speed scale {self.traj.speed_scale}, peak "
@@ -78,6 +93,9 @@ class TrajectoryPublisher(Node):
         if refused is not None:
             return refused
         for p in params:
+            if p.name == "speed_scale" and self.excitation:
+                return SetParametersResult(successful=False, reason="speed_scale does not apply to an "
+                                           "excitation_file trajectory (its limits were optimised at its own speed)")
             if p.name == "speed_scale":
                 v = p.value
                 self.traj.set_speed_scale(float(v), self.elapsed())

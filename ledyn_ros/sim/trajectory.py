@@ -117,3 +117,78 @@ class SinusoidTrajectory:
     def peak_velocity(self) -> np.ndarray:
         """Per joint, the largest |q̇| once the ramp is over."""
         return self.amplitude * 2 * np.pi * self.frequency * self.speed_scale
+
+
+class ExcitationError(ValueError):
+    """An excitation file that cannot be used (the message names the file and what is wrong)."""
+
+
+class ExcitationTrajectory:
+    """The Fourier excitation of a file ``python -m ledyn_ros.identify.excitation`` wrote (issue 24,
+    item 6): its ``joint_names`` and ``FourierTrajectory`` coefficients, in ``robot``'s joint order
+    (the file's joints matched by name; every one of the model's joints must be there, and no
+    other). ``sample(t)`` is ``FourierTrajectory.at([t])`` in model order: the points the
+    optimisation chose, without a ramp, periodic in ``period``."""
+
+    def __init__(self, robot, data: dict, source: str = "excitation file"):
+        from ledyn_ros.identify.excitation import FourierTrajectory
+        if not isinstance(data, dict):
+            raise ExcitationError(f"{source}: expected a mapping with joint_names, period, q0, a, b; "
+                                  f"got {type(data).__name__}")
+        missing = [k for k in ("joint_names", "period", "q0", "a", "b") if k not in data]
+        if missing:
+            raise ExcitationError(f"{source}: missing {', '.join(missing)} (not written by "
+                                  f"python -m ledyn_ros.identify.excitation?)")
+        names = data["joint_names"]
+        if not isinstance(names, list) or not all(isinstance(s, str) for s in names):
+            raise ExcitationError(f"{source}: joint_names must be a list of names, got {names!r}")
+        model_names = list(robot.joint_names)
+        if sorted(names) != sorted(model_names) or len(set(names)) != len(names):
+            raise ExcitationError(
+                f"{source}: its joints {names} do not match the model {robot.name}'s {model_names} "
+                f"(missing: {sorted(set(model_names) - set(names))}, not in the model: "
+                f"{sorted(set(names) - set(model_names))})")
+        try:
+            traj = FourierTrajectory.from_dict(data)
+        except (TypeError, ValueError) as exc:
+            raise ExcitationError(f"{source}: coefficients: {exc}") from None
+        n = len(names)
+        if traj.q0.shape != (n,) or traj.a.ndim != 2 or traj.a.shape[0] != n or traj.b.shape != traj.a.shape \
+                or traj.a.shape[1] < 1:
+            raise ExcitationError(f"{source}: q0 must have {n} numbers and a, b {n} rows of as many "
+                                  f"harmonics, got shapes {traj.q0.shape}, {traj.a.shape}, {traj.b.shape}")
+        if not (np.isfinite(traj.period) and traj.period > 0):
+            raise ExcitationError(f"{source}: period must be a positive number of seconds, got {traj.period!r}")
+        if not all(np.all(np.isfinite(x)) for x in (traj.q0, traj.a, traj.b)):
+            raise ExcitationError(f"{source}: q0, a and b must be finite")
+        order = [names.index(nm) for nm in model_names]
+        self.fourier = FourierTrajectory(traj.period, traj.q0[order], traj.a[order], traj.b[order])
+        self.n, self.period, self.source = n, traj.period, source
+        q, qd, _ = self.fourier.at(np.linspace(0.0, traj.period, 400, endpoint=False))
+        lower = np.array([j.lower for j in robot.joints], dtype=float)
+        upper = np.array([j.upper for j in robot.joints], dtype=float)
+        out = np.flatnonzero(np.any(q < lower, axis=0) | np.any(q > upper, axis=0))
+        if out.size:
+            raise ExcitationError(f"{source}: the trajectory leaves the joint limits of "
+                                  f"{', '.join(model_names[i] for i in out)}")
+        self._peak = np.max(np.abs(qd), axis=0)
+
+    @classmethod
+    def from_file(cls, robot, path: str) -> "ExcitationTrajectory":
+        """Read ``path`` (YAML); raises ExcitationError naming the file and what is wrong."""
+        import yaml
+        try:
+            with open(path, encoding="utf-8") as f:
+                data = yaml.safe_load(f)
+        except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+            raise ExcitationError(f"{path}: cannot read: {exc}") from None
+        return cls(robot, data, source=str(path))
+
+    def sample(self, t: float):
+        """(q, q̇, q̈) at time ``t`` (s since the start), each (n,), in model order."""
+        q, qd, qdd = self.fourier.at(np.array([t], dtype=float))
+        return q[0], qd[0], qdd[0]
+
+    def peak_velocity(self) -> np.ndarray:
+        """Per joint, the largest |q̇| over one period (400 points)."""
+        return self._peak
