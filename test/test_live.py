@@ -278,7 +278,8 @@ def test_a_process_that_dies_is_named_and_the_rest_stopped(ros, tmp_path):
 
 @pytest.mark.parametrize("args, word", [(["--model", "no_such_arm"], "--model"), (["--payload", "-1"], "--payload"),
                                         (["--rerun", "nowhere"], "--rerun"), (["--speed-scale", "fast"], "--speed-scale"),
-                                        (["--payload-com", "1,2"], "--payload-com")])
+                                        (["--payload-com", "1,2"], "--payload-com"),
+                                        (["--excitation", "/nonexistent/exc.yaml"], "--excitation: /nonexistent/exc.yaml")])
 def test_bad_arguments_exit_2_before_starting_anything(tmp_path, args, word):
     proc = start_live(tmp_path, *args)
     out, _ = proc.communicate(timeout=120)
@@ -385,3 +386,26 @@ def test_a_loop_below_real_time_is_said_once_with_what_to_change():
     assert text and "0.60-0.80 of real time" in text and "--publish-rate" in text
     for _ in range(5):
         assert m.slow_warning() is None                                # once
+
+
+# ---- the excitation mode (issue 24, item 6) -----------------------------------------------------
+def test_the_excitation_file_goes_to_the_trajectory_publisher_only():
+    base, exc = plan(), plan(excitation="traj.yaml")
+    assert [p.parameters for p in exc[:2]] == [p.parameters for p in base[:2]]
+    assert exc[2].parameters == {**base[2].parameters, "excitation_file": "traj.yaml"}
+
+
+def test_ledyn_live_follows_an_excitation_file(ros, tmp_path):
+    import yaml
+    from ledyn_ros.dynamics import load_model
+    from ledyn_ros.identify.excitation import model_limits, random_trajectory
+    model = load_model("puma560")
+    traj = random_trajectory(model, 4.0, 3, model_limits(model, velocity=1.0, acceleration=3.0), use=0.5)
+    path = tmp_path / "exc.yaml"
+    path.write_text(yaml.safe_dump({"joint_names": list(model.joint_names), **traj.to_dict()}))
+    proc = start_live(tmp_path, "--excitation", str(path), "--duration", "12")
+    out, _ = proc.communicate(timeout=180)
+    assert proc.returncode == 0, out
+    assert f"excitation_file:={path}" in out, out
+    log = (tmp_path / "out" / "trajectory_publisher.log").read_text(errors="replace")
+    assert f"excitation {path}: period 4.0 s, 3 harmonics" in log, log

@@ -3,6 +3,7 @@ reference, wired as doc/sim.md shows.
 
     ledyn_live [--model puma560] [--payload KG] [--speed-scale 2.0] [--duration S] [--publish-rate HZ]
                [--rerun spawn|connect[:url]|save:FILE] [--record] [--bag-dir bags] [--out DIR]
+               [--excitation FILE]
 
 Starts, through the package's supervisor (``supervisor``), the three processes of :func:`plan`:
 ``sim_arm`` (MuJoCo) applying ``/inverse_dynamics/effort_command``, ``inverse_dynamics`` with
@@ -68,14 +69,16 @@ def _param_text(v) -> str:
 
 
 def plan(model="puma560", speed_scale=2.0, record=False, bag_dir="bags", rerun="", ns="",
-         state_source="reference", command_terms=None, publish_rate=None) -> list[Process]:
+         state_source="reference", command_terms=None, publish_rate=None, excitation="") -> list[Process]:
     """The three processes of the live loop, wired right (values may be launch substitutions).
 
     The sim is the clock (``clock:=sim``, published on ``/clock``; the others ``use_sim_time``): a
     busy machine slows the whole loop down instead of making the sim skip time under the others.
     ``ns``: a namespace for all three (start them with ``ros_args(ns)``); ``state_source`` and
     ``command_terms``: other wirings, for measuring them. ``publish_rate``: the sim's joint_states
-    rate, Hz (None: its default, 1 kHz); above 1 kHz its physics step shrinks to one publish period."""
+    rate, Hz (None: its default, 1 kHz); above 1 kHz its physics step shrinks to one publish period.
+    ``excitation``: an excitation trajectory file the reference follows instead of the sinusoids
+    (trajectory_publisher's ``excitation_file``)."""
     clock = [("/clock", f"{ns}/clock")] if ns else []
     node_params = {"model": model, "state_source": state_source, "use_sim_time": True}
     if command_terms is not None:
@@ -89,10 +92,13 @@ def plan(model="puma560", speed_scale=2.0, record=False, bag_dir="bags", rerun="
         sim_params["publish_rate"] = float(publish_rate)
         if publish_rate > 1000.0:
             sim_params["timestep"] = 1.0 / float(publish_rate)
+    traj_params = {"model": model, "speed_scale": speed_scale, "use_sim_time": True}
+    if excitation:
+        traj_params["excitation_file"] = excitation
     return [
         Process("sim_arm", sim_params, [("effort_command", f"{ns}/{NODE}/effort_command")]),
         Process(NODE, node_params, clock),
-        Process("trajectory_publisher", {"model": model, "speed_scale": speed_scale, "use_sim_time": True}, clock),
+        Process("trajectory_publisher", traj_params, clock),
     ]
 
 
@@ -245,6 +251,8 @@ def parse_args(argv):
     p.add_argument("--payload-com", type=_floats3, default=(0.0, 0.0, 0.0),
                    help="the payload's centre of mass in the last link's frame, m (default 0,0,0)")
     p.add_argument("--speed-scale", type=_nonneg, default=2.0, help="the reference's speed scale (default 2)")
+    p.add_argument("--excitation", default="", metavar="FILE", help="follow this excitation trajectory "
+                   "(python -m ledyn_ros.identify.excitation --out FILE) instead of the sinusoids")
     p.add_argument("--duration", type=_nonneg, default=0.0, help="stop after this many seconds (0: at Ctrl-C)")
     p.add_argument("--publish-rate", type=_positive, default=None, metavar="HZ",
                    help="the sim's joint_states rate (default 1000; above it the physics step is 1/HZ)")
@@ -266,10 +274,17 @@ def main(argv=None) -> int:
     except (LedynError, OSError) as e:
         print(f"ledyn_live: --model: {e}", file=sys.stderr)
         return 2
+    if args.excitation:                     # refused here, before anything starts
+        from ..sim.trajectory import ExcitationError, ExcitationTrajectory
+        try:
+            ExcitationTrajectory.from_file(robot, args.excitation)
+        except ExcitationError as e:
+            print(f"ledyn_live: --excitation: {e}", file=sys.stderr)
+            return 2
     stamp = datetime.now(timezone.utc).strftime("%Y%m%d_%H%M%S")
     out = Path(args.out) if args.out else Path("out") / f"live_{stamp}"
     procs = plan(args.model, args.speed_scale, args.record, args.bag_dir, args.rerun,
-                 publish_rate=args.publish_rate)
+                 publish_rate=args.publish_rate, excitation=args.excitation)
     interrupt_on_signals()
     children = Supervisor(out)
     monitor = None
