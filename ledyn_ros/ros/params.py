@@ -400,11 +400,13 @@ SIM_ARM = Spec("sim_arm", tuple(replace(p, read_only=True) for p in (
           range=(0.0, INF)),
     Param("max_effort", NUMBERS, "Clip the applied joint force to +-this." + _SIM_VECTOR + "; unset: no clip.",
           range=(0.0, INF)),
-    Param("damping", NUMBERS, "Joint viscous damping (N·m·s/rad)." + _SIM_VECTOR + "; unset: none.",
+    Param("damping", NUMBERS, "Joint viscous damping (N·m·s/rad)." + _SIM_VECTOR + "; unset: the model's "
+          "<dynamics damping> (none without).",
           range=(0.0, INF)),
     Param("armature", NUMBERS, "Joint armature (rotor inertia)." + _SIM_VECTOR + "; unset: none.",
           range=(0.0, INF)),
-    Param("frictionloss", NUMBERS, "Joint dry friction." + _SIM_VECTOR + "; unset: none.", range=(0.0, INF)),
+    Param("frictionloss", NUMBERS, "Joint dry (Coulomb) friction, N·m or N." + _SIM_VECTOR + "; unset: the "
+          "model's <dynamics friction> (none without).", range=(0.0, INF)),
     Param("joint_limits", True, "Enforce the model's finite joint limits (MuJoCo limit constraints)."),
     Param("initial_positions", NUMBERS, "Start posture in model order; unset: mid-range where limited, else 0 "
           "(default_home, the trajectory's home)."),
