@@ -279,7 +279,9 @@ def test_a_process_that_dies_is_named_and_the_rest_stopped(ros, tmp_path):
 @pytest.mark.parametrize("args, word", [(["--model", "no_such_arm"], "--model"), (["--payload", "-1"], "--payload"),
                                         (["--rerun", "nowhere"], "--rerun"), (["--speed-scale", "fast"], "--speed-scale"),
                                         (["--payload-com", "1,2"], "--payload-com"),
-                                        (["--excitation", "/nonexistent/exc.yaml"], "--excitation: /nonexistent/exc.yaml")])
+                                        (["--excitation", "/nonexistent/exc.yaml"], "--excitation: /nonexistent/exc.yaml"),
+                                        (["--truth-model", "no_such_arm"], "--truth-model"),
+                                        (["--truth-model", "planar2"], "--truth-model: joints")])
 def test_bad_arguments_exit_2_before_starting_anything(tmp_path, args, word):
     proc = start_live(tmp_path, *args)
     out, _ = proc.communicate(timeout=120)
@@ -395,17 +397,26 @@ def test_the_excitation_file_goes_to_the_trajectory_publisher_only():
     assert exc[2].parameters == {**base[2].parameters, "excitation_file": "traj.yaml"}
 
 
+def test_the_truth_model_goes_to_the_sim_only():
+    base, truth = plan(), plan(truth_model="truth.urdf")
+    assert truth[0].parameters == {**base[0].parameters, "model": "truth.urdf"}
+    assert [p.parameters for p in truth[1:]] == [p.parameters for p in base[1:]]
+
+
 def test_ledyn_live_follows_an_excitation_file(ros, tmp_path):
     import yaml
+    from test_pipeline_session import puma_friction_urdf
     from ledyn_ros.dynamics import load_model
     from ledyn_ros.identify.excitation import model_limits, random_trajectory
     model = load_model("puma560")
     traj = random_trajectory(model, 4.0, 3, model_limits(model, velocity=1.0, acceleration=3.0), use=0.5)
     path = tmp_path / "exc.yaml"
     path.write_text(yaml.safe_dump({"joint_names": list(model.joint_names), **traj.to_dict()}))
-    proc = start_live(tmp_path, "--excitation", str(path), "--duration", "12")
+    truth = tmp_path / "truth.urdf"                 # the sim's arm: puma560 with joint friction
+    truth.write_text(puma_friction_urdf())
+    proc = start_live(tmp_path, "--excitation", str(path), "--truth-model", str(truth), "--duration", "12")
     out, _ = proc.communicate(timeout=180)
     assert proc.returncode == 0, out
-    assert f"excitation_file:={path}" in out, out
+    assert f"excitation_file:={path}" in out and f"sim_arm --ros-args -p model:={truth}" in out, out
     log = (tmp_path / "out" / "trajectory_publisher.log").read_text(errors="replace")
     assert f"excitation {path}: period 4.0 s, 3 harmonics" in log, log

@@ -3,7 +3,7 @@ reference, wired as doc/sim.md shows.
 
     ledyn_live [--model puma560] [--payload KG] [--speed-scale 2.0] [--duration S] [--publish-rate HZ]
                [--rerun spawn|connect[:url]|save:FILE] [--record] [--bag-dir bags] [--out DIR]
-               [--excitation FILE]
+               [--excitation FILE] [--truth-model MODEL]
 
 Starts, through the package's supervisor (``supervisor``), the three processes of :func:`plan`:
 ``sim_arm`` (MuJoCo) applying ``/inverse_dynamics/effort_command``, ``inverse_dynamics`` with
@@ -69,7 +69,8 @@ def _param_text(v) -> str:
 
 
 def plan(model="puma560", speed_scale=2.0, record=False, bag_dir="bags", rerun="", ns="",
-         state_source="reference", command_terms=None, publish_rate=None, excitation="") -> list[Process]:
+         state_source="reference", command_terms=None, publish_rate=None, excitation="",
+         truth_model="") -> list[Process]:
     """The three processes of the live loop, wired right (values may be launch substitutions).
 
     The sim is the clock (``clock:=sim``, published on ``/clock``; the others ``use_sim_time``): a
@@ -78,7 +79,8 @@ def plan(model="puma560", speed_scale=2.0, record=False, bag_dir="bags", rerun="
     ``command_terms``: other wirings, for measuring them. ``publish_rate``: the sim's joint_states
     rate, Hz (None: its default, 1 kHz); above 1 kHz its physics step shrinks to one publish period.
     ``excitation``: an excitation trajectory file the reference follows instead of the sinusoids
-    (trajectory_publisher's ``excitation_file``)."""
+    (trajectory_publisher's ``excitation_file``). ``truth_model``: the description the sim simulates
+    (its inertials and ``<dynamics>`` friction), when it is not the node's ``model``."""
     clock = [("/clock", f"{ns}/clock")] if ns else []
     node_params = {"model": model, "state_source": state_source, "use_sim_time": True}
     if command_terms is not None:
@@ -87,7 +89,7 @@ def plan(model="puma560", speed_scale=2.0, record=False, bag_dir="bags", rerun="
         node_params.update(record=True, bag_dir=bag_dir)
     if rerun:
         node_params["rerun"] = rerun
-    sim_params = {"model": model, "clock": "sim"}
+    sim_params = {"model": truth_model or model, "clock": "sim"}
     if publish_rate is not None:
         sim_params["publish_rate"] = float(publish_rate)
         if publish_rate > 1000.0:
@@ -251,6 +253,8 @@ def parse_args(argv):
     p.add_argument("--payload-com", type=_floats3, default=(0.0, 0.0, 0.0),
                    help="the payload's centre of mass in the last link's frame, m (default 0,0,0)")
     p.add_argument("--speed-scale", type=_nonneg, default=2.0, help="the reference's speed scale (default 2)")
+    p.add_argument("--truth-model", default="", metavar="MODEL", help="the sim simulates this description "
+                   "(the arm's truth: other inertials, <dynamics> friction) instead of --model; same joints")
     p.add_argument("--excitation", default="", metavar="FILE", help="follow this excitation trajectory "
                    "(python -m ledyn_ros.identify.excitation --out FILE) instead of the sinusoids")
     p.add_argument("--duration", type=_nonneg, default=0.0, help="stop after this many seconds (0: at Ctrl-C)")
@@ -274,7 +278,17 @@ def main(argv=None) -> int:
     except (LedynError, OSError) as e:
         print(f"ledyn_live: --model: {e}", file=sys.stderr)
         return 2
-    if args.excitation:                     # refused here, before anything starts
+    if args.truth_model:                    # refused here, before anything starts
+        try:
+            truth = load_model(args.truth_model)
+        except (LedynError, OSError) as e:
+            print(f"ledyn_live: --truth-model: {e}", file=sys.stderr)
+            return 2
+        if list(truth.joint_names) != list(robot.joint_names):
+            print(f"ledyn_live: --truth-model: joints {list(truth.joint_names)} are not --model's "
+                  f"{list(robot.joint_names)}", file=sys.stderr)
+            return 2
+    if args.excitation:
         from ..sim.trajectory import ExcitationError, ExcitationTrajectory
         try:
             ExcitationTrajectory.from_file(robot, args.excitation)
@@ -284,7 +298,7 @@ def main(argv=None) -> int:
     stamp = datetime.now(timezone.utc).strftime("%Y%m%d_%H%M%S")
     out = Path(args.out) if args.out else Path("out") / f"live_{stamp}"
     procs = plan(args.model, args.speed_scale, args.record, args.bag_dir, args.rerun,
-                 publish_rate=args.publish_rate, excitation=args.excitation)
+                 publish_rate=args.publish_rate, excitation=args.excitation, truth_model=args.truth_model)
     interrupt_on_signals()
     children = Supervisor(out)
     monitor = None
