@@ -262,4 +262,5 @@ def test_friction_is_computed_on_demand_and_once(rng):
     out = feed(s, T0, rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6))
     assert out._friction is None                                       # nobody asked yet
     first = out.output("friction")
-    assert out.outputs()["friction"] is first and out.friction() is first
+    assert "friction" not in out.outputs() and out._friction is first     # only for its readers
+    assert out.friction() is first and out.output("friction") is first

@@ -155,18 +155,23 @@ class Sample:
         return self.parts
 
     def outputs(self) -> dict:
-        """The floats of every output by name (:data:`OUTPUTS`), after :meth:`split`; computed once."""
+        """The floats of every output by name (:data:`OUTPUTS`) but ``friction`` (:meth:`friction`, computed
+        only for its readers), after :meth:`split`; computed once."""
         out = self._out
         if out is None:
             p = self.parts
             terms = self.session.config.command_terms
-            cmd = self._term(terms[0])
-            for term in terms[1:]:
-                cmd = [a + b for a, b in zip(cmd, self._term(term))]
+            if FRICTION in terms:
+                cmd = self._term(terms[0])
+                for term in terms[1:]:
+                    cmd = [a + b for a, b in zip(cmd, self._term(term))]
+            else:                                    # the plain parts, as before
+                cmd = getattr(p, terms[0])
+                for term in terms[1:]:
+                    cmd = [a + b for a, b in zip(cmd, getattr(p, term))]
             out = self._out = {"total": self.total, "inertial": p.inertial, "coriolis": p.coriolis,
                                "gravity": p.gravity, "effort_command": cmd,
-                               "coriolis_error": coriolis_error_list(p.coriolis, self.total),
-                               FRICTION: self.friction()}
+                               "coriolis_error": coriolis_error_list(p.coriolis, self.total)}
         return out
 
     def _term(self, term: str):

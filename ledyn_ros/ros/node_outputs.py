@@ -71,7 +71,7 @@ class Outputs:
         for (name, pub), count in zip(self.others, readers):
             if count:
                 data = memo[name] = (command(out[name]) if name == topics.EFFORT_COMMAND
-                                     else state(sec, nanosec, out[name]))
+                                     else state(sec, nanosec, out[name] if name in out else sample.friction()))
                 pub.publish(data)
 
 
