@@ -5,6 +5,7 @@ reference, wired as doc/sim.md shows.
                [--sim-payload KG [--sim-payload-com X,Y,Z] [--sim-payload-at T_PICK[,T_DROP]]]
                [--estimate-payload] [--publish-rate HZ]
                [--rerun spawn|connect[:url]|save:FILE] [--record] [--bag-dir bags] [--out DIR]
+               [--excitation FILE] [--truth-model MODEL]
 
 Starts, through the package's supervisor (``supervisor``), the three processes of :func:`plan`:
 ``sim_arm`` (MuJoCo) applying ``/inverse_dynamics/effort_command``, ``inverse_dynamics`` with
@@ -79,7 +80,7 @@ def _param_text(v) -> str:
 
 def plan(model="puma560", speed_scale=2.0, record=False, bag_dir="bags", rerun="", ns="",
          state_source="reference", command_terms=None, publish_rate=None, sim_payload=None,
-         sim_payload_at=(), estimate_payload=False) -> list[Process]:
+         sim_payload_at=(), estimate_payload=False, excitation="", truth_model="") -> list[Process]:
     """The three processes of the live loop, wired right (values may be launch substitutions);
     four with ``estimate_payload`` (``payload_estimator``, on the same model and clock, the one
     publisher the node takes ``payload`` from).
@@ -90,7 +91,10 @@ def plan(model="puma560", speed_scale=2.0, record=False, bag_dir="bags", rerun="
     ``command_terms``: other wirings, for measuring them. ``publish_rate``: the sim's joint_states
     rate, Hz (None: its default, 1 kHz); above 1 kHz its physics step shrinks to one publish period.
     ``sim_payload``: (kg, (x, y, z)) the sim carries (its parameters; the COM in the last link's
-    frame), from the start or at the sim times ``sim_payload_at`` ((T_PICK,) or (T_PICK, T_DROP))."""
+    frame), from the start or at the sim times ``sim_payload_at`` ((T_PICK,) or (T_PICK, T_DROP)).
+    ``excitation``: an excitation trajectory file the reference follows instead of the sinusoids
+    (trajectory_publisher's ``excitation_file``). ``truth_model``: the description the sim simulates
+    (its inertials and ``<dynamics>`` friction), when it is not the node's ``model``."""
     clock = [("/clock", f"{ns}/clock")] if ns else []
     node_params = {"model": model, "state_source": state_source, "use_sim_time": True}
     if command_terms is not None:
@@ -101,7 +105,7 @@ def plan(model="puma560", speed_scale=2.0, record=False, bag_dir="bags", rerun="
         node_params["rerun"] = rerun
     if estimate_payload:
         node_params["payload_publishers"] = [ESTIMATOR]
-    sim_params = {"model": model, "clock": "sim"}
+    sim_params = {"model": truth_model or model, "clock": "sim"}
     if sim_payload is not None and sim_payload[0] > 0:
         sim_params["payload_mass"] = float(sim_payload[0])
         if any(sim_payload[1]):
@@ -112,10 +116,13 @@ def plan(model="puma560", speed_scale=2.0, record=False, bag_dir="bags", rerun="
         sim_params["publish_rate"] = float(publish_rate)
         if publish_rate > 1000.0:
             sim_params["timestep"] = 1.0 / float(publish_rate)
+    traj_params = {"model": model, "speed_scale": speed_scale, "use_sim_time": True}
+    if excitation:
+        traj_params["excitation_file"] = excitation
     procs = [
         Process("sim_arm", sim_params, [("effort_command", f"{ns}/{NODE}/effort_command")]),
         Process(NODE, node_params, clock),
-        Process("trajectory_publisher", {"model": model, "speed_scale": speed_scale, "use_sim_time": True}, clock),
+        Process("trajectory_publisher", traj_params, clock),
     ]
     if estimate_payload:
         procs.append(Process(ESTIMATOR, {"model": model, "use_sim_time": True}, clock))
@@ -313,6 +320,10 @@ def parse_args(argv):
     p.add_argument("--estimate-payload", action="store_true",
                    help="start payload_estimator too: the node takes its payload from it alone")
     p.add_argument("--speed-scale", type=_nonneg, default=2.0, help="the reference's speed scale (default 2)")
+    p.add_argument("--truth-model", default="", metavar="MODEL", help="the sim simulates this description "
+                   "(the arm's truth: other inertials, <dynamics> friction) instead of --model; same joints")
+    p.add_argument("--excitation", default="", metavar="FILE", help="follow this excitation trajectory "
+                   "(python -m ledyn_ros.identify.excitation --out FILE) instead of the sinusoids")
     p.add_argument("--duration", type=_nonneg, default=0.0, help="stop after this many seconds (0: at Ctrl-C)")
     p.add_argument("--publish-rate", type=_positive, default=None, metavar="HZ",
                    help="the sim's joint_states rate (default 1000; above it the physics step is 1/HZ)")
@@ -345,11 +356,29 @@ def main(argv=None) -> int:
     except (LedynError, OSError) as e:
         print(f"ledyn_live: --model: {e}", file=sys.stderr)
         return 2
+    if args.truth_model:                    # refused here, before anything starts
+        try:
+            truth = load_model(args.truth_model)
+        except (LedynError, OSError) as e:
+            print(f"ledyn_live: --truth-model: {e}", file=sys.stderr)
+            return 2
+        if list(truth.joint_names) != list(robot.joint_names):
+            print(f"ledyn_live: --truth-model: joints {list(truth.joint_names)} are not --model's "
+                  f"{list(robot.joint_names)}", file=sys.stderr)
+            return 2
+    if args.excitation:
+        from ..sim.trajectory import ExcitationError, ExcitationTrajectory
+        try:
+            ExcitationTrajectory.from_file(robot, args.excitation)
+        except ExcitationError as e:
+            print(f"ledyn_live: --excitation: {e}", file=sys.stderr)
+            return 2
     stamp = datetime.now(timezone.utc).strftime("%Y%m%d_%H%M%S")
     out = Path(args.out) if args.out else Path("out") / f"live_{stamp}"
     procs = plan(args.model, args.speed_scale, args.record, args.bag_dir, args.rerun,
                  publish_rate=args.publish_rate, sim_payload=args.sim_load, sim_payload_at=args.sim_payload_at,
-                 estimate_payload=args.estimate_payload)
+                 estimate_payload=args.estimate_payload, excitation=args.excitation,
+                 truth_model=args.truth_model)
     interrupt_on_signals()
     children = Supervisor(out)
     monitor = None

@@ -346,9 +346,10 @@ INVERSE_DYNAMICS = Spec("inverse_dynamics", (
     Param("command_terms", STRINGS, "Parts summed into ~/effort_command (JointGroupEffortController), "
           "each at most once; empty: by state_source, all three from the reference, coriolis and gravity "
           "from joint_states (the inertial part from q̈ differenced from the arm's own velocities would "
-          "feed the arm's acceleration back into it).", choices=PARTS,
+          "feed the arm's acceleration back into it). friction: the joints' friction of ~/friction "
+          "(the model's <dynamics>), never in the defaults.", choices=PARTS + (topics.FRICTION,),
           check=_distinct("command_terms"),
-          brief="parts summed into `~/effort_command`; empty: by `state_source` (doc/sim.md)"),
+          brief="parts summed into `~/effort_command` (and `friction`); empty: by `state_source` (doc/sim.md)"),
     Param("diagnostics_period", 1.0, "Period of the /diagnostics status, s.", range=(0.05, 60.0),
           read_only=True, brief="diagnostics rate, s"),
     WARN_PERIOD,
@@ -406,11 +407,13 @@ SIM_ARM = Spec("sim_arm", tuple(replace(p, read_only=True) for p in (
           range=(0.0, INF)),
     Param("max_effort", NUMBERS, "Clip the applied joint force to +-this." + _SIM_VECTOR + "; unset: no clip.",
           range=(0.0, INF)),
-    Param("damping", NUMBERS, "Joint viscous damping (N·m·s/rad)." + _SIM_VECTOR + "; unset: none.",
+    Param("damping", NUMBERS, "Joint viscous damping (N·m·s/rad)." + _SIM_VECTOR + "; unset: the model's "
+          "<dynamics damping> (none without).",
           range=(0.0, INF)),
     Param("armature", NUMBERS, "Joint armature (rotor inertia)." + _SIM_VECTOR + "; unset: none.",
           range=(0.0, INF)),
-    Param("frictionloss", NUMBERS, "Joint dry friction." + _SIM_VECTOR + "; unset: none.", range=(0.0, INF)),
+    Param("frictionloss", NUMBERS, "Joint dry (Coulomb) friction, N·m or N." + _SIM_VECTOR + "; unset: the "
+          "model's <dynamics friction> (none without).", range=(0.0, INF)),
     Param("payload_mass", 0.0, "The payload the sim carries (its own, never the node's payload topic), kg; "
           "0: none. Taken from the start, or at the times in payload_at.", range=(0.0, INF)),
     Param("payload_com", NUMBERS, "Its centre of mass in the last link's frame, m: 3 numbers; unset: 0, 0, 0.",
@@ -469,6 +472,11 @@ TRAJECTORY_PUBLISHER = Spec("trajectory_publisher", (
     Param("frequency", NUMBERS, "Frequency at speed_scale 1, Hz." + _TRAJ_VECTOR + "; unset: 0.20, 0.26, ... "
           "0.50.", read_only=True),
     Param("phase", NUMBERS, "Phase, rad." + _TRAJ_VECTOR + "; unset: 0.", read_only=True),
+    Param("excitation_file", "", "A Fourier excitation trajectory (YAML of python -m "
+          "ledyn_ros.identify.excitation) to publish instead of the sinusoids, its joints matched by name "
+          "to the model's; the sinusoid parameters and speed_scale do not apply then. Refused at start-up "
+          "when it does not load, its joints are not the model's or it leaves the joint limits; empty: the "
+          "sinusoids.", read_only=True),
 ))
 
 # ---- recorder -----------------------------------------------------------------------------------
