@@ -29,6 +29,8 @@ subs = [sink.create_subscription(JointState, f"/inverse_dynamics/{k}", lambda m:
 subs.append(sink.create_subscription(Float64MultiArray, "/inverse_dynamics/effort_command", lambda m: None, qos.OUTPUT))
 deadline = time.monotonic() + 20
 pubs = list(node._pub.values()) + [node._pub_command, node._pub_error] if hasattr(node, "_pub") else list(node._outputs.publishers.values())
+# the six outputs every tree has (a newer node's ~/friction goes unread, as in the base tree)
+pubs = [p for p in pubs if p.topic_name in {s.topic_name for s in subs}]
 while time.monotonic() < deadline and not all(p.get_subscription_count() for p in pubs):
     time.sleep(0.05)
 assert all(p.get_subscription_count() for p in pubs)
