@@ -237,6 +237,23 @@ def test_friction_given_is_taken_out_of_the_measured_effort():
     assert abs(pubs[-1][1].mass - 1.5) <= 0.03 and told.residual_rms < 0.5 * blind.residual_rms
 
 
+
+def test_a_description_with_dynamics_has_its_friction_taken_out_by_the_node():
+    """payload_estimator's ``friction_of``: a URDF with ``<dynamics damping friction>`` (as
+    ledyn_identify writes it) gives the estimator the core's friction_torque; none without one."""
+    from test_pipeline_session import puma_with_friction
+    from ledyn_ros.ros.payload_estimator_node import friction_of
+    plain, model = MODELS["puma560"], puma_with_friction()
+    assert friction_of(plain) is None
+    t, q, qd, tau, _ = ps.stream(plain, [(12.0, 1.5, ps.COM, ps.INERTIA)], noise=0.2, seed=3)
+    fn = friction_of(model)
+    np.testing.assert_array_equal(fn(q, qd), model.friction_torque(qd))
+    measured = tau + model.friction_torque(qd)
+    blind, told = PayloadEstimator(model), PayloadEstimator(model, friction=fn)
+    run(blind, t, q, qd, measured)
+    pubs = run(told, t, q, qd, measured)
+    assert abs(pubs[-1][1].mass - 1.5) <= 0.03 and told.residual_rms < 0.5 * blind.residual_rms
+
 # ---- bad input --------------------------------------------------------------------------------------
 def test_bad_input_is_counted_by_reason_and_changes_nothing():
     model = MODELS["puma560"]

@@ -48,11 +48,12 @@ CONFIG_FIELDS = ("window", "block", "max_gap", "clock_reset_step", "forgetting_t
 
 
 def friction_of(model):
-    """The model's friction as the estimator takes it -- (q, q̇) arrays (N, n) -> (N, n) -- or None.
-    The core has no friction yet (the identification issue adds ``<dynamics>`` friction); a model
-    that offers ``friction_torque(q, qd)`` has it taken out of the measured effort."""
-    fn = getattr(model, "friction_torque", None)
-    return fn if callable(fn) else None
+    """The model's friction as the estimator takes it -- (q, q̇) arrays (N, n) -> (N, n) -- or None
+    when the model has none: a description's ``<dynamics damping friction>`` (an identified URDF,
+    doc/identify.md) read by the core as ``friction_torque(q̇)`` is taken out of the measured effort."""
+    if not getattr(model, "has_friction", False):
+        return None
+    return lambda q, qd: model.friction_torque(qd)
 
 
 def payload_message(est) -> InertiaStamped:
