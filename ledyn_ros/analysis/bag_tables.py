@@ -408,6 +408,104 @@ class RunResult:
             recompute=both(self.recompute, other.recompute))
 
 
+class BlockTables:
+    """The tables of a run's finished samples, one vectorised block at a time (``add``): the §4.2
+    error from the recorded parts into ``BinnedErrors`` and ``PaperPoints``, the largest difference
+    to the recorded ``coriolis_error``, the split recomputed (``Recompute``) into tables of its own,
+    the per-block ``rows`` hook and the Rerun ``sink`` (or a factory of one, made once the joint
+    names are known; a sink that fails is dropped, its error kept in ``sink_error``)."""
+
+    def __init__(self, n: int | None, bin_width: float, order: tuple, recompute: Recompute | None = None,
+                 sink=None, rows=None):
+        self.n = n
+        self.bin_width = bin_width
+        self.order = order
+        self.recompute = recompute
+        self.sink = sink
+        self.rows = rows
+        self.binned: BinnedErrors | None = None
+        self.points: PaperPoints | None = None
+        self.binned_re: BinnedErrors | None = None
+        self.points_re: PaperPoints | None = None
+        self.samples = 0
+        self.max_recorded_error_diff = 0.0
+        self.sink_error: str | None = None
+
+    def ensure(self, n: int) -> None:
+        """Accumulators for ``n`` joints (made with the first finished sample)."""
+        if self.binned is None:
+            self.n = n
+            self.binned, self.points = BinnedErrors(n, self.bin_width), PaperPoints(n, self.order)
+            if self.recompute is not None:
+                self.binned_re, self.points_re = BinnedErrors(n, self.bin_width), PaperPoints(n, self.order)
+
+    def add(self, buf: list[tuple], joint_names, arm: str) -> None:
+        """A block of finished samples, each (stamp, recorded parts, (q, q̇, q̈), payload key)."""
+        N = len(buf)
+        stamps = np.fromiter((b[0] for b in buf), dtype=np.int64, count=N)
+        I = np.stack([b[1]["inertial"] for b in buf])
+        C = np.stack([b[1]["coriolis"] for b in buf])
+        G = np.stack([b[1]["gravity"] for b in buf])
+        q = np.stack([b[2][0] for b in buf])
+        qd = np.stack([b[2][1] for b in buf])
+        qdd = np.stack([b[2][2] for b in buf])
+        pkeys = [b[3] for b in buf]
+        loads = np.fromiter((k[0] for k in pkeys), dtype=float, count=N)
+        total = I + C + G
+        err = coriolis_error_pct(coriolis=C, total=total)
+        rec_err = [b[1].get("coriolis_error") for b in buf]
+        have = [i for i, e in enumerate(rec_err) if e is not None]
+        if have:
+            d = np.abs(np.stack([rec_err[i] for i in have]) - err[have])
+            d = d[np.isfinite(d)]
+            if d.size:
+                self.max_recorded_error_diff = max(self.max_recorded_error_diff, float(d.max()))
+        speed = np.max(np.abs(qd), axis=1)
+        self.binned.add(loads, speed, err)
+        op, v = operating_mask(q, qd, qdd)
+        if op.any():
+            self.points.add(loads[op], v[op], err[op])
+        self.samples += N
+        joints = list(joint_names or [f"joint{j + 1}" for j in range(I.shape[1])])
+        if self.rows is not None:
+            self.rows("recorded", stamps, q, qd, qdd, I, C, G, total, err, loads, joints=joints, arm=arm)
+        if self.recompute is not None:
+            full, parts = self.recompute.run(pkeys, q, qd, qdd, {"inertial": I, "coriolis": C, "gravity": G})
+            if full.any():
+                tot = parts[full].sum(axis=1)
+                err_re = coriolis_error_pct(coriolis=parts[full, 1], total=tot)
+                if self.rows is not None:
+                    self.rows("recomputed", stamps[full], q[full], qd[full], qdd[full], parts[full, 0],
+                              parts[full, 1], parts[full, 2], tot, err_re, loads[full], joints=joints,
+                              arm=self.recompute.base.name)
+                self.binned_re.add(loads[full], speed[full], err_re)
+                opf = op[full]
+                if opf.any():
+                    self.points_re.add(loads[full][opf], v[full][opf], err_re[opf])
+        self._to_sink(joints, stamps, I, C, G, total, err)
+
+    def _to_sink(self, joints, stamps, I, C, G, total, err) -> None:
+        if self.sink is not None and not hasattr(self.sink, "log_batch"):
+            try:      # a factory: made once the joint names are known
+                self.sink = self.sink(joints)
+            except Exception as exc:  # noqa: BLE001
+                self.sink_error, self.sink = str(exc), None
+        if self.sink is not None:
+            try:
+                from ..dynamics import TorqueSplit
+                self.sink.log_batch(stamps, TorqueSplit(I, C, G, total), err)
+            except Exception as exc:  # noqa: BLE001
+                self.sink_error = str(exc)
+                self.sink = None
+
+    def close_sink(self) -> None:
+        if self.sink is not None and hasattr(self.sink, "close"):
+            try:
+                self.sink.close()
+            except Exception:  # noqa: BLE001 - the .rrd is optional; the tables must not depend on it
+                pass
+
+
 class RunAnalysis:
     """Feed decoded messages in file order (``feed``), then ``finish()`` and ``result()``; see the
     module doc.
@@ -441,14 +539,10 @@ class RunAnalysis:
             self.joint_names = list(recompute.base.joint_names)
         self.bin_width = bin_width
         self.recompute = recompute
-        self.sink = sink
         self.order = tuple(order)
-        self.rows = rows            # per-sample hook (the Parquet table): called once per block
-        self.n: int | None = len(self.joint_names) if self.joint_names else None
-        self.binned: BinnedErrors | None = None
-        self.points: PaperPoints | None = None
-        self.binned_re: BinnedErrors | None = None
-        self.points_re: PaperPoints | None = None
+        # the accumulators; rows: the per-sample hook (the Parquet table), called once per block
+        self.tables = BlockTables(len(self.joint_names) if self.joint_names else None, bin_width, self.order,
+                                  recompute, sink, rows)
         self.states = {"joint_states": OrderedDict(), "reference": OrderedDict()}
         self._estimate: NodeEstimate | None = None   # the node's joint_states rules and q̈
         self._last_output: int | None = None    # the stamp of the last output seen
@@ -459,13 +553,22 @@ class RunAnalysis:
         self.payload_rejected: Counter = Counter()
         self._index_cache: dict[tuple, np.ndarray | None] = {}
         self._buf: list[tuple] = []
-        self.samples = 0
         self.incomplete = 0
         self.unmatched = 0
         self.matched_by_order = 0
         self.rejected_names = 0
-        self.max_recorded_error_diff = 0.0
-        self.sink_error: str | None = None
+
+    # what the tables hold
+    n = property(lambda self: self.tables.n)
+    binned = property(lambda self: self.tables.binned)
+    points = property(lambda self: self.tables.points)
+    binned_re = property(lambda self: self.tables.binned_re)
+    points_re = property(lambda self: self.tables.points_re)
+    samples = property(lambda self: self.tables.samples)
+    max_recorded_error_diff = property(lambda self: self.tables.max_recorded_error_diff)
+    sink = property(lambda self: self.tables.sink)
+    sink_error = property(lambda self: self.tables.sink_error)
+    rows = property(lambda self: self.tables.rows)
 
     # -- input --------------------------------------------------------------------------------
     def set_metadata(self, meta: dict) -> None:
@@ -499,13 +602,6 @@ class RunAnalysis:
         if self._estimate is None:
             self._estimate = NodeEstimate(self.joint_names, Config.from_metadata(self._meta))
         return self._estimate
-
-    def _ensure(self, n: int) -> None:
-        if self.binned is None:
-            self.n = n
-            self.binned, self.points = BinnedErrors(n, self.bin_width), PaperPoints(n, self.order)
-            if self.recompute is not None:
-                self.binned_re, self.points_re = BinnedErrors(n, self.bin_width), PaperPoints(n, self.order)
 
     def feed(self, kind: str, msg, owned: bool = True, log_time: int = 0) -> None:
         """``log_time``: the record's log time, the node's receive time (an unstamped joint_states
@@ -611,7 +707,7 @@ class RunAnalysis:
             self.incomplete += 1
             return
         n = len(p.parts["coriolis"])
-        self._ensure(n)
+        self.tables.ensure(n)
         st = self._lookup(stamp)
         if st is None:
             self.unmatched += 1
@@ -625,70 +721,12 @@ class RunAnalysis:
         while self.pending:
             self._finalize(*self.pending.popitem(last=False))
         self._process()
-        if self.sink is not None and hasattr(self.sink, "close"):
-            try:
-                self.sink.close()
-            except Exception:  # noqa: BLE001 - the .rrd is optional; the tables must not depend on it
-                pass
+        self.tables.close_sink()
 
-    # -- vectorised block ---------------------------------------------------------------------
     def _process(self) -> None:
-        if not self._buf:
-            return
-        buf, self._buf = self._buf, []
-        N = len(buf)
-        stamps = np.fromiter((b[0] for b in buf), dtype=np.int64, count=N)
-        I = np.stack([b[1]["inertial"] for b in buf])
-        C = np.stack([b[1]["coriolis"] for b in buf])
-        G = np.stack([b[1]["gravity"] for b in buf])
-        q = np.stack([b[2][0] for b in buf])
-        qd = np.stack([b[2][1] for b in buf])
-        qdd = np.stack([b[2][2] for b in buf])
-        pkeys = [b[3] for b in buf]
-        loads = np.fromiter((k[0] for k in pkeys), dtype=float, count=N)
-        total = I + C + G
-        err = coriolis_error_pct(coriolis=C, total=total)
-        rec_err = [b[1].get("coriolis_error") for b in buf]
-        have = [i for i, e in enumerate(rec_err) if e is not None]
-        if have:
-            d = np.abs(np.stack([rec_err[i] for i in have]) - err[have])
-            d = d[np.isfinite(d)]
-            if d.size:
-                self.max_recorded_error_diff = max(self.max_recorded_error_diff, float(d.max()))
-        speed = np.max(np.abs(qd), axis=1)
-        self.binned.add(loads, speed, err)
-        op, v = operating_mask(q, qd, qdd)
-        if op.any():
-            self.points.add(loads[op], v[op], err[op])
-        self.samples += N
-        joints = list(self.joint_names or [f"joint{j + 1}" for j in range(I.shape[1])])
-        if self.rows is not None:
-            self.rows("recorded", stamps, q, qd, qdd, I, C, G, total, err, loads, joints=joints, arm=self.arm)
-        if self.recompute is not None:
-            full, parts = self.recompute.run(pkeys, q, qd, qdd, {"inertial": I, "coriolis": C, "gravity": G})
-            if full.any():
-                tot = parts[full].sum(axis=1)
-                err_re = coriolis_error_pct(coriolis=parts[full, 1], total=tot)
-                if self.rows is not None:
-                    self.rows("recomputed", stamps[full], q[full], qd[full], qdd[full], parts[full, 0],
-                              parts[full, 1], parts[full, 2], tot, err_re, loads[full], joints=joints,
-                              arm=self.recompute.base.name)
-                self.binned_re.add(loads[full], speed[full], err_re)
-                opf = op[full]
-                if opf.any():
-                    self.points_re.add(loads[full][opf], v[full][opf], err_re[opf])
-        if self.sink is not None and not hasattr(self.sink, "log_batch"):
-            try:      # a factory: made once the joint names are known
-                self.sink = self.sink(joints)
-            except Exception as exc:  # noqa: BLE001
-                self.sink_error, self.sink = str(exc), None
-        if self.sink is not None:
-            try:
-                from ..dynamics import TorqueSplit
-                self.sink.log_batch(stamps, TorqueSplit(I, C, G, total), err)
-            except Exception as exc:  # noqa: BLE001
-                self.sink_error = str(exc)
-                self.sink = None
+        if self._buf:
+            buf, self._buf = self._buf, []
+            self.tables.add(buf, self.joint_names, self.arm)
 
     # -- results ------------------------------------------------------------------------------
     def result(self) -> RunResult:
