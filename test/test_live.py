@@ -17,6 +17,7 @@ import time
 import types
 from pathlib import Path
 
+import numpy as np
 import psutil
 import pytest
 
@@ -513,6 +514,49 @@ def test_live_nothing_picked_up_no_payload_is_ever_published(ros, tmp_path):
     assert all(m <= EMPTY_KG for m in published), published
     assert int(est[-1]["used_total"]) > 1000                           # it did estimate all along
     _stop_cleanly(proc)
+
+
+def test_live_pick_up_the_rerun_plots_show_the_estimate_converging_and_the_tracking_error(ros, tmp_path):
+    """--estimate-payload --rerun save:FILE: FILE.payload.rrd (read back here) holds the estimator's
+    mass, COM, σ and state against time beside what the sim and the node carry, and the tracking
+    error before and after the pick-up; the estimate converges to what the sim picked up."""
+    from rerun_support import read_scalars
+    pick = 6.0                   # as above: the node is up a few seconds into sim time
+    rrd = tmp_path / "live.rrd"
+    w = PayloadWatch(ros)
+    proc = _run_live_payload(tmp_path, "--sim-payload", str(MASS), "--sim-payload-com", "0,0,0.05",
+                             "--sim-payload-at", str(pick), "--rerun", f"save:{rrd}")
+    alive = lambda: proc.poll() is None                                      # noqa: E731
+    got = w.until(lambda: w.sim_time > pick and w.node_carries(MASS, COM), alive, pick + 20.0)
+    assert got, (w.last("inverse_dynamics"), w.last("payload_estimator"), w.sim_time)
+    held = w.sim_time
+    w.until(lambda: w.sim_time > held + 2.0, alive)                          # 2 s of points while holding
+    out = _stop_cleanly(proc)
+    assert f"payload plots (estimate, sim, node, tracking error) to {tmp_path / 'live.payload.rrd'}" in out, out
+    data = read_scalars(tmp_path / "live.payload.rrd")
+    t_sim, m_sim = data["/payload/mass/sim"]
+    assert m_sim[0] == 0.0 and m_sim[-1] == MASS and np.all(np.diff(m_sim) >= 0)    # one pick-up
+    t_pick = t_sim[np.argmax(m_sim == MASS)]
+    t_est, m_est = data["/payload/mass/estimate"]
+    # one clock: the sim's points (start + sim time) and the estimator's (its /clock stamps) end together
+    assert abs(int(t_sim[-1]) - int(t_est[-1])) < 3e9, (t_sim[-1], t_est[-1])
+    before = (t_est > t_pick - 1_250_000_000) & (t_est < t_pick - 250_000_000)
+    assert before.any() and np.all(m_est[before] < 0.5 * MASS), m_est[before]     # not yet: it converges after
+    after = t_est >= t_est[-1] - 1_000_000_000                               # the last second
+    assert t_est[after].min() > t_pick and np.all(np.abs(m_est[after] - MASS) <= MASS_TOL * MASS), m_est[after]
+    for axis, want in zip("xyz", COM):
+        t_c, c = data[f"/payload/com/{axis}/estimate"]
+        assert np.all(np.abs(c[t_c >= t_est[-1] - 1_000_000_000] - want) <= COM_TOL), (axis, c[-5:])
+        assert data[f"/payload/com/{axis}/sim"][1][-1] == want
+    t_node, m_node = data["/payload/mass/node"]
+    assert np.all(m_node[t_node < t_pick - 1_000_000_000] <= EMPTY_KG)     # before: nothing told
+    assert abs(m_node[-1] - MASS) <= MASS_TOL * MASS                         # after: the estimate
+    assert data["/payload/state"][1][-1] == 2.0                               # holding
+    t_sig, sig = data["/payload/sigma/mass"]
+    assert sig[-1] < 0.01 * MASS, sig[-5:]
+    t_err, err = data["/tracking_error/rms"]
+    assert (t_err < t_pick).any() and (t_err > t_pick).any() and np.all(err >= 0), (t_err, t_pick)
+    assert any(k.startswith("/torque/") for k in read_scalars(rrd))          # the node's own file beside it
 
 
 def test_estimate_payload_wiring_and_refusals(tmp_path):

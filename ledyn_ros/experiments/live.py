@@ -45,6 +45,7 @@ STATUS_PERIOD_S = 2.0
 SLOW_RTF = 0.95              # the sim's real-time factor below this for SLOW_LINES status lines in a row
 SLOW_LINES = 3               # (after the first one with a figure): one warning, what to change
 START_TIMEOUT_S = 60.0
+PLOTS_STATUS_PERIOD_S = 0.25  # the statuses' period with the payload plots (their points)
 RERUN = re.compile(r"^(spawn|connect(:.+)?|save:.+)$")
 
 
@@ -80,7 +81,8 @@ def _param_text(v) -> str:
 
 def plan(model="puma560", speed_scale=2.0, record=False, bag_dir="bags", rerun="", ns="",
          state_source="reference", command_terms=None, publish_rate=None, sim_payload=None,
-         sim_payload_at=(), estimate_payload=False, excitation="", truth_model="") -> list[Process]:
+         sim_payload_at=(), estimate_payload=False, excitation="", truth_model="",
+         status_period=None) -> list[Process]:
     """The three processes of the live loop, wired right (values may be launch substitutions);
     four with ``estimate_payload`` (``payload_estimator``, on the same model and clock, the one
     publisher the node takes ``payload`` from).
@@ -94,7 +96,8 @@ def plan(model="puma560", speed_scale=2.0, record=False, bag_dir="bags", rerun="
     frame), from the start or at the sim times ``sim_payload_at`` ((T_PICK,) or (T_PICK, T_DROP)).
     ``excitation``: an excitation trajectory file the reference follows instead of the sinusoids
     (trajectory_publisher's ``excitation_file``). ``truth_model``: the description the sim simulates
-    (its inertials and ``<dynamics>`` friction), when it is not the node's ``model``."""
+    (its inertials and ``<dynamics>`` friction), when it is not the node's ``model``. ``status_period``:
+    the /diagnostics period of the sim, the node and the estimator, s (None: their defaults, 1 s)."""
     clock = [("/clock", f"{ns}/clock")] if ns else []
     node_params = {"model": model, "state_source": state_source, "use_sim_time": True}
     if command_terms is not None:
@@ -119,13 +122,18 @@ def plan(model="puma560", speed_scale=2.0, record=False, bag_dir="bags", rerun="
     traj_params = {"model": model, "speed_scale": speed_scale, "use_sim_time": True}
     if excitation:
         traj_params["excitation_file"] = excitation
+    if status_period is not None:
+        sim_params["status_period"] = node_params["diagnostics_period"] = float(status_period)
     procs = [
         Process("sim_arm", sim_params, [("effort_command", f"{ns}/{NODE}/effort_command")]),
         Process(NODE, node_params, clock),
         Process("trajectory_publisher", traj_params, clock),
     ]
     if estimate_payload:
-        procs.append(Process(ESTIMATOR, {"model": model, "use_sim_time": True}, clock))
+        est_params = {"model": model, "use_sim_time": True}
+        if status_period is not None:
+            est_params["diagnostics_period"] = float(status_period)
+        procs.append(Process(ESTIMATOR, est_params, clock))
     return procs
 
 
@@ -135,7 +143,9 @@ class Monitor:
     diagnostics for the status lines — the sim's tracking error too, which its diagnostics carry
     (RMS and max of q_ref − q over the states of each period): taking ``~/tracking_error`` itself at
     the publish rate cost this process a third of a core (issue 27). ``err_sq``, ``err_n`` and
-    ``err_max`` sum those periods up (reset them to start a new sum)."""
+    ``err_max`` sum those periods up (reset them to start a new sum). ``plots``: a
+    ``viz.payload_plots.PayloadPlots`` each status goes to as well (``--estimate-payload --rerun``)."""
+    plots = None
 
     def __init__(self, robot, payload_kg: float = 0.0, payload_com=(0.0, 0.0, 0.0), ns: str = ""):
         import rclpy
@@ -172,6 +182,8 @@ class Monitor:
                     values = self.diag[who] = {kv.key: kv.value for kv in st.values}
                     if who == "sim":
                         self._on_error(values)
+                    if self.plots is not None:
+                        self.plots.take(who, msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, values)
 
     def _on_error(self, values: dict):
         """One period of the sim's tracking error (its diagnostics) into the sums."""
@@ -345,6 +357,24 @@ def parse_args(argv):
     return args
 
 
+def plots_wanted(args) -> bool:
+    return bool(args.rerun and args.estimate_payload)
+
+
+def open_plots(rerun_target: str):
+    """The payload plots for ``--estimate-payload --rerun`` (doc/payload.md); None, said, when they
+    cannot be made (the node's own plots and the loop go on)."""
+    from ..dynamics import LedynError
+    try:
+        from ..viz.payload_plots import PayloadPlots, plots_target
+        plots = PayloadPlots(plots_target(rerun_target))
+    except (ImportError, LedynError) as e:
+        print(f"ledyn_live: no payload plots: {e}", file=sys.stderr, flush=True)
+        return None
+    print(f"ledyn_live: payload plots (estimate, sim, node, tracking error) to {plots.where}", flush=True)
+    return plots
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parsed_args(parse_args, argv)
@@ -378,7 +408,8 @@ def main(argv=None) -> int:
     procs = plan(args.model, args.speed_scale, args.record, args.bag_dir, args.rerun,
                  publish_rate=args.publish_rate, sim_payload=args.sim_load, sim_payload_at=args.sim_payload_at,
                  estimate_payload=args.estimate_payload, excitation=args.excitation,
-                 truth_model=args.truth_model)
+                 truth_model=args.truth_model, status_period=PLOTS_STATUS_PERIOD_S if plots_wanted(args) else None)
+    plots = open_plots(args.rerun) if plots_wanted(args) else None
     interrupt_on_signals()
     children = Supervisor(out)
     monitor = None
@@ -392,6 +423,7 @@ def main(argv=None) -> int:
         print(f"ledyn_live: logs in {out}/; " + (f"stopping after {args.duration:g} s" if args.duration
                                                    else "Ctrl-C stops everything"), flush=True)
         monitor = Monitor(robot, args.payload, args.payload_com)
+        monitor.plots = plots
         t0 = time.monotonic()
         next_status = t0 + STATUS_PERIOD_S
         while not args.duration or time.monotonic() - t0 < args.duration:
@@ -418,6 +450,10 @@ def main(argv=None) -> int:
             except Exception:  # noqa: BLE001 - the children are stopped whatever happens here
                 pass
         codes = children.close()
+        if plots is not None:
+            plots.close()
+            if plots.error:
+                print(f"ledyn_live: payload plots: {plots.error}", file=sys.stderr, flush=True)
     if failed is not None:
         return 1
     bad = [(name, rc) for name, rc in codes.items() if rc != 0]
