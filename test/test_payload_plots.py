@@ -56,15 +56,18 @@ def test_statuses_become_series_on_the_loops_clock(tmp_path):
     np.testing.assert_array_equal(t_sim, t_est)      # start + sim time, not the sim's wall clock
     assert list(m_sim) == [0.0] * 3 + [2.0] * 5
     assert m_est[-1] == pytest.approx(2.0 - 0.1 / 7)
-    # the estimate's COM only while it has a mass; the sim's always
-    assert len(data["/payload/com/z/estimate"][0]) == 4 and len(data["/payload/com/z/sim"][0]) == 8
+    # the estimate's COM only while it has a mass (before: NaN, a gap in the line); the sim's always
+    com = data["/payload/com/z/estimate"][1]
+    assert np.isnan(com[:4]).all() and list(com[4:]) == [0.05] * 4
+    assert list(data["/payload/com/z/sim"][1]) == [0.0] * 3 + [0.05] * 5
     assert list(data["/payload/state"][1]) == [1.0] * 4 + [2.0] * 4
     assert "/payload/mass/published" not in data     # nothing published yet
     assert list(data["/tracking_error/max"][1]) == [4e-3] * 8
     views = blueprint_views(path)
     assert ("TimeSeries", "payload/mass", "payload mass, kg: the estimate, what the estimator published, "
             "the sim, the node") in views
-    assert ("TimeSeries", "tracking_error", "tracking error q_ref − q, rad: RMS and max over each sim period") in views
+    assert ("TimeSeries", "tracking_error", "tracking error q_ref − q, rad: RMS and max over each sim period "
+            "(0–0.5 rad shown; zoom out for more)") in views
 
 
 def test_values_that_are_no_numbers_leave_gaps_and_are_counted(tmp_path):
@@ -80,7 +83,8 @@ def test_values_that_are_no_numbers_leave_gaps_and_are_counted(tmp_path):
     data = read_scalars(path)
     assert list(data["/payload/mass/estimate"][1]) == [1.5]
     assert "/tracking_error/rms" not in data and list(data["/payload/mass/sim"][1]) == [2.0]
-    assert np.all(np.isfinite(np.concatenate([v for _, v in data.values()])))
+    assert np.all(np.isfinite(np.concatenate([v for k, (_, v) in data.items() if "com" not in k.split("/")])))
+    assert np.isnan(data["/payload/com/x/estimate"][1][0])         # the NaN mass's COM: a gap
 
 
 def _free_port() -> int:

@@ -22,8 +22,8 @@ being its header stamp − ``wall_time_s`` (both taken when it published: within
 Entity tree:
     payload/mass/{estimate,published,sim,node}         kg
     payload/com/{x,y,z}/{estimate,sim,node}            m, in the last link's frame (the estimate's
-                                                       while its mass is ≥ COM_MIN_MASS_KG)
-    payload/sigma/{mass,com}                           the estimate's σ, kg and m
+                                                       NaN, a gap, while its mass is < COM_MIN_MASS_KG)
+    payload/sigma/{mass,com}                           the estimate's σ, kg and m (the COM's: a gap too)
     payload/state                                      0 converging, 1 idle, 2 holding
     payload/residual_rms                               N·m, what the change detection weighs
     payload/log                                        a line at each change of state
@@ -45,8 +45,11 @@ from .rerun_sink import RecordingTarget, parse_target
 APP_ID = "ledyn_live"
 STATES = ("converging", "idle", "holding")
 SOURCES = {"estimate": (80, 160, 255), "published": (190, 130, 255), "sim": (90, 200, 90), "node": (255, 160, 40)}
+WIDTHS = {"estimate": 6.0, "node": 4.5, "published": 3.0, "sim": 1.5}   # drawn in this order: each shows under the next
 AXES = ("x", "y", "z")
-COM_MIN_MASS_KG = 0.05          # the estimate's COM is plotted while its mass is at least this
+BATCH_S = 1.0                   # the recording stream sends what was logged this often (plots lag this much)
+COM_MIN_MASS_KG = 0.05
+TRACKING_RANGE_RAD = (0.0, 0.5)  # the tracking error plot's range: a loaded wrist's 0.05 rad seen, a knock cut          # the estimate's COM is plotted while its mass is at least this
 
 
 def plots_target(node_target: str) -> str:
@@ -71,22 +74,29 @@ def _vector(text) -> list[float]:
     return [_number(p) for p in parts] if len(parts) == 3 else [math.nan] * 3
 
 
-def blueprint() -> rrb.Blueprint:
+TABS = ("payload", "estimator")
+
+
+def blueprint(active_tab: int | None = None) -> rrb.Blueprint:
+    """The two tabs of the module doc (``TABS``), tab ``active_tab`` shown."""
     def plot(origin, name, **kw):
         return rrb.TimeSeriesView(origin=origin, name=name, **kw)
     return rrb.Blueprint(rrb.Tabs(
         rrb.Vertical(
             plot("payload/mass", "payload mass, kg: the estimate, what the estimator published, the sim, the node"),
             rrb.Horizontal(*[plot(f"payload/com/{a}", f"COM {a}, m (last link's frame)") for a in AXES]),
-            plot("tracking_error", "tracking error q_ref − q, rad: RMS and max over each sim period"),
+            plot("tracking_error", f"tracking error q_ref − q, rad: RMS and max over each sim period "
+                                   f"(0–{TRACKING_RANGE_RAD[1]:g} rad shown; zoom out for more)",
+                 axis_y=rrb.ScalarAxis(range=TRACKING_RANGE_RAD, zoom_lock=False)),
             name="payload"),
         rrb.Vertical(
-            plot("payload/sigma", "σ of the estimate: mass, kg; COM, m"),
+            rrb.Horizontal(plot("payload/sigma/mass", "σ of the estimated mass, kg"),
+                           plot("payload/sigma/com", "σ of the estimated COM, m")),
             plot("payload/state", "state: 0 converging, 1 idle, 2 holding"),
             plot("payload/residual_rms", "residual RMS, N·m"),
             rrb.TextLogView(origin="payload/log", name="changes of state"),
             name="estimator"),
-    ), collapse_panels=True)
+        active_tab=active_tab), collapse_panels=True)
 
 
 class PayloadPlots:
@@ -94,10 +104,12 @@ class PayloadPlots:
     A file opens at once; a viewer at the node's first status (the viewer it spawns is up by then;
     statuses before it are left out), and a viewer that is not there is said in ``error`` and the
     plots stay off. ``take`` never raises:
-    a value that is no number is left out (a gap), counted in ``counts["unreadable"]``."""
+    a value that is no number is left out, counted in ``counts["unreadable"]``."""
 
     def __init__(self, target: str, recording_name: str = "ledyn_live payload"):
-        self.rec = rr.RecordingStream(APP_ID, recording_id=str(uuid.uuid4()), send_properties=True)
+        # statuses come a few per second: chunks of a second's rows, not one row each (a third of the file)
+        self.rec = rr.RecordingStream(APP_ID, recording_id=str(uuid.uuid4()), send_properties=True,
+                                      batcher_config=rr.ChunkBatcherConfig(flush_tick=BATCH_S))
         self.rec.set_log_time_enabled(False)
         self.rec.set_log_tick_enabled(False)
         self.target = RecordingTarget(target, self.rec)
@@ -128,15 +140,15 @@ class PayloadPlots:
         self._log_static()
         return True
 
-    def _series(self, path: str, color, name: str):
-        self.rec.log(path, rr.SeriesLines(colors=[color], names=[name], widths=[2.0]), static=True)
+    def _series(self, path: str, color, name: str, width: float = 2.0):
+        self.rec.log(path, rr.SeriesLines(colors=[color], names=[name], widths=[width]), static=True)
 
     def _log_static(self):
         for src, color in SOURCES.items():
-            self._series(f"payload/mass/{src}", color, f"{src}, kg")
+            self._series(f"payload/mass/{src}", color, f"{src}, kg", WIDTHS[src])
             if src != "published":
                 for a in AXES:
-                    self._series(f"payload/com/{a}/{src}", color, f"{src}, m")
+                    self._series(f"payload/com/{a}/{src}", color, f"{src}, m", WIDTHS[src])
         self._series("payload/sigma/mass", (80, 160, 255), "σ mass, kg")
         self._series("payload/sigma/com", (255, 90, 80), "σ COM, m")
         self._series("payload/state", (235, 235, 235), "state")
@@ -185,7 +197,10 @@ class PayloadPlots:
         m = _number(mass)
         self._scalar(f"payload/mass/{src}", m)
         if src == "estimate" and not m >= COM_MIN_MASS_KG:
-            return                     # the COM of (next to) no mass is undetermined: metres either way
+            # the COM of (next to) no mass is undetermined, metres either way: a gap (NaN) in the line
+            for a in AXES:
+                self.rec.log(f"payload/com/{a}/{src}", rr.Scalars(math.nan))
+            return
         for a, c in zip(AXES, _vector(com)):
             self._scalar(f"payload/com/{a}/{src}", c)
 
@@ -194,7 +209,10 @@ class PayloadPlots:
         if v.get("published_mass_kg", "(none)") != "(none)":
             self._scalar("payload/mass/published", _number(v["published_mass_kg"]))
         self._scalar("payload/sigma/mass", _number(v.get("sigma_mass_kg")))
-        self._scalar("payload/sigma/com", _number(v.get("sigma_com_m")))
+        if _number(v.get("estimate_mass_kg")) >= COM_MIN_MASS_KG:
+            self._scalar("payload/sigma/com", _number(v.get("sigma_com_m")))
+        else:                          # as the COM itself: a gap
+            self.rec.log("payload/sigma/com", rr.Scalars(math.nan))
         self._scalar("payload/residual_rms", _number(v.get("residual_rms_nm")))
         state = v.get("state")
         if state in STATES:

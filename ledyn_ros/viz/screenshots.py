@@ -1,6 +1,7 @@
 """A PNG of each tab of the Rerun recordings, taken by the Rerun viewer itself, for the docs.
 
     .venv/bin/python -m ledyn_ros.viz.screenshots [--out doc/images] [--size 1400x860] [--keep DIR]
+    .venv/bin/python -m ledyn_ros.viz.screenshots --payload FILE.payload.rrd [--out doc/images]
 
 Makes two recordings through ``RerunSink`` (no ROS): ``live``, the Stanford arm following the
 trajectory publisher's sinusoids for 12 s at 200 Hz as the node logs it (force parts, error, the
@@ -11,7 +12,8 @@ tab active and runs the viewer shipped with rerun-sdk, ``rerun REC.rrd TAB.rbl -
 PNG``, in a virtual X display (``xvfb-run``) with software Vulkan (Mesa's lavapipe). Those two come
 from Debian (``apt-get install xvfb mesa-vulkan-drivers``); without them it says so and exits 2.
 The viewer runs inside ``scripts/netns-run`` (it opens a gRPC server of its own): the script
-re-executes itself there.
+re-executes itself there. ``--payload``: instead, each tab of a recording ledyn_live's payload plots
+wrote (``viz.payload_plots``, doc/payload.md), ``rerun_payload_<tab>.png``.
 """
 from __future__ import annotations
 
@@ -105,6 +107,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(ROOT / "doc" / "images"), help="folder of the PNGs")
     ap.add_argument("--size", default="1400x860", help="viewer window size in logical points")
     ap.add_argument("--keep", help="also keep the recordings and blueprints in this folder")
+    ap.add_argument("--payload", help="shoot the tabs of this payload recording (ledyn_live's) instead")
     a = ap.parse_args(argv)
     missing = missing_tools()
     if missing:
@@ -119,7 +122,16 @@ def main(argv=None) -> int:
     work = Path(a.keep) if a.keep else Path(tempfile.mkdtemp(prefix="ledyn_screenshots_"))
     work.mkdir(parents=True, exist_ok=True)
     written = []
-    for name, make in (("live", live_recording), ("sweep", sweep_recording)):
+    if a.payload:
+        from . import payload_plots
+        for i, tab in enumerate(payload_plots.TABS):
+            bp = work / f"payload_{tab}.rbl"
+            payload_plots.blueprint(active_tab=i).save(payload_plots.APP_ID, bp)
+            png = out / f"rerun_payload_{tab}.png"
+            screenshot(Path(a.payload), bp, png, a.size)
+            written.append(png)
+            print(f"screenshots: {png}", flush=True)
+    for name, make in () if a.payload else (("live", live_recording), ("sweep", sweep_recording)):
         rrd = work / f"{name}.rrd"
         sink = make(rrd)
         tabs = sink.tabs()
