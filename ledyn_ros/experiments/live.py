@@ -5,7 +5,7 @@ reference, wired as doc/sim.md shows.
                [--sim-payload KG [--sim-payload-com X,Y,Z] [--sim-payload-at T_PICK[,T_DROP]]]
                [--estimate-payload] [--publish-rate HZ]
                [--rerun spawn|connect[:url]|save:FILE] [--record] [--bag-dir bags] [--out DIR]
-               [--excitation FILE] [--truth-model MODEL]
+               [--excitation FILE] [--truth-model MODEL] [--command-terms TERM...]
 
 Starts, through the package's supervisor (``supervisor``), the three processes of :func:`plan`:
 ``sim_arm`` (MuJoCo) applying ``/inverse_dynamics/effort_command``, ``inverse_dynamics`` with
@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
+from ..bags.topics import FRICTION, PARTS
 from .supervisor import Supervisor, command, interrupt_on_signals, interrupts_deferred, parsed_args
 
 NODE = "inverse_dynamics"
@@ -45,6 +46,7 @@ STATUS_PERIOD_S = 2.0
 SLOW_RTF = 0.95              # the sim's real-time factor below this for SLOW_LINES status lines in a row
 SLOW_LINES = 3               # (after the first one with a figure): one warning, what to change
 START_TIMEOUT_S = 60.0
+COMMAND_TERMS = PARTS + (FRICTION,)     # the node's command_terms choices
 RERUN = re.compile(r"^(spawn|connect(:.+)?|save:.+)$")
 
 
@@ -324,6 +326,9 @@ def parse_args(argv):
                    "(the arm's truth: other inertials, <dynamics> friction) instead of --model; same joints")
     p.add_argument("--excitation", default="", metavar="FILE", help="follow this excitation trajectory "
                    "(python -m ledyn_ros.identify.excitation --out FILE) instead of the sinusoids")
+    p.add_argument("--command-terms", nargs="+", default=None, metavar="TERM", choices=COMMAND_TERMS,
+                   help="the parts the node sums into its effort_command (its command_terms): inertial, "
+                        "coriolis, gravity, friction (default: the node's, all three parts from the reference)")
     p.add_argument("--duration", type=_nonneg, default=0.0, help="stop after this many seconds (0: at Ctrl-C)")
     p.add_argument("--publish-rate", type=_positive, default=None, metavar="HZ",
                    help="the sim's joint_states rate (default 1000; above it the physics step is 1/HZ)")
@@ -338,6 +343,8 @@ def parse_args(argv):
     mass = args.payload if args.sim_payload is None else args.sim_payload
     if args.sim_payload_at and not mass > 0:
         p.error("--sim-payload-at: needs a payload for the sim (--sim-payload KG)")
+    if args.command_terms is not None and len(set(args.command_terms)) != len(args.command_terms):
+        p.error(f"--command-terms: a term is named twice in {args.command_terms}")
     if args.sim_payload is None and args.sim_payload_com is not None:
         p.error("--sim-payload-com: needs --sim-payload KG")
     com = args.payload_com if args.sim_payload_com is None else args.sim_payload_com
@@ -378,7 +385,7 @@ def main(argv=None) -> int:
     procs = plan(args.model, args.speed_scale, args.record, args.bag_dir, args.rerun,
                  publish_rate=args.publish_rate, sim_payload=args.sim_load, sim_payload_at=args.sim_payload_at,
                  estimate_payload=args.estimate_payload, excitation=args.excitation,
-                 truth_model=args.truth_model)
+                 truth_model=args.truth_model, command_terms=args.command_terms)
     interrupt_on_signals()
     children = Supervisor(out)
     monitor = None

@@ -162,7 +162,8 @@ def main(argv=None) -> int:
                                                       "ur_description/urdf/ur5_robot.urdf (if it is installed)")
     ap.add_argument("--root-link")
     ap.add_argument("--tip-link")
-    ap.add_argument("--out", required=True, action="append", help="bag folder to write (repeat for more bags)")
+    ap.add_argument("--out", action="append", default=[],
+                    help="bag folder to write (repeat for more bags; none: only --truth-out/--nominal-out)")
     ap.add_argument("--truth-out", help="write the truth URDF here")
     ap.add_argument("--nominal-out", help="write the nominal URDF here")
     ap.add_argument("--strip-inertials", action="store_true", help="the nominal has no <inertial> at all")
@@ -177,6 +178,8 @@ def main(argv=None) -> int:
     ap.add_argument("--payload-com", type=float, nargs=3, default=(0.0, 0.0, 0.05))
     ap.add_argument("--no-effort", action="store_true", help="leave JointState.effort empty")
     args = ap.parse_args(argv)
+    if not (args.out or args.truth_out or args.nominal_out):
+        ap.error("nothing to write: give --out BAG, --truth-out or --nominal-out")
     try:
         text = Path(args.model).read_text() if args.model else example_text(args.example)
         truth_text = perturbed(text, args.perturb, args.seed)
