@@ -146,6 +146,8 @@ class Joint:
     effort: float = np.inf
     damping: float = 0.0      # viscous friction f_v (URDF <dynamics damping>), N·m·s/rad or N·s/m
     friction: float = 0.0     # Coulomb friction f_c (URDF <dynamics friction>), N·m or N
+    torque_offset: float = 0.0   # constant joint torque τ_0 (URDF <dynamics ledyn:offset>), N·m or N
+    armature: float = 0.0        # rotor inertia I_a reflected to the joint (<dynamics ledyn:armature>), kg·m² or kg
 
     @property
     def prismatic(self) -> bool:
@@ -279,21 +281,41 @@ class RobotModel:
 
     @cached_property
     def has_friction(self) -> bool:
-        """Whether any coordinate has viscous or Coulomb friction."""
-        return any(self.joints[i].damping or self.joints[i].friction for i in self.coordinates)
+        """Whether any coordinate has viscous or Coulomb friction, a torque offset or an armature."""
+        return any(self.joints[i].damping or self.joints[i].friction or self.joints[i].torque_offset
+                   or self.joints[i].armature for i in self.coordinates)
 
-    def friction_torque(self, qd) -> np.ndarray:
+    @cached_property
+    def has_armature(self) -> bool:
+        """Whether any coordinate has a rotor inertia (its friction part then needs q̈)."""
+        return any(self.joints[i].armature for i in self.coordinates)
+
+    def friction_torque(self, qd, *, qdd=None) -> np.ndarray:
         """Joint friction of the coordinates at velocities ``qd`` ((n,) or (N, n)):
-        f_v·q̇ + f_c·sign(q̇) per joint (``Joint.damping``, ``Joint.friction``; from a URDF's
-        ``<dynamics damping friction>``). A torque the motors supply on top of eq. (2)'s F, which
-        stays the report's three-part split; zero when the model has no friction. Non-finite
-        velocities give NaN where they are, as the split does."""
+        f_v·q̇ + f_c·sign(q̇) + τ_0 + I_a·q̈ per joint (``Joint.damping``, ``Joint.friction``,
+        ``Joint.torque_offset``, ``Joint.armature``; from a URDF's ``<dynamics damping friction
+        ledyn:offset ledyn:armature>``). A torque the motors supply on top of eq. (2)'s F, which
+        stays the report's three-part split: the rotor inertia's I_a·q̈ is the motor's own, no part
+        of D(q)q̈. ``qdd`` (the same shape) is needed when the model has an armature (ValueError
+        without) and ignored otherwise. Zero when the model has none of them. Non-finite velocities
+        give NaN where they are, as the split does."""
         qd = np.asarray(qd, dtype=float)
         if qd.shape[-1:] != (self.n,):
             raise ValueError(f"qd must have {self.n} entries per state, got shape {qd.shape}")
-        fv = np.array([self.joints[i].damping for i in self.coordinates])
-        fc = np.array([self.joints[i].friction for i in self.coordinates])
-        return fv * qd + fc * np.sign(qd)
+        joints = [self.joints[i] for i in self.coordinates]
+        fv = np.array([j.damping for j in joints])
+        fc = np.array([j.friction for j in joints])
+        out = fv * qd + fc * np.sign(qd)
+        if any(j.torque_offset for j in joints):
+            out = out + np.array([j.torque_offset for j in joints])
+        if self.has_armature:
+            if qdd is None:
+                raise ValueError("the model has rotor inertias (armature): its friction torque needs qdd")
+            qdd = np.asarray(qdd, dtype=float)
+            if qdd.shape != qd.shape:
+                raise ValueError(f"qdd must have the shape of qd {qd.shape}, got {qdd.shape}")
+            out = out + np.array([j.armature for j in joints]) * qdd
+        return out
 
     @property
     def total_mass(self) -> float:

@@ -16,6 +16,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from .transforms import axis_motion, matrix_rpy
+from .urdf_model import LEDYN_DYNAMICS, LEDYN_NS
 
 BASE_LINK = "base_link"
 
@@ -60,7 +61,9 @@ def to_urdf(model) -> str:
     base = base_link_name(model)
     note = f"exported by ledyn_ros from {model.source} ({model.convention} kinematics)"
     note = note.replace("--", "- -").rstrip("-")          # '--' may not appear in an XML comment
-    out = ['<?xml version="1.0"?>', f"<robot name={quoteattr(model.name)}>",
+    extra = any(j.torque_offset or j.armature for j in model.joints)
+    ns = f' xmlns:ledyn="{LEDYN_NS}"' if extra else ""
+    out = ['<?xml version="1.0"?>', f"<robot name={quoteattr(model.name)}{ns}>",
            f"  <!-- {note} -->",
            f"  <link name={quoteattr(base)}/>"]
     prev_link, prev_post = base, np.eye(4)
@@ -82,8 +85,10 @@ def to_urdf(model) -> str:
         eff = _num(joint.effort if np.isfinite(joint.effort) else 1e4)
         vel = _num(joint.velocity if np.isfinite(joint.velocity) else 1e2)
         out.append(f'    <limit lower="{lo}" upper="{hi}" effort="{eff}" velocity="{vel}"/>')
-        if joint.damping or joint.friction:          # the joint's friction, as it was read
-            out.append(f'    <dynamics damping="{_num(joint.damping)}" friction="{_num(joint.friction)}"/>')
+        if joint.damping or joint.friction or joint.torque_offset or joint.armature:   # as it was read
+            more = "".join(f' ledyn:{a}="{_num(getattr(joint, f))}"' for a, f in LEDYN_DYNAMICS.items()
+                           if getattr(joint, f))
+            out.append(f'    <dynamics damping="{_num(joint.damping)}" friction="{_num(joint.friction)}"{more}/>')
         out.append("  </joint>")
         # the inertial frame: the model's link frame (post) shifted to the COM
         T_in = joint.post.copy()

@@ -22,6 +22,9 @@ How a URDF chain becomes a :class:`~ledyn_ros.dynamics.model.RobotModel` (see al
   normalised; ``offset`` is 0; ``post`` is the identity, except for the last joint (below).
   ``<dynamics damping="" friction="">`` become the joint's ``damping`` (viscous) and ``friction``
   (Coulomb), 0 where absent: ``RobotModel.friction_torque``; they are no part of the split.
+  Its attributes ``ledyn:offset`` and ``ledyn:armature`` in the namespace ``LEDYN_NS`` (declared
+  on ``<robot>`` as ``xmlns:ledyn="urn:ledyn_ros:urdf"``) become ``torque_offset`` (a constant
+  torque) and ``armature`` (rotor inertia, >= 0), with the friction too.
 * Link frames. Model link i is the child link of moving joint i, in that URDF link's own frame,
   except the last one, which is expressed in the frame of the ``tip`` link: the last joint's
   ``post`` is the fixed transform from its child link to ``tip``. A payload (``with_payload``) is
@@ -79,6 +82,12 @@ URDF_JOINT_TYPES = ("revolute", "continuous", "prismatic", "fixed", "floating", 
 MOVING_TYPES = {"revolute": REVOLUTE, "continuous": REVOLUTE, "prismatic": PRISMATIC}
 INERTIA_ATTRS = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
 AXIS_MIN_NORM = 1e-9
+# the project's URDF namespace: ``<robot xmlns:ledyn="urn:ledyn_ros:urdf">`` and on a joint's
+# ``<dynamics>`` the attributes ledyn:offset (a constant joint torque, N·m or N) and ledyn:armature
+# (rotor inertia reflected to the joint, kg·m² or kg), which URDF has no tag for; urdfdom,
+# Pinocchio and yourdfpy ignore attributes they do not know
+LEDYN_NS = "urn:ledyn_ros:urdf"
+LEDYN_DYNAMICS = {"offset": "torque_offset", "armature": "armature"}   # attribute -> Joint field
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z")
 
 
@@ -268,7 +277,35 @@ def _check_joint(el, link_names, w):
             v = _numbers(dyn, a, 1, w, where, default=[0.0])[0]
             if v < 0:
                 where(f"<dynamics {a}> must be >= 0, got {v}", f"dynamics {a}")
+        for a, v in _ledyn_dynamics(dyn, where).items():
+            if a == "armature" and v < 0:
+                where(f"<dynamics ledyn:armature> must be >= 0, got {v}", "dynamics ledyn:armature")
     return ends["parent"], ends["child"]
+
+
+def _ledyn_dynamics(dyn, where) -> dict:
+    """The ``ledyn:`` attributes of a ``<dynamics>`` element that are there: name -> a finite number."""
+    out = {}
+    for a in LEDYN_DYNAMICS:
+        text = dyn.get(f"{{{LEDYN_NS}}}{a}")
+        if text is None:
+            continue
+        if not _NUMBER.match(text.strip()):
+            where(f"<dynamics ledyn:{a}=\"{text}\"> must be a finite number", f"dynamics ledyn:{a}")
+        out[a] = float(text)
+    return out
+
+
+def _joint_extras(xml, w) -> dict:
+    """Per joint name, the Joint fields of its ``<dynamics>``'s ``ledyn:`` attributes (checked)."""
+    out = {}
+    for el in xml.findall("joint"):
+        dyn = el.find("dynamics")
+        if dyn is not None:
+            vals = _ledyn_dynamics(dyn, lambda msg, fld, n=el.get("name"): w.joint(n, msg, fld))
+            if vals:
+                out[el.get("name")] = {LEDYN_DYNAMICS[a]: v for a, v in vals.items()}
+    return out
 
 
 def _check_tree(root, w):
@@ -657,6 +694,7 @@ def model_from_urdf(source, root=None, tip=None, name=None, gravity=(0.0, 0.0, -
     xml = _parse_xml(data, w)
     link_names, parent_joint, children = _check_tree(xml, w)
     robot = _yourdfpy_robot(xml, w)
+    extras = _joint_extras(xml, w)
     ylinks = {l.name: l for l in robot.links}
     yjoints = {j.name: j for j in robot.joints}
 
@@ -706,7 +744,8 @@ def model_from_urdf(source, root=None, tip=None, name=None, gravity=(0.0, 0.0, -
         M, com, I = _check_body(lname, parts, tolerance, w, notes)
         model_joints.append(Joint(jd["name"], jd["type"], _ro(jd["pre"]), _ro(jd["axis"]), 0.0, _ro(post),
                                   lower=jd["lower"], upper=jd["upper"], velocity=jd["velocity"],
-                                  effort=jd["effort"], damping=jd["damping"], friction=jd["friction"]))
+                                  effort=jd["effort"], damping=jd["damping"], friction=jd["friction"],
+                                  **extras.get(jd["name"], {})))
         model_links.append(Link(lname, M, _ro(com), _ro(I)))
     for note in notes:
         warnings.warn(f"{src}: {note}", ModelWarning, stacklevel=2)

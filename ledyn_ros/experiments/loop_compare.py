@@ -12,7 +12,8 @@ project's reader. Per run and joint, over the references after the first ``--ski
 
 - **feed-forward error**: the node's ``~/effort_command`` for a reference minus the torque the
   truth needs to follow that reference exactly, τ* = F_truth(q_r, q̇_r, q̈_r) (eq. 2, the core's
-  inverse dynamics on the truth) + f_v q̇_r + f_c sign(q̇_r) (its friction); RMS, and relative to the
+  inverse dynamics on the truth) + f_v q̇_r + f_c sign(q̇_r) + τ_0 + I_a q̈_r (its friction, offset and
+  armature where it has them); RMS, and relative to the
   RMS of τ*. The sim is MuJoCo on the same truth (its rigid-body torques equal the core's to
   1e-14, doc/sim.md; its damping is f_v q̇, its frictionloss f_c sign(q̇) away from q̇ = 0);
 - **feedback effort**: the joint force the sim applied (its ``joint_states`` effort, at the
@@ -137,7 +138,7 @@ def read_run(path, joint_names) -> RunData:
 def needed_torque(truth, q, qd, qdd) -> np.ndarray:
     """τ* of the module doc: the truth's inverse dynamics plus its friction, (N, n)."""
     from ..dynamics import inverse_dynamics
-    return inverse_dynamics(truth, q, qd, qdd) + truth.friction_torque(qd)
+    return inverse_dynamics(truth, q, qd, qdd) + truth.friction_torque(qd, qdd=qdd)
 
 
 def _interp(t, ts, values) -> np.ndarray:

@@ -15,7 +15,8 @@ The model: a URDF (links without ``<inertial>`` are fine: only the kinematics ar
 model (name or YAML). It is identified as the node loads it (``--root-link``/``--tip-link``).
 Steps: base parameters (``base.py``), streamed normal equations (``data.py``), weighted least
 squares and the physically consistent SDP (``estimate.py``). ``--out`` gets the description with
-identified inertials and ``<dynamics damping friction>`` (a URDF), or a DH model YAML
+identified inertials and ``<dynamics damping friction>`` (a URDF; with ``--friction ... offset
+armature`` also ``ledyn:offset`` and ``ledyn:armature``, which the core reads), or a DH model YAML
 (``--out X.yaml`` with a DH model). The report (text on stdout, ``--json``) gives the base
 parameter count, the condition number, per-joint RMSE and relative error of the identified and
 the nominal model on the data and on ``--validate`` bags, and warns about poor excitation.
@@ -175,14 +176,15 @@ def run(args) -> int:
     pi = fit.pi
     # the outputs, built before anything is written
     bodies = [pi[10 * k:10 * k + 10] for k in range(reg.bodies)]
-    fv = [float(pi[reg.friction_column(k, "viscous")]) for k in range(model.n)] if "viscous" in friction else None
-    fc = [float(pi[reg.friction_column(k, "coulomb")]) for k in range(model.n)] if "coulomb" in friction else None
+    per_joint = {kind: [float(pi[reg.friction_column(k, kind)]) for k in range(model.n)] for kind in friction}
+    fv, fc = per_joint.get("viscous"), per_joint.get("coulomb")
+    off, ia = per_joint.get("offset"), per_joint.get("armature")
     note = (f"inertials and joint friction identified by ledyn_identify from {len(train_refs)} bag(s), "
             f"{sums.samples} samples; base parameters {bp.rank_inertial}, condition number {fit.condition_number:.4g}.")
     out_text = None
     if args.out:
         if loaded.kind == "urdf":
-            out_text = identified_urdf(loaded, bodies, fv, fc, note=note)
+            out_text = identified_urdf(loaded, bodies, fv, fc, note=note, offset=off, armature=ia)
         elif args.out.endswith((".yaml", ".yml")):
             out_text = identified_yaml(loaded, [reg.to_link_frame(k, bodies[k]) for k in range(reg.bodies)])
         else:
@@ -194,7 +196,9 @@ def run(args) -> int:
                 m, c, I = body_of_params(reg.to_link_frame(k, bodies[k]))
                 links.append(Link(l.name, m, c, I))
                 joints.append(dataclasses.replace(j, damping=max(0.0, fv[k]) if fv else 0.0,
-                                                  friction=max(0.0, fc[k]) if fc else 0.0))
+                                                  friction=max(0.0, fc[k]) if fc else 0.0,
+                                                  torque_offset=off[k] if off else 0.0,
+                                                  armature=max(0.0, ia[k]) if ia else 0.0))
             out_text = to_urdf(dataclasses.replace(model, links=tuple(links), joints=tuple(joints), bare_links=None))
         _check_loads(out_text, args, loaded)
     train_id = rmse_table(arrays, pi, bp)
@@ -300,7 +304,9 @@ def _text_report(r, bp, fit, model) -> str:
         lines.append(_fmt_joint_table(names, [[v["rmse"][n] for n in names], [v["relative_error"][n] for n in names],
                                               [v["rmse_nominal"][n] for n in names],
                                               [v["relative_error_nominal"][n] for n in names]], heads[:4]))
-    lines.append("friction (viscous N·m·s/rad, Coulomb N·m):")
+    lines.append("friction (viscous N·m·s/rad, Coulomb N·m" + (", offset N·m" if "offset" in r["friction"][names[0]]
+                                                               else "")
+                 + (", armature kg·m²" if "armature" in r["friction"][names[0]] else "") + "):")
     for n in names:
         f = r["friction"][n]
         lines.append(f"  {n}: " + ", ".join(f"{k} {v:.4g}" for k, v in f.items()))

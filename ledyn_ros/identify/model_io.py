@@ -8,7 +8,8 @@ bodies have no nominal values to stay near.
 
 ``identified_urdf(text, model, params, friction)`` is the user's description with each moving
 body's ``<inertial>`` replaced by the identified one (in the body's link frame: the child link of
-its joint) and ``<dynamics damping="f_v" friction="f_c"/>`` on each coordinate joint; everything
+its joint) and ``<dynamics damping="f_v" friction="f_c"/>`` on each coordinate joint (with
+``ledyn:offset`` and ``ledyn:armature`` when those were identified); everything
 else (visuals, collisions, comments, other links) stays as written. A body is the joint's child
 link and every link rigidly attached to it (fixed joints; held joints off the chain): the data
 identify the body as a whole, so the child link gets the whole body less the others' own
@@ -28,7 +29,7 @@ from lxml import etree
 from ..dynamics import load_model
 from ..dynamics.loader import read_model_yaml, resolve_model_path
 from ..dynamics.model import pseudo_inertia
-from ..dynamics.urdf_model import urdf_text
+from ..dynamics.urdf_model import LEDYN_NS, urdf_text
 from .regressor import body_of_params, params_of_body
 
 
@@ -188,9 +189,13 @@ def _poses_in_body(root_el, first: str, links: list) -> dict:
     return poses
 
 
-def identified_urdf(loaded: Loaded, body_params, viscous=None, coulomb=None, note: str = "") -> str:
+def identified_urdf(loaded: Loaded, body_params, viscous=None, coulomb=None, note: str = "", offset=None,
+                    armature=None) -> str:
     """The user's URDF with identified inertials (``body_params``: per body π in its joint frame,
-    = the child link's frame) and friction per coordinate joint (see the module docstring)."""
+    = the child link's frame) and friction per coordinate joint (see the module docstring):
+    ``<dynamics damping friction>``, and ``offset``/``armature`` as the project's
+    ``ledyn:offset``/``ledyn:armature`` attributes of it (``urdf_model.LEDYN_NS``, declared on
+    ``<robot>``), which URDF has no tag for and urdfdom and Pinocchio ignore."""
     tree = _parse(loaded.text)
     root = tree.getroot()
     links = {l.get("name"): l for l in root.findall("link")}
@@ -226,9 +231,13 @@ def identified_urdf(loaded: Loaded, body_params, viscous=None, coulomb=None, not
             attrs["damping"] = _num(max(0.0, viscous[k]))
         if coulomb is not None:
             attrs["friction"] = _num(max(0.0, coulomb[k]))
+        if offset is not None:
+            attrs[f"{{{LEDYN_NS}}}offset"] = _num(offset[k])
+        if armature is not None:
+            attrs[f"{{{LEDYN_NS}}}armature"] = _num(max(0.0, armature[k]))
         if not attrs:
             continue
-        new = etree.Element("dynamics", **attrs)
+        new = etree.Element("dynamics", attrs, nsmap={"ledyn": LEDYN_NS} if offset or armature else None)
         if old is not None:
             new.tail = old.tail
             j.replace(old, new)
@@ -238,6 +247,8 @@ def identified_urdf(loaded: Loaded, body_params, viscous=None, coulomb=None, not
             if last is not None:
                 last.tail = "\n    "
             j.append(new)
+    if offset is not None or armature is not None:      # the declaration once, on <robot>
+        etree.cleanup_namespaces(tree, top_nsmap={"ledyn": LEDYN_NS})
     text = note + (f" Links made massless (their mass is in their body's identified inertial): "
                    f"{', '.join(zeroed)}." if zeroed else "")
     if text:

@@ -233,14 +233,17 @@ class Regressor:
     # ---- parameter vectors ----------------------------------------------------------------------
     def nominal(self, viscous=None, coulomb=None) -> np.ndarray:
         """π of the model's own links (payload included), and its friction (per coordinate: the
-        arguments, else the model's own ``damping``/``friction`` from ``<dynamics>``, else 0)."""
+        arguments, else the model's own ``damping``/``friction``/``torque_offset``/``armature``
+        from ``<dynamics>``, else 0)."""
         pi = np.zeros(self.p)
         for b, (joint, link) in enumerate(zip(self.model.joints, self.model.links)):
             pi[10 * b:10 * b + 10] = self.to_joint_frame(b, params_of_body(link.mass, link.com, link.inertia))
         coords = [self.model.joints[i] for i in self.model.coordinates]
         given = {"viscous": viscous, "coulomb": coulomb}
         own = {"viscous": [getattr(j, "damping", 0.0) for j in coords],
-               "coulomb": [getattr(j, "friction", 0.0) for j in coords]}
+               "coulomb": [getattr(j, "friction", 0.0) for j in coords],
+               "offset": [getattr(j, "torque_offset", 0.0) for j in coords],
+               "armature": [getattr(j, "armature", 0.0) for j in coords]}
         for kind in self.friction:
             vals = given.get(kind)
             vals = own.get(kind, [0.0] * self.model.n) if vals is None else np.broadcast_to(vals, (self.model.n,))

@@ -26,16 +26,19 @@ import numpy as np
 from lxml import etree
 
 from ..bags.stamps import sec_nanosec
+from ..dynamics.urdf_model import LEDYN_NS
 from .model_io import _num, _parse, load_for_identification
 
 EXTRA_JOINT = "gripper_extra_joint"      # a joint in the bag that the model does not have
 
 
 def perturbed(text: str, amount: float = 0.3, seed: int = 0, viscous=(0.5, 3.0), coulomb=(0.5, 3.0),
-              friction_joints=None) -> str:
+              friction_joints=None, offset=None, armature=None) -> str:
     """The truth: every link's inertial perturbed by up to ±``amount`` (mass, each COM component,
     the inertia about the COM as a whole) and ``<dynamics>`` with friction drawn from the ranges on
-    every moving joint (or those in ``friction_joints``)."""
+    every moving joint (or those in ``friction_joints``); with ``offset`` or ``armature`` ranges
+    also a constant torque and a rotor inertia (``ledyn:offset``, ``ledyn:armature``), drawn after
+    the rest (the other values are those of the same seed without them)."""
     rng = np.random.default_rng(seed)
     tree = _parse(text)
     root = tree.getroot()
@@ -65,6 +68,13 @@ def perturbed(text: str, amount: float = 0.3, seed: int = 0, viscous=(0.5, 3.0),
         for d in j.findall("dynamics"):
             j.remove(d)
         etree.SubElement(j, "dynamics", damping=_num(rng.uniform(*viscous)), friction=_num(rng.uniform(*coulomb)))
+    if offset is not None or armature is not None:
+        extra = np.random.default_rng(seed + 1)
+        for d in root.iter("dynamics"):
+            for name, span in (("offset", offset), ("armature", armature)):
+                if span is not None:
+                    d.set(f"{{{LEDYN_NS}}}{name}", _num(extra.uniform(*span)))
+        etree.cleanup_namespaces(tree, top_nsmap={"ledyn": LEDYN_NS})
     return etree.tostring(tree, encoding="unicode")
 
 
@@ -94,7 +104,7 @@ def measured(model, traj, seconds: float, rate: float = 1000.0, noise: float = 0
     for lo in range(0, N, 50_000):
         hi = min(N, lo + 50_000)
         tau[lo:hi] = inverse_dynamics(model, q[lo:hi], qd[lo:hi], qdd[lo:hi])
-    tau += model.friction_torque(qd)
+    tau += model.friction_torque(qd, qdd=qdd)
     t_ns = t0_ns + np.round(t * 1e9).astype(np.int64)
     return t_ns, q, qd, tau + rng.normal(0.0, noise, tau.shape), tau
 

@@ -46,22 +46,32 @@ FRICTION = "friction"                  # a command term and an output; no part o
 
 def friction_terms(model):
     """The model's friction as the per-sample call takes it, computed once per model
-    (``RobotModel.derived``): (f_v, f_c) tuples of its coordinates, or None for a model without
-    friction."""
+    (``RobotModel.derived``): (f_v, f_c, τ_0 or None, I_a or None) tuples of its coordinates (None
+    where the model has no torque offset, no armature), or None for a model without friction."""
     def make():
         if not model.has_friction:
             return None
         joints = [model.joints[i] for i in model.coordinates]
-        return tuple(float(j.damping) for j in joints), tuple(float(j.friction) for j in joints)
+        offset = tuple(float(j.torque_offset) for j in joints) if any(j.torque_offset for j in joints) else None
+        armature = tuple(float(j.armature) for j in joints) if model.has_armature else None
+        return (tuple(float(j.damping) for j in joints), tuple(float(j.friction) for j in joints), offset,
+                armature)
     return model.derived("session.friction_terms", make)
 
 
-def friction_list(terms, qd) -> list:
-    """f_v·q̇ + f_c·sign(q̇) per joint (``terms`` of :func:`friction_terms`), the same floats as
-    ``RobotModel.friction_torque`` (the same operations in the same order); zeros for None."""
+def friction_list(terms, qd, qdd) -> list:
+    """f_v·q̇ + f_c·sign(q̇) + τ_0 + I_a·q̈ per joint (``terms`` of :func:`friction_terms`), the same
+    floats as ``RobotModel.friction_torque`` (the same operations in the same order); zeros for
+    None. The rotor inertia's I_a·q̈ takes the sample's q̈: from the reference exact, from
+    joint_states the estimate (as the inertial part)."""
     if terms is None:
         return [0.0] * len(qd)
-    return [v * w + c * ((w > 0.0) - (w < 0.0)) for v, c, w in zip(terms[0], terms[1], qd)]
+    out = [v * w + c * ((w > 0.0) - (w < 0.0)) for v, c, w in zip(terms[0], terms[1], qd)]
+    if terms[2] is not None:
+        out = [f + o for f, o in zip(out, terms[2])]
+    if terms[3] is not None:
+        out = [f + a * x for f, a, x in zip(out, terms[3], qdd)]
+    return out
 
 
 @dataclass(frozen=True)
@@ -185,11 +195,11 @@ class Sample:
         return self.friction() if term == FRICTION else getattr(self.parts, term)
 
     def friction(self) -> list:
-        """The joints' friction f_v·q̇ + f_c·sign(q̇) (the model's ``<dynamics damping friction>``;
-        zeros without), beside eq. (2)'s F: ~/total and the split never hold it. Computed once."""
+        """The joints' friction f_v·q̇ + f_c·sign(q̇) + τ_0 + I_a·q̈ (the model's ``<dynamics damping
+        friction ledyn:offset ledyn:armature>``; zeros without), beside eq. (2)'s F: ~/total and the split never hold it. Computed once."""
         f = self._friction
         if f is None:
-            f = self._friction = friction_list(friction_terms(self.arm.bare), self.qd)
+            f = self._friction = friction_list(friction_terms(self.arm.bare), self.qd, self.qdd)
         return f
 
     def output(self, name: str):

@@ -410,7 +410,8 @@ SIM_ARM = Spec("sim_arm", tuple(replace(p, read_only=True) for p in (
     Param("damping", NUMBERS, "Joint viscous damping (N·m·s/rad)." + _SIM_VECTOR + "; unset: the model's "
           "<dynamics damping> (none without).",
           range=(0.0, INF)),
-    Param("armature", NUMBERS, "Joint armature (rotor inertia)." + _SIM_VECTOR + "; unset: none.",
+    Param("armature", NUMBERS, "Joint armature (rotor inertia)." + _SIM_VECTOR + "; unset: the model's "
+          "<dynamics ledyn:armature> (none without).",
           range=(0.0, INF)),
     Param("frictionloss", NUMBERS, "Joint dry (Coulomb) friction, N·m or N." + _SIM_VECTOR + "; unset: the "
           "model's <dynamics friction> (none without).", range=(0.0, INF)),

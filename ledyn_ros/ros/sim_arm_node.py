@@ -113,8 +113,7 @@ class SimArmNode(Node):
         self.robot = robot
         extras = {}
         for name in ("damping", "armature", "frictionloss"):
-            v = _vector(name, p[name], n)      # unset damping/frictionloss: the model's <dynamics> (None)
-            extras[name] = (0.0 if name == "armature" else None) if v is None else v
+            extras[name] = _vector(name, p[name], n)      # unset: the model's <dynamics> (None)
         try:
             sim = build_sim_model(robot, timestep=p["timestep"], integrator=p["integrator"],
                                   joint_limits=bool(p["joint_limits"]), **extras)

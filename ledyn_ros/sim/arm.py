@@ -88,6 +88,10 @@ class SimArm:
         self._all_dofs = isinstance(self._dsel, slice) and sim.mj.nv == n
         self._timestep = float(sim.mj.opt.timestep)
         self._badqacc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]
+        # a constant joint torque of the model (<dynamics ledyn:offset>): the motors supply it on
+        # top of the motion's torque, so the joint gets τ − τ_0 (MuJoCo has no such attribute)
+        off = np.array([float(sim.robot.joints[i].torque_offset) for i in sim.robot.coordinates])
+        self._offset = off if off.any() else None
 
     # ---- inputs ---------------------------------------------------------------------------
     @property
@@ -195,11 +199,12 @@ class SimArm:
         qpos, qvel, qfrc = self._qpos, self._qvel, self._qfrc
         for _ in range(int(nsteps)):
             tau = self.control()
+            net = tau if self._offset is None else tau - self._offset
             if self._all_dofs:
-                qfrc[:] = tau
+                qfrc[:] = net
             else:
                 qfrc[:] = 0.0
-                qfrc[self.sim.dof_adr] = tau
+                qfrc[self.sim.dof_adr] = net
             t_next = d.time + self._timestep
             mujoco.mj_step(mj, d)
             self.applied = tau

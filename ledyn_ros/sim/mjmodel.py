@@ -208,14 +208,17 @@ def _regularize(spec, robot, notes) -> None:
 
 
 def build_sim_model(robot, *, timestep: float = 1e-3, integrator: str = "rk4", damping=None,
-                    armature=0.0, frictionloss=None, joint_limits: bool = True,
+                    armature=None, frictionloss=None, joint_limits: bool = True,
                     payload=None) -> SimModel:
     """Compile the MuJoCo model of ``robot`` (a RobotModel, or a model name/path for ``load_model``).
 
     Gravity is the model's. Joint friction: ``damping`` (viscous, MuJoCo's joint damping) and
     ``frictionloss`` (Coulomb, MuJoCo's dry friction) default to the model's own
     (``Joint.damping``/``Joint.friction``, from a URDF's ``<dynamics>``: 0 for a model without
-    them); scalars or per joint override. No armature unless asked. So a *truth* model — its
+    them); scalars or per joint override. ``armature`` (rotor inertia, MuJoCo's joint armature)
+    likewise defaults to the model's ``Joint.armature`` (``<dynamics ledyn:armature>``; 0
+    without). A ``Joint.torque_offset`` is no MuJoCo joint attribute: ``sim.arm.SimArm`` subtracts
+    it from the force it applies. So a *truth* model — its
     inertials and friction differing from the node's model, e.g. ``identify.simulate.perturbed`` —
     is simulated as given: MuJoCo's own dynamics, none of the project's.
     Joint limits act only where the model has finite limits (the URDF's placeholders never act).
@@ -237,6 +240,8 @@ def build_sim_model(robot, *, timestep: float = 1e-3, integrator: str = "rk4", d
         damping = [float(j.damping) for j in robot.joints]
     if frictionloss is None:
         frictionloss = [float(j.friction) for j in robot.joints]
+    if armature is None:
+        armature = [float(j.armature) for j in robot.joints]
     for name, val in (("damping", damping), ("armature", armature), ("frictionloss", frictionloss)):
         a = np.broadcast_to(np.asarray(val, dtype=float), (n,)) if np.ndim(val) == 0 else np.asarray(val, float)
         if a.shape != (n,) or not np.all(np.isfinite(a)) or np.any(a < 0):
