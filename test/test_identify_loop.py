@@ -41,11 +41,12 @@ def needed(model, q, qd, qdd):
     return inverse_dynamics(model, q, qd, qdd) + fv * qd + fc * np.sign(qd)
 
 
-def write_run(path, model, bias, offset, pd, skip_every=0, with_commands=True):
+def write_run(path, model, bias, offset, pd, skip_every=0, with_commands=True, no_effort_every=0):
     """A bag as the node records one under ledyn_live: references at RATE_REF (joints reversed), each
     answered with ~/total (its stamp) and ~/effort_command = needed torque + ``bias``; the sim's
     joint_states at RATE_JS (joints in another order, one extra): q = q_ref + ``offset``, effort =
-    needed torque + bias + ``pd``. ``skip_every``: every so many references go unanswered."""
+    needed torque + bias + ``pd``. ``skip_every``: every so many references go unanswered;
+    ``no_effort_every``: every so many joint states have no effort."""
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
     store = get_typestore(Stores.ROS2_JAZZY)
@@ -89,6 +90,8 @@ def write_run(path, model, bias, offset, pd, skip_every=0, with_commands=True):
             nm = [names[k] for k in order] + ["extra_joint"]
             pos = [(q[i] + offset)[k] for k in order] + [0.0]
             eff = [(tau[i] + pd)[k] for k in order] + [0.0]
+            if no_effort_every and i % no_effort_every == 3:
+                eff = []
             w.write(c_js, ns, store.serialize_cdr(joint_state(ns, nm, pos, eff), "sensor_msgs/msg/JointState"))
     return path
 
@@ -99,7 +102,9 @@ def test_known_errors_come_out_exactly(truth, tmp_path):
     bias = np.linspace(0.1, 0.6, n) * np.array([1, -1] * (n // 2))
     offset = np.linspace(1e-3, 6e-3, n)
     pd = -np.linspace(0.2, 0.7, n)
-    run = loop_compare.read_run(write_run(tmp_path / "a", model, bias, offset, pd, skip_every=7), model.joint_names)
+    run = loop_compare.read_run(write_run(tmp_path / "a", model, bias, offset, pd, skip_every=7, no_effort_every=10),
+                                model.joint_names)
+    assert run.skipped == {"joint_states_without_effort": int(SECONDS * RATE_JS) // 10}     # counted, left out
     m = loop_compare.metrics(run, model, skip=1.0)
     # references after 1 s, one in 7 unanswered
     answered = [r for r in range(int(SECONDS * RATE_REF)) if r % 7 != 1 and r >= RATE_REF]

@@ -59,6 +59,7 @@ class RunData:
     t_js: np.ndarray
     q_js: np.ndarray
     effort_js: np.ndarray
+    skipped: dict = None            # what was left out, by reason: counts
 
 
 def newest_bag(path) -> Path:
@@ -91,6 +92,8 @@ def read_run(path, joint_names) -> RunData:
     from ..pipeline.values import header_ns, trajectory_values
     bag = newest_bag(path)
     refs, totals, commands, js = {}, [], [], []
+    skipped = {"joint_states_without_effort": 0, "commands_of_another_length": 0,
+               "commands_without_reference": 0}
     try:
         stream = open_bag(bag)
         for m in stream.messages():
@@ -108,6 +111,7 @@ def read_run(path, joint_names) -> RunData:
                     totals.append(header_ns(msg))
                 elif kind == topics.JOINT_STATES:
                     if len(msg.effort) != len(msg.name) or len(msg.position) != len(msg.name):
+                        skipped["joint_states_without_effort"] += 1
                         continue
                     k = _order(msg.name, joint_names, "a joint state", bag)
                     js.append((header_ns(msg), np.asarray(msg.position, float)[k], np.asarray(msg.effort, float)[k]))
@@ -124,7 +128,14 @@ def read_run(path, joint_names) -> RunData:
         raise CompareError(f"{bag}: {len(totals)} ~/total but {len(commands)} ~/effort_command messages: "
                            "the commands cannot be paired with their states")
     # each answered sample sends ~/total (stamped with its reference) and ~/effort_command, in order
-    pairs = [(t, c) for t, c in zip(totals, commands) if t in refs and c.shape == (len(joint_names),)]
+    pairs = []
+    for t, c in zip(totals, commands):
+        if c.shape != (len(joint_names),):
+            skipped["commands_of_another_length"] += 1
+        elif t not in refs:
+            skipped["commands_without_reference"] += 1
+        else:
+            pairs.append((t, c))
     if not pairs:
         raise CompareError(f"{bag}: no effort command belongs to a recorded reference")
     t_ref = np.array([t for t, _ in pairs], dtype=np.int64)
@@ -132,7 +143,7 @@ def read_run(path, joint_names) -> RunData:
     js.sort(key=lambda s: s[0])
     return RunData(str(bag), t_ref, q, qd, qdd, np.array([c for _, c in pairs]),
                    np.array([s[0] for s in js], dtype=np.int64), np.array([s[1] for s in js]),
-                   np.array([s[2] for s in js]))
+                   np.array([s[2] for s in js]), {k: v for k, v in skipped.items() if v})
 
 
 def needed_torque(truth, q, qd, qdd) -> np.ndarray:
@@ -167,6 +178,7 @@ def metrics(run: RunData, truth, skip: float = SKIP_S) -> dict:
     per = lambda a: dict(zip(names, map(float, a)))  # noqa: E731
     return {
         "bag": run.bag, "references": int(keep.sum()), "seconds": float((t[-1] - t[0]) * 1e-9),
+        "skipped": dict(run.skipped or {}),
         "feedforward_error_rms": per(_rms(ff_err)),
         "feedforward_error_relative": per(_rms(ff_err) / np.maximum(_rms(need), 1e-300)),
         "needed_torque_rms": per(_rms(need)),
@@ -209,7 +221,8 @@ def text(result: dict, joint_names) -> str:
         a = r["all_joints"]
         lines.append(f"{name}: {r['references']} references over {r['seconds']:.1f} s of sim time; feed-forward "
                      f"error {a['feedforward_error_rms']:.4g} N·m RMS, tracking error {a['tracking_error_rms']:.3g} "
-                     f"rad RMS ({a['tracking_error_max']:.3g} max)")
+                     f"rad RMS ({a['tracking_error_max']:.3g} max)"
+                     + (f"; left out: {', '.join(f'{k} {v}' for k, v in r['skipped'].items())}" if r["skipped"] else ""))
     for pair, ratio in result["ratios"].items():
         lines.append(f"{pair}: feed-forward error {ratio['feedforward_error_rms']:.3g}x, feedback effort "
                      f"{ratio['feedback_effort_rms']:.3g}x, tracking error {ratio['tracking_error_rms']:.3g}x")
