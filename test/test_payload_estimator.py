@@ -228,9 +228,9 @@ def test_friction_given_is_taken_out_of_the_measured_effort():
     t, q, qd, tau, _ = ps.stream(model, [(12.0, 1.5, ps.COM, ps.INERTIA)], noise=0.2, seed=3)
     viscous, coulomb = np.linspace(1.0, 2.0, 6), np.linspace(0.5, 1.0, 6)
 
-    def friction(q, qd):
+    def friction(q, qd, qdd):
         return viscous * qd + coulomb * np.tanh(qd / 0.01)
-    measured = tau + friction(q, qd)
+    measured = tau + friction(q, qd, None)
     blind, told = PayloadEstimator(model), PayloadEstimator(model, friction=friction)
     run(blind, t, q, qd, measured)
     pubs = run(told, t, q, qd, measured)
@@ -247,12 +247,17 @@ def test_a_description_with_dynamics_has_its_friction_taken_out_by_the_node():
     assert friction_of(plain) is None
     t, q, qd, tau, _ = ps.stream(plain, [(12.0, 1.5, ps.COM, ps.INERTIA)], noise=0.2, seed=3)
     fn = friction_of(model)
-    np.testing.assert_array_equal(fn(q, qd), model.friction_torque(qd))
+    np.testing.assert_array_equal(fn(q, qd, None), model.friction_torque(qd))
     measured = tau + model.friction_torque(qd)
     blind, told = PayloadEstimator(model), PayloadEstimator(model, friction=fn)
     run(blind, t, q, qd, measured)
     pubs = run(told, t, q, qd, measured)
     assert abs(pubs[-1][1].mass - 1.5) <= 0.03 and told.residual_rms < 0.5 * blind.residual_rms
+    from test_armature_offset import puma_with_extras      # offsets and rotor inertias: I_a·q̈ too
+    extras = puma_with_extras()
+    qdd = np.gradient(qd, t * 1e-9, axis=0)
+    np.testing.assert_array_equal(friction_of(extras)(q, qd, qdd), extras.friction_torque(qd, qdd=qdd))
+
 
 # ---- bad input --------------------------------------------------------------------------------------
 def test_bad_input_is_counted_by_reason_and_changes_nothing():

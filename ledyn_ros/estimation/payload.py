@@ -22,7 +22,7 @@ A payload frame P other than the joint frame (a tool frame, ``payload_message_fr
 through the pseudo-inertia (the report's ^lJ after eq. 5): J_B = T J_P Tᵀ for T the pose of P in
 B, linear in π, so Y_P = Y_joint · M(T) with M a constant 10×10 matrix.
 
-Estimation (:class:`PayloadEstimator`): the residual r = τ_measured − τ(q, q̇, q̈) − τ_friction(q, q̇)
+Estimation (:class:`PayloadEstimator`): the residual r = τ_measured − τ(q, q̇, q̈) − τ_friction(q, q̇, q̈)
 of the model without payload (q̈ from a centred quadratic fit of q̇ on the stamps of a short window,
 so a fixed delay of half the window) is fitted by recursive least squares with exponential
 forgetting, kept in information form with a leak to a weak prior (so directions the motion does
@@ -390,8 +390,8 @@ class PayloadEstimator:
     """The payload of ``model`` (a RobotModel; any payload it has is ignored) estimated from joint
     states with effort, fed one at a time, π in ``frame`` (one of
     ``urdf_export.payload_message_frames(model)``; None: the first). ``friction``: a callable
-    (q, q̇) -> joint forces of the model's friction, on arrays (N, n) -> (N, n) (subtracted from the
-    measured effort), or None. ``joint_names``: the names in messages, model order (default: the
+    (q, q̇, q̈) -> joint forces of the model's friction, on arrays (N, n) -> (N, n) (subtracted from
+    the measured effort), or None. ``joint_names``: the names in messages, model order (default: the
     model's).
 
         est = PayloadEstimator(load_model("puma560"))
@@ -545,7 +545,7 @@ class PayloadEstimator:
         tau_model = batch_outputs(self._total, self._pay, q, qd, qdd)[0]
         r = tau - tau_model
         if self.friction is not None:
-            r = r - np.asarray(self.friction(q, qd), dtype=float).reshape(r.shape)
+            r = r - np.asarray(self.friction(q, qd, qdd), dtype=float).reshape(r.shape)
         Y = self.regressor.batch(q, qd, qdd)
         good = np.isfinite(r).all(axis=1) & np.isfinite(Y).all(axis=(1, 2))
         if not good.all():                            # torques that overflow: never into the fit

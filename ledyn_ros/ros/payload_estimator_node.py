@@ -48,12 +48,13 @@ CONFIG_FIELDS = ("window", "block", "max_gap", "clock_reset_step", "forgetting_t
 
 
 def friction_of(model):
-    """The model's friction as the estimator takes it -- (q, q̇) arrays (N, n) -> (N, n) -- or None
-    when the model has none: a description's ``<dynamics damping friction>`` (an identified URDF,
-    doc/identify.md) read by the core as ``friction_torque(q̇)`` is taken out of the measured effort."""
-    if not getattr(model, "has_friction", False):
+    """The model's friction as the estimator takes it -- (q, q̇, q̈) arrays (N, n) -> (N, n) -- or
+    None when the model has none: a description's ``<dynamics damping friction ledyn:offset
+    ledyn:armature>`` (an identified URDF, doc/identify.md), the core's ``friction_torque``, is taken
+    out of the measured effort (the rotor inertias' I_a·q̈ at the estimator's own q̈)."""
+    if not (model.has_friction or model.has_armature):
         return None
-    return lambda q, qd: model.friction_torque(qd)
+    return lambda q, qd, qdd: model.friction_torque(qd, qdd=qdd)
 
 
 def payload_message(est) -> InertiaStamped:
