@@ -47,70 +47,15 @@ from ledyn_ros.dynamics.newton_euler import (ZERO6, _add, _cross, _joint_forces,
                                              _crm, _scale6, _const_vec)
 from ledyn_ros.dynamics.symbolic import Kernel
 
+from .body import (PARAMETERS, Estimate, body_from_pi, consistent, frame_change, pi_from_body,  # noqa: F401
+                   pi_of, pseudo_of)
+from .change import ChangeDetector, blend_variance
+from .publication import CONVERGING, HOLDING, IDLE, PublicationPolicy
 from .reasons import KEYS, Refused
+from .rls import HUBER_K, InformationFit
 
-PARAMETERS = ("m", "hx", "hy", "hz", "ixx", "iyy", "izz", "ixy", "ixz", "iyz")   # π, as payload_vector
 _INERTIA_UNITS = {"ixx": ((0, 0),), "iyy": ((1, 1),), "izz": ((2, 2),), "ixy": ((0, 1), (1, 0)),
                   "ixz": ((0, 2), (2, 0)), "iyz": ((1, 2), (2, 1))}
-
-
-# ---- π <-> pseudo-inertia, and a change of frame -------------------------------------------------
-def pseudo_of(pi) -> np.ndarray:
-    """The pseudo-inertia J = ∫ [r; 1][r; 1]ᵀ dm (4×4) of π (inertia about the frame origin):
-    top-left ½ tr(Ī)·1 − Ī, last column (h, m) (the report's ^lJ, after eq. 5)."""
-    m, hx, hy, hz, ixx, iyy, izz, ixy, ixz, iyz = (float(x) for x in pi)
-    I = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
-    J = np.empty((4, 4))
-    J[:3, :3] = 0.5 * np.trace(I) * np.eye(3) - I
-    J[:3, 3] = J[3, :3] = (hx, hy, hz)
-    J[3, 3] = m
-    return J
-
-
-def pi_of(J) -> np.ndarray:
-    """π back from a pseudo-inertia: Ī = tr(Σ)·1 − Σ for Σ its top-left block."""
-    J = 0.5 * (np.asarray(J, dtype=float) + np.asarray(J, dtype=float).T)
-    S = J[:3, :3]
-    I = np.trace(S) * np.eye(3) - S
-    return np.array([J[3, 3], J[0, 3], J[1, 3], J[2, 3], I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]])
-
-
-def frame_change(T) -> np.ndarray:
-    """M (10×10) with π_B = M π_P, for T (4×4) the pose of frame P in frame B: J_B = T J_P Tᵀ."""
-    T = np.asarray(T, dtype=float)
-    return np.column_stack([pi_of(T @ pseudo_of(e) @ T.T) for e in np.eye(10)])
-
-
-def pi_from_body(mass: float, com, inertia_com) -> np.ndarray:
-    """π of a body (mass, COM, inertia about the COM), all in the same frame (parallel axis)."""
-    c = np.asarray(com, dtype=float)
-    I = np.asarray(inertia_com, dtype=float) + mass * (np.dot(c, c) * np.eye(3) - np.outer(c, c))
-    return np.array([mass, *(mass * c), I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]])
-
-
-def body_from_pi(pi) -> tuple[float, np.ndarray, np.ndarray]:
-    """(mass, COM, inertia about the COM) of π; a massless π gives COM 0 and Ī as the inertia."""
-    pi = np.asarray(pi, dtype=float)
-    m = float(pi[0])
-    ixx, iyy, izz, ixy, ixz, iyz = pi[4:]
-    I = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
-    if m <= 0.0:
-        return max(m, 0.0), np.zeros(3), I
-    c = pi[1:4] / m
-    return m, c, I - m * (np.dot(c, c) * np.eye(3) - np.outer(c, c))
-
-
-def consistent(pi, floor: float = 1e-9) -> np.ndarray:
-    """π projected to a physically consistent body (Wensing, Kim & Slotine 2017): its pseudo-inertia's
-    eigenvalues clipped at ``floor``·(its largest, at least 1), which makes m ≥ 0, the inertia about the
-    COM positive semi-definite and its principal moments satisfy the triangle inequality. The
-    nearest consistent π in the Frobenius norm of J; a consistent π comes back unchanged."""
-    J = pseudo_of(pi)
-    lam, U = np.linalg.eigh(J)
-    lo = floor * max(float(lam[-1]), 0.0)
-    if lam[0] >= lo:
-        return np.asarray(pi, dtype=float).copy()
-    return pi_of((U * np.maximum(lam, lo)) @ U.T)
 
 
 # ---- the regressor ---------------------------------------------------------------------------------
@@ -223,8 +168,6 @@ def batch_outputs(kern: Kernel, consts, q, qd, qdd) -> np.ndarray:
 
 
 # ---- the estimator -----------------------------------------------------------------------------
-IDLE, CONVERGING, HOLDING = "idle", "converging", "holding"
-HUBER_K = 3.0            # σ: the fit's Huber threshold on a normalised residual
 STATES = (IDLE, CONVERGING, HOLDING)
 
 
@@ -253,6 +196,12 @@ class EstimatorConfig:
     prior_mass: float = 20.0         # kg, σ of the weak prior (mass) ...
     prior_moment: float = 2.0        # kg·m (h = m·c) ...
     prior_inertia: float = 1.0       # kg·m² (about the frame origin); its leak holds unexcited directions
+    inertia_radius: float = 0.03     # m: the published inertia's prior, a point mass at the COM with σ m·this²
+    confirm_window: float = 0.3      # s: an alarm is a change once the challenger fits this much better ...
+    confirm_ratio: float = 0.25      # ... (at most this share of the incumbent's residual energy) ...
+    change_mass: float = 0.05        # kg: ... and holds another payload: the mass apart by more than this
+    change_moment: float = 0.01      # kg·m: ... or m·c by more than this (and 3 σ either)
+    confirm_time: float = 1.5        # s: an alarm not confirmed within this is dismissed
 
     def checked(self) -> "EstimatorConfig":
         """Itself, or ValueError naming the first bad setting."""
@@ -261,34 +210,21 @@ class EstimatorConfig:
         if int(self.block) != self.block or self.block < 1:
             raise ValueError(f"block must be >= 1, got {self.block}")
         for name in ("forgetting_time", "sigma_mass", "sigma_com", "sigma_moment", "noise_floor", "noise_time",
-                     "cusum_threshold", "cusum_clip", "prior_mass", "prior_moment", "prior_inertia", "max_gap"):
+                     "cusum_threshold", "cusum_clip", "prior_mass", "prior_moment", "prior_inertia", "max_gap",
+                     "confirm_window", "confirm_time", "change_mass", "change_moment"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be > 0, got {v}")
         for name in ("min_mass", "sigma_mass_rel", "settle_time", "republish_mass", "republish_com",
-                     "cusum_drift", "clock_reset_step", "noise_warmup"):
+                     "cusum_drift", "clock_reset_step", "noise_warmup", "inertia_radius"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be >= 0, got {v}")
+        if not (math.isfinite(self.confirm_ratio) and 0 < self.confirm_ratio <= 1):
+            raise ValueError(f"confirm_ratio must be > 0 and <= 1, got {self.confirm_ratio}")
+        if self.confirm_time < self.confirm_window:
+            raise ValueError(f"confirm_time ({self.confirm_time}) must be >= confirm_window ({self.confirm_window})")
         return self
-
-
-@dataclass(frozen=True)
-class Estimate:
-    """A payload: mass (kg), COM (m) and inertia about the COM (kg·m²) in ``frame``, with the σ of
-    mass and COM (the largest σ of its three coordinates; inf without mass), at ``stamp_ns`` (of the
-    state it is fitted up to: the window's and the block's delay behind the newest)."""
-    mass: float
-    com: np.ndarray
-    inertia: np.ndarray
-    frame: str
-    sigma_mass: float
-    sigma_com: float
-    stamp_ns: int
-
-    @property
-    def empty(self) -> bool:
-        return self.mass == 0.0
 
 
 class _Matcher:
@@ -379,13 +315,6 @@ def _slope_weights(window: int) -> np.ndarray:
     return w
 
 
-def _lindley(x, g0: float) -> np.ndarray:
-    """g_k = max(0, g_{k−1} + x_k) from g_0 for every k at once: the partial sums less their running
-    minimum (and 0)."""
-    T = g0 + np.cumsum(x)
-    return T - np.minimum(np.minimum.accumulate(T), 0.0)
-
-
 class PayloadEstimator:
     """The payload of ``model`` (a RobotModel; any payload it has is ignored) estimated from joint
     states with effort, fed one at a time, π in ``frame`` (one of
@@ -425,16 +354,21 @@ class PayloadEstimator:
         self._matcher = _Matcher(names)
         self.counts = {key: 0 for key in KEYS}
         self.last_refusal = None
-        self.received = self.used = self.changes = self.published = 0
+        self.received = self.used = self.changes = 0
         self.clock_resets = self.window_restarts = 0
         p = np.array([cfg.prior_mass] + [cfg.prior_moment] * 3 + [cfg.prior_inertia] * 6)
         self._prior = np.diag(1.0 / (p * p))
         self._var = np.ones(n)                   # residual variance per joint (N·m)², until measured
         self._var_seen = 0.0                     # s of residual the variance has seen
-        self.published_estimate: Estimate | None = None
+        self.fit = self._new_fit()
+        self.detector = ChangeDetector(cfg, self._new_fit)
+        self.policy = PublicationPolicy(cfg)
         self.last_detection_ns = None
-        self.detections: list = []               # stamps of the changes detected
+        self.detections: list = []               # stamps of the changes detected (confirmed)
         self.reset()
+
+    def _new_fit(self) -> InformationFit:
+        return InformationFit(self._prior, self.config.forgetting_time)
 
     # ---- plumbing -----------------------------------------------------------------------------
     def compile(self) -> str:
@@ -455,22 +389,14 @@ class PayloadEstimator:
         """Forget the fit and the timeline (a new run): state converging; what was published stays."""
         self._last_t = None
         self._clear_window()
-        self._reset_fit()
-        self._cusum = 0.0
+        self.fit.reset()
+        self.detector.reset()
         self.state = CONVERGING
-        self._converged_since = None
+        self.policy.converged_since = None
 
     def _clear_window(self):
         self._t, self._q, self._qd, self._tau = [], [], [], []
         self._fresh = 0                           # samples appended since the last evaluation
-
-    def _reset_fit(self):
-        self._R = self._prior.copy()
-        self._b = np.zeros(len(PARAMETERS))
-        self._theta = np.zeros(len(PARAMETERS))
-        self._cov = np.linalg.inv(self._R)
-        self._fit_t = None                        # stamp the information is as of
-        self._fit_time = 0.0
 
     # ---- one joint state ----------------------------------------------------------------------
     def feed(self, stamp_ns: int, names, position, velocity, effort):
@@ -557,173 +483,89 @@ class PayloadEstimator:
         self.used += len(tc)
         return self.update(tc, Y, r)
 
+
     # ---- the fit, the change detection, the state ------------------------------------------------
     def update(self, t_ns, Y, r):
         """States at stamps ``t_ns`` (N,) with their regressors Y (N, n, 10) and residuals r (N, n)
         of the model without payload: change detection, the fit, the state. Returns what
         :meth:`feed` does."""
         cfg = self.config
-        e, pred = self._innovations(Y, r)
-        start = 0
-        g = np.zeros(len(t_ns))
-        # one-sided CUSUM of the mean normalised residual energy; while converging from the fit's
-        # second warm-up on too, so that a change during convergence is not missed
-        if self.state != CONVERGING or self._fit_time >= 2.0 * cfg.noise_warmup:
-            stat = np.minimum((e * e / pred).sum(axis=1) / self.n, cfg.cusum_clip)
-            g = _lindley(stat - 1.0 - cfg.cusum_drift, self._cusum)
-            alarm = np.flatnonzero(g > cfg.cusum_threshold)
-            if len(alarm):
-                k = int(alarm[0])
-                self._change(int(t_ns[k]))
-                start = k + 1
-                g = np.zeros(len(t_ns))
-                e, pred = self._innovations(Y, r)
-            else:
-                self._cusum = float(g[-1])
-        t_ns, Y, r, e, pred, g = t_ns[start:], Y[start:], r[start:], e[start:], pred[start:], g[start:]
-        if len(t_ns) == 0:
-            return None
+        fit = self.fit
+        e, pred = fit.innovations(Y, r, self._var)
+        # the CUSUM runs while converging too, from the fit's second warm-up on, so that a change
+        # during convergence is not missed
+        armed = self.state != CONVERGING or fit.time >= 2.0 * cfg.noise_warmup
+        changed, challenger, quiet = self.detector.step(t_ns, Y, r, e, pred, self._var, armed, fit)
         self.last_residual = e[-1]
-        # the residual variance (the weights, the detection's scale): frozen while a change is suspected
-        t_end = int(t_ns[-1])
-        span = 0.0 if self._fit_t is None else max((t_end - self._fit_t) * 1e-9, 0.0)
-        quiet = g == 0.0
-        if self._fit_time >= cfg.noise_warmup and quiet.any() and span > 0:
-            a = 1.0 - math.exp(-span / cfg.noise_time) if self._var_seen >= cfg.noise_time \
-                else span / (self._var_seen + span)
-            e2 = np.minimum(e[quiet] ** 2, HUBER_K ** 2 * pred[quiet])          # an outlier counts as 3 σ
-            self._var = np.maximum((1.0 - a) * self._var + a * e2.mean(axis=0), cfg.noise_floor ** 2)
-            self._var_seen += span
-        # recursive least squares with exponential forgetting (information form, leaking to the prior)
-        if self._fit_t is None:
-            self._fit_t = int(t_ns[0])
-            span = 0.0
-        lam = math.exp(-span / cfg.forgetting_time)
-        decay = np.exp(-(t_end - t_ns) * 1e-9 / cfg.forgetting_time)      # each state's weight now
-        # Huber weights on the normalised innovation: beyond 3 σ a residual counts as 3 σ, so an
-        # outlier (a torque spike) pulls the fit no more than a large honest residual
-        z = np.abs(e) / np.sqrt(pred)
-        robust = np.where(z <= HUBER_K, 1.0, HUBER_K / np.maximum(z, 1e-300))
-        Yw = Y * ((robust / self._var[None, :]) * decay[:, None])[:, :, None]
-        P = len(PARAMETERS)
-        Yw2 = Yw.reshape(-1, P)
-        self._R = lam * self._R + Yw2.T @ Y.reshape(-1, P) + (1.0 - lam) * self._prior
-        self._b = lam * self._b + Yw2.T @ r.reshape(-1)
-        self._fit_t = t_end
-        self._fit_time += span
-        try:
-            L = np.linalg.cholesky(self._R)
-        except np.linalg.LinAlgError:               # cannot happen with the prior in it; stay safe
-            self._reset_fit()
+        if self.detector.unexplained is not None:         # a dismissed alarm: the residual is noise
+            mean_sq, span = self.detector.unexplained
+            self.detector.unexplained = None
+            self._var = blend_variance(self._var, mean_sq, span, cfg.noise_time, cfg.noise_floor)
+        self._measure_noise(t_ns, e, pred, quiet)
+        if changed is not None:
+            self._change(changed, challenger)
             return None
-        Linv = np.linalg.inv(L)
-        self._cov = Linv.T @ Linv
-        self._theta = self._cov @ self._b
-        self._last_Y = Y
-        return self._decide(t_end)
+        if not fit.update(t_ns, Y, r, self._var, e, pred):
+            return None
+        self.state, out = self.policy.decide(fit, self.state, int(t_ns[-1]), self.detector.suspected,
+                                             self.estimate)
+        return out
 
-    def _innovations(self, Y, r):
-        """What the current fit leaves of r, (N, n), and its predicted variance: the measured noise
-        plus the fit's own uncertainty along each Y (the RLS innovation variance)."""
-        e = r - Y @ self._theta
-        pred = self._var[None, :] + ((Y @ self._cov) * Y).sum(axis=2)
-        return e, pred
+    def _measure_noise(self, t_ns, e, pred, quiet):
+        """The residual variance (the weights, the detection's scale), from the states where no
+        change is in question, after the fit's warm-up."""
+        cfg = self.config
+        span = self.fit.span(int(t_ns[-1]))
+        if not (self.fit.time >= cfg.noise_warmup and quiet.any() and span > 0):
+            return
+        a = 1.0 - math.exp(-span / cfg.noise_time) if self._var_seen >= cfg.noise_time \
+            else span / (self._var_seen + span)
+        e2 = np.minimum(e[quiet] ** 2, HUBER_K ** 2 * pred[quiet])          # an outlier counts as 3 σ
+        self._var = np.maximum((1.0 - a) * self._var + a * e2.mean(axis=0), cfg.noise_floor ** 2)
+        self._var_seen += span
 
-    def _change(self, t_ns: int):
-        """A pick-up or put-down: the fit starts again (the published payload stays until a new
-        estimate has converged)."""
+    def _change(self, t_ns: int, challenger: InformationFit):
+        """A pick-up or put-down, confirmed: the challenger's fit goes on (the published payload stays
+        until it has converged)."""
         self.changes += 1
         self.last_detection_ns = t_ns
         self.detections.append(t_ns)
-        self._cusum = 0.0
-        self._reset_fit()
+        self.fit = challenger
         self.state = CONVERGING
-        self._converged_since = None
+        self.policy.converged_since = None
+
+    @property
+    def changes_dismissed(self) -> int:
+        """Alarms the confirmation dismissed (the residual rose, no other payload explained it)."""
+        return self.detector.dismissed
 
     def sigmas(self) -> tuple[float, float]:
         """(σ of the mass, largest σ of the COM's coordinates; inf without mass) of the fit."""
-        theta, cov = self._theta, self._cov
-        sm = math.sqrt(max(cov[0, 0], 0.0))
-        m = theta[0]
-        if m <= 1e-6:
-            return sm, math.inf
-        c = theta[1:4] / m
-        G = np.hstack((-c[:, None] / m, np.eye(3) / m))     # ∂c/∂(m, h)
-        C = G @ cov[:4, :4] @ G.T
-        return sm, math.sqrt(max(float(np.max(np.diag(C))), 0.0))
+        return self.fit.sigmas()
 
     @property
     def theta(self) -> np.ndarray:
-        """The fit's π as it stands (not projected), in ``frame``."""
-        return self._theta.copy()
+        """The fit's π as it stands (not projected, the inertia not shrunk), in ``frame``."""
+        return self.fit.theta.copy()
 
     def estimate(self) -> Estimate:
-        """The current fit as a physically consistent body (projected; see :func:`consistent`)."""
-        m, c, I = body_from_pi(consistent(self._theta))
-        sm, sc = self.sigmas()
-        return Estimate(m, c, 0.5 * (I + I.T), self.frame, sm, sc, int(self._fit_t or 0))
+        """The current fit as a physically consistent body, its inertia shrunk toward a point mass
+        where the data do not determine it (:meth:`InformationFit.body`)."""
+        m, c, I = body_from_pi(self.fit.body(self.config.inertia_radius))
+        sm, sc = self.fit.sigmas()
+        return Estimate(m, c, 0.5 * (I + I.T), self.frame, sm, sc, int(self.fit.t or 0))
 
     def converged(self) -> bool:
-        """σ(m) within max(sigma_mass, sigma_mass_rel·m) and, with a payload, σ(COM) within
-        max(sigma_com, sigma_moment / m)."""
-        cfg = self.config
-        m = float(self._theta[0])
-        sm, sc = self.sigmas()
-        if sm > max(cfg.sigma_mass, cfg.sigma_mass_rel * abs(m)):
-            return False
-        return m < cfg.min_mass or sc <= max(cfg.sigma_com, cfg.sigma_moment / m)
+        """See :meth:`InformationFit.converged`."""
+        return self.fit.converged(self.config)
 
-    def _decide(self, t_ns: int):
-        cfg = self.config
-        if self._cusum > 0.0:          # a change suspected: the fit may already hold some of it; wait
-            return None
-        if not self.converged():
-            self._converged_since = None
-            return None
-        if self._converged_since is None:
-            self._converged_since = t_ns
-        if (t_ns - self._converged_since) * 1e-9 < cfg.settle_time:
-            return None
-        est = self.estimate()
-        pub = self.published_estimate
-        # hysteresis: a payload once held is let go only below half min_mass (or on a detected change)
-        holding = est.mass >= (0.5 * cfg.min_mass if self.state == HOLDING else cfg.min_mass)
-        self.state = HOLDING if holding else IDLE
-        if not holding:
-            if pub is not None and pub.empty:
-                return None
-            return self._publish(Estimate(0.0, np.zeros(3), np.zeros((3, 3)), self.frame, est.sigma_mass,
-                                          est.sigma_com, t_ns))
-        if pub is not None and not pub.empty:
-            moved_m = abs(est.mass - pub.mass) > max(cfg.republish_mass * pub.mass, 3.0 * est.sigma_mass)
-            moved_c = float(np.max(np.abs(est.com - pub.com))) > max(cfg.republish_com, 3.0 * est.sigma_com)
-            if not (moved_m or moved_c or self._refined(est)):
-                return None
-        return self._publish(est)
+    @property
+    def published_estimate(self) -> Estimate | None:
+        return self.policy.published_estimate
 
-    def _torque_sigma(self) -> float:
-        """The σ (N·m, RMS over the joints and the last block's states) of the payload's torques as
-        the fit knows them now: √ mean diag(Y Cov Yᵀ), everything (inertia too) along the motion."""
-        Y = self._last_Y
-        return math.sqrt(max(float(((Y @ self._cov) * Y).sum()) / (Y.shape[0] * Y.shape[1]), 0.0))
-
-    def _refined(self, est: Estimate) -> bool:
-        """A refinement worth publishing: the fit's torque σ is at most half what it was when the
-        payload was published, and the new estimate moves the torques (RMS along the last block's
-        states) by more than that earlier σ. Each refinement halves the σ, so they are few, then
-        none (the σ of a forgetting fit levels off): a convergence, never an oscillation."""
-        sig = self._torque_sigma()
-        if sig > 0.5 * self._published_sigma:
-            return False
-        d = pi_from_body(est.mass, est.com, est.inertia) - self._published_pi
-        return math.sqrt(float(np.mean((self._last_Y @ d) ** 2))) > self._published_sigma
-
-    def _publish(self, est: Estimate) -> Estimate:
-        self.published_estimate = est
-        self.published += 1
-        self._published_pi = pi_from_body(est.mass, est.com, est.inertia)
-        self._published_sigma = self._torque_sigma()
-        return est
+    @property
+    def published(self) -> int:
+        return self.policy.published
 
     @property
     def residual_rms(self) -> float:

@@ -537,8 +537,18 @@ PAYLOAD_ESTIMATOR = Spec("payload_estimator", (
     Param("cusum_drift", 3.0, "Change detection (CUSUM of the residual energy normalised by its predicted "
           "variance, 1 without change): a change must raise it above 1 + cusum_drift ...",
           range=(0.0, 1e6), read_only=True),
-    Param("cusum_threshold", 150.0, "... and the excess sum to this for an alarm (a pick-up or put-down).",
+    Param("cusum_threshold", 150.0, "... and the excess sum to this for an alarm ...",
           range=(0.0, 1e9), low_open=True, read_only=True),
+    Param("confirm_time", 1.5, "... which is a change (a pick-up or put-down) only if, within this (s), a fresh "
+          "fit from the alarm on predicts the residual with a quarter of the energy over 0.3 s and holds "
+          "another payload ...", range=(0.3, 3600.0), read_only=True),
+    Param("change_mass", 0.05, "... its mass apart by more than this (kg, and 3 σ) ...", range=(0.0, 1e4),
+          low_open=True, read_only=True),
+    Param("change_moment", 0.01, "... or its mass · COM by more than this (kg·m, and 3 σ); else the alarm is "
+          "dismissed.", range=(0.0, 1e3), low_open=True, read_only=True),
+    Param("inertia_radius", 0.03, "The published inertia is shrunk, where the motion does not determine it, "
+          "toward a point mass at the COM, with a prior σ of mass · this² (m; 0: not shrunk).",
+          range=(0.0, 10.0), read_only=True),
     Param("noise_floor", 0.01, "The least residual σ of a joint taken, N·m.", range=(0.0, 1e6), low_open=True,
           read_only=True),
     Param("joint_states_depth", qos.JOINT_STATES_DEPTH, "History depth of the joint_states reader (sensor-data "

@@ -44,7 +44,8 @@ PARAMS = PAYLOAD_ESTIMATOR
 PAYLOAD_TOPIC = topics.PAYLOAD
 CONFIG_FIELDS = ("window", "block", "max_gap", "clock_reset_step", "forgetting_time", "min_mass", "sigma_mass",
                  "sigma_mass_rel", "sigma_com", "sigma_moment", "settle_time", "republish_mass", "republish_com",
-                 "cusum_drift", "cusum_threshold", "noise_floor")
+                 "cusum_drift", "cusum_threshold", "confirm_time", "change_mass", "change_moment", "inertia_radius",
+                 "noise_floor")
 
 
 def friction_of(model):
@@ -239,6 +240,7 @@ class PayloadEstimatorNode(Node):
                    ("published_mass_kg", repr(pub.mass) if pub else "(none)"),
                    ("published_com_m", _vec(pub.com) if pub else "(none)"),
                    ("published_total", str(est.published)), ("changes_detected", str(est.changes)),
+                   ("changes_dismissed", str(est.changes_dismissed)),
                    ("last_change_stamp_ns", str(est.last_detection_ns or 0)),
                    ("residual_rms_nm", f"{est.residual_rms:.4g}"), ("used_total", str(est.used)),
                    ("clock_reset", str(est.clock_resets)), ("window_restart", str(est.window_restarts)),
