@@ -184,7 +184,7 @@ class SimArmNode(Node):
         # objects cost the sim ~2/3 of its CPU in Publisher.publish (benchmarks/results/profiles/)
         self._js_writer = JointStateWriter(self.names)
         self._clock_writer = ClockWriter()
-        self._err = dict(sq=0.0, n=0, max=0.0)       # q_ref − q of the states published this period
+        self._err = dict(sq=0.0, n=0, max=0.0, joint=0.0, states=0)   # q_ref − q of the states published this period
         self.pub_js = self.create_publisher(JointState, "joint_states", qos.OUTPUT)
         self.pub_err = self.create_publisher(JointState, "~/tracking_error", qos.OUTPUT)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS)
@@ -321,6 +321,8 @@ class SimArmNode(Node):
         err = self._err
         err["sq"] += float(e @ e)
         err["n"] += e.size
+        err["joint"] = err["joint"] + e * e
+        err["states"] += 1
         m = float(np.abs(e).max()) if e.size else 0.0
         if m > err["max"]:
             err["max"] = m
@@ -363,6 +365,9 @@ class SimArmNode(Node):
             "tracking_error_rms_rad": f"{math.sqrt(self._err['sq'] / self._err['n']) if self._err['n'] else math.nan:.3e}",
             "tracking_error_max_rad": f"{self._err['max']:.3e}",
             "tracking_error_samples": str(self._err["n"]),
+            "tracking_error_rms_per_joint_rad": " ".join(
+                f"{math.sqrt(x / self._err['states']):.3e}" for x in np.atleast_1d(self._err["joint"]))
+            if self._err["states"] else "nan",
             "kp": str(np.round(self.arm.kp, 6).tolist()),
             "kd": str(np.round(self.arm.kd, 6).tolist()),
         }
@@ -384,7 +389,7 @@ class SimArmNode(Node):
         arr.status = [st]
         self.pub_diag.publish(arr)
         self._period = dict(t=now, pubs=0, sim=0.0, step_sum=0.0, step_max=0.0)
-        self._err = dict(sq=0.0, n=0, max=0.0)
+        self._err = dict(sq=0.0, n=0, max=0.0, joint=0.0, states=0)
 
     def _watch_rtf(self, rtf: float, wall: float):
         """One warning, the first time the real-time factor stays below SLOW_RTF of its target for
