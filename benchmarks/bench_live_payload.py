@@ -7,15 +7,20 @@ the node is not told about and ``--estimate-payload``, against the same loop tol
 Per round, alternately: ``told`` (``--payload KG --payload-com X,Y,Z``: the node is told it, the sim
 carries it from the start) and ``estimated`` (``--sim-payload KG --sim-payload-com X,Y,Z
 --sim-payload-at T_PICK --estimate-payload``). Both sims derive their gains with the payload on, so
-the gains are the same. The measure is the tracking error RMS of the sim's joints over the status
-periods of ledyn_live after the convergence window (``--settle`` s of sim time after T_PICK, the told run
-over the same sim times), pooled by sample count; the ratio is estimated / told, per round, and its
-median. ``--figure``: one more run, with a pick-up and a put-down (``--sim-payload-at T_PICK,T_DROP``),
-plotted from ledyn_live's status lines (one every 2 s): what the sim carries, what the node carries,
-the estimator's estimate, and the tracking error, against sim time.
+the gains are the same. The told run carries the estimator's load too: this script starts a
+``payload_estimator`` beside it on the same joint_states and clock, its ``payload`` remapped to
+``payload_unheard`` so that the node never hears it (``--told-without-estimator``: not). The
+measure is the tracking error RMS of the sim's joints over the status periods of ledyn_live after
+the convergence window (``--settle`` s of sim time after T_PICK, the told run over the same sim
+times), pooled by sample count; the ratio is estimated / told, per round, and its median. Per joint
+too: this script reads the sim's ``/diagnostics`` itself (``tracking_error_rms_per_joint_rad``), with
+the sim's real-time factor and slips, and every message on ``payload`` (what the node was offered:
+mass, COM, inertia). ``--figure``: one more run, with a pick-up and a put-down (``--sim-payload-at
+T_PICK,T_DROP``), plotted from ledyn_live's status lines (one every 2 s): what the sim carries, what
+the node carries, the estimator's estimate, and the tracking error, against sim time.
 
-Everything comes from ledyn_live's own status lines (no timing is taken here): the machine is
-shared, so the script prints ``uptime``'s load average before and after.
+No timing is taken here: the machine is shared, so the script prints the load average before and
+after each run.
 """
 from __future__ import annotations
 
@@ -26,7 +31,9 @@ import os
 import re
 import statistics
 import subprocess
+import signal
 import sys
+import threading
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -40,12 +47,101 @@ def load_average() -> str:
     return " ".join(Path("/proc/loadavg").read_text().split()[:3])
 
 
-def run_live(args, duration: float, out_dir: Path) -> list[dict]:
-    """ledyn_live for ``duration`` s with ``args``; its status lines parsed (sim time, RMS, payloads)."""
+class Listener:
+    """This script's own rclpy node: the sim's diagnostics (per-joint tracking error, real-time
+    factor, slips) and every message on ``payload``, while one run lasts."""
+
+    def __init__(self):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import InertiaStamped
+        from rclpy.executors import SingleThreadedExecutor
+
+        from ledyn_ros.ros import qos
+        self.rclpy = rclpy
+        rclpy.init()
+        self.node = rclpy.create_node("bench_live_payload")
+        self.sim, self.payloads, self.estimator = [], [], {}
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, qos.DIAGNOSTICS)
+        self.node.create_subscription(InertiaStamped, "payload", self._on_payload, qos.PAYLOAD)
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self._stop = False
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self):
+        while not self._stop:
+            self.executor.spin_once(timeout_sec=0.1)
+
+    def _on_diag(self, msg):
+        for st in msg.status:
+            v = {kv.key: kv.value for kv in st.values}
+            if st.name.startswith("/sim_arm:") and "tracking_error_rms_per_joint_rad" in v:
+                try:
+                    per = [float(x) for x in v["tracking_error_rms_per_joint_rad"].split()]
+                    row = {"sim_s": float(v["sim_time_s"]), "per_joint": per,
+                           "states": int(v["tracking_error_samples"]) // max(len(per), 1),
+                           "rtf": float(v["real_time_factor"]), "slips": int(v["slips"])}
+                except (KeyError, ValueError):
+                    continue
+                self.sim.append(row)
+            elif ": payload estimator" in st.name and st.name.startswith("/payload_estimator"):
+                self.estimator = v
+
+    def _on_payload(self, msg):
+        i = msg.inertia
+        self.payloads.append({"mass": i.m, "com": [i.com.x, i.com.y, i.com.z],
+                              "inertia": [i.ixx, i.iyy, i.izz, i.ixy, i.ixz, i.iyz],
+                              "stamp_s": msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec})
+
+    def close(self) -> dict:
+        self._stop = True
+        self._thread.join(timeout=5)
+        out = {"sim": self.sim, "payloads": self.payloads, "estimator": self.estimator}
+        self.node.destroy_node()
+        self.rclpy.try_shutdown()
+        return out
+
+
+def per_joint_rms(sim_rows, t_from: float) -> list[float]:
+    """Each joint's RMS over the sim's periods from sim time ``t_from`` on, pooled by state count."""
+    rows = [r for r in sim_rows if r["sim_s"] >= t_from and r["states"] > 0 and all(map(math.isfinite, r["per_joint"]))]
+    if not rows:
+        return []
+    n = sum(r["states"] for r in rows)
+    return [math.sqrt(sum(r["states"] * r["per_joint"][j] ** 2 for r in rows) / n) for j in range(len(rows[0]["per_joint"]))]
+
+
+def shadow_estimator(out_dir: Path, model: str):
+    """A payload_estimator on the loop's joint_states and clock whose payload nobody hears."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    cmd = [sys.executable, "-m", "ledyn_ros.ros.payload_estimator_node", "--ros-args", "-p", f"model:={model}",
+           "-p", "use_sim_time:=true", "-r", "payload:=payload_unheard", "-r", "__node:=payload_estimator_unheard"]
+    log = open(out_dir / "payload_estimator_unheard.log", "w")
+    return subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT), log
+
+
+def run_live(args, duration: float, out_dir: Path, shadow: str | None = None) -> list[dict]:
+    """ledyn_live for ``duration`` s with ``args``; its status lines parsed (sim time, RMS, payloads);
+    ``shadow``: a model name, to run an unheard payload_estimator beside it. Returns (rows, what the
+    Listener saw)."""
     cmd = [sys.executable, "-m", "ledyn_ros.experiments.live", "--duration", str(duration),
            "--out", str(out_dir), *args]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=duration + 180,
-                          env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    extra = shadow_estimator(out_dir, shadow) if shadow else None
+    listener = Listener()
+    try:
+        proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=duration + 180,
+                              env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    finally:
+        seen = listener.close()
+        if extra is not None:
+            extra[0].send_signal(signal.SIGINT)
+            try:
+                extra[0].wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                extra[0].kill()
+            extra[1].close()
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} exited {proc.returncode}:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
     rows = []
@@ -61,7 +157,7 @@ def run_live(args, duration: float, out_dir: Path) -> list[dict]:
         rows.append(row)
     if not rows:
         raise SystemExit(f"no status lines from {' '.join(cmd)}:\n{proc.stdout[-3000:]}")
-    return rows
+    return rows, seen
 
 
 def pooled_rms(rows, t_from: float) -> float:
@@ -83,6 +179,8 @@ def main(argv=None) -> int:
     p.add_argument("--figure", default=None)
     p.add_argument("--drop", type=float, default=25.0, help="the figure run's put-down, sim s")
     p.add_argument("--figure-duration", type=float, default=45.0)
+    p.add_argument("--told-without-estimator", action="store_true",
+                   help="the told run without the unheard payload_estimator beside it (the load unequal)")
     a = p.parse_args(argv)
     tmp = ROOT / "out" / "bench_live_payload"
     load0 = load_average()
@@ -96,11 +194,21 @@ def main(argv=None) -> int:
         r = {}
         for name, args in (("told", told_args), ("estimated", est_args)) if k % 2 == 0 else \
                 (("estimated", est_args), ("told", told_args)):
-            rows = run_live(args, a.duration, tmp / f"{name}_{k}")
+            load = load_average()
+            shadow = "puma560" if name == "told" and not a.told_without_estimator else None
+            rows, seen = run_live(args, a.duration, tmp / f"{name}_{k}", shadow=shadow)
+            sim = [x for x in seen["sim"] if x["sim_s"] >= t_from]
             r[name] = {"rms_rad": pooled_rms(rows, t_from), "periods": sum(x["sim_s"] >= t_from for x in rows),
-                       "rows": rows}
+                       "per_joint_rms_rad": per_joint_rms(seen["sim"], t_from),
+                       "rtf": [x["rtf"] for x in sim], "slips": sim[-1]["slips"] if sim else None,
+                       "load_before": load, "load_after": load_average(), "estimator_beside": bool(shadow),
+                       "payloads": seen["payloads"], "estimator": seen["estimator"], "rows": rows}
+            rtf = r[name]["rtf"]
             print(f"round {k + 1} {name}: tracking RMS {r[name]['rms_rad']:.3e} rad over sim time >= {t_from:g} s "
-                  f"({r[name]['periods']} status periods)", flush=True)
+                  f"({r[name]['periods']} status periods); per joint "
+                  f"{' '.join(f'{x:.2e}' for x in r[name]['per_joint_rms_rad'])} rad; real-time factor "
+                  f"{min(rtf, default=math.nan):.2f}-{max(rtf, default=math.nan):.2f}, slips {r[name]['slips']}; "
+                  f"load {load} -> {r[name]['load_after']}; {len(seen['payloads'])} payload messages", flush=True)
         r["ratio"] = r["estimated"]["rms_rad"] / r["told"]["rms_rad"]
         print(f"round {k + 1}: estimated / told = {r['ratio']:.2f}", flush=True)
         rounds.append(r)
@@ -112,7 +220,7 @@ def main(argv=None) -> int:
                "load_before": load0}
     fig_rows = None
     if a.figure:
-        fig_rows = run_live(["--sim-payload", str(a.mass), "--sim-payload-com", a.com,
+        fig_rows, _ = run_live(["--sim-payload", str(a.mass), "--sim-payload-com", a.com,
                              "--sim-payload-at", f"{a.pick},{a.drop}", "--estimate-payload"],
                             a.figure_duration, tmp / "figure")
         summary["figure_rows"] = fig_rows

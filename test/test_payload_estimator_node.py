@@ -173,3 +173,16 @@ def test_the_model_can_come_from_robot_description_and_bad_start_up_values_stop_
             assert p.proc.wait(timeout=START) == 2 and word in p.log(), p.log()
         finally:
             p.close()
+
+
+def test_a_models_friction_is_given_to_the_estimator_as_it_takes_it():
+    """RobotModel.friction_torque(qd) as the estimator's (q, q̇) -> torques; none without friction
+    (the live loop's estimator crashed on the model's one-argument method)."""
+    from test_urdf_friction import URDF
+
+    from ledyn_ros.ros.payload_estimator_node import friction_of
+    m = load_model(URDF.format(d1='<dynamics damping="0.5" friction="1.25"/>', d2='<dynamics damping="0.1"/>'))
+    fn = friction_of(m)
+    qd = np.array([[0.2, -0.4], [-1.0, 0.0]])
+    assert np.array_equal(fn(np.zeros_like(qd), qd), m.friction_torque(qd))
+    assert friction_of(load_model(URDF.format(d1="", d2=""))) is None and friction_of(load_model("puma560")) is None

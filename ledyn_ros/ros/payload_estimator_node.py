@@ -49,11 +49,14 @@ CONFIG_FIELDS = ("window", "block", "max_gap", "clock_reset_step", "forgetting_t
 
 
 def friction_of(model):
-    """The model's friction as the estimator takes it -- (q, q̇) arrays (N, n) -> (N, n) -- or None.
-    The core has no friction yet (the identification issue adds ``<dynamics>`` friction); a model
-    that offers ``friction_torque(q, qd)`` has it taken out of the measured effort."""
+    """The model's friction as the estimator takes it -- (q, q̇) arrays (N, n) -> (N, n) -- or None
+    when the model has none: ``RobotModel.friction_torque(qd)`` (viscous and Coulomb, from a URDF's
+    ``<dynamics>``), taken out of the measured effort."""
+    has = getattr(model, "has_friction", None)
     fn = getattr(model, "friction_torque", None)
-    return fn if callable(fn) else None
+    if not callable(fn) or not (has() if callable(has) else bool(has)):
+        return None
+    return lambda q, qd: fn(qd)
 
 
 def payload_message(est) -> InertiaStamped:
