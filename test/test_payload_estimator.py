@@ -368,3 +368,42 @@ def test_the_centred_acceleration_is_the_offline_analysis_savgol_fit():
         for stamps in (t, even):
             _, want = estimate(stamps, np.zeros_like(qd), qd, method="savgol", window=W)
             assert np.allclose(centred_acceleration(stamps, qd, W), want, rtol=1e-10, atol=1e-9)
+
+
+# ---- what the published inertia carries (issue 25: only what the data determine) --------------------
+def test_the_published_inertia_keeps_the_determined_directions_and_takes_a_point_mass_in_the_others():
+    from ledyn_ros.estimation.rls import InformationFit, point_mass_inertia
+    rng = np.random.default_rng(4)
+    m, c = 2.0, np.array([0.01, -0.02, 0.05])
+    truth = pi_from_body(m, c, np.diag([0.004, 0.005, 0.003]))
+    fit = InformationFit(np.eye(10) * 1e-6, 10.0)
+    U = np.linalg.qr(rng.normal(size=(6, 6)))[0]
+    info = np.array([1e12, 1e12, 1e12, 1e-2, 1e-2, 1e-2])           # three directions known, three not
+    fit.R = np.eye(10) * 1e12
+    fit.R[4:, 4:] = (U * info) @ U.T
+    off = rng.normal(size=3) * 0.05
+    fit.theta = truth + np.concatenate((np.zeros(4), U[:, 3:] @ off))        # off where unknown
+    got = fit.shrunk(inertia_radius=0.03)
+    d = got[4:] - point_mass_inertia(m, m * c)
+    # the known directions keep the data's (the truth's) value, the unknown ones the point mass's
+    assert np.allclose(U[:, :3].T @ got[4:], U[:, :3].T @ truth[4:], rtol=0, atol=1e-9)
+    # (the prior's information 1/(m·0.03²)² = 3e5 against the data's 1e-2: 3e-8 of the offset is left)
+    assert np.abs(U[:, 3:].T @ d).max() <= 1e-7 * np.abs(off).max() and np.abs(off).max() > 0.01
+    assert np.array_equal(got[:4], truth[:4])
+    assert np.linalg.eigvalsh(pseudo_of(fit.body(0.03))).min() >= -1e-12       # published: consistent
+    assert np.array_equal(fit.body(inertia_radius=0.0), consistent(fit.theta))     # 0: not shrunk
+
+
+@pytest.mark.parametrize("case", ["point mass", "extended"])
+def test_the_published_inertia_of_a_point_mass_stays_near_zero_and_an_extended_ones_converges(case):
+    model = MODELS["puma560"]
+    inertia, noise = (np.zeros((3, 3)), 0.3) if case == "point mass" else (ps.INERTIA, 0.1)
+    t, q, qd, tau, _ = ps.stream(model, [(5.0, 0.0, *Z), (25.0, 2.0, ps.COM, inertia)], noise=noise, seed=3)
+    est = PayloadEstimator(model)
+    pubs = [e for _, e in run(est, t, q, qd, tau) if not e.empty]
+    errors = [np.abs(np.linalg.eigvalsh(e.inertia - inertia)).max() for e in pubs]
+    assert len(pubs) >= 2 and errors[-1] <= 1.2e-3, errors
+    if case == "point mass":           # every message within 1.5e-3 kg·m² of zero about the COM
+        assert max(errors) <= 1.5e-3, errors
+    else:                              # the extended body's (5e-3): each message closer, the last within 1.2e-3
+        assert all(b < a for a, b in zip(errors, errors[1:])) and errors[-1] < 0.5 * errors[0], errors

@@ -116,13 +116,12 @@ class InformationFit:
         Y = self.last_Y if Y is None else Y
         return math.sqrt(max(float(((Y @ self.cov) * Y).sum()) / (Y.shape[0] * Y.shape[1]), 0.0))
 
-    def body(self, inertia_radius: float) -> np.ndarray:
-        """π to publish: m and h as fitted; the inertia (about the frame origin) the posterior mean
-        given them, under a prior centred on a point mass at the COM with σ m·``inertia_radius``² on
-        each entry: Ī = (R_II + Λ)⁻¹ (R_II Ī_fit + Λ Ī_point), R_II the fit's information on the
-        inertia, Λ = 1/σ². A direction the data determine (information ≫ Λ) keeps the data's
-        value; one the motion hardly excites goes to the point mass's. Then projected to a
-        physically consistent body (:func:`body.consistent`)."""
+    def shrunk(self, inertia_radius: float) -> np.ndarray:
+        """π with m and h as fitted and the inertia (about the frame origin) the posterior mean given
+        them, under a prior centred on a point mass at the COM with σ m·``inertia_radius``² on each
+        entry: Ī = (R_II + Λ)⁻¹ (R_II Ī_fit + Λ Ī_point), R_II the fit's information on the inertia,
+        Λ = 1/σ². A direction the data determine (information ≫ Λ) keeps the data's value; one the
+        motion hardly excites goes to the point mass's. ``inertia_radius`` 0: the fit as it is."""
         th = self.theta.copy()
         m = float(th[0])
         if m > 1e-9 and inertia_radius > 0:
@@ -130,4 +129,9 @@ class InformationFit:
             lam = np.eye(6) / (sigma * sigma)
             R_II = self.R[4:, 4:]
             th[4:] = np.linalg.solve(R_II + lam, R_II @ th[4:] + lam @ point_mass_inertia(m, th[1:4]))
-        return consistent(th)
+        return th
+
+    def body(self, inertia_radius: float) -> np.ndarray:
+        """π to publish: :meth:`shrunk`, projected to a physically consistent body
+        (:func:`body.consistent`)."""
+        return consistent(self.shrunk(inertia_radius))
