@@ -1,5 +1,6 @@
-"""When the payload estimator publishes: once the fit has converged (``settle_time`` s) and no change
-is in question; after that only on a new payload, when the held estimate moves beyond the
+"""When the payload estimator publishes: once the fit has converged (its σ within the limits, and
+its mass and COM moving by no more than those limits, for ``settle_time`` s) and no change is in
+question; after that only on a new payload, when the held estimate moves beyond the
 hysteresis (``republish_mass`` / ``republish_com`` and 3 σ), or as a refinement (the torque σ
 halved and the torques moved by more than the old σ). An empty hand (below ``min_mass``; a payload
 held is let go below half of it) is published as mass 0, once. Plain numpy, ROS-free."""
@@ -23,6 +24,7 @@ class PublicationPolicy:
         self.published_estimate: Estimate | None = None
         self.published = 0
         self.converged_since = None
+        self._anchor = None            # the fit's (m, h) when the settle window began
         self._pi = None
         self._sigma = math.inf
 
@@ -35,8 +37,9 @@ class PublicationPolicy:
         if not fit.converged(cfg):
             self.converged_since = None
             return state, None
-        if self.converged_since is None:
+        if self.converged_since is None or self._moved(fit):
             self.converged_since = t_ns
+            self._anchor = fit.theta[:4].copy()
         if (t_ns - self.converged_since) * 1e-9 < cfg.settle_time:
             return state, None
         est = estimate()
@@ -55,6 +58,21 @@ class PublicationPolicy:
             if not (moved_m or moved_c or self._refined(fit, est)):
                 return state, None
         return state, self._publish(fit, est)
+
+    def _moved(self, fit) -> bool:
+        """The fit has moved since the settle window began by more than the convergence limits
+        (mass: max(sigma_mass, sigma_mass_rel·m, 3 σ); COM, with a payload: max(sigma_com,
+        sigma_moment / m, 3 σ)): its σ may be small while the estimate still drifts (data from a
+        tracking transient, which its noise model does not describe, being forgotten)."""
+        cfg = self.cfg
+        m0, m = float(self._anchor[0]), float(fit.theta[0])
+        sm, sc = fit.sigmas()
+        if abs(m - m0) > max(cfg.sigma_mass, cfg.sigma_mass_rel * abs(m), 3.0 * sm):
+            return True
+        if m < cfg.min_mass or m0 < cfg.min_mass:
+            return False
+        dc = float(np.max(np.abs(fit.theta[1:4] / m - self._anchor[1:4] / m0)))
+        return dc > max(cfg.sigma_com, cfg.sigma_moment / m, 3.0 * sc)
 
     def _refined(self, fit, est: Estimate) -> bool:
         """A refinement worth publishing: the fit's torque σ is at most half what it was when the
