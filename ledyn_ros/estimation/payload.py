@@ -31,8 +31,9 @@ estimate is projected to a physically consistent body: m ≥ 0 and the 4×4 pseu
 semi-definite (Wensing, Kim & Slotine 2017, "Linear matrix inequalities for physically consistent
 inertial parameter identification: a statistical perspective on the mass distribution", IEEE RA-L
 3(1)), here by clipping its eigenvalues (the nearest such matrix in the Frobenius norm). A pick-up
-or put-down is detected by a CUSUM of the normalised residual energy (Page 1954); states idle /
-converging / holding, with hysteresis on what is published.
+or put-down is alarmed by a CUSUM of the normalised residual energy (Page 1954) and confirmed by a
+challenger fit (``change.py``); states idle / converging / holding, with hysteresis on what is
+published (``publication.py``). The fit is ``rls.py``'s, the body algebra ``body.py``'s.
 """
 from __future__ import annotations
 
