@@ -408,3 +408,29 @@ def test_the_published_inertia_of_a_point_mass_stays_near_zero_and_an_extended_o
         assert max(errors) <= 1.5e-3, errors
     else:                              # the extended body's (5e-3): each message closer, then within 1.2e-3
         assert all(b < a for a, b in zip(errors, errors[1:])) and errors[-1] < 0.5 * errors[0], errors
+
+
+def test_a_fit_sure_of_itself_is_published_only_once_its_estimate_stops_moving():
+    """The settle rule: a σ of 1e-6 kg says converged, but while the mass drifts 20 g every 0.1 s
+    (a fit forgetting a transient its noise model does not describe) nothing is published; once it
+    stays, it is published after settle_time."""
+    from ledyn_ros.estimation.body import Estimate
+    from ledyn_ros.estimation.publication import PublicationPolicy
+    from ledyn_ros.estimation.rls import InformationFit
+    cfg = EstimatorConfig()
+    fit = InformationFit(np.eye(10), 10.0)
+    fit.cov = np.eye(10) * 1e-12
+    fit.last_Y = np.ones((1, 6, 10))
+    policy = PublicationPolicy(cfg)
+
+    def estimate():
+        m, c, I = body_from_pi(consistent(fit.theta))
+        return Estimate(m, c, I, "link_6", 1e-6, 1e-6, 0)
+    state, out = CONVERGING, []
+    for k in range(40):                                   # blocks of 0.1 s
+        mass = 1.6 + 0.02 * min(k, 20)                    # drifts for 2 s, then stays at 2.0 kg
+        fit.theta = pi_from_body(mass, (0.0, 0.0, 0.05), np.zeros((3, 3)))
+        state, e = policy.decide(fit, state, k * 100_000_000, False, estimate)
+        if e is not None:
+            out.append((k, round(e.mass, 3)))
+    assert out == [(25, 2.0)], out                         # 0.5 s after the drift stopped (k = 20)
