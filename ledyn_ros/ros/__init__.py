@@ -11,5 +11,6 @@ parts of ledyn_ros that import rclpy or message types).
 - ``recording``: ``BagRecorder``, ROS 2 MCAP bags written with the ``mcap`` library (the format
   is ``ledyn_ros.bags``); ``recorder_node`` (``recorder``) records named topics; ``replay`` plays a
   bag's inputs back (a computed run recorded as the node would is test support: test/synthetic_run.py).
-- ``sim_arm_node`` (``sim_arm``), ``trajectory_publisher``: the MuJoCo arm and its reference.
+- ``sim_arm_node`` (``sim_arm``; its real-time loop in ``sim_loop``, its diagnostics in ``sim_status``),
+  ``trajectory_publisher``: the MuJoCo arm and its reference.
 """

@@ -38,10 +38,8 @@ import time
 from collections import Counter
 
 import numpy as np
-import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import InertiaStamped
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -54,16 +52,14 @@ from ledyn_ros.sim.mjmodel import SimModelError, payload_from_values
 
 from . import qos
 from .cdr import ClockWriter, JointStateWriter
-from .conversions import stamp_ns, time_msg
+from .conversions import stamp_ns
 from .params import SIM_ARM
 from .runtime import StartupError, make_executor, run_node
+from .sim_loop import CATCH_UP_BURST, DRAIN_MAX, RealTimeLoop  # noqa: F401 - the loop's constants
+from .sim_status import SLOW_FOR_S, SLOW_RTF, SimStatus  # noqa: F401 - the watch's constants
 
 NODE_NAME = "sim_arm"
 LOOP_PERIOD = 1e-3          # s of physics per pass of the real-time loop
-CATCH_UP_BURST = 5e-3       # s of physics at most stepped back to back when behind, callbacks after
-DRAIN_MAX = 32              # spin_once calls at most after a catch-up burst
-SLOW_RTF = 0.95             # below this share of real_time_factor ...
-SLOW_FOR_S = 5.0            # ... for this long (after the first status period), one warning says what to do
 PARAMS = SIM_ARM
 
 
@@ -101,7 +97,9 @@ def _payload_events(p) -> list:
     return events
 
 
-class SimArmNode(Node):
+class SimArmNode(SimStatus, RealTimeLoop, Node):
+    """See the module docstring; its loop is in ``sim_loop``, its diagnostics in ``sim_status``."""
+
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         p = PARAMS.declare(self)
@@ -331,157 +329,6 @@ class SimArmNode(Node):
             except Exception as exc:  # noqa: BLE001
                 self.get_logger().error(f"rerun logging failed, turning it off: {exc}")
                 self._close_sink()
-
-    def publish_status(self):
-        pr = self._period
-        now = time.monotonic()
-        wall = max(now - pr["t"], 1e-9)
-        rate = pr["pubs"] / wall
-        rtf = pr["sim"] / wall
-        step_mean = pr["step_sum"] / pr["loops"] if pr.get("loops") else 0.0
-        self.achieved_rate = rate
-        payload = self.arm.sim.payload
-        values = {
-            "publish_rate_target_hz": f"{1.0 / self.pub_period:.1f}",
-            "publish_rate_achieved_hz": f"{rate:.1f}",
-            "real_time_factor": f"{rtf:.3f}",
-            "physics_time_mean_ms": f"{step_mean * 1e3:.3f}",     # per pass of the loop (~1 ms of physics)
-            "physics_time_max_ms": f"{pr['step_max'] * 1e3:.3f}",
-            "slips": str(self.slips),
-            "slipped_s": f"{self.slip_ns * 1e-9:.3f}",
-            "divergences": str(self.divergences),
-            "published": str(self.published),
-            "sim_time_s": f"{self.arm.time:.3f}",
-            "wall_time_s": f"{now - self._run_t0:.3f}",          # since the loop started (steady clock)
-            "payload_kg": f"{payload[0] if payload else 0.0}",
-            "payload_com_m": " ".join(str(float(x)) for x in (payload[1] if payload else (0.0, 0.0, 0.0))),
-            "payload_changes": str(self.payload_changes),
-            "payload_changes_pending": str(len(self.payload_events)),
-            "feedforward_active": str(bool(np.any(self.arm.feedforward_at(self.arm.time)))),
-            # q_ref − q over the joints of the states published this period (what ~/tracking_error
-            # carries): a monitor reads these instead of taking that topic at the publish rate
-            "tracking_error_rms_rad": f"{math.sqrt(self._err['sq'] / self._err['n']) if self._err['n'] else math.nan:.3e}",
-            "tracking_error_max_rad": f"{self._err['max']:.3e}",
-            "tracking_error_samples": str(self._err["n"]),
-            "kp": str(np.round(self.arm.kp, 6).tolist()),
-            "kd": str(np.round(self.arm.kd, 6).tolist()),
-        }
-        for k, v in sorted(self.received.items()):
-            values[f"received_{k}"] = str(v)
-        for k, v in sorted(self.rejected.items()):
-            values[f"rejected_{k}"] = str(v)
-        st = DiagnosticStatus()
-        st.name = f"{self.get_fully_qualified_name()}: simulated {self.robot.name}"
-        st.hardware_id = "mujoco"
-        self._watch_rtf(rtf, wall)
-        slow = rtf < 0.9 * self.real_time_factor and pr["pubs"] > 0
-        st.level = DiagnosticStatus.WARN if (slow or self.divergences) else DiagnosticStatus.OK
-        st.message = (f"{rate:.0f} Hz of {1.0 / self.pub_period:.0f} Hz, real-time factor {rtf:.2f}"
-                      + (", behind real time" if slow else ""))
-        st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
-        arr = DiagnosticArray()
-        arr.header.stamp = time_msg(self.get_clock().now().nanoseconds)
-        arr.status = [st]
-        self.pub_diag.publish(arr)
-        self._period = dict(t=now, pubs=0, sim=0.0, step_sum=0.0, step_max=0.0)
-        self._err = dict(sq=0.0, n=0, max=0.0)
-
-    def _watch_rtf(self, rtf: float, wall: float):
-        """One warning, the first time the real-time factor stays below SLOW_RTF of its target for
-        SLOW_FOR_S (the first status period, start-up, is left out)."""
-        self._periods += 1
-        if self._warned_slow or self._periods < 2:
-            return
-        if rtf >= SLOW_RTF * self.real_time_factor:
-            self._slow_s, self._slow_sum = 0.0, 0.0
-            return
-        self._slow_s += wall
-        self._slow_sum += rtf * wall
-        if self._slow_s >= SLOW_FOR_S:
-            self._warned_slow = True
-            self.get_logger().warning(
-                f"real-time factor {self._slow_sum / self._slow_s:.2f} for {self._slow_s:.0f} s (target "
-                f"{self.real_time_factor:g}): this machine does not keep up with {1.0 / self.period:.0f} "
-                f"passes/s publishing {1.0 / self.pub_period:.0f} Hz. To reach real time: a lower "
-                f"publish_rate (e.g. -p publish_rate:=250.0), fewer use_sim_time readers or a lower clock_rate, "
-                f"fewer other processes on the cores (doc/sim.md, 'Real time'). "
-                + ("With clock:=sim everything stays consistent, only slower." if self.clock_mode == "sim" else
-                   "With clock:=wall the stamps jump at each slip: clock:=sim slows the loop down instead."))
-
-    def run(self, executor, stop):
-        """Step in real time, serving callbacks in between, until SIGINT/SIGTERM (``stop``)."""
-        executor.add_node(self)
-        # EventsExecutor.spin_once(timeout_sec=0) in a tight loop starved the DDS side here (rclpy
-        # 7.1.6: a subscriber in another process received nothing); 0.1 ms is enough to let it work.
-        floor = 1e-4 if self.executor_kind == "events" else 0.0
-        # sim time 0 is now: stamps (start + slipped + sim time) then follow the ROS clock
-        self.start_ns = self.get_clock().now().nanoseconds - int(round(self.arm.time * 1e9))
-        wall_period = self.period / self.real_time_factor
-        burst = max(1, int(round(CATCH_UP_BURST / self.period)))
-        next_tick = self._run_t0 = time.monotonic()
-        next_status = next_tick + self.status_period
-        while not stop.stopped and rclpy.ok():
-            now = time.monotonic()
-            if now >= next_tick:
-                lag = now - next_tick
-                if lag > self.max_lag:               # too far behind: don't rush the physics
-                    if self.clock_mode == "wall":    # skip wall time: the stamps jump ahead with it
-                        missed = int(lag / wall_period)
-                        self.slip_ns += int(round(missed * self.period * 1e9))
-                        next_tick += missed * wall_period
-                    else:                            # the sim's own clock just runs slower
-                        next_tick = now
-                    self.slips += 1
-                # behind (woken late: a loaded machine), up to `burst` passes back to back, then
-                # callbacks: a spin_once that waits gives the core away, and on a loaded machine it
-                # comes back milliseconds later — paid once per burst instead of once per pass
-                try:
-                    for _ in range(burst):
-                        self.tick()
-                        next_tick += wall_period
-                        if time.monotonic() < next_tick:
-                            break
-                except Exception:  # noqa: BLE001 - publishing fails once SIGINT/SIGTERM shut rclpy down
-                    if rclpy.ok():
-                        raise
-                    break
-                # callbacks are served between passes: while waiting for the next one (below), or
-                # right now when still behind — every input queued meanwhile (spin_once takes one)
-                if time.monotonic() >= next_tick and not self._drain(executor, floor):
-                    break
-            elif not self._spin(executor, max(floor, min(next_tick - now, 0.01))):
-                break
-            if now >= next_status and rclpy.ok():
-                try:
-                    self.publish_status()
-                except Exception:  # noqa: BLE001
-                    if rclpy.ok():
-                        raise
-                    break
-                next_status = now + self.status_period
-
-    def _drain(self, executor, floor: float) -> bool:
-        """spin_once until one takes no input (at most DRAIN_MAX): a burst of passes leaves several
-        queued, and one per burst let the feed-forward go stale. False: stop."""
-        for _ in range(DRAIN_MAX):
-            before = self._inputs
-            if not self._spin(executor, floor):
-                return False
-            if self._inputs == before:
-                break
-        return True
-
-    @staticmethod
-    def _spin(executor, timeout: float) -> bool:
-        try:
-            executor.spin_once(timeout_sec=timeout)
-        except (KeyboardInterrupt, ExternalShutdownException):
-            return False
-        except Exception:  # noqa: BLE001 - rclpy raises RCLError once the context is shut down
-            if rclpy.ok():
-                raise
-            return False
-        return rclpy.ok()
 
     def _close_sink(self):
         sink, self.sink = self.sink, None
