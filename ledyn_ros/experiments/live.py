@@ -5,7 +5,7 @@ reference, wired as doc/sim.md shows.
                [--sim-payload KG [--sim-payload-com X,Y,Z] [--sim-payload-at T_PICK[,T_DROP]]]
                [--estimate-payload] [--publish-rate HZ]
                [--rerun spawn|connect[:url]|save:FILE] [--record] [--bag-dir bags] [--out DIR]
-               [--excitation FILE] [--truth-model MODEL]
+               [--excitation FILE] [--truth-model MODEL] [--one-process]
 
 Starts, through the package's supervisor (``supervisor``), the three processes of :func:`plan`:
 ``sim_arm`` (MuJoCo) applying ``/inverse_dynamics/effort_command``, ``inverse_dynamics`` with
@@ -21,6 +21,8 @@ parameters; by default the same as ``--payload``), optionally at the sim times o
 seconds from ``/diagnostics`` and ``/sim_arm/tracking_error``, and stops everything cleanly on
 Ctrl-C, SIGTERM or after ``--duration``. Exit 0 when every process ran to the end and stopped
 cleanly; otherwise 1, naming the process that did not (and its log's tail); 2 for bad arguments.
+
+``--one-process``: the same nodes in this one process, on one executor (``one_process``).
 
 ``launch/live.launch.py`` starts the same three from the same :func:`plan`, for a full ROS 2
 install with ``ros2 launch``.
@@ -137,7 +139,8 @@ class Monitor:
     the publish rate cost this process a third of a core (issue 27). ``err_sq``, ``err_n`` and
     ``err_max`` sum those periods up (reset them to start a new sum)."""
 
-    def __init__(self, robot, payload_kg: float = 0.0, payload_com=(0.0, 0.0, 0.0), ns: str = ""):
+    def __init__(self, robot, payload_kg: float = 0.0, payload_com=(0.0, 0.0, 0.0), ns: str = "",
+                 own_executor: bool = True):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import InertiaStamped
@@ -153,9 +156,12 @@ class Monitor:
             rclpy.init(signal_handler_options=SignalHandlerOptions.NO)   # ours: Ctrl-C stops the children
         self.node = rclpy.create_node("ledyn_live")
         self.names = {"node": f"{ns}/{NODE}", "sim": f"{ns}/{SIM}", "estimator": f"{ns}/{ESTIMATOR}"}
-        self.executor = SingleThreadedExecutor()
-        self.executor.add_node(self.node)
+        self.executor = None                 # own_executor False: spun by the one of ledyn_live --one-process
+        if own_executor:
+            self.executor = SingleThreadedExecutor()
+            self.executor.add_node(self.node)
         self.diag: dict[str, dict] = {}
+        self.taken = 0                       # /diagnostics messages taken
         self.err_sq, self.err_n, self.err_max = 0.0, 0, 0.0
         self._seen, self._slow, self._warned = 0, [], False        # slow_warning's
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, qos.DIAGNOSTICS)
@@ -166,6 +172,7 @@ class Monitor:
             self.pub_payload.publish(payload_msg(payload_kg, payload_com, frame_id=robot.links[-1].name))
 
     def _on_diag(self, msg):
+        self.taken += 1
         for st in msg.status:
             for who, name in self.names.items():
                 if st.name.startswith(f"{name}:"):
@@ -252,6 +259,14 @@ class Monitor:
             self.rclpy.try_shutdown()
 
 
+def print_status(monitor: Monitor, elapsed: float) -> None:
+    """A status line (stdout) and, once, the slow warning (stderr)."""
+    print(monitor.status_line(elapsed), flush=True)
+    warning = monitor.slow_warning()
+    if warning:
+        print(warning, file=sys.stderr, flush=True)
+
+
 def _short(text) -> str:
     try:
         return f"{float(text):.4g}"
@@ -331,7 +346,15 @@ def parse_args(argv):
     p.add_argument("--record", action="store_true", help="the node records an MCAP bag in --bag-dir")
     p.add_argument("--bag-dir", default="bags", help="folder of the node's bag (default bags)")
     p.add_argument("--out", default=None, help="folder of the processes' logs (default out/live_<time>)")
+    p.add_argument("--one-process", action="store_true",
+                   help="the sim, the node and the reference in this one process, on one executor (the same "
+                        "topics, parameters and QoS; the nodes log to this console)")
     args = p.parse_args(argv)
+    if args.one_process:
+        from .one_process import refusal
+        why = refusal(args)
+        if why:
+            p.error(why)
     if args.estimate_payload and args.payload > 0:
         p.error("--payload: nothing but the estimator may publish the node's payload with --estimate-payload "
                 "(the sim's is --sim-payload)")
@@ -373,12 +396,15 @@ def main(argv=None) -> int:
         except ExcitationError as e:
             print(f"ledyn_live: --excitation: {e}", file=sys.stderr)
             return 2
-    stamp = datetime.now(timezone.utc).strftime("%Y%m%d_%H%M%S")
-    out = Path(args.out) if args.out else Path("out") / f"live_{stamp}"
     procs = plan(args.model, args.speed_scale, args.record, args.bag_dir, args.rerun,
                  publish_rate=args.publish_rate, sim_payload=args.sim_load, sim_payload_at=args.sim_payload_at,
                  estimate_payload=args.estimate_payload, excitation=args.excitation,
                  truth_model=args.truth_model)
+    if args.one_process:
+        from .one_process import run
+        return run(procs, robot, args)
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%d_%H%M%S")
+    out = Path(args.out) if args.out else Path("out") / f"live_{stamp}"
     interrupt_on_signals()
     children = Supervisor(out)
     monitor = None
@@ -403,10 +429,7 @@ def main(argv=None) -> int:
                       f"{failed.log_path}:\n{failed.tail()}", file=sys.stderr, flush=True)
                 break
             if time.monotonic() >= next_status:
-                print(monitor.status_line(time.monotonic() - t0), flush=True)
-                warning = monitor.slow_warning()
-                if warning:
-                    print(warning, file=sys.stderr, flush=True)
+                print_status(monitor, time.monotonic() - t0)
                 next_status += STATUS_PERIOD_S
     except KeyboardInterrupt:
         print("\nledyn_live: interrupted; stopping ...", file=sys.stderr, flush=True)

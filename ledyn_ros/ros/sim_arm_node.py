@@ -170,6 +170,10 @@ class SimArmNode(SimStatus, RealTimeLoop, Node):
         while self.payload_events and self.payload_events[0][0] <= 0.0:
             self._apply_payload_event()               # carried from the start
         self._inputs = 0                 # messages taken, all inputs (the catch-up drains them)
+        # in one process with its readers (ledyn_live --one-process): their inputs counted with the sim's
+        # (the catch-up drains them too), and the clock handed to their time sources directly
+        self.input_counts: list = []     # callables: messages taken by the other nodes of the executor
+        self.clock_feeds: list = []      # callables (sec, nanosec): each clock tick, after its publish
         self.published = 0
         self.slips = 0
         self.divergences = 0
@@ -223,6 +227,10 @@ class SimArmNode(SimStatus, RealTimeLoop, Node):
         return (ns - self.start_ns - self.slip_ns) * 1e-9
 
     # ---- inputs ---------------------------------------------------------------------------
+    def inputs_taken(self) -> int:
+        """Messages taken so far by this node and by the ``input_counts`` of the others in its executor."""
+        return self._inputs + sum(count() for count in self.input_counts)
+
     def _reject(self, reason: str, detail: str):
         self.rejected[reason] += 1
         now = time.monotonic()
@@ -300,6 +308,8 @@ class SimArmNode(SimStatus, RealTimeLoop, Node):
             # first: a use_sim_time reader then stamps what it makes of this pass's state with its time
             sec, nanosec = divmod(self.sim_to_ns(self.arm.time), 1_000_000_000)
             self.pub_clock.publish(self._clock_writer.render(sec, nanosec))
+            for feed in self.clock_feeds:
+                feed(sec, nanosec)
         if self._loops % self.pub_every:
             return
         self.publish_state()

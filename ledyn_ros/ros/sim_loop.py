@@ -72,10 +72,10 @@ class RealTimeLoop:
         """spin_once until one takes no input (at most DRAIN_MAX): a burst of passes leaves several
         queued, and one per burst let the feed-forward go stale. False: stop."""
         for _ in range(DRAIN_MAX):
-            before = self._inputs
+            before = self.inputs_taken()
             if not self._spin(executor, floor):
                 return False
-            if self._inputs == before:
+            if self.inputs_taken() == before:
                 break
         return True
 
