@@ -13,10 +13,13 @@ reported (start-up left out), then stops it with Ctrl-C. Per run:
 - ``slips``: the sim's slips counted in the window (after start-up);
 - ``cpu``: per process and in total, % of one core over the window.
 
-Cases: ``defaults``; ``rerun_save`` (``--rerun save:FILE``); ``payload1`` (``--payload 1``);
-``two_loops`` (two ``ledyn_live`` at once, each in a ROS domain of its own: the worse RTF of the two
-and the sum of their CPU); ``rate_<HZ>`` (``--publish-rate HZ``: where it breaks). Rounds alternate
-the cases; each figure is the median over rounds. Prints the goals table (markdown) and writes
+Cases (the goals of issue 27, run by default): ``defaults``; ``rerun_save`` (``--rerun save:FILE``);
+``payload1`` (``--payload 1``); ``two_loops`` (two ``ledyn_live`` at once, each in a ROS domain of
+its own: the worse RTF of the two and the sum of their CPU); ``one_process`` (``--one-process``: one
+process, its CPU under ``one_process``); ``two_loops_one_process`` (two of those). With ``--only``:
+``rate_<HZ>`` (``--publish-rate HZ``: where it breaks). Rounds alternate the cases; each figure is
+the median over rounds. Prints the goals table (markdown; each case's goal and whether its median
+meets it) and writes
 ``benchmarks/results/live.json`` (``--out`` elsewhere, ``--no-write`` not at all). ``--quick``: 8 s,
 one round, defaults, two loops and two rates. ``--compare TREE``: every case also with the package
 of TREE (e.g. ``git archive <commit> | tar -x -C TREE``), alternating within rounds. The machine's load average is recorded with every run.
@@ -52,12 +55,19 @@ CLK = os.sysconf("SC_CLK_TCK")
 
 def cases(quick: bool) -> dict[str, list[str]]:
     c = {"defaults": [], "rerun_save": ["--rerun", "save:{tmp}/live.rrd"], "payload1": ["--payload", "1"],
-         "two_loops": []}
+         "two_loops": [], "one_process": ["--one-process"], "two_loops_one_process": ["--one-process"]}
     for hz in SWEEP_HZ:
         c[f"rate_{hz}"] = ["--publish-rate", str(hz)]
     if quick:
         c = {k: v for k, v in c.items() if k in ("defaults", "two_loops", "rate_1000", "rate_4000")}
     return c
+
+
+# the issue's goals per case: (real-time factor at least, what it says)
+GOALS = {"defaults": (0.98, ">= 0.98, no slips"), "rerun_save": (0.95, ">= 0.95"), "payload1": (0.95, ">= 0.95"),
+         "two_loops": (0.9, "each >= 0.9"), "one_process": (0.98, ">= 0.98 (as defaults)"),
+         "two_loops_one_process": (0.9, "each >= 0.9")}
+DEFAULT_CASES = ("defaults", "rerun_save", "payload1", "two_loops", "one_process", "two_loops_one_process")
 
 
 def cpu_seconds(pid: int) -> float | None:
@@ -76,7 +86,7 @@ def role_of(pid: int) -> str | None:
         return None
     for module, role in ROLES.items():
         if f"from {module} import" in cmd:
-            return role
+            return "one_process" if role == "monitor" and "--one-process" in cmd else role
     return "other"
 
 
@@ -97,7 +107,8 @@ class Loop:
         if domain is not None:
             env["ROS_DOMAIN_ID"] = str(domain)
         self.sup = Supervisor(out, cwd=str(tree_root))     # python -c puts the cwd first on sys.path
-        self.child = self.sup.start("ledyn_live", command("ledyn_live", "--out", str(out), *args),
+        logs = [] if "--one-process" in args else ["--out", str(out)]     # one process: no child logs
+        self.child = self.sup.start("ledyn_live", command("ledyn_live", *logs, *args),
                                     stdout=subprocess.PIPE, text=True, env=env)
         self.lines: list[tuple[float, re.Match]] = []
         self.text: list[str] = []
@@ -143,7 +154,7 @@ def _sim(m: re.Match):
 
 
 def one_run(name: str, args: list[str], seconds: float, k: int, variant: str = "new", tree_root: Path = ROOT) -> dict:
-    n_loops = 2 if name == "two_loops" else 1
+    n_loops = 2 if name.startswith("two_loops") else 1
     base_domain = int(os.environ.get("ROS_DOMAIN_ID", "0"))
     with tempfile.TemporaryDirectory(prefix="bench_live_") as tmp:
         argv = [a.replace("{tmp}", tmp) for a in args]
@@ -270,11 +281,14 @@ def summarize(runs: list[dict]) -> list[dict]:
 
 
 def table(rows: list[dict]) -> str:
-    roles = ["sim_arm", "inverse_dynamics", "trajectory_publisher", "monitor"]
-    out = ["| case | code | RTF | slips | " + " | ".join(f"{r} %" for r in roles) + " | total % | total % / RTF | load (1 min) |",
-           "|---|---|---|---|" + "---|" * len(roles) + "---|---|---|"]
+    roles = ["sim_arm", "inverse_dynamics", "trajectory_publisher", "monitor", "one_process"]
+    out = ["| case | code | RTF | goal | met | slips | " + " | ".join(f"{r} %" for r in roles)
+           + " | total % | total % / RTF | load (1 min) |",
+           "|---|---|---|---|---|---|" + "---|" * len(roles) + "---|---|---|"]
     for r in rows:
-        out.append(f"| {r['case']} | {r['variant']} | {r['rtf']:.3f} | {r['slips']:g} | "
+        low, said = GOALS.get(r["case"], (0.95, ">= 0.95 (where it breaks)"))
+        met = "yes" if r["rtf"] >= low and (r["case"] != "defaults" or r["slips"] == 0) else "no"
+        out.append(f"| {r['case']} | {r['variant']} | {r['rtf']:.3f} | {said} | {met} | {r['slips']:g} | "
                    + " | ".join(f"{r['cpu'].get(x, 0.0):.1f}" for x in roles)
                    + f" | {r['cpu_total']:.1f} | {r['cpu_total_per_rtf']:.1f} | {', '.join(map(str, r['loadavg_1min']))} |")
     return "\n".join(out)
@@ -301,6 +315,8 @@ def main(argv=None) -> int:
     if a.quick:
         a.seconds, a.rounds = min(a.seconds, 8.0), 1
     todo = cases(a.quick)
+    if not a.quick:
+        todo = {n: v for n, v in todo.items() if n in DEFAULT_CASES}     # the goals; rate_* with --only
     if a.only:
         unknown = [n for n in a.only if n not in cases(False)]
         if unknown:
