@@ -233,7 +233,7 @@ def profile(out_dir: Path, seconds: float, args: list[str], native: bool, tree_r
         spies = {}
         for pid in tree(lp.child.pid):
             role = role_of(pid)
-            if role in ROLES.values():
+            if role in ROLES.values() or role == "one_process":
                 cmd = [spy, "record", "--pid", str(pid), "--duration", str(window), "--rate", "250", "--gil",
                        "--format", "raw", "--output", f"{tmp}/{role}.raw"]
                 spies[role] = subprocess.Popen(cmd + (["--native"] if native else ["--nonblocking"]),
