@@ -16,7 +16,8 @@ reported (start-up left out), then stops it with Ctrl-C. Per run:
 Cases (the goals of issue 27, run by default): ``defaults``; ``rerun_save`` (``--rerun save:FILE``);
 ``payload1`` (``--payload 1``); ``two_loops`` (two ``ledyn_live`` at once, each in a ROS domain of
 its own: the worse RTF of the two and the sum of their CPU); ``one_process`` (``--one-process``: one
-process, its CPU under ``one_process``); ``two_loops_one_process`` (two of those). With ``--only``:
+process, its CPU under ``one_process``); ``two_loops_one_process`` (two of those);
+``rerun_save_one_process`` (``--one-process --rerun save:FILE``). With ``--only``:
 ``rate_<HZ>`` (``--publish-rate HZ``: where it breaks). Rounds alternate the cases; each figure is
 the median over rounds. Prints the goals table (markdown; each case's goal and whether its median
 meets it) and writes
@@ -55,7 +56,8 @@ CLK = os.sysconf("SC_CLK_TCK")
 
 def cases(quick: bool) -> dict[str, list[str]]:
     c = {"defaults": [], "rerun_save": ["--rerun", "save:{tmp}/live.rrd"], "payload1": ["--payload", "1"],
-         "two_loops": [], "one_process": ["--one-process"], "two_loops_one_process": ["--one-process"]}
+         "two_loops": [], "one_process": ["--one-process"], "two_loops_one_process": ["--one-process"],
+         "rerun_save_one_process": ["--one-process", "--rerun", "save:{tmp}/live.rrd"]}
     for hz in SWEEP_HZ:
         c[f"rate_{hz}"] = ["--publish-rate", str(hz)]
     if quick:
@@ -66,8 +68,9 @@ def cases(quick: bool) -> dict[str, list[str]]:
 # the issue's goals per case: (real-time factor at least, what it says)
 GOALS = {"defaults": (0.98, ">= 0.98, no slips"), "rerun_save": (0.95, ">= 0.95"), "payload1": (0.95, ">= 0.95"),
          "two_loops": (0.9, "each >= 0.9"), "one_process": (0.98, ">= 0.98 (as defaults)"),
-         "two_loops_one_process": (0.9, "each >= 0.9")}
-DEFAULT_CASES = ("defaults", "rerun_save", "payload1", "two_loops", "one_process", "two_loops_one_process")
+         "two_loops_one_process": (0.9, "each >= 0.9"), "rerun_save_one_process": (0.95, ">= 0.95 (as rerun_save)")}
+DEFAULT_CASES = ("defaults", "rerun_save", "payload1", "two_loops", "one_process", "two_loops_one_process",
+                 "rerun_save_one_process")
 
 
 def cpu_seconds(pid: int) -> float | None:
