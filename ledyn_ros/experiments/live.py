@@ -139,6 +139,8 @@ class Monitor:
     the publish rate cost this process a third of a core (issue 27). ``err_sq``, ``err_n`` and
     ``err_max`` sum those periods up (reset them to start a new sum)."""
 
+    taken = 0                                # /diagnostics messages taken (the one process's catch-up counts them)
+
     def __init__(self, robot, payload_kg: float = 0.0, payload_com=(0.0, 0.0, 0.0), ns: str = "",
                  own_executor: bool = True):
         import rclpy
@@ -161,7 +163,6 @@ class Monitor:
             self.executor = SingleThreadedExecutor()
             self.executor.add_node(self.node)
         self.diag: dict[str, dict] = {}
-        self.taken = 0                       # /diagnostics messages taken
         self.err_sq, self.err_n, self.err_max = 0.0, 0, 0.0
         self._seen, self._slow, self._warned = 0, [], False        # slow_warning's
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, qos.DIAGNOSTICS)
