@@ -150,7 +150,7 @@ def test_the_documented_wiring_runs_stably_and_tracks(ros, tmp_path):
 
 
 def test_ledyn_live_as_documented_runs_stably_and_stops_by_itself(ros, tmp_path):
-    block = doc_block("doc/sim.md", "ledyn_live ")
+    block = doc_block("doc/sim.md", "ledyn_live --model")
     assert block.options == {"by": "test_live.py"}
     (command,) = block.commands
     assert "--duration" in command

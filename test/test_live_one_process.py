@@ -156,3 +156,15 @@ def test_what_cannot_run_in_one_process_is_refused(tmp_path, args, word):
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 2 and word in out, out
     assert not (ROOT / "logs").exists()
+
+
+def test_one_process_with_the_estimator_the_node_carries_what_the_sim_does():
+    """--estimate-payload: payload_estimator in the process too, the one the node takes its payload from."""
+    import re
+    proc = _live("--one-process", "--estimate-payload", "--sim-payload", "2", "--sim-payload-com", "0,0,0.05",
+                 "--duration", "40")
+    out, _ = proc.communicate(timeout=240)
+    assert proc.returncode == 0, out
+    assert "payload_estimator in this process" in out and "the clock handed to 3 node(s)" in out, out
+    told = re.findall(r"payload: sim 2\.0 kg, node ([\d.eE+-]+) kg from /payload_estimator", out)
+    assert told and abs(float(told[-1]) - 2.0) <= 0.02 * 2.0, out[-3000:]      # issue 25's goal: within 2 %
