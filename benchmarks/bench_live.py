@@ -18,7 +18,7 @@ Cases (the goals of issue 27, run by default): ``defaults``; ``rerun_save`` (``-
 its own: the worse RTF of the two and the sum of their CPU); ``one_process`` (``--one-process``: one
 process, its CPU under ``one_process``); ``two_loops_one_process`` (two of those);
 ``rerun_save_one_process`` (``--one-process --rerun save:FILE``). With ``--only``:
-``rate_<HZ>`` (``--publish-rate HZ``: where it breaks). Rounds alternate the cases; each figure is
+``rate_<HZ>`` (``--publish-rate HZ``: where it breaks), ``rate_<HZ>_one_process``. Rounds alternate the cases; each figure is
 the median over rounds. Prints the goals table (markdown; each case's goal and whether its median
 meets it) and writes
 ``benchmarks/results/live.json`` (``--out`` elsewhere, ``--no-write`` not at all). ``--quick``: 8 s,
@@ -60,6 +60,7 @@ def cases(quick: bool) -> dict[str, list[str]]:
          "rerun_save_one_process": ["--one-process", "--rerun", "save:{tmp}/live.rrd"]}
     for hz in SWEEP_HZ:
         c[f"rate_{hz}"] = ["--publish-rate", str(hz)]
+        c[f"rate_{hz}_one_process"] = ["--one-process", "--publish-rate", str(hz)]
     if quick:
         c = {k: v for k, v in c.items() if k in ("defaults", "two_loops", "rate_1000", "rate_4000")}
     return c
