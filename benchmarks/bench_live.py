@@ -17,10 +17,10 @@ Cases (the goals of issue 27, run by default): ``defaults``; ``rerun_save`` (``-
 ``payload1`` (``--payload 1``); ``two_loops`` (two ``ledyn_live`` at once, each in a ROS domain of
 its own: the worse RTF of the two and the sum of their CPU); ``one_process`` (``--one-process``: one
 process, its CPU under ``one_process``); ``two_loops_one_process`` (two of those);
-``rerun_save_one_process`` (``--one-process --rerun save:FILE``). With ``--only``:
-``rate_<HZ>`` (``--publish-rate HZ``: where it breaks), ``rate_<HZ>_one_process``. Rounds alternate the cases; each figure is
-the median over rounds. Prints the goals table (markdown; each case's goal and whether its median
-meets it) and writes
+``rerun_save_one_process`` (``--one-process --rerun save:FILE``). With ``--only``: ``rate_<HZ>``
+(``--publish-rate HZ``: where it breaks), ``rate_<HZ>_one_process``. Rounds alternate the cases;
+each figure is the median over rounds. Prints the goals table (markdown; each case's goal and
+whether its median meets it) and writes
 ``benchmarks/results/live.json`` (``--out`` elsewhere, ``--no-write`` not at all). ``--quick``: 8 s,
 one round, defaults, two loops and two rates. ``--compare TREE``: every case also with the package
 of TREE (e.g. ``git archive <commit> | tar -x -C TREE``), alternating within rounds. The machine's load average is recorded with every run.
