@@ -36,11 +36,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Iterator, NamedTuple
 
+import numpy as np
 import yaml
 import zstandard
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, McapError
+from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_stream
 
 # What reading a damaged or hostile MCAP file raises: mcap's own errors (bad magic, CRC, end of file,
 # record limits), the struct, value (bad UTF-8 too) and overflow errors of its record parsing and of
@@ -78,6 +80,86 @@ class RawMessage(NamedTuple):
     publish_time: int
     data: bytes
     channel_id: int
+
+
+class RawBatch:
+    """Messages of a stretch of a bag in storage order (an MCAP chunk's, or some read one by one)
+    as arrays over one buffer: message i is ``data[offset[i]:offset[i] + length[i]]`` on channel
+    ``channel_id[i]`` (``topics``: id -> (topic, type name)); ``encoding`` "cdr" (rosbag2) or
+    "ros1". What a bulk decoder takes (``bags.joint_states``); ``message(i)`` is the RawMessage."""
+    __slots__ = ("data", "channel_id", "log_time", "publish_time", "offset", "length", "topics", "encoding")
+
+    def __init__(self, data, channel_id, log_time, publish_time, offset, length, topics, encoding="cdr"):
+        self.data, self.channel_id, self.log_time, self.publish_time = data, channel_id, log_time, publish_time
+        self.offset, self.length, self.topics, self.encoding = offset, length, topics, encoding
+
+    @classmethod
+    def of_messages(cls, msgs: list, encoding: str = "cdr") -> "RawBatch":
+        lens = np.array([len(m.data) for m in msgs], dtype=np.int64)
+        offs = np.zeros(len(msgs), dtype=np.int64)
+        np.cumsum(lens[:-1], out=offs[1:])
+        return cls(b"".join(m.data for m in msgs), np.array([m.channel_id for m in msgs], dtype=np.int64),
+                   np.array([m.log_time for m in msgs], dtype=np.uint64),
+                   np.array([m.publish_time for m in msgs], dtype=np.uint64), offs, lens,
+                   {m.channel_id: (m.topic, m.type_name) for m in msgs}, encoding)
+
+    def __len__(self) -> int:
+        return len(self.offset)
+
+    def message(self, i: int) -> RawMessage:
+        cid = int(self.channel_id[i])
+        topic, type_name = self.topics[cid]
+        at = int(self.offset[i])
+        return RawMessage(topic, type_name, int(self.log_time[i]), int(self.publish_time[i]),
+                          bytes(self.data[at:at + int(self.length[i])]), cid)
+
+
+def scan_messages(data: bytes):
+    """(channel id, log time, publish time, data offset, data length) arrays of the Message records
+    of a chunk's uncompressed ``data``, or None unless every record is a whole Message (at least
+    its 22 bytes of fields) or a record of an unknown kind, each within ``data`` (then mcap's own
+    parse, ``breakup_chunk``, reads the chunk: its schemas and channels, and any oddity, as before).
+    Records of one length at one stride (one topic) are read as numpy views."""
+    n = len(data)
+    if n == 0:
+        z = np.zeros(0, dtype=np.int64)
+        return z, z.astype(np.uint64), z.astype(np.uint64), z, z
+    if n >= 9 and data[0] == Opcode.MESSAGE:
+        stride = 9 + int.from_bytes(data[1:9], "little")
+        if stride >= 31 and n % stride == 0:
+            k = n // stride
+            heads = np.lib.stride_tricks.as_strided(np.frombuffer(data, np.uint8), (k, 9), (stride, 1))
+            if np.all(heads == heads[0]):
+                def field(at, dt):
+                    return np.ndarray((k,), dtype=dt, buffer=data, offset=at, strides=(stride,)).copy()
+                starts = np.arange(k, dtype=np.int64) * stride
+                return (field(9, "<u2").astype(np.int64), field(15, "<u8"), field(23, "<u8"), starts + 31,
+                        np.full(k, stride - 31, dtype=np.int64))
+    cids, logs, pubs, offs, lens = [], [], [], [], []
+    head = struct.Struct("<BQ")
+    fields = struct.Struct("<HIQQ")
+    pos = 0
+    while pos < n:
+        if pos + 9 > n:
+            return None
+        op, length = head.unpack_from(data, pos)
+        end = pos + 9 + length
+        if end > n:
+            return None
+        if op == Opcode.MESSAGE:
+            if length < 22:
+                return None
+            cid, _, log, pub = fields.unpack_from(data, pos + 9)
+            cids.append(cid)
+            logs.append(log)
+            pubs.append(pub)
+            offs.append(pos + 31)
+            lens.append(length - 22)
+        elif op in (Opcode.SCHEMA, Opcode.CHANNEL):
+            return None
+        pos = end
+    return (np.array(cids, dtype=np.int64), np.array(logs, dtype=np.uint64), np.array(pubs, dtype=np.uint64),
+            np.array(offs, dtype=np.int64), np.array(lens, dtype=np.int64))
 
 
 @dataclass
@@ -196,6 +278,81 @@ class _Decoding:
         sc = self.schemas.get(ch.schema_id)
         return RawMessage(ch.topic, sc.name if sc else "", r.log_time, r.publish_time, r.data, r.channel_id)
 
+    def _chunk_batch(self, record: Chunk, wanted, count: bool) -> tuple[RawBatch | None, str | None]:
+        """(the chunk's messages on the ``wanted`` topics as a RawBatch, None) or (None, why the
+        chunk is skipped), by the rules of ``open_chunk``; its messages on known channels are
+        counted in the report if ``count``, as one by one."""
+        why = chunk_refused(record)
+        if why:
+            return None, why
+        try:
+            stream, size = get_chunk_data_stream(record, validate_crc=True)
+            data = stream.read(size)
+        except DAMAGE as exc:                     # damaged: skip it, keep going
+            return None, f"{type(exc).__name__}: {exc}"
+        scan = scan_messages(data)
+        if scan is None:                          # schemas, channels or odd records in it: mcap's parse
+            inner, why = open_chunk(record)
+            if why:
+                return None, why
+            out = list(self._chunk_messages(inner, wanted, count))
+            return RawBatch.of_messages(out), None
+        cid, log, pub, off, length = scan
+        ids, first = np.unique(cid, return_index=True)
+        known = [int(c) for c in ids[np.argsort(first)] if int(c) in self.channels]   # first-seen order
+        keep = np.isin(cid, known)
+        if count and known:
+            rep = self.report
+            rep.messages += int(keep.sum())
+            for c in known:
+                topic = self.channels[c].topic
+                rep.per_topic[topic] = rep.per_topic.get(topic, 0) + int(np.count_nonzero(cid == c))
+            lo, hi = int(log[keep].min()), int(log[keep].max())
+            rep.first_ns = lo if rep.first_ns is None else min(rep.first_ns, lo)
+            rep.last_ns = hi if rep.last_ns is None else max(rep.last_ns, hi)
+        sel = [c for c in known if wanted is None or self.channels[c].topic in wanted]
+        if len(sel) < len(ids):
+            keep = np.isin(cid, sel)
+            cid, log, pub, off, length = cid[keep], log[keep], pub[keep], off[keep], length[keep]
+        topics = {}
+        for c in sel:
+            ch = self.channels[c]
+            sc = self.schemas.get(ch.schema_id)
+            topics[c] = (ch.topic, sc.name if sc else "")
+        return RawBatch(data, cid, log, pub, off, length, topics), None
+
+    def _chunk_messages(self, inner, wanted, count: bool) -> Iterator[RawMessage]:
+        """The messages of a chunk's records on known channels and ``wanted`` topics (counted if
+        ``count``); its schemas and channels are taken as they come."""
+        for r in inner:
+            if isinstance(r, Message):
+                ch = self.channels.get(r.channel_id)
+                if ch is None:
+                    continue
+                if count:
+                    self._count(ch, r.log_time)
+                if wanted is None or ch.topic in wanted:
+                    yield self._raw(ch, r)
+            elif isinstance(r, Schema):
+                self.schemas.setdefault(r.id, r)
+            elif isinstance(r, Channel):
+                self.channels.setdefault(r.id, r)
+
+    def bulk_decodable(self, m: RawMessage) -> bool:
+        """Whether messages of ``m``'s type and channel may be decoded by ``bags.joint_states``
+        (the bag defines sensor_msgs/JointState as sensor_msgs does): ``decode`` gives the same."""
+        from .joint_states import JOINT_STATE_TYPE, is_standard
+        if m.type_name != JOINT_STATE_TYPE:
+            return False
+        try:
+            if m.type_name not in self._decoders:
+                self._decoder_for(m)
+        except (BagError, KeyError, ValueError):  # no usable schema: left to ``decode`` (which refuses)
+            return False
+        except Exception:  # noqa: BLE001 - rosbags' own parse errors of a schema have no common base
+            return False
+        return is_standard(self._store)
+
     # -- decoding -----------------------------------------------------------------------------
     def decode(self, m: RawMessage):
         """The message as a rosbags object (fields as in ROS; float arrays are numpy arrays)."""
@@ -236,6 +393,34 @@ def open_chunk(record: Chunk) -> tuple[list | None, str | None]:
         return None, f"{type(exc).__name__}: {exc}"
 
 
+class _IndexSkipped:
+    """A message index record passed over unparsed (its entries are not needed by a pass)."""
+    __slots__ = ()
+
+
+_INDEX_SKIPPED = _IndexSkipped()
+
+
+class _Records(StreamReader):
+    """mcap's StreamReader, with message index records consumed without building their entries
+    (a Python object per message, most of a sequential pass's time otherwise): the same bytes are
+    read and the same errors raised where the record is cut short, so a damaged file is read as
+    before."""
+
+    def _read_record(self, opcode: int, length: int):
+        if opcode != Opcode.MESSAGE_INDEX:
+            return super()._read_record(opcode, length)
+        stream = self._stream
+        stream.read2()
+        todo = -(-stream.read4() // MESSAGE_INDEX_ENTRY) * MESSAGE_INDEX_ENTRY   # whole entries, as parsed
+        while todo:
+            got = len(stream.read(min(todo, 1 << 20)))      # raises EndOfFile when nothing is left
+            todo -= got
+            if todo and got % 8:                            # an entry's 8-byte field cut short
+                raise struct.error("unpack requires a buffer of 8 bytes")
+        return _INDEX_SKIPPED
+
+
 class BagStream(_Decoding):
     """One pass over one bag. ``messages()`` may be called once."""
 
@@ -263,27 +448,12 @@ class BagStream(_Decoding):
     # -- reading ------------------------------------------------------------------------------
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
         wanted = set(topics) if topics is not None else None
-        rep = self.report
         with self._open() as f:
-            reader = StreamReader(f, emit_chunks=True, validate_crcs=False,
-                                  record_size_limit=RECORD_LIMIT)
-            records = reader.records
-            while True:
-                try:
-                    record = next(records)
-                except StopIteration:
-                    break
-                except DAMAGE as exc:                  # any damage ends the read, never a crash
-                    rep.error = _describe(exc, f.tell())
-                    break
+            for record in self._walk(f):
                 if isinstance(record, Chunk):
-                    rep.chunks += 1
                     inner, why = open_chunk(record)
-                    if why:
-                        rep.bad_chunks += 1
-                        rep.skipped.append(f"chunk {rep.chunks} at {record.message_start_time} ns: {why}")
-                        continue
-                    for r in inner:
+                    self._chunk_read(record, why)
+                    for r in inner or ():
                         out = self._handle(r, wanted)
                         if out is not None:
                             yield out
@@ -291,14 +461,54 @@ class BagStream(_Decoding):
                     out = self._handle(record, wanted)
                     if out is not None:
                         yield out
-                    if isinstance(record, Footer):
-                        rep.complete = True
-                rep.bytes_read = f.tell()
-                if self._progress is not None:
-                    self._progress(rep.bytes_read)
-            rep.bytes_read = rep.size_bytes if rep.complete else min(rep.bytes_read or f.tell(), rep.size_bytes)
         if self._progress is not None:
-            self._progress(rep.bytes_read)
+            self._progress(self.report.bytes_read)
+
+    def batches(self, topics: Iterable[str] | None = None) -> Iterator[RawBatch]:
+        """The messages of ``messages()`` as RawBatches: a chunk's at once (a message outside
+        chunks alone), the report kept as ``messages()`` keeps it."""
+        wanted = set(topics) if topics is not None else None
+        with self._open() as f:
+            for record in self._walk(f):
+                if isinstance(record, Chunk):
+                    batch, why = self._chunk_batch(record, wanted, count=True)
+                    self._chunk_read(record, why)
+                    if batch is not None and len(batch):
+                        yield batch
+                else:
+                    out = self._handle(record, wanted)
+                    if out is not None:
+                        yield RawBatch.of_messages([out])
+        if self._progress is not None:
+            self._progress(self.report.bytes_read)
+
+    def _walk(self, f) -> Iterator:
+        """The records of the open file in order (chunks whole); damage ends the walk (counted)."""
+        rep = self.report
+        reader = _Records(f, emit_chunks=True, validate_crcs=False, record_size_limit=RECORD_LIMIT)
+        records = reader.records
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:
+                break
+            except DAMAGE as exc:                  # any damage ends the read, never a crash
+                rep.error = _describe(exc, f.tell())
+                break
+            yield record
+            if isinstance(record, Footer):
+                rep.complete = True
+            rep.bytes_read = f.tell()
+            if self._progress is not None:
+                self._progress(rep.bytes_read)
+        rep.bytes_read = rep.size_bytes if rep.complete else min(rep.bytes_read or f.tell(), rep.size_bytes)
+
+    def _chunk_read(self, record: Chunk, why: str | None) -> None:
+        rep = self.report
+        rep.chunks += 1
+        if why:
+            rep.bad_chunks += 1
+            rep.skipped.append(f"chunk {rep.chunks} at {record.message_start_time} ns: {why}")
 
     def _handle(self, r, wanted) -> RawMessage | None:
         if isinstance(r, Message):
@@ -446,6 +656,28 @@ class ChunkStream(_Decoding):
         """(chunk ordinal, owned, message) of the chunks ``spans`` read from ``f`` in file order;
         ``owned``: the ordinals whose messages and damage count in the report."""
         wanted = set(topics) if topics is not None else None
+        for span, own, record, why in self._spans(f, spans, owned):
+            inner = None
+            if why is None:
+                inner, why = open_chunk(record)
+            self._chunk_read(span, own, record, why)
+            for m in self._chunk_messages(inner or (), wanted, own):
+                yield span.ordinal, own, m
+
+    def batches(self, f, spans: Iterable[ChunkSpan], owned, topics: Iterable[str] | None = None
+                ) -> Iterator[tuple[int, bool, RawBatch]]:
+        """(chunk ordinal, owned, RawBatch) of ``messages()``' chunks, a chunk's messages at once."""
+        wanted = set(topics) if topics is not None else None
+        for span, own, record, why in self._spans(f, spans, owned):
+            batch = None
+            if why is None:
+                batch, why = self._chunk_batch(record, wanted, count=own)
+            self._chunk_read(span, own, record, why)
+            if batch is not None and len(batch):
+                yield span.ordinal, own, batch
+
+    def _spans(self, f, spans, owned) -> Iterator[tuple]:
+        """(span, owned, chunk record or None, why it cannot be read or None) of each span."""
         rep = self.report
         done = 0
         for span in spans:
@@ -461,28 +693,7 @@ class ChunkStream(_Decoding):
                 why = f"{type(exc).__name__}: {exc}"
             if why is None and not isinstance(record, Chunk):
                 why = f"the chunk index points at a {type(record).__name__} record, not a chunk"
-            inner = None
-            if why is None:
-                inner, why = open_chunk(record)
-            if own:
-                rep.chunks += 1
-                if why:
-                    rep.bad_chunks += 1
-                    start = record.message_start_time if isinstance(record, Chunk) else span.start_ns
-                    rep.skipped.append(f"chunk {span.ordinal} at {start} ns: {why}")
-            for r in inner or ():
-                if isinstance(r, Message):
-                    ch = self.channels.get(r.channel_id)
-                    if ch is None:
-                        continue
-                    if own:
-                        self._count(ch, r.log_time)
-                    if wanted is None or ch.topic in wanted:
-                        yield span.ordinal, own, self._raw(ch, r)
-                elif isinstance(r, Schema):
-                    self.schemas.setdefault(r.id, r)
-                elif isinstance(r, Channel):
-                    self.channels.setdefault(r.id, r)
+            yield span, own, record, why
             if own:
                 done += span.length
                 if self._progress is not None:
@@ -490,6 +701,16 @@ class ChunkStream(_Decoding):
         self._metadata_before(self.summary.size)
         rep.complete = True                # the file has its footer and summary
         rep.bytes_read = rep.size_bytes
+
+    def _chunk_read(self, span: ChunkSpan, own: bool, record, why: str | None) -> None:
+        if not own:
+            return
+        rep = self.report
+        rep.chunks += 1
+        if why:
+            rep.bad_chunks += 1
+            start = record.message_start_time if isinstance(record, Chunk) else span.start_ns
+            rep.skipped.append(f"chunk {span.ordinal} at {start} ns: {why}")
 
     def _metadata_before(self, offset: int) -> None:
         for off, name, data in self.summary.metadata:

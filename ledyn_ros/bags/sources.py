@@ -19,8 +19,10 @@ import tempfile
 from pathlib import Path
 from typing import Iterable, Iterator
 
-from .reader import BagError, BagStream, RawMessage, ReadReport
+from .reader import BagError, BagStream, RawBatch, RawMessage, ReadReport
 from .storage import storage_of
+
+BATCH = 4096                    # messages per RawBatch of a SQLite3 / ROS 1 bag
 
 
 def open_bag(path, progress=None):
@@ -96,8 +98,26 @@ class RosbagsStream:
         finally:
             self._close()
 
+    def batches(self, topics: Iterable[str] | None = None) -> Iterator[RawBatch]:
+        """The messages of ``messages()`` as RawBatches of up to BATCH (encoding "ros1" for a ROS 1
+        bag); the report as ``messages()`` keeps it."""
+        encoding = "ros1" if self.storage == "ros1" else "cdr"
+        out = []
+        for m in self.messages(topics):
+            out.append(m)
+            if len(out) == BATCH:
+                yield RawBatch.of_messages(out, encoding)
+                out = []
+        if out:
+            yield RawBatch.of_messages(out, encoding)
+
     def decode(self, m: RawMessage):
         return self._reader.deserialize(m.data, m.type_name)
+
+    def bulk_decodable(self, m: RawMessage) -> bool:
+        """As ``BagStream.bulk_decodable``: a rosbag2 JointState of the standard definition."""
+        from .joint_states import JOINT_STATE_TYPE, is_standard
+        return self.storage != "ros1" and m.type_name == JOINT_STATE_TYPE and is_standard(self._reader.typestore)
 
     def _close(self) -> None:
         try:

@@ -77,7 +77,7 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--workers", type=int, metavar="N", help="run on a local Dask cluster of N workers")
     ap.add_argument("--scheduler", metavar="ADDRESS", help="run on this Dask scheduler")
     ap.add_argument("--task-bytes", type=int, default=None, metavar="BYTES",
-                    help="with Dask: split MCAP bags into tasks of about this many bytes")
+                    help="split MCAP bags into tasks of about this many bytes (default with Dask: 64 MiB)")
     ap.add_argument("--storage-options", action="append", default=[], metavar="KEY=VALUE")
     return ap
 

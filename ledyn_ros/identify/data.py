@@ -50,6 +50,7 @@ from ..analysis.mergeable import ExactSums, exact_ratio
 
 JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
 BLOCK = 2048                 # kept samples per block of float sums
+PRODUCT_ROWS = 48            # rows per matrix product within a block (see Sums.add_block)
 REASONS = ("missing_joints", "no_effort", "not_finite", "stamp_not_increasing", "undecodable")
 
 
@@ -135,95 +136,220 @@ class Sums:
         return G, b, c, np.array(self.rows)
 
     def add_block(self, Y, tau, mask) -> None:
-        """Add kept samples: Y (B, n, p), τ (B, n), mask (B, n) of the rows taken."""
-        Ym = Y * mask[:, :, None]
+        """Add kept samples: Y (B, n, p), τ (B, n), mask (B, n) of the rows taken.
+
+        Per joint j the block's Σ Y_jᵀY_j and Σ Y_jᵀτ_j are matrix products of PRODUCT_ROWS rows
+        each (BLAS, one thread: products this small stay under OpenBLAS's threading threshold, and
+        threads only slow a shared machine down), their results summed in order; every float sum
+        of the block is within γ_B·Σ|terms| of the exact one, as any order of summing its B terms
+        is (``test/test_identify_bulk.py`` bounds it against the plain per-term sum)."""
+        B, n, p = Y.shape
+        k = PRODUCT_ROWS
+        parts = -(-B // k)
+        Ym = np.zeros((n, parts * k, p))
+        Ym[:, :B] = (Y * mask[:, :, None]).transpose(1, 0, 2)
         tm = tau * mask
-        self.G.add(np.einsum("bjp,bjq->jpq", Ym, Ym).reshape(1, -1))
-        self.b.add(np.einsum("bjp,bj->jp", Ym, tm).reshape(1, -1))
+        tt = np.zeros((n, parts * k, 1))
+        tt[:, :B, 0] = tm.T
+        Yr = Ym.reshape(n, parts, k, p)
+        YrT = Yr.transpose(0, 1, 3, 2)
+        self.G.add(np.matmul(YrT, Yr).sum(axis=1).reshape(1, -1))
+        self.b.add(np.matmul(YrT, tt.reshape(n, parts, k, 1)).sum(axis=1).reshape(1, -1))
         self.c.add((tm * tm).sum(axis=0)[None, :])
         self.rows = [a + int(b) for a, b in zip(self.rows, mask.sum(axis=0))]
 
 
 # ---- one stream of samples -------------------------------------------------------------------
 
-class _Samples:
-    """JointState messages -> arrays of (stamp, q, τ, owned) in the model's joint order.
+def stamps_ns(sec, nanosec, log_time) -> np.ndarray:
+    """int64 ns: the header stamp, or the log time where the header's is zero (both arrays)."""
+    sec = np.asarray(sec, dtype=np.int64)
+    nanosec = np.asarray(nanosec, dtype=np.int64)
+    log = np.asarray(log_time, dtype=np.uint64).view(np.int64)
+    return np.where((sec != 0) | (nanosec != 0), sec * 1_000_000_000 + nanosec, log)
 
-    ``feed`` only keeps what each message holds (a message costs a few µs here beyond its
-    decoding); the matching by name, the checks and the counting are done per group of messages
-    with the same joint names, on arrays, by ``arrays``."""
+
+class _Samples:
+    """JointState messages -> rows (stamp, q, τ, owned) in the model's joint order, checked and
+    counted, in bag order.
+
+    ``add_batch`` takes a ``RawBatch`` of the bag: its JointStates are decoded in bulk
+    (``bags.joint_states``: messages of one CDR layout at once) where the bag's definition allows,
+    the others one by one by the stream's decoder. Each layout (one joint name list) is matched by
+    name, checked and counted on arrays by ``_add``; ``take`` hands on the rows that pass, in bag
+    order, with the stamps' rule applied across batches."""
 
     def __init__(self, names, sums: Sums):
         self.names = list(names)
         self.sums = sums
-        self._keys: dict = {}
-        self.rows: list = []          # (key id, stamp, position, effort, owned)
-
-    def feed(self, msg, log_time: int, owned: bool) -> None:
-        s = self.sums
-        if owned:
-            s.messages += 1
-        key = tuple(msg.name)
-        kid = self._keys.get(key)
-        if kid is None:
-            kid = self._keys[key] = len(self._keys)
-        if owned:
-            s.seen_joints |= set(key)
-        st = msg.header.stamp
-        t = st.sec * 1_000_000_000 + st.nanosec if (st.sec or st.nanosec) else int(log_time)
-        self.rows.append((kid, t, msg.position, msg.effort, owned))
+        self._index: dict = {}
+        self._pieces: list = []       # (seq, t, q, τ, owned) of rows that pass, per layout
+        self._t_max = np.iinfo(np.int64).min
 
     def _skip(self, reason, owned_mask) -> None:
         k = int(np.sum(owned_mask))
         if k:
             self.sums.skipped[reason] = self.sums.skipped.get(reason, 0) + k
 
-    def arrays(self):
-        """(t (N,), q (N, n), τ (N, n), owned (N,)) of the messages that pass, in their order."""
-        s = self.sums
-        n = len(self.names)
-        if not self.rows:
-            return np.zeros(0, np.int64), np.zeros((0, n)), np.zeros((0, n)), np.zeros(0, bool)
-        kid = np.array([r[0] for r in self.rows])
-        t = np.array([r[1] for r in self.rows], dtype=np.int64)
-        owned = np.array([r[4] for r in self.rows], dtype=bool)
-        q = np.full((len(self.rows), n), np.nan)
-        tau = np.full((len(self.rows), n), np.nan)
-        good = np.zeros(len(self.rows), dtype=bool)
-        if any(r[4] for r in self.rows):
-            s.has_effort = s.has_effort or any(len(r[3]) > 0 for r in self.rows if r[4])
-        for key, k in self._keys.items():
-            rows = np.flatnonzero(kid == k)
+    def _columns(self, key: tuple):
+        """The model joints' columns in a message of names ``key`` (None: one is missing)."""
+        if key not in self._index:
             pos = {nm: i for i, nm in enumerate(key)}
-            idx = np.array([pos.get(nm, -1) for nm in self.names])
-            if np.any(idx < 0):
-                self._skip("missing_joints", owned[rows])
+            idx = np.array([pos.get(nm, -1) for nm in self.names], dtype=np.intp)
+            self._index[key] = None if np.any(idx < 0) else idx
+        return self._index[key]
+
+    def add_batch(self, batch, owned: bool, stream, seq0: int) -> None:
+        """The JointStates of ``batch`` (messages ``seq0 + i`` of this read)."""
+        from ..bags.joint_states import decode_batch
+        chans = [c for c, (_, type_name) in batch.topics.items() if type_name == JOINT_STATE_TYPE]
+        if not chans or not len(batch):
+            return
+        js = np.arange(len(batch)) if len(chans) == len(batch.topics) else \
+            np.flatnonzero(np.isin(batch.channel_id, chans))
+        rest = js
+        if batch.encoding == "cdr" and stream.bulk_decodable(batch.message(int(js[0]))):
+            groups, left = decode_batch(batch.data, batch.offset[js], batch.length[js])
+            for g in groups:
+                rows = js[g.index]
+                self._add(seq0 + rows, g.names, stamps_ns(g.sec, g.nanosec, batch.log_time[rows]),
+                          g.position, g.effort, owned)
+            rest = js[left]
+        for i in rest.tolist():
+            try:
+                msg = stream.decode(batch.message(i))
+            except Exception:  # noqa: BLE001 - an undecodable message is counted, not fatal
+                if owned:
+                    self.sums.skipped["undecodable"] = self.sums.skipped.get("undecodable", 0) + 1
                 continue
-            width = len(key)
-            lens_e = np.array([len(self.rows[i][3]) for i in rows])
-            lens_q = np.array([len(self.rows[i][2]) for i in rows])
-            no_eff = lens_e != width
-            self._skip("no_effort", owned[rows] & no_eff)
-            bad_q = ~no_eff & (lens_q != width)
-            self._skip("missing_joints", owned[rows] & bad_q)
-            ok_rows = rows[~no_eff & ~bad_q]
-            if ok_rows.size == 0:
-                continue
-            P = np.stack([np.asarray(self.rows[i][2], dtype=float) for i in ok_rows])[:, idx]
-            E = np.stack([np.asarray(self.rows[i][3], dtype=float) for i in ok_rows])[:, idx]
-            fin = np.all(np.isfinite(P), axis=1) & np.all(np.isfinite(E), axis=1)
-            self._skip("not_finite", owned[ok_rows] & ~fin)
-            q[ok_rows[fin]], tau[ok_rows[fin]] = P[fin], E[fin]
-            good[ok_rows[fin]] = True
-        # stamps must increase: a message not after every earlier one is dropped (as one by one)
-        tg = t[good]
-        prev = np.maximum.accumulate(np.concatenate(([np.iinfo(np.int64).min], tg[:-1])))
-        inc = tg > prev
-        gi = np.flatnonzero(good)
-        self._skip("stamp_not_increasing", owned[gi[~inc]])
-        keep = gi[inc]
-        self.rows = []
-        return t[keep], q[keep], tau[keep], owned[keep]
+            st = msg.header.stamp
+            self._add(np.array([seq0 + i]), tuple(msg.name), stamps_ns([st.sec], [st.nanosec], batch.log_time[i:i + 1]),
+                      np.asarray(msg.position, dtype=float)[None, :], np.asarray(msg.effort, dtype=float)[None, :],
+                      owned)
+
+    def _add(self, seq, names, t, P, E, owned: bool) -> None:
+        """Messages of one name list: matched, checked (each failure counted under its reason)."""
+        s = self.sums
+        k = len(seq)
+        own = np.full(k, owned)
+        key = tuple(names)
+        if owned:
+            s.messages += k
+            s.seen_joints |= set(key)
+            s.has_effort = s.has_effort or E.shape[1] > 0
+        idx = self._columns(key)
+        if idx is None:
+            self._skip("missing_joints", own)
+            return
+        width = len(key)
+        if E.shape[1] != width:
+            self._skip("no_effort", own)
+            return
+        if P.shape[1] != width:
+            self._skip("missing_joints", own)
+            return
+        P, E = P[:, idx], E[:, idx]
+        fin = np.all(np.isfinite(P), axis=1) & np.all(np.isfinite(E), axis=1)
+        self._skip("not_finite", own & ~fin)
+        if np.all(fin):
+            self._pieces.append((seq, t, P, E, own))
+        elif np.any(fin):
+            self._pieces.append((seq[fin], t[fin], P[fin], E[fin], own[fin]))
+
+    def take(self):
+        """(t (N,), q (N, n), τ (N, n), owned (N,)) of the rows added since the last call that
+        pass, in bag order: a message whose stamp is not after every earlier one's is dropped."""
+        n = len(self.names)
+        if not self._pieces:
+            return np.zeros(0, np.int64), np.zeros((0, n)), np.zeros((0, n)), np.zeros(0, bool)
+        if len(self._pieces) == 1:
+            seq, t, q, tau, owned = self._pieces[0]
+        else:
+            seq, t, q, tau, owned = (np.concatenate(a) for a in zip(*self._pieces))
+            order = np.argsort(seq, kind="stable")
+            t, q, tau, owned = t[order], q[order], tau[order], owned[order]
+        self._pieces = []
+        prev = np.maximum.accumulate(np.concatenate(([self._t_max], t[:-1])))
+        inc = t > prev
+        self._t_max = max(self._t_max, int(t.max()))
+        self._skip("stamp_not_increasing", owned[~inc])
+        return t[inc], q[inc], tau[inc], owned[inc]
+
+
+class _Fit:
+    """Rows (in bag order) -> the fit, the decimation, the regressor and the sums, streamed.
+
+    The kept samples ("centres": the first owned row of each 1/rate slot) go in blocks of BLOCK
+    from the first, as in one pass over the whole read; a block is done as soon as the rows its
+    windows need are in, and rows no window needs any more are dropped, so memory stays bounded
+    whatever the bag's length. The blocks, their rows and so the float sums are those of one pass
+    over the whole read, bit for bit."""
+
+    def __init__(self, reg, settings: Settings, sums: Sums):
+        self.reg, self.settings, self.sums = reg, settings, sums
+        n = reg.model.n
+        self.t = np.zeros(0, np.int64)
+        self.x = np.zeros((0, 2 * n))
+        self.base = 0                         # index in the read of the buffer's first row
+        self.centres = np.zeros(0, np.int64)  # pending, as indices in the read
+        self.last_slot = None
+        self.period = int(round(1e9 / settings.rate))
+        self.h = settings.window // 2
+
+    def push(self, t, q, tau, owned) -> None:
+        if len(t) == 0:
+            return
+        slot = t // self.period
+        first = np.ones(len(t), dtype=bool)
+        first[1:] = slot[1:] != slot[:-1]
+        if self.last_slot is not None:
+            first[0] = slot[0] != self.last_slot
+        self.last_slot = int(slot[-1])
+        start = self.base + len(self.t)
+        self.centres = np.concatenate((self.centres, start + np.flatnonzero(first & owned)))
+        self.t = np.concatenate((self.t, t))
+        self.x = np.concatenate((self.x, np.concatenate((q, tau), axis=1)))
+        self._drain(final=False)
+
+    def finish(self) -> None:
+        self._drain(final=True)
+
+    def _drain(self, final: bool) -> None:
+        end = self.base + len(self.t)
+        while self.centres.size:
+            if self.centres.size >= BLOCK and self.centres[BLOCK - 1] + self.h < end:
+                block = self.centres[:BLOCK]
+            elif final:
+                block = self.centres[:BLOCK]
+            else:
+                break
+            self.centres = self.centres[len(block):]
+            self._block(block - self.base)
+        keep = (int(self.centres[0]) if self.centres.size else end) - self.h
+        if keep > self.base:
+            cut = keep - self.base
+            self.t, self.x, self.base = self.t[cut:], self.x[cut:], keep
+
+    def _block(self, cen) -> None:
+        s, settings, reg = self.sums, self.settings, self.reg
+        n = reg.model.n
+        ok, c0, c1, c2 = local_fit(self.t, self.x, cen, settings.window, settings.degree, int(settings.max_gap * 1e9))
+        s.no_window += int(np.sum(~ok))
+        if not np.any(ok):
+            return
+        qf, qdf, qddf, tf = c0[ok, :n], c1[ok, :n], c2[ok, :n], c0[ok, n:]
+        mask = np.ones(qf.shape)
+        if "coulomb" in reg.friction:
+            slow = np.abs(qdf) < settings.reversal
+            mask[slow] = 0.0
+            s.near_reversal = [a + int(b) for a, b in zip(s.near_reversal, slow.sum(axis=0))]
+        Y = reg.matrix(qf, qdf, qddf)
+        s.add_block(Y, tf, mask)
+        s.samples += int(ok.sum())
+        s.q_min = np.minimum(s.q_min, qf.min(axis=0))
+        s.q_max = np.maximum(s.q_max, qf.max(axis=0))
+        s.qd_max = np.maximum(s.qd_max, np.abs(qdf).max(axis=0))
+        s.qdd_max = np.maximum(s.qdd_max, np.abs(qddf).max(axis=0))
 
 
 def local_fit(t_ns, x, centres, window: int, degree: int, max_gap_ns: int):
@@ -250,42 +376,6 @@ def local_fit(t_ns, x, centres, window: int, degree: int, max_gap_ns: int):
     rhs = np.einsum("mwi,mwk->mik", V, x[idx])
     coef = np.linalg.solve(A, rhs)                                      # (M, d+1, m)
     return ok, coef[:, 0], coef[:, 1] / scale[:, None], 2.0 * coef[:, 2] / (scale * scale)[:, None]
-
-
-def _process(samples: _Samples, reg, settings: Settings) -> None:
-    """Fit, decimate, build the regressor and add the owned kept samples to the sums."""
-    s = samples.sums
-    t, q, tau, owned = samples.arrays()
-    if len(t) == 0:
-        return
-    period = int(round(1e9 / settings.rate))
-    slot = t // period
-    first = np.ones(len(t), dtype=bool)
-    first[1:] = slot[1:] != slot[:-1]
-    centres = np.flatnonzero(first & owned)
-    if centres.size == 0:
-        return
-    n = reg.model.n
-    for lo in range(0, len(centres), BLOCK):
-        cen = centres[lo:lo + BLOCK]
-        ok, c0, c1, c2 = local_fit(t, np.concatenate((q, tau), axis=1), cen, settings.window, settings.degree,
-                                   int(settings.max_gap * 1e9))
-        s.no_window += int(np.sum(~ok))
-        if not np.any(ok):
-            continue
-        qf, qdf, qddf, tf = c0[ok, :n], c1[ok, :n], c2[ok, :n], c0[ok, n:]
-        mask = np.ones(qf.shape)
-        if "coulomb" in reg.friction:
-            slow = np.abs(qdf) < settings.reversal
-            mask[slow] = 0.0
-            s.near_reversal = [a + int(b) for a, b in zip(s.near_reversal, slow.sum(axis=0))]
-        Y = reg.matrix(qf, qdf, qddf)
-        s.add_block(Y, tf, mask)
-        s.samples += int(ok.sum())
-        s.q_min = np.minimum(s.q_min, qf.min(axis=0))
-        s.q_max = np.maximum(s.q_max, qf.max(axis=0))
-        s.qd_max = np.maximum(s.qd_max, np.abs(qdf).max(axis=0))
-        s.qdd_max = np.maximum(s.qdd_max, np.abs(qddf).max(axis=0))
 
 
 # ---- tasks -------------------------------------------------------------------------------------
@@ -327,36 +417,32 @@ def run_task(task, job: Job, reg=None) -> tuple:
     reg = reg if reg is not None else _cached_regressor(job)
     sums = Sums(reg.model.n, reg.p)
     samples = _Samples(job.joint_names or reg.model.joint_names, sums)
+    fit = _Fit(reg, job.settings, sums)
     topic = job.settings.topic
     label = fleet.bag_label(task.bag)
     try:
+        f = None
         if task.owned is None:
             stream = open_bag(task.bag)
-            topics = stream.topics() if hasattr(stream, "topics") else {}
-            items = ((True, m) for m in stream.messages(topics={topic}))
+            batches = ((True, b) for b in stream.batches(topics={topic}))
         else:
             stream = ChunkStream(fleet._report_path(task.bag), task.summary)
             f = fleet.open_file(task.bag)
             first, stop = task.owned
-            items = ((own, m) for _, own, m in stream.messages(f, task.spans, range(first, stop), topics={topic}))
+            batches = ((own, b) for _, own, b in stream.batches(f, task.spans, range(first, stop), topics={topic}))
         try:
-            for owned, m in items:
-                if m.type_name != JOINT_STATE_TYPE:
-                    continue
-                try:
-                    msg = stream.decode(m)
-                except Exception:  # noqa: BLE001 - an undecodable message is counted, not fatal
-                    if owned:
-                        sums.skipped["undecodable"] = sums.skipped.get("undecodable", 0) + 1
-                    continue
-                samples.feed(msg, m.log_time, owned)
+            seq = 0
+            for owned, batch in batches:
+                samples.add_batch(batch, owned, stream, seq)
+                seq += len(batch)
+                fit.push(*samples.take())
         finally:
-            if task.owned is not None:
+            if f is not None:
                 f.close()
         rep = stream.report
         if getattr(rep, "error", None):
             sums.skipped["read_error"] = sums.skipped.get("read_error", 0) + 1
-        _process(samples, reg, job.settings)
+        fit.finish()
         sums.sources.append((task.order, label, getattr(rep, "error", None)))
         return task.order, sums, None
     except BagError as exc:
@@ -369,10 +455,14 @@ def accumulate(bags, reg, job: Job, workers: int | None = None, scheduler: str |
                target_bytes: int | None = None) -> Sums:
     """The merged sums of ``bags`` (paths or ``locations.BagRef``), in this process or on Dask
     (``workers``: a local cluster; ``scheduler``: an existing one). Raises IdentifyError naming a
-    bag that cannot be read."""
+    bag that cannot be read. On Dask, an MCAP bag larger than ``target_bytes`` (None: fleet's
+    TARGET_BYTES, 64 MiB) is split into tasks of ranges of its chunks; in this process, a bag is
+    one task unless ``target_bytes`` is given."""
     from ..analysis import fleet
     from ..bags.reader import BagError
     job.settings.check()
+    if target_bytes is None and (workers is not None or scheduler is not None):
+        target_bytes = fleet.TARGET_BYTES
     opts = fleet.Options(model="identify", joint_states_topics=(job.settings.topic,))
     errors: dict = {}
     try:
@@ -393,6 +483,7 @@ def accumulate(bags, reg, job: Job, workers: int | None = None, scheduler: str |
             raise IdentifyError(err)
         total = total.merged(sums)
     total.sources = sorted(total.sources)
+    total.skipped = dict(sorted(total.skipped.items()))
     return total
 
 

@@ -105,6 +105,13 @@ def write_joint_states(path, t_ns, names, q, qd, effort, storage: str = "mcap", 
     driver publishes them and ``ros2 bag record`` stores them: joints in reversed order
     (``reorder``), one more joint than the model (``extra``). Written to a temporary name, then
     renamed (an existing ``path`` is an error)."""
+    return write_joint_state_parts(path, names, [(t_ns, q, qd, effort)], storage, reorder, extra, topic, with_effort)
+
+
+def write_joint_state_parts(path, names, parts, storage: str = "mcap", reorder: bool = True, extra: bool = True,
+                            topic: str = "/joint_states", with_effort: bool = True) -> Path:
+    """``write_joint_states`` of the motion in ``parts``, an iterable of (t_ns, q, q̇, effort)
+    made one after another (a long bag without its whole motion in memory)."""
     import os
     import shutil
     from rosbags.rosbag2 import StoragePlugin, Writer
@@ -125,16 +132,17 @@ def write_joint_states(path, t_ns, names, q, qd, effort, storage: str = "mcap", 
     try:
         with Writer(tmp, version=8, storage_plugin=plugin) as w:
             conn = w.add_connection(topic, typ, typestore=store)
-            for k in range(len(t_ns)):
-                sec, nsec = sec_nanosec(int(t_ns[k]))
-                pos = [q[k, i] for i in order] + ([0.01] if extra else [])
-                vel = [qd[k, i] for i in order] + ([0.0] if extra else [])
-                eff = ([effort[k, i] for i in order] + ([0.0] if extra else [])) if with_effort else []
-                msg = T[typ](header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec),
-                                                            frame_id=""),
-                             name=out_names, position=np.array(pos, float), velocity=np.array(vel, float),
-                             effort=np.array(eff, float))
-                w.write(conn, int(t_ns[k]), bytes(store.serialize_cdr(msg, typ)))
+            for t_ns, q, qd, effort in parts:
+                for k in range(len(t_ns)):
+                    sec, nsec = sec_nanosec(int(t_ns[k]))
+                    pos = [q[k, i] for i in order] + ([0.01] if extra else [])
+                    vel = [qd[k, i] for i in order] + ([0.0] if extra else [])
+                    eff = ([effort[k, i] for i in order] + ([0.0] if extra else [])) if with_effort else []
+                    msg = T[typ](header=T["std_msgs/msg/Header"](
+                                     stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id=""),
+                                 name=out_names, position=np.array(pos, float), velocity=np.array(vel, float),
+                                 effort=np.array(eff, float))
+                    w.write(conn, int(t_ns[k]), bytes(store.serialize_cdr(msg, typ)))
         os.replace(tmp, path)
     finally:
         shutil.rmtree(holder, ignore_errors=True)
