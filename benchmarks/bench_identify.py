@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_identify.py goals   [--json FILE]    # accuracy, both families
     .venv/bin/python benchmarks/bench_identify.py payload [--json FILE]
-    .venv/bin/python benchmarks/bench_identify.py speed   [--seconds 60 --rounds 3] [--json FILE]
+    .venv/bin/python benchmarks/bench_identify.py speed   [--seconds 60 --rounds 3] [--bag-dir DIR] [--json FILE]
     .venv/bin/python benchmarks/bench_identify.py figaroh [--figaroh-path DIR] [--json FILE]
 
 **goals**: a UR5 (example-robot-data) in two families — the description's inertials 30 % off
@@ -16,11 +16,15 @@ consistent fit's RMSE over the unconstrained one (goal ≤ 1.05), the SDP's time
 **payload**: a 2 kg payload with its COM off the flange, 30 s of excited motion, the arm's model
 known: mass error (goal ≤ 1 %), COM error (goal ≤ 5 mm).
 
-**speed**: a ``--seconds`` bag at 1 kHz of the 6-joint arm; in alternating rounds, a bare rosbags
-read (``AnyReader``, every JointState deserialised) and ``data.accumulate`` (our reader, the fit,
-the regressor, the sums) of the same bag, medians and their ratio (goal: ≤ 3× a bare read);
-then the same bag split into chunk ranges on a 2-worker Dask cluster, and an hour extrapolated
-from its throughput (goal ≤ 60 s). Under load: ``uptime`` is printed beside.
+**speed**: a ``--seconds`` bag at 1 kHz of the 6-joint arm (written a minute at a time; with
+``--bag-dir DIR`` kept there and reused: an hour's is 1.5 GB and takes ~10 min to write); a
+2-worker Dask cluster started once and warmed on a 5 s bag; then ``--rounds`` alternating rounds
+of a bare rosbags read (``AnyReader``, every JointState deserialised; ``--skip-bare`` leaves it
+out), ``data.accumulate`` in this process (our reader, the bulk decoding, the fit, the regressor,
+the sums) and ``data.accumulate`` on the cluster (the bag split into 64 MiB tasks of chunk ranges,
+as ``ledyn_identify --workers 2`` does): medians, the ratio to the bare read (goal ≤ 3× for 10
+minutes), the Dask wall time (goal ≤ 60 s for an hour), this process's and the workers' CPU
+seconds. Under load: the load average is printed beside.
 
 **figaroh**: FIGAROH 1.0.2 (PyPI; a benchmark peer only, installed with ``pip install --target
 DIR``) on the same filtered samples: its base-parameter count (QR of Pinocchio's regressor with
@@ -142,52 +146,99 @@ def bare_read(path: Path) -> int:
     return n
 
 
+def speed_bag(d: Path, seconds: float) -> Path:
+    """``d``/speed_<seconds>s: the UR5 (example-robot-data) on a random excitation at 1 kHz for
+    ``seconds``, as write_joint_states writes it (rosbags, MCAP), made a minute at a time (the
+    10 s excitation repeats, so the minutes join smoothly); kept for later runs."""
+    bag = d / f"speed_{seconds:g}s"
+    if bag.exists():
+        return bag
+    truth = load(simulate.example_text(UR5))
+    traj = random_trajectory(truth, seed=3)
+    minute = 60_000_000_000
+
+    def parts():
+        left, k = seconds, 0
+        while left > 0:
+            s = min(60.0, left)
+            t_ns, q, qd, tau, _ = simulate.measured(truth, traj, s, 1000.0, 0.3, seed=3 + k,
+                                                    t0_ns=1_767_225_600 * 10**9 + k * minute)
+            yield t_ns, q, qd, tau
+            left, k = left - s, k + 1
+    t0 = time.perf_counter()
+    simulate.write_joint_state_parts(bag, truth.joint_names, parts())
+    print(f"wrote {bag} ({seconds:g} s at 1 kHz) in {time.perf_counter() - t0:.0f} s", flush=True)
+    return bag
+
+
+def _worker_cpu(client) -> float:
+    return sum(client.run(time.process_time).values())
+
+
 def speed(args) -> dict:
+    """Alternating rounds on one bag: a bare rosbags read, ``data.accumulate`` in this process,
+    and ``data.accumulate`` on a 2-worker Dask cluster (started once, warmed on a short bag)."""
+    from distributed import Client
+    from ledyn_ros.analysis.fleet import local_cluster
     from ledyn_ros.identify.data import Job, Settings, accumulate
     from ledyn_ros.identify.model_io import load_for_identification
     from ledyn_ros.identify.regressor import Regressor
-    with tempfile.TemporaryDirectory(prefix="bench_identify_") as tmp:
-        d = Path(tmp)
-        text = simulate.example_text(UR5)
-        (d / "ur5.urdf").write_text(text)
-        truth = load(text)
-        traj = random_trajectory(truth, seed=3)
-        t_ns, q, qd, tau, _ = simulate.measured(truth, traj, args.seconds, 1000.0, 0.3, seed=3)
-        bag = simulate.write_joint_states(d / "speed", t_ns, truth.joint_names, q, qd, tau)
+    keep = args.bag_dir is not None
+    tmp = None if keep else tempfile.TemporaryDirectory(prefix="bench_identify_")
+    d = Path(args.bag_dir or tmp.name)
+    d.mkdir(parents=True, exist_ok=True)
+    try:
+        (d / "ur5.urdf").write_text(simulate.example_text(UR5))
+        bag = speed_bag(d, args.seconds)
+        warm = speed_bag(d, 5.0)
         model, _ = load_for_identification(str(d / "ur5.urdf"), None, TIP)
         reg = Regressor(model)
         job = Job(str(d / "ur5.urdf"), None, TIP, reg.friction, Settings())
-        bare, ours = [], []
-        for _ in range(args.rounds):
-            t0 = time.perf_counter()
-            bare_read(bag)
-            bare.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            accumulate([bag], reg, job)
-            ours.append(time.perf_counter() - t0)
-        from distributed import Client
-        from ledyn_ros.analysis.fleet import local_cluster
         t0 = time.perf_counter()
         cluster = local_cluster(2)
+        client = Client(cluster)
         start_s = time.perf_counter() - t0
+        rounds = {"bare": [], "ours": [], "ours_cpu": [], "dask": [], "dask_worker_cpu": []}
         try:
             addr = cluster.scheduler_address
-            accumulate([bag], reg, job, scheduler=addr, target_bytes=4 * 2**20)      # warm: imports, kernels
-            t0 = time.perf_counter()
-            s = accumulate([bag], reg, job, scheduler=addr, target_bytes=4 * 2**20)
-            dask_s = time.perf_counter() - t0
+            accumulate([warm], reg, job, scheduler=addr, target_bytes=2**20)  # both workers: imports, regressor
+            for r in range(args.rounds):
+                if not args.skip_bare:
+                    t0 = time.perf_counter()
+                    bare_read(bag)
+                    rounds["bare"].append(time.perf_counter() - t0)
+                t0, c0 = time.perf_counter(), time.process_time()
+                ours = accumulate([bag], reg, job)
+                rounds["ours"].append(time.perf_counter() - t0)
+                rounds["ours_cpu"].append(time.process_time() - c0)
+                w0 = _worker_cpu(client)
+                t0 = time.perf_counter()
+                split = accumulate([bag], reg, job, scheduler=addr)
+                rounds["dask"].append(time.perf_counter() - t0)
+                rounds["dask_worker_cpu"].append(_worker_cpu(client) - w0)
+                print(f"round {r + 1}: bare {(rounds['bare'] or [float('nan')])[-1]:.1f} s, ours {rounds['ours'][-1]:.1f} s, "
+                      f"2 Dask workers {rounds['dask'][-1]:.1f} s; load {os.getloadavg()}", flush=True)
         finally:
+            client.close()
             cluster.close()
-        res = {"messages": len(t_ns), "bare_read_s": statistics.median(bare), "identify_read_s": statistics.median(ours),
-               "ratio": statistics.median(ours) / statistics.median(bare), "dask_2_workers_s": dask_s,
-               "dask_cluster_start_s": start_s, "dask_tasks": len(s.sources),
-               "hour_extrapolated_s": dask_s * 3600.0 / args.seconds, "load_average": os.getloadavg()}
-        print(f"speed: {res['messages']} messages; bare rosbags read {res['bare_read_s']:.2f} s, ledyn_identify's "
-              f"read+fit+regressor+sums {res['identify_read_s']:.2f} s = {res['ratio']:.2f}x (median of "
-              f"{args.rounds}); 2 warm Dask workers {dask_s:.1f} s ({res['dask_tasks']} tasks; cluster start-up "
-              f"{start_s:.1f} s apart) -> an hour ~{res['hour_extrapolated_s']:.0f} s at this rate; load average "
-              f"{res['load_average']}")
+        med = {k: statistics.median(v) if v else float("nan") for k, v in rounds.items()}
+        res = {"seconds_of_bag": args.seconds, "messages": ours.messages, "bag_bytes": sum(
+                   f.stat().st_size for f in bag.iterdir()), "rounds": args.rounds,
+               "bare_read_s": med["bare"], "identify_read_s": med["ours"], "identify_cpu_s": med["ours_cpu"],
+               "ratio": med["ours"] / med["bare"], "dask_2_workers_s": med["dask"],
+               "dask_worker_cpu_s": med["dask_worker_cpu"], "dask_tasks": len(split.sources),
+               "dask_cluster_start_s": start_s, "per_round": rounds,
+               "hour_at_this_rate_s": med["dask"] * 3600.0 / args.seconds,
+               "load_average": os.getloadavg()}
+        print(f"speed: {res['messages']} messages ({args.seconds:g} s at 1 kHz, {res['bag_bytes'] / 2**20:.0f} MiB); "
+              f"medians of {args.rounds} alternating rounds: bare rosbags read {med['bare']:.2f} s, ledyn_identify's "
+              f"read+fit+regressor+sums {med['ours']:.2f} s (CPU {med['ours_cpu']:.2f} s) = {res['ratio']:.2f}x; "
+              f"2 warm Dask workers {med['dask']:.2f} s ({res['dask_tasks']} tasks, {med['dask_worker_cpu']:.1f} s "
+              f"worker CPU; cluster start-up {start_s:.1f} s apart); load average {res['load_average']}")
         return res
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
 
 
 def figaroh(args) -> dict:
@@ -277,6 +328,8 @@ def main() -> int:
     ap.add_argument("what", choices=("goals", "payload", "speed", "figaroh"))
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--skip-bare", action="store_true", help="speed: leave the bare rosbags read out (an hour's takes minutes)")
+    ap.add_argument("--bag-dir", help="speed: keep the generated bags here and reuse them (an hour's is 1.5 GB)")
     ap.add_argument("--figaroh-path", default="/tmp/h3_fig")
     ap.add_argument("--json")
     args = ap.parse_args()
