@@ -258,7 +258,7 @@ def compare(sums: Sums, ref, blocks, reg) -> None:
 
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
 def test_identify_sums_equal_the_per_message_path(storage, reg, tmp_path, monkeypatch):
-    monkeypatch.setattr(sources, "BATCH", 1000)          # SQLite3: several batches
+    monkeypatch.setattr(sources, "BATCH", 999)           # SQLite3: several batches, the last one partial
     bag = write_raw(tmp_path / "run", storage, bag_messages(reg))
     settings = Settings(rate=1000.0)                     # every message a kept sample: > one block
     job = Job("puma560", None, None, reg.friction, settings)

@@ -79,6 +79,12 @@ class RosbagsStream:
         return {c.topic: c.msgtype for c in self.connections.values()}
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
+        try:
+            yield from self._read(topics)
+        finally:
+            self._close()
+
+    def _read(self, topics) -> Iterator[RawMessage]:
         wanted = set(topics) if topics is not None else None
         rep = self.report
         conns = [c for c in self.connections.values() if wanted is None or c.topic in wanted]
@@ -95,21 +101,22 @@ class RosbagsStream:
         except Exception as exc:  # noqa: BLE001 - broad on purpose, as in __init__: rosbags and its C layers
             # (apsw, zstd, lz4) raise kinds with no common base; a damaged storage ends the read, never a crash
             rep.error = f"{type(exc).__name__}: {exc}"
-        finally:
-            self._close()
 
     def batches(self, topics: Iterable[str] | None = None) -> Iterator[RawBatch]:
         """The messages of ``messages()`` as RawBatches of up to BATCH (encoding "ros1" for a ROS 1
         bag); the report as ``messages()`` keeps it."""
         encoding = "ros1" if self.storage == "ros1" else "cdr"
         out = []
-        for m in self.messages(topics):
-            out.append(m)
-            if len(out) == BATCH:
+        try:
+            for m in self._read(topics):
+                out.append(m)
+                if len(out) == BATCH:
+                    yield RawBatch.of_messages(out, encoding)
+                    out = []
+            if out:                               # decoded while the reader is still open
                 yield RawBatch.of_messages(out, encoding)
-                out = []
-        if out:
-            yield RawBatch.of_messages(out, encoding)
+        finally:
+            self._close()
 
     def decode(self, m: RawMessage):
         return self._reader.deserialize(m.data, m.type_name)
