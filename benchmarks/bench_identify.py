@@ -216,23 +216,25 @@ def speed(args) -> dict:
                 split = accumulate([bag], reg, job, scheduler=addr)
                 rounds["dask"].append(time.perf_counter() - t0)
                 rounds["dask_worker_cpu"].append(_worker_cpu(client) - w0)
-                print(f"round {r + 1}: bare {(rounds['bare'] or [float('nan')])[-1]:.1f} s, ours {rounds['ours'][-1]:.1f} s, "
+                print(f"round {r + 1}: bare {rounds['bare'][-1] if rounds['bare'] else '-'} s, ours {rounds['ours'][-1]:.1f} s, "
                       f"2 Dask workers {rounds['dask'][-1]:.1f} s; load {os.getloadavg()}", flush=True)
         finally:
             client.close()
             cluster.close()
-        med = {k: statistics.median(v) if v else float("nan") for k, v in rounds.items()}
+        med = {k: statistics.median(v) if v else None for k, v in rounds.items()}
         res = {"seconds_of_bag": args.seconds, "messages": ours.messages, "bag_bytes": sum(
                    f.stat().st_size for f in bag.iterdir()), "rounds": args.rounds,
                "bare_read_s": med["bare"], "identify_read_s": med["ours"], "identify_cpu_s": med["ours_cpu"],
-               "ratio": med["ours"] / med["bare"], "dask_2_workers_s": med["dask"],
+               "ratio": med["ours"] / med["bare"] if med["bare"] else None, "dask_2_workers_s": med["dask"],
                "dask_worker_cpu_s": med["dask_worker_cpu"], "dask_tasks": len(split.sources),
                "dask_cluster_start_s": start_s, "per_round": rounds,
                "hour_at_this_rate_s": med["dask"] * 3600.0 / args.seconds,
                "load_average": os.getloadavg()}
+        bare = f"bare rosbags read {med['bare']:.2f} s, " if med["bare"] else ""
+        ratio = f" = {res['ratio']:.2f}x" if res["ratio"] else ""
         print(f"speed: {res['messages']} messages ({args.seconds:g} s at 1 kHz, {res['bag_bytes'] / 2**20:.0f} MiB); "
-              f"medians of {args.rounds} alternating rounds: bare rosbags read {med['bare']:.2f} s, ledyn_identify's "
-              f"read+fit+regressor+sums {med['ours']:.2f} s (CPU {med['ours_cpu']:.2f} s) = {res['ratio']:.2f}x; "
+              f"medians of {args.rounds} alternating rounds: {bare}ledyn_identify's "
+              f"read+fit+regressor+sums {med['ours']:.2f} s (CPU {med['ours_cpu']:.2f} s){ratio}; "
               f"2 warm Dask workers {med['dask']:.2f} s ({res['dask_tasks']} tasks, {med['dask_worker_cpu']:.1f} s "
               f"worker CPU; cluster start-up {start_s:.1f} s apart); load average {res['load_average']}")
         return res
