@@ -3,6 +3,9 @@
 - ``reader``: ``BagStream``, one streaming pass over a rosbag2 MCAP bag, damaged parts skipped and
   counted (``ReadReport``), messages decoded with rosbags from the schemas stored in the bag.
 - ``sources``: ``open_bag``, the same stream over rosbag2 SQLite3 and ROS 1 bags (rosbags' readers).
+  Each stream also gives its messages as ``RawBatch``es (``batches()``: an MCAP chunk's at once).
+- ``joint_states``: ``sensor_msgs/JointState`` CDR decoded in bulk, messages of one layout at once
+  with numpy, bit for bit what rosbags decodes (the rest left to it).
 - ``locations``: ``expand_bags``, which paths and URLs are bags (folders, globs, ``file://``,
   ``s3://``, ``gs://`` through fsspec), each a picklable ``BagRef``; ``parse_storage_options``.
 - ``storage``: ``storage_of``, which storage a bag is in (MCAP, SQLite3, ROS 1), by one rule for

@@ -9,7 +9,9 @@
 object storage through ``bags.locations``). Joints are matched by name; joints the model does not
 have are ignored. A message lacking one of the model's joints, without effort, with non-finite
 numbers, or whose stamp does not increase is skipped and counted under its reason
-(``Sums.skipped``); its stamp is the header's (the log time where the header has none).
+(``Sums.skipped``); its stamp is the header's (the log time where the header has none). The bag
+is read in batches (an MCAP chunk, or 4096 SQLite3 messages) and the JointStates of one CDR layout
+are decoded at once (``bags.joint_states``); the others one by one, as rosbags decodes them.
 
 **Derivatives.** Offline the future is known, so q̇ and q̈ come from a zero-phase (non-causal)
 estimate: at each kept sample k, a polynomial of degree ``Settings.degree`` (3) is fitted by least
@@ -30,8 +32,10 @@ the other joints' rows of that sample stay.
 **Sums.** Per joint j: Σ Y_jᵀY_j, Σ Y_jᵀτ_j, Σ τ_j², the row count, over the kept rows, where Y_j
 is row j of the regressor (``regressor.Regressor``) — O(n·p²) memory whatever the bag's length;
 weighting per joint (``estimate.py``) needs them per joint. Each block of ``BLOCK`` kept samples
-gives float sums that are added into ``mergeable.ExactSums``: merging the results of bags or
-tasks is exact and independent of their order, and so the same on any number of workers.
+gives float sums (``Sums.add_block``) that are added into ``mergeable.ExactSums``: merging the
+results of bags or tasks is exact and independent of their order, and so the same on any number
+of workers. The fit and the blocks are streamed as the bag is read (``_Fit``): memory is bounded
+whatever the bag's length, and the blocks are those of one pass over the whole read.
 
 **Dask.** ``accumulate(..., workers=N)`` (or ``scheduler=``) runs the tasks on a cluster as
 ``analysis/fleet.py`` does, with its planner: a task per bag, or per range of MCAP chunks of a
