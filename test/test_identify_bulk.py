@@ -427,3 +427,27 @@ def test_scan_of_a_chunk_with_records_of_several_lengths():
     assert bag_reader.scan_messages(body[:-3]) is None
     assert bag_reader.scan_messages(rec(5, b"short")) is None
     assert data.stamps_ns([0, 2], [0, 5], [7, 9]).tolist() == [7, 2 * 10**9 + 5]
+
+
+def test_the_streamed_fit_keeps_only_the_rows_its_windows_need(reg):
+    """_Fit on a long stream in batches: the rows it holds stay below a block's reach plus a batch
+    (memory bounded whatever the length), and the sums are those of one pass over all rows."""
+    n, N, batch = reg.model.n, 30_000, 1000
+    t = T0 + np.arange(N, dtype=np.int64) * 1_000_000
+    q = 0.4 * np.sin(np.outer(np.arange(N) * 1e-3, 1.0 + 0.1 * np.arange(n)))
+    tau = np.cos(q)
+    settings = Settings(rate=1000.0)
+    streamed = Sums(n, reg.p)
+    fit = data._Fit(reg, settings, streamed)
+    held = 0
+    for lo in range(0, N, batch):
+        fit.push(t[lo:lo + batch], q[lo:lo + batch], tau[lo:lo + batch], np.ones(min(batch, N - lo), bool))
+        held = max(held, len(fit.t))
+    fit.finish()
+    assert held <= BLOCK + settings.window + batch
+    whole = Sums(n, reg.p)
+    one = data._Fit(reg, settings, whole)
+    one.push(t, q, tau, np.ones(N, bool))
+    one.finish()
+    assert streamed.G.values() == whole.G.values() and streamed.b.values() == whole.b.values()
+    assert streamed.samples == whole.samples == N - settings.window + 1
