@@ -12,6 +12,7 @@ TSTAMP := $(TVENV)/.ledyn-installed
 NETNS  := scripts/netns-run
 PACKAGING := setup.py setup.cfg pyproject.toml package.xml ledyn_ros/executables.py
 PIP    := -m pip install --quiet --disable-pip-version-check
+TEST_WORKERS ?= 2         # pytest-xdist workers of make test (0: one process)
 DEMO_ARGS ?=            # options of ledyn_ros.experiments.demo (doc/demo.md), e.g. DEMO_ARGS='--arms stanford'
 
 .PHONY: venv venv-test test demo bench locks clean
@@ -33,7 +34,7 @@ $(TSTAMP): requirements/test.lock $(PACKAGING)
 	touch $@
 
 test: $(TSTAMP)
-	$(NETNS) $(TPY) -m pytest -q -p no:cacheprovider test
+	$(NETNS) $(TPY) -m pytest -q -p no:cacheprovider -n $(TEST_WORKERS) test
 
 demo: $(STAMP)
 	$(NETNS) $(PY) -m ledyn_ros.experiments.demo $(DEMO_ARGS)

@@ -50,6 +50,7 @@ EXTRAS = {
     "identify": {"cvxpy": None, "clarabel": None, "scipy": "python3-scipy"},   # ledyn_ros/identify/
     "test": {                                               # the suite and its independent checks
         "pytest": "python3-pytest", "pytest-timeout": "python3-pytest-timeout",
+        "pytest-xdist": "python3-pytest-xdist",              # make test runs the suite on 2 workers
         "pytest-rerunfailures": None, "pytest-repeat": None, "pytest-cov": "python3-pytest-cov",
         "pin": None, "example-robot-data": None,            # Pinocchio, its robots: a peer library
         "moto[server]": None, "gcp-storage-emulator": None, # S3 and GCS stand-ins on loopback

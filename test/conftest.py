@@ -5,6 +5,21 @@ import numpy as np
 import pytest
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+
+def worker_domain(domain: str, worker: str) -> str:
+    """The ROS domain of pytest-xdist worker ``gwK`` (make test runs ``-n 2``): the run's own domain
+    (scripts/netns-run's, 1..100) moved on by K within 1..100, so workers' ROS graphs never meet —
+    the tests name topics such as /joint_states and /clock alike, and each assumes the domain holds
+    only its own processes. Set before any rclpy import: every process a test starts inherits it."""
+    base = int(domain)
+    if not 1 <= base <= 100:
+        raise ValueError(f"ROS_DOMAIN_ID {domain!r} is outside 1..100 (scripts/netns-run draws one there)")
+    return str((base - 1 + int(worker.removeprefix("gw"))) % 100 + 1)
+
+
+if os.environ.get("PYTEST_XDIST_WORKER") and os.environ.get("ROS_DOMAIN_ID"):
+    os.environ["ROS_DOMAIN_ID"] = worker_domain(os.environ["ROS_DOMAIN_ID"], os.environ["PYTEST_XDIST_WORKER"])
 # Rerun: viewers the tests start get ledyn_ros.viz.rerun_sink.viewer_env() (usage reporting off in
 # their environment only); the suite runs inside scripts/netns-run, where only loopback exists.
 

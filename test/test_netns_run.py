@@ -212,3 +212,16 @@ def test_the_packet_count_sees_traffic_on_the_lan():
     packets go out on the stand-in LAN interface, so a count of zero means something."""
     r = probe_without_profile("SYSTEM_DEFAULT")
     assert r["interface_packets"]["ledyn_lan0"][1] > 0, r
+
+
+def test_xdist_workers_get_domains_of_their_own():
+    """make test's workers (pytest-xdist gw0, gw1, ...) each move the run's domain on by their index,
+    staying in netns-run's 1..100, so two workers never share a ROS graph."""
+    from conftest import worker_domain
+    for base in (1, 37, 99, 100):
+        domains = [int(worker_domain(str(base), f"gw{k}")) for k in range(4)]
+        assert len(set(domains)) == 4 and all(1 <= d <= 100 for d in domains), (base, domains)
+        assert domains[0] == base
+    assert worker_domain("100", "gw1") == "1"
+    with pytest.raises(ValueError, match="outside 1..100"):
+        worker_domain("0", "gw0")
