@@ -480,7 +480,10 @@ def test_live_pick_up_the_node_ends_up_carrying_what_the_sim_picked_up(ros, tmp_
     # before the pick-up the node carried nothing (statuses stamped, by the sim's last, 1 s before it)
     before = [w.node_mass(v) for who, t, v in w.seen if who == "inverse_dynamics" and t < pick - 1.0]
     assert before and max(before) <= EMPTY_KG, before
-    assert "payload: sim 2.0 kg" in _stop_cleanly(proc)                  # the status lines say it
+    # the status lines say it: ledyn_live prints one every 2 s of wall time from the sims's last status,
+    # so let two of them pass (≥ 4 s of wall, as sim time runs at most as fast) before stopping
+    w.until(lambda: w.sim_time > at + 4.5, alive, at + 5.0)
+    assert "payload: sim 2.0 kg" in _stop_cleanly(proc)
 
 
 def test_live_put_down_the_node_lets_go_when_the_sim_does(ros, tmp_path):

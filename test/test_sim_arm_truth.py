@@ -9,7 +9,9 @@ from rclpy.parameter import Parameter
 from ledyn_ros.ros.sim_arm_node import SimArmNode
 from test_pipeline_session import FC, FV, puma_friction_urdf
 
-pytestmark = pytest.mark.timeout(120)
+# method "thread": once a node's DDS participant hung in its deletion (rclpy destroy_node, the GIL held),
+# where the signal method never fires; this way the test fails (its worker restarted) instead of hanging
+pytestmark = pytest.mark.timeout(120, method="thread")
 
 
 @pytest.fixture(scope="module")
