@@ -12,7 +12,8 @@ TSTAMP := $(TVENV)/.ledyn-installed
 NETNS  := scripts/netns-run
 PACKAGING := setup.py setup.cfg pyproject.toml package.xml ledyn_ros/executables.py
 PIP    := -m pip install --quiet --disable-pip-version-check
-TEST_WORKERS ?= 2         # pytest-xdist workers of make test (0: one process)
+# pytest-xdist workers of make test (0: one process)
+TEST_WORKERS ?= 2
 DEMO_ARGS ?=            # options of ledyn_ros.experiments.demo (doc/demo.md), e.g. DEMO_ARGS='--arms stanford'
 
 .PHONY: venv venv-test test demo bench locks clean
