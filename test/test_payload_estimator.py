@@ -456,3 +456,31 @@ def test_a_fit_sure_of_itself_is_published_only_once_its_estimate_stops_moving()
         if e is not None:
             out.append((k, round(e.mass, 3)))
     assert out == [(25, 2.0)], out                         # 0.5 s after the drift stopped (k = 20)
+
+
+def test_a_fit_of_no_mass_is_never_published_as_a_payload_however_the_projection_reads_it():
+    """Seen live (a pick-up 0.3 s after the estimator started): the fit's mass ~0 with a first moment
+    of 0.14 kg·m, converged as an empty hand (no COM σ asked below min_mass); its consistent
+    projection was a 0.12 kg body 1.2 m away, and that was published as the payload. The policy now
+    takes the fit's own mass: an empty hand. (Here a first moment of 0.3 kg·m: 0.15 kg at 1 m.)"""
+    from ledyn_ros.estimation.body import body_from_pi
+    from ledyn_ros.estimation.payload import Estimate
+    from ledyn_ros.estimation.publication import PublicationPolicy
+    from ledyn_ros.estimation.rls import InformationFit
+    cfg = EstimatorConfig()
+    fit = InformationFit(np.eye(10) * 1e8, forgetting_time=10.0)          # σ 1e-4 on every parameter
+    fit.theta = np.array([0.0, 0.0, 0.0, 0.3, 1e-3, 1e-3, 1e-3, 0.0, 0.0, 0.0])
+    fit.last_Y = np.ones((1, 6, 10))
+    assert fit.converged(cfg) and fit.sigmas()[1] == math.inf
+
+    def estimate():
+        m, c, I = body_from_pi(fit.body(cfg.inertia_radius))
+        return Estimate(m, c, I, "link_6", *fit.sigmas(), 0)
+    assert estimate().mass >= cfg.min_mass                # what the projection makes of it: a "payload"
+    policy = PublicationPolicy(cfg)
+    published = []
+    for k in range(int(cfg.settle_time / 0.1) + 3):
+        state, out = policy.decide(fit, IDLE, k * 100_000_000, False, estimate)
+        if out is not None:
+            published.append(out)
+    assert state == IDLE and len(published) == 1 and published[0].empty and published[0].mass == 0.0

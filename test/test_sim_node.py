@@ -440,7 +440,7 @@ def test_payload_parameters_pick_up_and_put_down_at_their_sim_times():
         rclpy.init()
     ns = "/s" + uuid.uuid4().hex[:10]
     proc = Proc("sim_arm", "-p", "model:=puma560", "-p", "publish_rate:=200.0", "-p", "status_period:=0.1",
-                "-p", "payload_mass:=2.0", "-p", "payload_com:=[0.0, 0.01, 0.05]", "-p", "payload_at:=[1.0, 2.0]",
+                "-p", "payload_mass:=2.0", "-p", "payload_com:=[0.0, 0.01, 0.05]", "-p", "payload_at:=[3.0, 4.0]",
                 ns=ns)
     client = Client(ns)
     seen = []                                     # (sim time, payload_kg, kp) of each status
@@ -450,16 +450,16 @@ def test_payload_parameters_pick_up_and_put_down_at_their_sim_times():
         if d and (not seen or seen[-1][0] != d["sim_time_s"]):
             seen.append((float(d["sim_time_s"]), d["payload_kg"], d["kp"], d["payload_changes"],
                          d["payload_com_m"]))
-        return bool(seen) and seen[-1][0] > 2.6
+        return bool(seen) and seen[-1][0] > 4.6
     try:
         assert client.spin_until(record, START_TIMEOUT + 60), proc.log()
     finally:
         client.close()
         rc, _ = proc.stop()
     assert rc == 0, proc.log()
-    before = [s for s in seen if s[0] < 0.95]
-    held = [s for s in seen if 1.05 < s[0] < 1.95]
-    after = [s for s in seen if s[0] > 2.05]
+    before = [s for s in seen if s[0] < 2.95]       # (3 s before the pick-up: this client's discovery)
+    held = [s for s in seen if 3.05 < s[0] < 3.95]
+    after = [s for s in seen if s[0] > 4.05]
     assert before and held and after, seen
     assert {s[1] for s in before} == {"0.0"} and {s[3] for s in before} == {"0"}
     assert {s[1] for s in held} == {"2.0"} and {s[4] for s in held} == {"0.0 0.01 0.05"}

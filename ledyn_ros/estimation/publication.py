@@ -45,7 +45,11 @@ class PublicationPolicy:
         est = estimate()
         pub = self.published_estimate
         # hysteresis: a payload once held is let go only below half min_mass (or on a detected change)
-        holding = est.mass >= (0.5 * cfg.min_mass if state == HOLDING else cfg.min_mass)
+        # the fit's own mass decides, as its convergence did (below min_mass no COM σ is asked for): a
+        # fit of no mass whose first moment the projection turns into a light body far away (0.12 kg
+        # at 1.2 m, seen live) is an empty hand, never a payload
+        least = 0.5 * cfg.min_mass if state == HOLDING else cfg.min_mass
+        holding = min(float(fit.theta[0]), est.mass) >= least and math.isfinite(est.sigma_com)
         state = HOLDING if holding else IDLE
         if not holding:
             if pub is not None and pub.empty:
