@@ -280,3 +280,36 @@ def test_panda_chain_with_held_fingers(tmp_path, capsys):
     err = np.sqrt(np.mean((P - T) ** 2, axis=0)) / np.sqrt(np.mean(T ** 2, axis=0))
     assert np.all(err <= 0.01), err
     assert ident.startswith("<!-- ====") and ident.count("\n<!--") >= 3     # the header comments kept, one a line
+
+
+def test_bags_in_object_storage_identify_as_the_local_ones(world, tmp_path, capsys, monkeypatch):
+    """``ledyn_identify s3://...`` with ``--storage-options endpoint_url=...`` (moto's S3 on
+    127.0.0.1): the same report, number for number, as the same bags read from disk (MCAP for
+    training, SQLite3 for validation)."""
+    from object_storage import AWS_UNSET, aws_test_env, moto_server
+    import s3fs
+    d, truth, bags = world
+    for k, v in aws_test_env(tmp_path).items():
+        monkeypatch.setenv(k, v)
+    for k in AWS_UNSET:
+        monkeypatch.delenv(k, raising=False)
+    common = ["--model", str(d / "nominal.urdf"), "--tip-link", TIP]
+    local_json, s3_json = tmp_path / "local.json", tmp_path / "s3.json"
+    assert cli.main([str(bags["train"]), *common, "--out", str(tmp_path / "local.urdf"), "--json", str(local_json),
+                     "--validate", str(bags["valid"])]) == 0
+    with moto_server() as endpoint:
+        fs = s3fs.S3FileSystem(endpoint_url=endpoint, skip_instance_cache=True)
+        fs.mkdir("arm")
+        for name in ("train", "valid"):
+            fs.put(f"{bags[name]}/", f"arm/runs/{name}/", recursive=True)
+        rc = cli.main(["s3://arm/runs/train", *common, "--out", str(tmp_path / "s3.urdf"), "--json", str(s3_json),
+                       "--validate", "s3://arm/runs/valid",
+                       "--storage-options", f"endpoint_url={endpoint}"])
+    capsys.readouterr()
+    assert rc == 0
+    local, remote = json.loads(local_json.read_text()), json.loads(s3_json.read_text())
+    assert remote["bags"] == ["s3://arm/runs/train"] and remote["validation"]["bags"] == ["s3://arm/runs/valid"]
+    for key in ("samples", "messages", "base_parameters", "condition_number", "rmse", "friction", "bodies"):
+        assert remote[key] == local[key], key
+    assert {**remote["validation"], "bags": None} == {**local["validation"], "bags": None}
+    assert (tmp_path / "s3.urdf").read_text() == (tmp_path / "local.urdf").read_text()
