@@ -330,12 +330,15 @@ def test_sim_clock_mode_publishes_clock_with_the_state_stamps():
     proc, ns = _start_and_wait("-p", "clock:=sim", "-p", "real_time_factor:=0.5")
     client = Client(ns)
     clocks = []
-    client.node.create_subscription(Clock, f"{ns}/clock", clocks.append, 10)
+    client.node.create_subscription(Clock, f"{ns}/clock", clocks.append, 2000)     # a deep queue: 200 Hz
     try:
-        assert client.spin_until(lambda: len(clocks) > 20 and len(client.js) > 20, START_TIMEOUT), proc.log()
-        c = {m.clock.sec * 10**9 + m.clock.nanosec for m in clocks}
-        s = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in client.js]
-        assert len(c & set(s)) > 10                          # the same instants
+        def instants():
+            c = {m.clock.sec * 10**9 + m.clock.nanosec for m in clocks}
+            return c, [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in client.js]
+        # the same instants: more than 10 of them in both (under load this client's /clock
+        # subscription was seen to match 0.3 s after its joint_states one, so wait for them)
+        assert client.spin_until(lambda: len(instants()[0] & set(instants()[1])) > 10, START_TIMEOUT), proc.log()
+        c, s = instants()
         # on the 100 Hz grid of sim time (a best-effort sample may be missing, never a slip)
         assert all(b > a and abs((b - a + 5_000_000) % 10_000_000 - 5_000_000) < 1000
                    for a, b in zip(s[-10:], s[-9:]))
@@ -354,7 +357,7 @@ def test_clock_rate_sets_the_clock_grid_apart_from_the_states():
     proc, ns = _start_and_wait("-p", "clock:=sim", "-p", "clock_rate:=50.0", "-p", "status_period:=0.25")
     client = Client(ns)
     clocks = []
-    client.node.create_subscription(Clock, f"{ns}/clock", clocks.append, 10)
+    client.node.create_subscription(Clock, f"{ns}/clock", clocks.append, 2000)     # a deep queue: 200 Hz
     try:
         assert client.spin_until(lambda: len(clocks) > 15 and len(client.js) > 30, START_TIMEOUT), proc.log()
         c = [m.clock.sec * 10**9 + m.clock.nanosec for m in clocks]
@@ -386,7 +389,7 @@ def test_trajectory_publisher_follows_the_sim_clock():
     client = Client(ns)
     got, clocks = [], []
     client.node.create_subscription(JointTrajectory, f"{ns}/reference", got.append, qos.REFERENCE)
-    client.node.create_subscription(Clock, f"{ns}/clock", clocks.append, 10)
+    client.node.create_subscription(Clock, f"{ns}/clock", clocks.append, 2000)     # a deep queue: 200 Hz
     try:
         assert client.spin_until(lambda: len(got) > 30, START_TIMEOUT), traj.log() + proc.log()
         st = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in got[-21:]]
@@ -398,8 +401,13 @@ def test_trajectory_publisher_follows_the_sim_clock():
         assert sorted(gaps)[len(gaps) // 2] == 10_000_000, gaps
         def ticks():
             return {m.clock.sec * 10**9 + m.clock.nanosec for m in clocks}
-        # stamped with clock ticks (the ticks may come in here after the points made of them)
-        assert client.spin_until(lambda: set(st[-10:]) <= ticks(), 10.0), (st[-10:], sorted(ticks())[-20:])
+        # stamped with clock ticks: on the sim's 5 ms grid, the phase of the ticks this client got, and
+        # none later than one it got (the ticks may come in here after the points made of them).
+        # Not looked up one by one: /clock is best effort, and under load this client's /clock
+        # subscription was seen to match a second after the points it takes had been made
+        assert client.spin_until(lambda: bool(clocks) and max(ticks()) >= st[-1], 10.0), (st[-1], len(clocks))
+        phase = {t % 5_000_000 for t in ticks()}
+        assert len(phase) == 1 and {s % 5_000_000 for s in st} == phase, (phase, st)
     finally:
         client.close()
         traj.stop()
