@@ -408,19 +408,7 @@ class Regressor:
                 col = np.einsum("nkc,nc->nk", K0, S0s[j])
                 Y[:, k, 10 * i:10 * i + 10] += col if a == 1.0 else a * col
                 j = parents[j]
-        col = self.n_inertial
-        nf = len(self.friction)
-        for kk, kind in enumerate(self.friction):
-            for k in range(self.model.n):
-                c = col + k * nf + kk
-                if kind == "viscous":
-                    Y[:, k, c] = qd[:, k]
-                elif kind == "coulomb":
-                    Y[:, k, c] = np.sign(qd[:, k])
-                elif kind == "offset":
-                    Y[:, k, c] = 1.0
-                else:
-                    Y[:, k, c] = qdd[:, k]
+        self._friction(q, qd, qdd, Y)
 
     @staticmethod
     def _body_columns(V, A) -> np.ndarray:
