@@ -82,6 +82,7 @@ import math
 from functools import partial
 from typing import Iterable, Iterator, NamedTuple
 
+from .joints import name_positions
 from .reasons import Reason, Rejected
 
 DEFAULT_MAX_SKEW_S = 0.005      # see JointStateAssembler
@@ -213,13 +214,7 @@ class JointStateAssembler:
         return hit
 
     def _match(self, names: tuple) -> tuple:
-        if not names:
-            raise Rejected(Reason.MISSING_JOINT, "message has no joint names")
-        pos = {}
-        for i, nm in enumerate(names):
-            if nm in pos:
-                raise Rejected(Reason.DUPLICATE_JOINT, f"joint '{nm}' appears twice")
-            pos[nm] = i
+        pos = name_positions(names)
         held = tuple((nm, i) for i, nm in enumerate(names) if nm in self._held_set)
         present = [(self._slot[nm], i) for i, nm in enumerate(names) if nm in self._slot]
         if len(present) == self.n:

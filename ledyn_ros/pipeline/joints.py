@@ -14,6 +14,19 @@ import numpy as np
 from .reasons import Reason, Rejected
 
 
+def name_positions(names) -> dict:
+    """{name: its index} of a message's joint names; raises Rejected when there are none or one
+    appears twice."""
+    if not names:
+        raise Rejected(Reason.MISSING_JOINT, "message has no joint names")
+    pos = {}
+    for i, nm in enumerate(names):
+        if nm in pos:
+            raise Rejected(Reason.DUPLICATE_JOINT, f"joint '{nm}' appears twice")
+        pos[nm] = i
+    return pos
+
+
 class JointMatcher:
     """Where each of the model's joints sits in a message's name list (any order, extras ignored).
 
@@ -42,13 +55,7 @@ class JointMatcher:
         return hit
 
     def _match(self, names: tuple) -> np.ndarray:
-        if not names:
-            raise Rejected(Reason.MISSING_JOINT, "message has no joint names")
-        pos = {}
-        for i, nm in enumerate(names):
-            if nm in pos:
-                raise Rejected(Reason.DUPLICATE_JOINT, f"joint '{nm}' appears twice")
-            pos[nm] = i
+        pos = name_positions(names)
         missing = [nm for nm in self.joint_names if nm not in pos]
         if missing:
             unknown = [nm for nm in names if nm not in self.joint_names]
